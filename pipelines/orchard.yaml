@@ -1,0 +1,30 @@
+# The main job: the built-in orchard at the paper's scale (6 sessions, 2,519 frame pairs),
+# recorded on first use into data/orchard/ and reused afterwards.
+# Run it with:  reachflow run pipelines/orchard.yaml
+name: orchard
+run_dir: runs/orchard
+sources:
+  - id: frames
+    kind: mcap
+    paths: [data/orchard/*.mcap]
+    sync_tolerance_ms: 20
+    on_corrupt: fail
+    generate:
+      sessions: 6
+      frames_per_session: 420
+      seed: 2026
+      out_dir: data/orchard
+stages:
+  - id: frame_quality
+    kind: frame_quality
+    inputs: [frames]
+  - id: session_summary
+    kind: sql
+    inputs: [frames, frame_quality]
+    query: |
+      SELECT f.session, count(*) AS frames,
+             avg(q.depth_valid_frac) AS mean_depth_valid_frac,
+             max(abs(f.sync_dt_ms)) AS max_sync_dt_ms
+      FROM frames f JOIN frame_quality q ON f.session = q.session AND f.frame = q.frame
+      GROUP BY f.session
+experiments: []

@@ -1,0 +1,29 @@
+# The quickstart: two short built-in sessions, recorded on first use into data/quickstart/.
+# Run it with:  reachflow run pipelines/quickstart.yaml
+name: quickstart
+run_dir: runs/quickstart
+sources:
+  - id: frames
+    kind: mcap
+    paths: [data/quickstart/*.mcap]
+    sync_tolerance_ms: 20
+    on_corrupt: fail
+    generate:
+      sessions: 2
+      frames_per_session: 30
+      seed: 7
+      out_dir: data/quickstart
+stages:
+  - id: frame_quality
+    kind: frame_quality
+    inputs: [frames]
+  - id: session_summary
+    kind: sql
+    inputs: [frames, frame_quality]
+    query: |
+      SELECT f.session, count(*) AS frames,
+             avg(q.depth_valid_frac) AS mean_depth_valid_frac,
+             max(abs(f.sync_dt_ms)) AS max_sync_dt_ms
+      FROM frames f JOIN frame_quality q ON f.session = q.session AND f.frame = q.frame
+      GROUP BY f.session
+experiments: []

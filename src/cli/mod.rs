@@ -1,0 +1,354 @@
+//! The command line: argument parsing, the commands, and the one place exit codes are decided.
+//!
+//! Exit codes (DESIGN.md §9): 0 ok, 1 failed, 2 usage or config error, 3 finished but input was
+//! lost (a corrupt log recovered in part). A closed stdout (`| head`) counts as success.
+
+mod inspect;
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, anyhow};
+use clap::{Parser, Subcommand};
+
+use crate::config::{self, ConfigError};
+use crate::runner::{self, ProgressMode, RunOptions};
+use crate::sql::Format;
+use crate::stages;
+
+/// Exit code: success.
+pub const EXIT_OK: i32 = 0;
+/// Exit code: the work failed.
+pub const EXIT_FAILED: i32 = 1;
+/// Exit code: bad usage or an invalid pipeline file.
+pub const EXIT_USAGE: i32 = 2;
+/// Exit code: finished, but input was lost to corruption.
+pub const EXIT_INPUT_LOST: i32 = 3;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "reachflow",
+    version,
+    about = "Recorded orchard RGB-D sessions → columnar datasets → which apples an arm can reach",
+    long_about = "reachflow turns recorded RGB-D sessions (ROS 2 MCAP) into Parquet tables through \
+declarative pipeline stages, and lets you query every table with SQL.\n\n\
+Start with:  reachflow run pipelines/quickstart.yaml\n\
+Then:        reachflow sql --run runs/quickstart -f queries/frames_per_session.sql",
+    after_help = "Exit codes: 0 ok, 1 failed, 2 usage or config error, 3 finished but input was lost."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run a pipeline: read its sources, run its stages, write tables under its run directory.
+    Run {
+        /// The pipeline file (YAML).
+        pipeline: PathBuf,
+        /// Re-run every stage, even those whose config and inputs are unchanged.
+        #[arg(long)]
+        force: bool,
+        /// Progress display: bars on a terminal, log lines otherwise (`auto`), always log
+        /// lines, or nothing.
+        #[arg(long, value_enum, default_value = "auto")]
+        progress: ProgressArg,
+    },
+    /// Check pipeline files without reading data: keys, types, kinds, inputs, cycles, columns.
+    Validate {
+        /// Pipeline files to check.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+    },
+    /// List the source, stage and experiment kinds with their config fields.
+    Stages {
+        /// Show only this kind.
+        kind: Option<String>,
+        /// Print the pipeline JSON Schema instead (as committed in schemas/pipeline.schema.json).
+        #[arg(long)]
+        json_schema: bool,
+    },
+    /// Run SQL over a run's tables (DataFusion dialect); every table is registered by name.
+    Sql {
+        /// The run directory, or a pipeline file (its run directory). Default: the most recently
+        /// updated run under runs/.
+        #[arg(long)]
+        run: Option<PathBuf>,
+        /// Read the query from this file (for example queries/frames_per_session.sql).
+        #[arg(short = 'f', long = "file", conflicts_with = "query")]
+        file: Option<PathBuf>,
+        /// The query.
+        #[arg(required_unless_present = "file")]
+        query: Option<String>,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "table")]
+        format: Format,
+        /// Write the result to this file instead of stdout.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Describe an MCAP file: topics, message counts, schemas, encodings, time range, damage.
+    Inspect {
+        /// The MCAP file.
+        file: PathBuf,
+    },
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum ProgressArg {
+    Auto,
+    Lines,
+    Quiet,
+}
+
+/// Entry point of the binary; returns the process exit code.
+pub fn main() -> i32 {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { EXIT_USAGE } else { EXIT_OK };
+            let _ = e.print();
+            return code;
+        }
+    };
+    match dispatch(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            if is_broken_pipe(&e) {
+                return EXIT_OK;
+            }
+            if let Some(ConfigError::Invalid(d)) = e.downcast_ref::<ConfigError>() {
+                eprint!("{d}");
+                return EXIT_USAGE;
+            }
+            let code = if e.downcast_ref::<ConfigError>().is_some()
+                || e.downcast_ref::<UsageError>().is_some()
+            {
+                EXIT_USAGE
+            } else {
+                EXIT_FAILED
+            };
+            eprintln!("error: {e:#}");
+            code
+        }
+    }
+}
+
+/// A usage problem found after argument parsing (exit code 2).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct UsageError(String);
+
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
+fn dispatch(cli: Cli) -> Result<i32> {
+    match cli.command {
+        Command::Run {
+            pipeline,
+            force,
+            progress,
+        } => cmd_run(&pipeline, force, progress),
+        Command::Validate { files } => cmd_validate(&files),
+        Command::Stages { kind, json_schema } => cmd_stages(kind.as_deref(), json_schema),
+        Command::Sql {
+            run,
+            file,
+            query,
+            format,
+            out,
+        } => cmd_sql(
+            run.as_deref(),
+            file.as_deref(),
+            query.as_deref(),
+            format,
+            out.as_deref(),
+        ),
+        Command::Inspect { file } => inspect::run(&file),
+    }
+}
+
+fn cmd_run(pipeline: &Path, force: bool, progress: ProgressArg) -> Result<i32> {
+    let p = config::load(pipeline)?;
+    let mode = match progress {
+        ProgressArg::Auto => ProgressMode::Auto,
+        ProgressArg::Lines => ProgressMode::Lines,
+        ProgressArg::Quiet => ProgressMode::Quiet,
+    };
+    let summary = runner::run(
+        &p,
+        RunOptions {
+            force,
+            progress: mode,
+        },
+    )?;
+    let mut out = std::io::stdout().lock();
+    writeln!(out, "run {} → {}", p.name, summary.run_dir.display())?;
+    for o in &summary.outcomes {
+        let rows: Vec<String> = o
+            .rows
+            .iter()
+            .map(|(t, n)| format!("{t}: {n} rows"))
+            .collect();
+        let status = if o.ran {
+            format!("ran in {:.2} s", o.seconds)
+        } else {
+            "unchanged, skipped".to_string()
+        };
+        writeln!(
+            out,
+            "  {:<18} {:<14} {:<20} {}",
+            o.id,
+            o.kind,
+            status,
+            rows.join(", ")
+        )?;
+    }
+    if summary.input_lost() {
+        writeln!(
+            out,
+            "finished, but input was lost: {} bytes, {} chunks, {} messages, {} frames (see manifest.json)",
+            summary.lost.bytes, summary.lost.chunks, summary.lost.messages, summary.lost.frames
+        )?;
+        return Ok(EXIT_INPUT_LOST);
+    }
+    Ok(EXIT_OK)
+}
+
+fn cmd_validate(files: &[PathBuf]) -> Result<i32> {
+    let mut code = EXIT_OK;
+    for f in files {
+        match config::load(f) {
+            Ok(p) => {
+                let tables = p.tables();
+                println!(
+                    "{}: ok ({} nodes, tables: {})",
+                    f.display(),
+                    p.nodes.len(),
+                    tables.keys().cloned().collect::<Vec<_>>().join(", ")
+                );
+            }
+            Err(ConfigError::Invalid(d)) => {
+                eprint!("{d}");
+                code = EXIT_USAGE;
+            }
+            Err(e) => {
+                eprintln!("error: {e}");
+                code = EXIT_USAGE;
+            }
+        }
+    }
+    Ok(code)
+}
+
+fn cmd_stages(kind: Option<&str>, json_schema: bool) -> Result<i32> {
+    let mut out = std::io::stdout().lock();
+    if json_schema {
+        writeln!(
+            out,
+            "{}",
+            serde_json::to_string_pretty(&config::pipeline_schema())?
+        )?;
+        return Ok(EXIT_OK);
+    }
+    let kinds = stages::kinds();
+    if let Some(k) = kind
+        && !kinds.iter().any(|d| d.name == k)
+    {
+        let names: Vec<&str> = kinds.iter().map(|d| d.name).collect();
+        return Err(UsageError(format!(
+            "unknown kind `{k}`; kinds are {}",
+            config::diag::choices(&names)
+        ))
+        .into());
+    }
+    for d in kinds.iter().filter(|d| kind.is_none_or(|k| k == d.name)) {
+        write!(out, "{}", crate::stages::describe(d))?;
+    }
+    if kind.is_none() && stages::EXPERIMENT_KINDS.is_empty() {
+        writeln!(
+            out,
+            "experiments: no kinds in this version (the section may be empty or omitted)"
+        )?;
+    }
+    Ok(EXIT_OK)
+}
+
+fn default_run_dir() -> Result<PathBuf> {
+    let mut best: Option<(std::time::SystemTime, PathBuf)> = None;
+    if let Ok(rd) = std::fs::read_dir("runs") {
+        for e in rd.flatten() {
+            let m = e.path().join(crate::runner::manifest::FILE_NAME);
+            if let Ok(t) = std::fs::metadata(&m).and_then(|md| md.modified())
+                && best.as_ref().is_none_or(|(bt, _)| t > *bt)
+            {
+                best = Some((t, e.path()));
+            }
+        }
+    }
+    match best {
+        Some((_, p)) => {
+            eprintln!("using run {}", p.display());
+            Ok(p)
+        }
+        None => Err(UsageError(
+            "no run found under runs/; run a pipeline first (reachflow run pipelines/quickstart.yaml) or pass --run DIR".into(),
+        )
+        .into()),
+    }
+}
+
+fn cmd_sql(
+    run: Option<&Path>,
+    file: Option<&Path>,
+    query: Option<&str>,
+    format: Format,
+    out: Option<&Path>,
+) -> Result<i32> {
+    let run_dir = match run {
+        Some(p) if p.extension().is_some_and(|e| e == "yaml" || e == "yml") => {
+            config::load(p)?.run_dir
+        }
+        Some(p) => p.to_path_buf(),
+        None => default_run_dir()?,
+    };
+    let sql = match (file, query) {
+        (Some(f), _) => std::fs::read_to_string(f)
+            .with_context(|| format!("cannot read query file {}", f.display()))?,
+        (None, Some(q)) => q.to_string(),
+        (None, None) => return Err(UsageError("give a query or -f FILE".into()).into()),
+    };
+    let manifest = crate::runner::manifest::Manifest::read(&run_dir)
+        .map_err(|e| anyhow!(e))?
+        .ok_or_else(|| {
+            UsageError(format!(
+                "{} has no manifest.json; is it a run directory? (run a pipeline first)",
+                run_dir.display()
+            ))
+        })?;
+    let rt = crate::sql::runtime()?;
+    let (schema, batches) = rt.block_on(async {
+        let ctx = crate::sql::open_run(&run_dir, &manifest).await?;
+        crate::sql::collect(&ctx, &sql).await
+    })?;
+    let bytes = crate::sql::render(&schema, &batches, format)?;
+    match out {
+        Some(path) => {
+            std::fs::write(path, &bytes)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            let rows: usize = batches.iter().map(|b| b.num_rows()).sum();
+            eprintln!("wrote {rows} rows to {}", path.display());
+        }
+        None => {
+            let mut o = std::io::stdout().lock();
+            o.write_all(&bytes)?;
+            o.flush()?;
+        }
+    }
+    Ok(EXIT_OK)
+}

@@ -1,0 +1,183 @@
+//! JSON Schema checks of pipeline files, turned into positioned [`Diagnostics`].
+//!
+//! The schemas come from the config structs (schemars), so the checks, the committed
+//! `schemas/pipeline.schema.json` and `reachflow stages` all describe the same fields. Every
+//! violation is reported, not only the first; unknown keys name the valid keys.
+
+use serde_json::Value;
+
+use super::diag::{Diagnostics, choices};
+use super::yaml::{PosMap, key_path};
+
+/// Validate `instance` (found at JSON pointer `base` of the file) against `schema`, pushing every
+/// violation into `diags` with its position.
+pub fn check(schema: &Value, instance: &Value, base: &str, pos: &PosMap, diags: &mut Diagnostics) {
+    let validator = match jsonschema::options()
+        .should_validate_formats(false)
+        .build(schema)
+    {
+        Ok(v) => v,
+        Err(e) => {
+            // A schema we generated ourselves failed to compile: a bug, but not a panic.
+            diags.push(
+                pos.value_pos(base),
+                key_path(base),
+                format!("internal error: invalid generated schema: {e}"),
+            );
+            return;
+        }
+    };
+    for err in validator.iter_errors(instance) {
+        let pointer = format!("{base}{}", err.instance_path.as_str());
+        match &err.kind {
+            jsonschema::error::ValidationErrorKind::AdditionalProperties { unexpected } => {
+                let rel: Vec<&str> = split_pointer(err.instance_path.as_str());
+                let valid = property_names(schema, &rel);
+                for key in unexpected {
+                    let p = format!("{pointer}/{}", escape(key));
+                    diags.push(
+                        pos.key_pos(&p),
+                        key_path(&p),
+                        format!("unknown key `{key}`; valid keys are {}", choices(&valid)),
+                    );
+                }
+            }
+            jsonschema::error::ValidationErrorKind::Required { property } => {
+                let name = property.as_str().unwrap_or("?");
+                diags.push(
+                    pos.value_pos(&pointer),
+                    key_path(&pointer),
+                    format!("missing required key `{name}`"),
+                );
+            }
+            jsonschema::error::ValidationErrorKind::Type { kind } => {
+                diags.push(
+                    pos.value_pos(&pointer),
+                    key_path(&pointer),
+                    format!(
+                        "wrong type: expected {}, found {}",
+                        type_words(kind),
+                        describe(err.instance.as_ref())
+                    ),
+                );
+            }
+            jsonschema::error::ValidationErrorKind::Enum { options } => {
+                let opts: Vec<String> = match options {
+                    Value::Array(a) => a.iter().map(plain).collect(),
+                    other => vec![plain(other)],
+                };
+                diags.push(
+                    pos.value_pos(&pointer),
+                    key_path(&pointer),
+                    format!(
+                        "invalid value {}; valid values are {}",
+                        describe(err.instance.as_ref()),
+                        choices(&opts)
+                    ),
+                );
+            }
+            _ => diags.push(pos.value_pos(&pointer), key_path(&pointer), err.to_string()),
+        }
+    }
+}
+
+fn plain(v: &Value) -> String {
+    match v {
+        Value::String(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// "string \"abc\"", "integer 5", "a list", ...
+pub fn describe(v: &Value) -> String {
+    match v {
+        Value::Null => "null".into(),
+        Value::Bool(b) => format!("boolean {b}"),
+        Value::Number(n) => format!("number {n}"),
+        Value::String(s) => format!("string \"{s}\""),
+        Value::Array(_) => "a list".into(),
+        Value::Object(_) => "a mapping".into(),
+    }
+}
+
+fn type_words(kind: &jsonschema::error::TypeKind) -> String {
+    match kind {
+        jsonschema::error::TypeKind::Single(t) => word(&format!("{t:?}")),
+        jsonschema::error::TypeKind::Multiple(ts) => {
+            let words: Vec<String> = ts.iter().map(|t| word(&format!("{t:?}"))).collect();
+            words.join(" or ")
+        }
+    }
+}
+
+fn word(debug: &str) -> String {
+    match debug {
+        "Array" => "a list".into(),
+        "Object" => "a mapping".into(),
+        other => other.to_lowercase(),
+    }
+}
+
+fn escape(key: &str) -> String {
+    key.replace('~', "~0").replace('/', "~1")
+}
+
+fn split_pointer(p: &str) -> Vec<&str> {
+    p.split('/').skip(1).collect()
+}
+
+/// The property names the schema allows for the object at relative pointer `rel`.
+fn property_names(root: &Value, rel: &[&str]) -> Vec<String> {
+    let mut node = resolve(root, root);
+    for seg in rel {
+        let next = if seg.parse::<usize>().is_ok() && node.get("items").is_some() {
+            node.get("items")
+        } else {
+            object_branch(root, node).and_then(|o| o.get("properties")?.get(*seg))
+        };
+        match next {
+            Some(n) => node = resolve(root, n),
+            None => return Vec::new(),
+        }
+    }
+    let mut names: Vec<String> = object_branch(root, node)
+        .and_then(|o| o.get("properties"))
+        .and_then(Value::as_object)
+        .map(|m| m.keys().cloned().collect())
+        .unwrap_or_default();
+    names.sort();
+    names
+}
+
+/// Follow a local `$ref` (`#/$defs/Name`).
+fn resolve<'a>(root: &'a Value, node: &'a Value) -> &'a Value {
+    let mut cur = node;
+    for _ in 0..16 {
+        match cur.get("$ref").and_then(Value::as_str) {
+            Some(r) => match r.strip_prefix('#').and_then(|p| root.pointer(p)) {
+                Some(n) => cur = n,
+                None => return cur,
+            },
+            None => return cur,
+        }
+    }
+    cur
+}
+
+/// For `anyOf: [T, null]`-style nodes (optional fields), the branch that is an object.
+fn object_branch<'a>(root: &'a Value, node: &'a Value) -> Option<&'a Value> {
+    if node.get("properties").is_some() {
+        return Some(node);
+    }
+    for key in ["anyOf", "oneOf", "allOf"] {
+        if let Some(Value::Array(bs)) = node.get(key) {
+            for b in bs {
+                let b = resolve(root, b);
+                if b.get("properties").is_some() {
+                    return Some(b);
+                }
+            }
+        }
+    }
+    None
+}

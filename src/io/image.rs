@@ -1,0 +1,482 @@
+//! Decoding of colour and depth payloads into the images frame stages work on.
+//!
+//! Colour becomes packed RGB8; depth becomes metres as `f32` with `0.0` meaning invalid (the
+//! Kinect convention: 16UC1 zero, and 32FC1 NaN or non-positive, both map to 0). Decoding is only
+//! done for frame stages; the frames table is built from message metadata alone.
+
+use thiserror::Error;
+
+/// A colour image, packed RGB8, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RgbImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// `width * height * 3` bytes.
+    pub data: Vec<u8>,
+}
+
+/// A depth image in metres, `0.0` = invalid, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthImage {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// `width * height` values in metres.
+    pub m: Vec<f32>,
+}
+
+/// Why a payload could not be decoded.
+#[derive(Debug, Error, PartialEq)]
+pub enum ImageError {
+    /// The encoding string is not one reachflow reads.
+    #[error("unsupported {role} encoding `{encoding}`; supported: {supported}")]
+    Unsupported {
+        /// `colour` or `depth`.
+        role: &'static str,
+        /// The encoding found.
+        encoding: String,
+        /// What would have worked.
+        supported: &'static str,
+    },
+    /// The bytes do not match the declared encoding or size.
+    #[error("bad {role} image: {what}")]
+    Corrupt {
+        /// `colour` or `depth`.
+        role: &'static str,
+        /// What is wrong.
+        what: String,
+    },
+}
+
+const RGB_SUPPORTED: &str = "CompressedImage jpeg/png, Image bgr8/rgb8";
+const DEPTH_SUPPORTED: &str =
+    "Image 16UC1 (mm) or 32FC1 (m), CompressedImage `16UC1; png compressed`";
+
+fn corrupt(role: &'static str, what: impl Into<String>) -> ImageError {
+    ImageError::Corrupt {
+        role,
+        what: what.into(),
+    }
+}
+
+/// The compressed format of a CompressedImage `format` string, from its payload's magic bytes
+/// first (writers disagree on the string) and the string second.
+pub fn compressed_kind(format: &str, data: &[u8]) -> Option<&'static str> {
+    if data.starts_with(&[0xFF, 0xD8]) {
+        Some("jpeg")
+    } else if data.starts_with(b"\x89PNG") {
+        Some("png")
+    } else if format.contains("jpeg") || format.contains("jpg") {
+        Some("jpeg")
+    } else if format.contains("png") {
+        Some("png")
+    } else {
+        None
+    }
+}
+
+/// Width and height from a JPEG or PNG header without decoding the pixels.
+pub fn compressed_size(data: &[u8]) -> Option<(u32, u32)> {
+    if data.starts_with(b"\x89PNG\r\n\x1a\n") {
+        let w = u32::from_be_bytes(data.get(16..20)?.try_into().ok()?);
+        let h = u32::from_be_bytes(data.get(20..24)?.try_into().ok()?);
+        return Some((w, h));
+    }
+    if !data.starts_with(&[0xFF, 0xD8]) {
+        return None;
+    }
+    // Walk JPEG markers to the first start-of-frame.
+    let mut i = 2usize;
+    while i + 4 <= data.len() {
+        if data[i] != 0xFF {
+            return None;
+        }
+        let marker = data[i + 1];
+        if marker == 0xFF {
+            i += 1;
+            continue;
+        }
+        if (0xD0..=0xD9).contains(&marker) || marker == 0x01 {
+            i += 2;
+            continue;
+        }
+        let len = u16::from_be_bytes([data[i + 2], data[i + 3]]) as usize;
+        let is_sof = matches!(marker, 0xC0..=0xCF) && !matches!(marker, 0xC4 | 0xC8 | 0xCC);
+        if is_sof {
+            let s = data.get(i + 5..i + 9)?;
+            let h = u16::from_be_bytes([s[0], s[1]]) as u32;
+            let w = u16::from_be_bytes([s[2], s[3]]) as u32;
+            return Some((w, h));
+        }
+        i += 2 + len;
+    }
+    None
+}
+
+/// Decode a CompressedImage colour payload (JPEG or PNG) to RGB8.
+pub fn decode_rgb_compressed(format: &str, data: &[u8]) -> Result<RgbImage, ImageError> {
+    match compressed_kind(format, data) {
+        Some("jpeg") => decode_jpeg(data),
+        Some("png") => {
+            let img = decode_png(data, "colour")?;
+            png_to_rgb(img)
+        }
+        _ => Err(ImageError::Unsupported {
+            role: "colour",
+            encoding: format.to_string(),
+            supported: RGB_SUPPORTED,
+        }),
+    }
+}
+
+fn decode_jpeg(data: &[u8]) -> Result<RgbImage, ImageError> {
+    use zune_jpeg::zune_core::bytestream::ZCursor;
+    use zune_jpeg::zune_core::colorspace::ColorSpace;
+    use zune_jpeg::zune_core::options::DecoderOptions;
+    let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
+    let mut dec = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(data), opts);
+    let pixels = dec
+        .decode()
+        .map_err(|e| corrupt("colour", format!("JPEG: {e:?}")))?;
+    let (w, h) = dec
+        .dimensions()
+        .ok_or_else(|| corrupt("colour", "JPEG without dimensions"))?;
+    if pixels.len() != w * h * 3 {
+        return Err(corrupt("colour", "JPEG decoded to an unexpected size"));
+    }
+    Ok(RgbImage {
+        width: w as u32,
+        height: h as u32,
+        data: pixels,
+    })
+}
+
+struct PngPixels {
+    width: u32,
+    height: u32,
+    color: png::ColorType,
+    depth: png::BitDepth,
+    buf: Vec<u8>,
+}
+
+fn decode_png(data: &[u8], role: &'static str) -> Result<PngPixels, ImageError> {
+    let mut dec = png::Decoder::new(std::io::Cursor::new(data));
+    dec.set_transformations(png::Transformations::EXPAND);
+    let mut reader = dec
+        .read_info()
+        .map_err(|e| corrupt(role, format!("PNG: {e}")))?;
+    let size = reader
+        .output_buffer_size()
+        .ok_or_else(|| corrupt(role, "PNG too large"))?;
+    let mut buf = vec![0u8; size];
+    let info = reader
+        .next_frame(&mut buf)
+        .map_err(|e| corrupt(role, format!("PNG: {e}")))?;
+    buf.truncate(info.buffer_size());
+    Ok(PngPixels {
+        width: info.width,
+        height: info.height,
+        color: info.color_type,
+        depth: info.bit_depth,
+        buf,
+    })
+}
+
+fn png_to_rgb(p: PngPixels) -> Result<RgbImage, ImageError> {
+    let n = p.width as usize * p.height as usize;
+    let data = match (p.color, p.depth) {
+        (png::ColorType::Rgb, png::BitDepth::Eight) => p.buf,
+        (png::ColorType::Rgba, png::BitDepth::Eight) => p
+            .buf
+            .chunks_exact(4)
+            .flat_map(|c| [c[0], c[1], c[2]])
+            .collect(),
+        (png::ColorType::Grayscale, png::BitDepth::Eight) => {
+            p.buf.iter().flat_map(|&g| [g, g, g]).collect()
+        }
+        (c, d) => {
+            return Err(corrupt(
+                "colour",
+                format!("PNG colour type {c:?} at {d:?} bits is not RGB8"),
+            ));
+        }
+    };
+    if data.len() != n * 3 {
+        return Err(corrupt("colour", "PNG decoded to an unexpected size"));
+    }
+    Ok(RgbImage {
+        width: p.width,
+        height: p.height,
+        data,
+    })
+}
+
+/// Decode a raw sensor_msgs/Image colour payload (`bgr8` or `rgb8`).
+pub fn decode_rgb_raw(
+    encoding: &str,
+    width: u32,
+    height: u32,
+    step: u32,
+    data: &[u8],
+) -> Result<RgbImage, ImageError> {
+    let bgr = match encoding {
+        "bgr8" => true,
+        "rgb8" => false,
+        other => {
+            return Err(ImageError::Unsupported {
+                role: "colour",
+                encoding: other.to_string(),
+                supported: RGB_SUPPORTED,
+            });
+        }
+    };
+    let row = width as usize * 3;
+    let step = step as usize;
+    if step < row || data.len() < step * height as usize {
+        return Err(corrupt(
+            "colour",
+            format!(
+                "{width}x{height} {encoding} needs {} bytes with step {step}, payload has {}",
+                step * height as usize,
+                data.len()
+            ),
+        ));
+    }
+    let mut out = Vec::with_capacity(row * height as usize);
+    for r in data.chunks(step).take(height as usize) {
+        for px in r[..row].chunks_exact(3) {
+            if bgr {
+                out.extend_from_slice(&[px[2], px[1], px[0]]);
+            } else {
+                out.extend_from_slice(px);
+            }
+        }
+    }
+    Ok(RgbImage {
+        width,
+        height,
+        data: out,
+    })
+}
+
+/// Decode a raw sensor_msgs/Image depth payload (`16UC1` millimetres or `32FC1` metres).
+pub fn decode_depth_raw(
+    encoding: &str,
+    width: u32,
+    height: u32,
+    step: u32,
+    big_endian: bool,
+    data: &[u8],
+) -> Result<DepthImage, ImageError> {
+    let bpp = match encoding {
+        "16UC1" | "mono16" => 2usize,
+        "32FC1" => 4usize,
+        other => {
+            return Err(ImageError::Unsupported {
+                role: "depth",
+                encoding: other.to_string(),
+                supported: DEPTH_SUPPORTED,
+            });
+        }
+    };
+    let row = width as usize * bpp;
+    let step = step as usize;
+    if step < row || data.len() < step * height as usize {
+        return Err(corrupt(
+            "depth",
+            format!(
+                "{width}x{height} {encoding} needs {} bytes with step {step}, payload has {}",
+                step * height as usize,
+                data.len()
+            ),
+        ));
+    }
+    let mut m = Vec::with_capacity(width as usize * height as usize);
+    for r in data.chunks(step).take(height as usize) {
+        let r = &r[..row];
+        if bpp == 2 {
+            for b in r.chunks_exact(2) {
+                let v = if big_endian {
+                    u16::from_be_bytes([b[0], b[1]])
+                } else {
+                    u16::from_le_bytes([b[0], b[1]])
+                };
+                m.push(v as f32 * 0.001);
+            }
+        } else {
+            for b in r.chunks_exact(4) {
+                let a = [b[0], b[1], b[2], b[3]];
+                let v = if big_endian {
+                    f32::from_be_bytes(a)
+                } else {
+                    f32::from_le_bytes(a)
+                };
+                m.push(if v.is_finite() && v > 0.0 { v } else { 0.0 });
+            }
+        }
+    }
+    Ok(DepthImage { width, height, m })
+}
+
+/// Decode a CompressedImage depth payload: a 16-bit greyscale PNG in millimetres, optionally
+/// behind the 12-byte header of ROS's compressed_depth_image_transport.
+pub fn decode_depth_compressed(format: &str, data: &[u8]) -> Result<DepthImage, ImageError> {
+    let png_data = if data.starts_with(b"\x89PNG") {
+        data
+    } else if data.get(12..16) == Some(b"\x89PNG") {
+        &data[12..]
+    } else {
+        return Err(ImageError::Unsupported {
+            role: "depth",
+            encoding: format.to_string(),
+            supported: DEPTH_SUPPORTED,
+        });
+    };
+    let p = decode_png(png_data, "depth")?;
+    if p.color != png::ColorType::Grayscale || p.depth != png::BitDepth::Sixteen {
+        return Err(corrupt(
+            "depth",
+            format!(
+                "PNG is {:?} at {:?} bits; 16-bit greyscale (mm) is needed",
+                p.color, p.depth
+            ),
+        ));
+    }
+    let m: Vec<f32> = p
+        .buf
+        .chunks_exact(2)
+        .map(|b| u16::from_be_bytes([b[0], b[1]]) as f32 * 0.001)
+        .collect();
+    if m.len() != p.width as usize * p.height as usize {
+        return Err(corrupt("depth", "PNG decoded to an unexpected size"));
+    }
+    Ok(DepthImage {
+        width: p.width,
+        height: p.height,
+        m,
+    })
+}
+
+/// Encode a 16-bit greyscale PNG (big-endian samples, as PNG stores them) of depth in mm.
+pub fn encode_depth_png(width: u32, height: u32, mm: &[u16]) -> Result<Vec<u8>, ImageError> {
+    let mut out = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut out, width, height);
+        enc.set_color(png::ColorType::Grayscale);
+        enc.set_depth(png::BitDepth::Sixteen);
+        let mut w = enc
+            .write_header()
+            .map_err(|e| corrupt("depth", format!("PNG encode: {e}")))?;
+        let bytes: Vec<u8> = mm.iter().flat_map(|v| v.to_be_bytes()).collect();
+        w.write_image_data(&bytes)
+            .map_err(|e| corrupt("depth", format!("PNG encode: {e}")))?;
+    }
+    Ok(out)
+}
+
+/// Encode RGB8 as JPEG at `quality` (1–100).
+pub fn encode_jpeg(img: &RgbImage, quality: u8) -> Result<Vec<u8>, ImageError> {
+    let mut out = Vec::new();
+    let enc = jpeg_encoder::Encoder::new(&mut out, quality);
+    let (w, h) = (
+        u16::try_from(img.width).map_err(|_| corrupt("colour", "too wide for JPEG"))?,
+        u16::try_from(img.height).map_err(|_| corrupt("colour", "too tall for JPEG"))?,
+    );
+    enc.encode(&img.data, w, h, jpeg_encoder::ColorType::Rgb)
+        .map_err(|e| corrupt("colour", format!("JPEG encode: {e}")))?;
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pattern(w: u32, h: u32) -> RgbImage {
+        let data = (0..w * h)
+            .flat_map(|i| [(i % 251) as u8, (i / w * 3 % 256) as u8, 90])
+            .collect();
+        RgbImage {
+            width: w,
+            height: h,
+            data,
+        }
+    }
+
+    #[test]
+    fn jpeg_round_trip_keeps_size_and_roughly_the_colours() {
+        let img = pattern(64, 48);
+        let jpg = encode_jpeg(&img, 95).unwrap();
+        assert_eq!(compressed_size(&jpg), Some((64, 48)));
+        let back = decode_rgb_compressed("bgr8; jpeg compressed bgr8", &jpg).unwrap();
+        assert_eq!((back.width, back.height), (64, 48));
+        let err: f64 = img
+            .data
+            .iter()
+            .zip(&back.data)
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .sum::<f64>()
+            / img.data.len() as f64;
+        assert!(err < 12.0, "mean abs error {err}");
+    }
+
+    #[test]
+    fn depth_png_round_trip_is_exact_in_millimetres() {
+        let mm: Vec<u16> = (0..32 * 24).map(|i| (i * 7 % 5000) as u16).collect();
+        let png = encode_depth_png(32, 24, &mm).unwrap();
+        let d = decode_depth_compressed("16UC1; png compressed", &png).unwrap();
+        let back: Vec<u16> = d.m.iter().map(|v| (v * 1000.0).round() as u16).collect();
+        assert_eq!(back, mm);
+        let mut with_header = vec![0u8; 12];
+        with_header.extend_from_slice(&png);
+        assert!(decode_depth_compressed("16UC1; compressedDepth png", &with_header).is_ok());
+    }
+
+    #[test]
+    fn raw_depth_both_encodings_and_endiannesses() {
+        let le: Vec<u8> = [1200u16, 0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let d = decode_depth_raw("16UC1", 2, 1, 4, false, &le).unwrap();
+        assert_eq!(d.m, vec![1.2, 0.0]);
+        let be: Vec<u8> = [1.5f32, f32::NAN]
+            .iter()
+            .flat_map(|v| v.to_be_bytes())
+            .collect();
+        let d = decode_depth_raw("32FC1", 2, 1, 8, true, &be).unwrap();
+        assert_eq!(d.m, vec![1.5, 0.0]);
+        assert!(matches!(
+            decode_depth_raw("16UC1", 4, 4, 8, false, &le),
+            Err(ImageError::Corrupt { .. })
+        ));
+        assert!(matches!(
+            decode_depth_raw("mono8", 2, 1, 2, false, &le),
+            Err(ImageError::Unsupported { .. })
+        ));
+    }
+
+    #[test]
+    fn raw_bgr_is_swapped_to_rgb() {
+        let d = decode_rgb_raw("bgr8", 1, 1, 3, &[1, 2, 3]).unwrap();
+        assert_eq!(d.data, vec![3, 2, 1]);
+        let d = decode_rgb_raw("rgb8", 1, 1, 4, &[1, 2, 3, 0]).unwrap();
+        assert_eq!(d.data, vec![1, 2, 3]);
+    }
+
+    #[test]
+    fn garbage_never_panics() {
+        let mut x = 0x1234_5678_u32;
+        for n in 0..200 {
+            let mut data = vec![0xFF, 0xD8];
+            for _ in 0..n {
+                x ^= x << 13;
+                x ^= x >> 17;
+                x ^= x << 5;
+                data.push(x as u8);
+            }
+            let _ = compressed_size(&data);
+            let _ = decode_rgb_compressed("jpeg", &data);
+            let _ = decode_depth_compressed("png", &data);
+        }
+    }
+}

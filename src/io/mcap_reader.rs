@@ -1,0 +1,691 @@
+//! ROS 2 MCAP sessions: index a file (pass 1), then stream its paired frames (pass 2).
+//!
+//! Pass 1 ([`index_file`]) walks every message once, decodes only the CDR headers it needs
+//! (stamps, encodings, sizes, calibration, /tf_static) and pairs colour with depth by stamp. The
+//! frames table is built from that index alone, so replay never decodes an image. Pass 2
+//! ([`stream_frames`]) walks the file again and hands each paired frame's two payloads to a
+//! callback, holding only frames whose partner has not arrived yet: memory stays bounded by the
+//! pairing window, not the file. Each file is read behind an error boundary: damage becomes a
+//! [`ReadError`] (or counted loss in recover mode), never a panic.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use thiserror::Error;
+
+use super::mcap_scan::{self, Event, Mode, WalkError, WalkReport};
+use super::ros2::{self, MsgType};
+use crate::stages::mcap::Topics;
+
+/// How to read a session.
+#[derive(Debug, Clone)]
+pub struct ReadOptions {
+    /// Topics per role.
+    pub topics: Topics,
+    /// Fail on damage, or recover what is intact.
+    pub mode: Mode,
+    /// Pairing tolerance in milliseconds.
+    pub sync_tolerance_ms: f64,
+}
+
+/// Why a session could not be read.
+#[derive(Debug, Error)]
+pub enum ReadError {
+    /// The file could not be opened or mapped.
+    #[error("cannot read {}: {source}", file.display())]
+    Io {
+        /// The file.
+        file: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The file is damaged at `offset` (and the mode is `fail`).
+    #[error("{}: corrupt at byte {offset}: {what} (set `on_corrupt: recover` to use the intact part)", file.display())]
+    Corrupt {
+        /// The file.
+        file: PathBuf,
+        /// Byte offset of the damaged record.
+        offset: u64,
+        /// What is wrong.
+        what: String,
+    },
+    /// The file is intact but not what the source was configured for.
+    #[error("{}: {what}", file.display())]
+    Content {
+        /// The file.
+        file: PathBuf,
+        /// What is wrong and what would fix it.
+        what: String,
+    },
+    /// A bug: reading panicked. Caught so one bad file can't take the run down silently.
+    #[error("internal error while reading {}: {what}; please report this with the file", file.display())]
+    Panic {
+        /// The file.
+        file: PathBuf,
+        /// The panic message.
+        what: String,
+    },
+}
+
+/// The role a topic plays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RoleKind {
+    /// Colour images.
+    Rgb,
+    /// Depth images.
+    Depth,
+    /// Colour calibration.
+    RgbInfo,
+    /// Depth calibration.
+    DepthInfo,
+    /// Static transforms.
+    Tf,
+}
+
+impl RoleKind {
+    /// Lower-case name used in tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            RoleKind::Rgb => "rgb",
+            RoleKind::Depth => "depth",
+            RoleKind::RgbInfo => "rgb_info",
+            RoleKind::DepthInfo => "depth_info",
+            RoleKind::Tf => "tf",
+        }
+    }
+}
+
+/// Metadata of one image message, from its CDR header.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MsgMeta {
+    /// Position of the message in the walk (stable for a file).
+    pub ordinal: u64,
+    /// Byte offset of the record that holds it.
+    pub offset: u64,
+    /// Preference rank of its topic in the role's list.
+    pub rank: usize,
+    /// Header stamp in ns.
+    pub stamp_ns: i64,
+    /// MCAP log time in ns.
+    pub log_time_ns: i64,
+    /// `format` of a CompressedImage, or `encoding` of an Image.
+    pub encoding: String,
+    /// Pixel width, when known without decoding pixels.
+    pub width: Option<u32>,
+    /// Pixel height, when known without decoding pixels.
+    pub height: Option<u32>,
+    /// Payload bytes (the image data, not the CDR envelope).
+    pub bytes: u64,
+    /// The ROS message type.
+    pub msg_type: MsgType,
+}
+
+/// Pinhole intrinsics from a CameraInfo.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Intrinsics {
+    /// Image width.
+    pub width: u32,
+    /// Image height.
+    pub height: u32,
+    /// Focal length x (px).
+    pub fx: f64,
+    /// Focal length y (px).
+    pub fy: f64,
+    /// Principal point x (px).
+    pub cx: f64,
+    /// Principal point y (px).
+    pub cy: f64,
+}
+
+/// A transform from /tf_static: translation (m) and rotation quaternion (x, y, z, w).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Extrinsic {
+    /// Translation in metres.
+    pub t: [f64; 3],
+    /// Rotation as x, y, z, w.
+    pub q: [f64; 4],
+}
+
+/// A colour message paired with a depth message.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FramePair {
+    /// Index into [`SessionIndex::rgb`].
+    pub rgb: usize,
+    /// Index into [`SessionIndex::depth`].
+    pub depth: usize,
+    /// depth stamp − colour stamp, in ms.
+    pub dt_ms: f64,
+}
+
+/// A colour or depth message without a partner.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Unpaired {
+    /// `rgb` or `depth`.
+    pub role: RoleKind,
+    /// Its header stamp.
+    pub stamp_ns: i64,
+    /// Distance to the nearest message of the other role, if there is any.
+    pub nearest_dt_ms: Option<f64>,
+}
+
+/// Everything pass 1 learns about one session.
+#[derive(Debug, Clone)]
+pub struct SessionIndex {
+    /// Session name (metadata record `session`/`name`, else the file stem).
+    pub session: String,
+    /// The file.
+    pub file: PathBuf,
+    /// File size.
+    pub file_bytes: u64,
+    /// Colour topic used.
+    pub rgb_topic: String,
+    /// Depth topic used.
+    pub depth_topic: String,
+    /// Colour messages on the chosen topic, sorted by stamp.
+    pub rgb: Vec<MsgMeta>,
+    /// Depth messages on the chosen topic, sorted by stamp.
+    pub depth: Vec<MsgMeta>,
+    /// Colour calibration.
+    pub rgb_info: Option<Intrinsics>,
+    /// Depth calibration.
+    pub depth_info: Option<Intrinsics>,
+    /// `arm_base` → colour optical frame, when /tf_static has it.
+    pub tf: Option<Extrinsic>,
+    /// Paired frames in colour-stamp order; the position is the frame number.
+    pub frames: Vec<FramePair>,
+    /// Messages left without a partner.
+    pub unpaired: Vec<Unpaired>,
+    /// What the walk read and lost.
+    pub report: WalkReport,
+    /// Role messages whose CDR payload did not decode (recover mode).
+    pub lost_messages: u64,
+    /// First and last log time.
+    pub time_range: Option<(i64, i64)>,
+}
+
+impl SessionIndex {
+    /// Bytes, chunks and messages lost, for the manifest and stderr.
+    pub fn lost(&self) -> (u64, u64, u64) {
+        (
+            self.report.lost_bytes(),
+            self.report.lost_chunks,
+            self.lost_messages,
+        )
+    }
+}
+
+fn map_file(path: &Path) -> Result<memmap2::Mmap, ReadError> {
+    let io = |source| ReadError::Io {
+        file: path.to_path_buf(),
+        source,
+    };
+    let f = std::fs::File::open(path).map_err(io)?;
+    let len = f.metadata().map_err(io)?.len();
+    if len == 0 {
+        return Err(ReadError::Corrupt {
+            file: path.to_path_buf(),
+            offset: 0,
+            what: "the file is empty".into(),
+        });
+    }
+    // SAFETY: the file is opened read-only; reachflow does not modify inputs while reading, and
+    // a concurrent external truncation is the documented hazard of memory-mapped reads.
+    unsafe { memmap2::Mmap::map(&f) }.map_err(io)
+}
+
+/// Run `f` behind a panic boundary, turning a panic into [`ReadError::Panic`].
+fn guarded<T>(file: &Path, f: impl FnOnce() -> Result<T, ReadError>) -> Result<T, ReadError> {
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)) {
+        Ok(r) => r,
+        Err(p) => {
+            let what = p
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| p.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "unknown panic".into());
+            Err(ReadError::Panic {
+                file: file.to_path_buf(),
+                what,
+            })
+        }
+    }
+}
+
+fn role_of(topics: &Topics, topic: &str) -> Option<(RoleKind, usize)> {
+    let lists = [
+        (RoleKind::Rgb, &topics.rgb),
+        (RoleKind::Depth, &topics.depth),
+        (RoleKind::RgbInfo, &topics.rgb_info),
+        (RoleKind::DepthInfo, &topics.depth_info),
+        (RoleKind::Tf, &topics.tf),
+    ];
+    for (role, list) in lists {
+        if let Some(rank) = list.iter().position(|t| t == topic) {
+            return Some((role, rank));
+        }
+    }
+    None
+}
+
+fn accepted_types(role: RoleKind) -> &'static str {
+    match role {
+        RoleKind::Rgb => "sensor_msgs/msg/CompressedImage or sensor_msgs/msg/Image",
+        RoleKind::Depth => "sensor_msgs/msg/Image or sensor_msgs/msg/CompressedImage",
+        RoleKind::RgbInfo | RoleKind::DepthInfo => "sensor_msgs/msg/CameraInfo",
+        RoleKind::Tf => "tf2_msgs/msg/TFMessage",
+    }
+}
+
+fn type_fits(role: RoleKind, t: MsgType) -> bool {
+    match role {
+        RoleKind::Rgb | RoleKind::Depth => {
+            matches!(t, MsgType::CompressedImage | MsgType::Image)
+        }
+        RoleKind::RgbInfo | RoleKind::DepthInfo => t == MsgType::CameraInfo,
+        RoleKind::Tf => t == MsgType::TfMessage,
+    }
+}
+
+/// Decoded header fields of an image message.
+struct ImageHeader {
+    stamp_ns: i64,
+    encoding: String,
+    width: Option<u32>,
+    height: Option<u32>,
+    bytes: u64,
+}
+
+fn image_header(t: MsgType, data: &[u8]) -> Result<ImageHeader, String> {
+    match t {
+        MsgType::CompressedImage => {
+            let m = ros2::CompressedImage::decode(data).map_err(|e| e.to_string())?;
+            let size = super::image::compressed_size(m.data);
+            Ok(ImageHeader {
+                stamp_ns: m.header.stamp.to_ns(),
+                encoding: m.format.clone(),
+                width: size.map(|s| s.0),
+                height: size.map(|s| s.1),
+                bytes: m.data.len() as u64,
+            })
+        }
+        MsgType::Image => {
+            let m = ros2::Image::decode(data).map_err(|e| e.to_string())?;
+            Ok(ImageHeader {
+                stamp_ns: m.header.stamp.to_ns(),
+                encoding: m.encoding.clone(),
+                width: Some(m.width),
+                height: Some(m.height),
+                bytes: m.data.len() as u64,
+            })
+        }
+        _ => Err("not an image".into()),
+    }
+}
+
+/// Pass 1: index one session file.
+pub fn index_file(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadError> {
+    guarded(path, || index_inner(path, opts))
+}
+
+fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadError> {
+    let map = map_file(path)?;
+    let buf: &[u8] = &map;
+    let file = path.to_path_buf();
+    let mut session_name: Option<String> = None;
+    let mut rgb: Vec<(String, MsgMeta)> = Vec::new();
+    let mut depth: Vec<(String, MsgMeta)> = Vec::new();
+    let mut rgb_info: Option<(usize, Intrinsics)> = None;
+    let mut depth_info: Option<(usize, Intrinsics)> = None;
+    let mut transforms: Vec<ros2::TransformStamped> = Vec::new();
+    let mut lost_messages = 0u64;
+    let mut bad_messages: Vec<mcap_scan::Damage> = Vec::new();
+    let mut fatal: Option<ReadError> = None;
+    let mut time_range: Option<(i64, i64)> = None;
+
+    let mut visit = |ev: Event<'_>| -> Result<(), String> {
+        let m = match ev {
+            Event::Metadata { name, entries } => {
+                if name == "session"
+                    && let Some(n) = entries.get("name")
+                {
+                    session_name = Some(n.clone());
+                }
+                return Ok(());
+            }
+            Event::Message(m) => m,
+        };
+        let lt = m.log_time as i64;
+        time_range = Some(match time_range {
+            None => (lt, lt),
+            Some((a, b)) => (a.min(lt), b.max(lt)),
+        });
+        let Some((role, rank)) = role_of(&opts.topics, &m.channel.topic) else {
+            return Ok(());
+        };
+        let schema_name = m
+            .channel
+            .schema
+            .as_ref()
+            .map(|s| s.name.as_str())
+            .unwrap_or("");
+        let msg_type = MsgType::from_schema_name(schema_name).filter(|t| type_fits(role, *t));
+        let Some(msg_type) = msg_type else {
+            fatal = Some(ReadError::Content {
+                file: file.clone(),
+                what: format!(
+                    "topic `{}` ({} role) has schema `{}`; expected {}",
+                    m.channel.topic,
+                    role.name(),
+                    if schema_name.is_empty() {
+                        "(none)"
+                    } else {
+                        schema_name
+                    },
+                    accepted_types(role)
+                ),
+            });
+            return Err("stop".into());
+        };
+        if m.channel.message_encoding != "cdr" {
+            fatal = Some(ReadError::Content {
+                file: file.clone(),
+                what: format!(
+                    "topic `{}` has message encoding `{}`; ROS 2 bags use `cdr`",
+                    m.channel.topic, m.channel.message_encoding
+                ),
+            });
+            return Err("stop".into());
+        }
+        let bad = |what: String| mcap_scan::Damage {
+            offset: m.offset,
+            bytes: m.data.len() as u64,
+            what: format!("{} message on `{}`: {what}", role.name(), m.channel.topic),
+        };
+        match role {
+            RoleKind::Rgb | RoleKind::Depth => match image_header(msg_type, m.data) {
+                Ok(h) => {
+                    let meta = MsgMeta {
+                        ordinal: m.ordinal,
+                        offset: m.offset,
+                        rank,
+                        stamp_ns: h.stamp_ns,
+                        log_time_ns: lt,
+                        encoding: h.encoding,
+                        width: h.width,
+                        height: h.height,
+                        bytes: h.bytes,
+                        msg_type,
+                    };
+                    let list = if role == RoleKind::Rgb {
+                        &mut rgb
+                    } else {
+                        &mut depth
+                    };
+                    list.push((m.channel.topic.clone(), meta));
+                }
+                Err(e) => {
+                    lost_messages += 1;
+                    bad_messages.push(bad(e));
+                }
+            },
+            RoleKind::RgbInfo | RoleKind::DepthInfo => match ros2::CameraInfo::decode(m.data) {
+                Ok(ci) => {
+                    let k = ci.k;
+                    let intr = Intrinsics {
+                        width: ci.width,
+                        height: ci.height,
+                        fx: k[0],
+                        fy: k[4],
+                        cx: k[2],
+                        cy: k[5],
+                    };
+                    let slot = if role == RoleKind::RgbInfo {
+                        &mut rgb_info
+                    } else {
+                        &mut depth_info
+                    };
+                    if slot.is_none_or(|(r, _)| rank < r) {
+                        *slot = Some((rank, intr));
+                    }
+                }
+                Err(e) => {
+                    lost_messages += 1;
+                    bad_messages.push(bad(e.to_string()));
+                }
+            },
+            RoleKind::Tf => match ros2::TfMessage::decode(m.data) {
+                Ok(tf) => transforms.extend(tf.transforms),
+                Err(e) => {
+                    lost_messages += 1;
+                    bad_messages.push(bad(e.to_string()));
+                }
+            },
+        }
+        Ok(())
+    };
+
+    let walked = mcap_scan::walk(buf, opts.mode, &mut visit);
+    if let Some(e) = fatal {
+        return Err(e);
+    }
+    let mut report = match walked {
+        Ok(r) => r,
+        Err(WalkError::Corrupt { offset, what }) => {
+            return Err(ReadError::Corrupt { file, offset, what });
+        }
+        Err(WalkError::Visitor(what)) => return Err(ReadError::Content { file, what }),
+    };
+    if let Some(first) = bad_messages.first()
+        && opts.mode == Mode::Fail
+    {
+        return Err(ReadError::Corrupt {
+            file,
+            offset: first.offset,
+            what: first.what.clone(),
+        });
+    }
+    report.damage.extend(bad_messages);
+    report.damage.sort_by_key(|d| d.offset);
+
+    let (rgb_topic, rgb) = choose_topic(rgb);
+    let (depth_topic, depth) = choose_topic(depth);
+    if rgb.is_empty() && depth.is_empty() && report.damage.is_empty() {
+        return Err(ReadError::Content {
+            file,
+            what: format!(
+                "no colour or depth messages; looked for colour on {} and depth on {} (set `topics:` in the source)",
+                opts.topics.rgb.join(", "),
+                opts.topics.depth.join(", ")
+            ),
+        });
+    }
+    let (frames, unpaired) = pair(&rgb, &depth, opts.sync_tolerance_ms);
+    let tf = pick_transform(&transforms);
+    let session = session_name.unwrap_or_else(|| {
+        path.file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "session".into())
+    });
+    Ok(SessionIndex {
+        session,
+        file_bytes: buf.len() as u64,
+        file,
+        rgb_topic,
+        depth_topic,
+        rgb,
+        depth,
+        rgb_info: rgb_info.map(|x| x.1),
+        depth_info: depth_info.map(|x| x.1),
+        tf,
+        frames,
+        unpaired,
+        report,
+        lost_messages,
+        time_range,
+    })
+}
+
+/// Keep the messages of the best-ranked topic present, sorted by stamp.
+fn choose_topic(mut msgs: Vec<(String, MsgMeta)>) -> (String, Vec<MsgMeta>) {
+    let Some(best) = msgs.iter().map(|(_, m)| m.rank).min() else {
+        return (String::new(), Vec::new());
+    };
+    msgs.retain(|(_, m)| m.rank == best);
+    let topic = msgs.first().map(|(t, _)| t.clone()).unwrap_or_default();
+    let mut v: Vec<MsgMeta> = msgs.into_iter().map(|(_, m)| m).collect();
+    v.sort_by_key(|m| (m.stamp_ns, m.ordinal));
+    (topic, v)
+}
+
+fn pick_transform(ts: &[ros2::TransformStamped]) -> Option<Extrinsic> {
+    let want = ts
+        .iter()
+        .find(|t| {
+            t.header.frame_id == "arm_base" && t.child_frame_id.ends_with("rgb_optical_frame")
+        })
+        .or_else(|| ts.iter().find(|t| t.header.frame_id == "arm_base"))?;
+    let tr = &want.transform;
+    Some(Extrinsic {
+        t: [tr.translation.x, tr.translation.y, tr.translation.z],
+        q: [tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w],
+    })
+}
+
+fn nearest(sorted: &[MsgMeta], stamp: i64) -> Option<(usize, i64)> {
+    let i = sorted.partition_point(|m| m.stamp_ns < stamp);
+    let mut best: Option<(usize, i64)> = None;
+    for j in [i.wrapping_sub(1), i] {
+        if let Some(m) = sorted.get(j) {
+            let d = m.stamp_ns - stamp;
+            if best.is_none_or(|(_, bd)| d.abs() < bd.abs()) {
+                best = Some((j, d));
+            }
+        }
+    }
+    best
+}
+
+/// Pair colour with depth: every candidate pair within tolerance, taken greedily by smallest
+/// |Δt| so each message is used once (deterministic; ties by colour order).
+pub fn pair(rgb: &[MsgMeta], depth: &[MsgMeta], tol_ms: f64) -> (Vec<FramePair>, Vec<Unpaired>) {
+    let tol_ns = (tol_ms * 1e6).round() as i64;
+    let mut cands: Vec<(i64, usize, usize)> = Vec::new();
+    for (i, r) in rgb.iter().enumerate() {
+        let lo = depth.partition_point(|d| d.stamp_ns < r.stamp_ns - tol_ns);
+        for (j, d) in depth.iter().enumerate().skip(lo) {
+            if d.stamp_ns > r.stamp_ns + tol_ns {
+                break;
+            }
+            cands.push(((d.stamp_ns - r.stamp_ns).abs(), i, j));
+        }
+    }
+    cands.sort_unstable();
+    let mut rgb_used = vec![false; rgb.len()];
+    let mut depth_used = vec![false; depth.len()];
+    let mut frames = Vec::new();
+    for (_, i, j) in cands {
+        if !rgb_used[i] && !depth_used[j] {
+            rgb_used[i] = true;
+            depth_used[j] = true;
+            frames.push(FramePair {
+                rgb: i,
+                depth: j,
+                dt_ms: (depth[j].stamp_ns - rgb[i].stamp_ns) as f64 / 1e6,
+            });
+        }
+    }
+    frames.sort_by_key(|f| (rgb[f.rgb].stamp_ns, f.rgb));
+    let mut unpaired = Vec::new();
+    for (i, r) in rgb.iter().enumerate().filter(|(i, _)| !rgb_used[*i]) {
+        let _ = i;
+        unpaired.push(Unpaired {
+            role: RoleKind::Rgb,
+            stamp_ns: r.stamp_ns,
+            nearest_dt_ms: nearest(depth, r.stamp_ns).map(|(_, d)| d as f64 / 1e6),
+        });
+    }
+    for (_, d) in depth.iter().enumerate().filter(|(j, _)| !depth_used[*j]) {
+        unpaired.push(Unpaired {
+            role: RoleKind::Depth,
+            stamp_ns: d.stamp_ns,
+            nearest_dt_ms: nearest(rgb, d.stamp_ns).map(|(_, x)| -x as f64 / 1e6),
+        });
+    }
+    (frames, unpaired)
+}
+
+/// The two payloads of one paired frame, as serialized CDR messages.
+#[derive(Debug, Clone)]
+pub struct RawFrame {
+    /// Frame number in the session.
+    pub frame: u32,
+    /// The colour message (CDR) and its type.
+    pub rgb: (MsgType, Vec<u8>),
+    /// The depth message (CDR) and its type.
+    pub depth: (MsgType, Vec<u8>),
+}
+
+/// Pass 2: walk the file again and call `on_frame` for every paired frame, in file order of
+/// completion. Holds only frames still waiting for their partner.
+pub fn stream_frames(
+    index: &SessionIndex,
+    mode: Mode,
+    on_frame: &mut dyn FnMut(RawFrame) -> Result<(), String>,
+) -> Result<(), ReadError> {
+    guarded(&index.file, || stream_inner(index, mode, on_frame))
+}
+
+/// Colour and depth payloads of a frame whose partner may not have arrived yet.
+type HalfFrame = (Option<Vec<u8>>, Option<Vec<u8>>);
+
+fn stream_inner(
+    index: &SessionIndex,
+    mode: Mode,
+    on_frame: &mut dyn FnMut(RawFrame) -> Result<(), String>,
+) -> Result<(), ReadError> {
+    let map = map_file(&index.file)?;
+    let mut needed: HashMap<u64, (u32, bool)> = HashMap::with_capacity(index.frames.len() * 2);
+    for (n, f) in index.frames.iter().enumerate() {
+        needed.insert(index.rgb[f.rgb].ordinal, (n as u32, true));
+        needed.insert(index.depth[f.depth].ordinal, (n as u32, false));
+    }
+    let mut pending: HashMap<u32, HalfFrame> = HashMap::new();
+    let mut visit = |ev: Event<'_>| -> Result<(), String> {
+        let Event::Message(m) = ev else {
+            return Ok(());
+        };
+        let Some(&(frame, is_rgb)) = needed.get(&m.ordinal) else {
+            return Ok(());
+        };
+        let slot = pending.entry(frame).or_default();
+        if is_rgb {
+            slot.0 = Some(m.data.to_vec());
+        } else {
+            slot.1 = Some(m.data.to_vec());
+        }
+        if slot.0.is_some()
+            && slot.1.is_some()
+            && let Some((Some(r), Some(d))) = pending.remove(&frame)
+        {
+            let pair = &index.frames[frame as usize];
+            on_frame(RawFrame {
+                frame,
+                rgb: (index.rgb[pair.rgb].msg_type, r),
+                depth: (index.depth[pair.depth].msg_type, d),
+            })?;
+        }
+        Ok(())
+    };
+    match mcap_scan::walk(&map, mode, &mut visit) {
+        Ok(_) => Ok(()),
+        Err(WalkError::Corrupt { offset, what }) => Err(ReadError::Corrupt {
+            file: index.file.clone(),
+            offset,
+            what,
+        }),
+        Err(WalkError::Visitor(what)) => Err(ReadError::Content {
+            file: index.file.clone(),
+            what,
+        }),
+    }
+}

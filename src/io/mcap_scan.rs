@@ -1,0 +1,523 @@
+//! A linear, offset-aware walk over the records of an MCAP file, with damage recovery.
+//!
+//! reachflow never trusts a summary section: bags from other writers may lack one, and channels
+//! may appear only inside chunks. The walk visits every top-level record in file order, opens
+//! chunks (zstd and uncompressed here, lz4 through the `mcap` crate's chunk reader), checks chunk
+//! CRCs, and hands schemas, channels, messages and metadata to a visitor with the byte offset of
+//! the top-level record they came from. Record bodies are parsed with `mcap::parse_record`.
+//!
+//! On damage the walk either stops with the offset ([`Mode::Fail`]) or ([`Mode::Recover`]) counts
+//! the damaged record as lost and continues: a bad chunk is skipped whole (its CRC can't vouch for
+//! any of it), a bad length is re-synchronised by searching forward for the next record that
+//! parses, and a truncated tail is counted as lost. Nothing here panics on any input.
+
+use std::collections::HashMap;
+use std::sync::Arc;
+
+use mcap::records::Record;
+
+/// The MCAP magic bytes at both ends of a file.
+pub const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+
+const OP_HEADER: u8 = 0x01;
+const OP_FOOTER: u8 = 0x02;
+const OP_SCHEMA: u8 = 0x03;
+const OP_CHANNEL: u8 = 0x04;
+const OP_MESSAGE: u8 = 0x05;
+const OP_CHUNK: u8 = 0x06;
+const OP_METADATA: u8 = 0x0C;
+const OP_DATA_END: u8 = 0x0F;
+
+/// What the walk does when it meets damage.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    /// Stop at the first damage with its offset.
+    Fail,
+    /// Skip damaged records, count them, go on.
+    Recover,
+}
+
+/// A schema as the visitor sees it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SchemaInfo {
+    /// Schema name, e.g. `sensor_msgs/msg/Image`.
+    pub name: String,
+    /// Schema encoding, e.g. `ros2msg`.
+    pub encoding: String,
+}
+
+/// A channel with its schema resolved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelInfo {
+    /// Channel id in the file.
+    pub id: u16,
+    /// Topic name.
+    pub topic: String,
+    /// Message encoding, e.g. `cdr`.
+    pub message_encoding: String,
+    /// The schema, when the channel names one that was seen.
+    pub schema: Option<Arc<SchemaInfo>>,
+}
+
+/// One message handed to the visitor.
+pub struct MessageRef<'a> {
+    /// Its channel.
+    pub channel: &'a Arc<ChannelInfo>,
+    /// Log time in ns.
+    pub log_time: u64,
+    /// Publish time in ns.
+    pub publish_time: u64,
+    /// The serialized payload.
+    pub data: &'a [u8],
+    /// Byte offset of the top-level record (the chunk, or the message itself).
+    pub offset: u64,
+    /// Position of this message in the walk (0, 1, 2, ...), stable across walks of one file.
+    pub ordinal: u64,
+}
+
+/// What a visitor receives.
+pub enum Event<'a> {
+    /// A message on a known channel.
+    Message(MessageRef<'a>),
+    /// A metadata record.
+    Metadata {
+        /// Its name.
+        name: &'a str,
+        /// Its key–value pairs.
+        entries: &'a std::collections::BTreeMap<String, String>,
+    },
+}
+
+/// One damaged place.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Damage {
+    /// Byte offset in the file.
+    pub offset: u64,
+    /// Bytes given up at that place.
+    pub bytes: u64,
+    /// What was wrong.
+    pub what: String,
+}
+
+/// What a walk read and what it had to give up.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct WalkReport {
+    /// Messages handed to the visitor.
+    pub messages: u64,
+    /// Messages on channels never defined (skipped, counted).
+    pub orphan_messages: u64,
+    /// Damaged places, in file order.
+    pub damage: Vec<Damage>,
+    /// Chunks given up.
+    pub lost_chunks: u64,
+    /// Whether the data section ended properly (DataEnd or Footer seen).
+    pub complete: bool,
+}
+
+impl WalkReport {
+    /// Bytes given up in all.
+    pub fn lost_bytes(&self) -> u64 {
+        self.damage.iter().map(|d| d.bytes).sum()
+    }
+}
+
+/// The walk stopped on damage (in [`Mode::Fail`]), or the visitor stopped it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum WalkError {
+    /// Damage at `offset`.
+    Corrupt {
+        /// Byte offset in the file.
+        offset: u64,
+        /// What is wrong there.
+        what: String,
+    },
+    /// The visitor returned an error.
+    Visitor(String),
+}
+
+/// Walk `buf` (a whole MCAP file), calling `visit` for every message and metadata record.
+pub fn walk(
+    buf: &[u8],
+    mode: Mode,
+    visit: &mut dyn FnMut(Event<'_>) -> Result<(), String>,
+) -> Result<WalkReport, WalkError> {
+    let mut w = Walker {
+        buf,
+        mode,
+        schemas: HashMap::new(),
+        channels: HashMap::new(),
+        report: WalkReport::default(),
+        ordinal: 0,
+    };
+    w.run(visit)?;
+    Ok(w.report)
+}
+
+struct Walker<'b> {
+    buf: &'b [u8],
+    mode: Mode,
+    schemas: HashMap<u16, Arc<SchemaInfo>>,
+    channels: HashMap<u16, Arc<ChannelInfo>>,
+    report: WalkReport,
+    ordinal: u64,
+}
+
+/// A problem inside one record: the record is lost but framing is intact.
+struct RecordProblem(String);
+
+fn op_name(op: u8) -> &'static str {
+    match op {
+        OP_HEADER => "header",
+        OP_FOOTER => "footer",
+        OP_SCHEMA => "schema",
+        OP_CHANNEL => "channel",
+        OP_MESSAGE => "message",
+        OP_CHUNK => "chunk",
+        0x07 => "message index",
+        0x08 => "chunk index",
+        0x09 => "attachment",
+        0x0A => "attachment index",
+        0x0B => "statistics",
+        OP_METADATA => "metadata",
+        0x0D => "metadata index",
+        0x0E => "summary offset",
+        OP_DATA_END => "data end",
+        _ => "unknown",
+    }
+}
+
+fn read_u64(buf: &[u8], at: usize) -> Option<u64> {
+    let b = buf.get(at..at.checked_add(8)?)?;
+    Some(u64::from_le_bytes(b.try_into().ok()?))
+}
+
+impl<'b> Walker<'b> {
+    fn damage(&mut self, offset: usize, bytes: usize, what: String) -> Result<(), WalkError> {
+        match self.mode {
+            Mode::Fail => Err(WalkError::Corrupt {
+                offset: offset as u64,
+                what,
+            }),
+            Mode::Recover => {
+                self.report.damage.push(Damage {
+                    offset: offset as u64,
+                    bytes: bytes as u64,
+                    what,
+                });
+                Ok(())
+            }
+        }
+    }
+
+    fn run(
+        &mut self,
+        visit: &mut dyn FnMut(Event<'_>) -> Result<(), String>,
+    ) -> Result<(), WalkError> {
+        let buf = self.buf;
+        if buf.len() < MAGIC.len() || &buf[..MAGIC.len()] != MAGIC {
+            let looks_like_header = buf.get(8) == Some(&OP_HEADER);
+            if self.mode == Mode::Fail || !looks_like_header {
+                return Err(WalkError::Corrupt {
+                    offset: 0,
+                    what: "not an MCAP file: the magic bytes \\x89MCAP0\\r\\n are missing".into(),
+                });
+            }
+            self.damage(0, 8, "bad magic bytes".into())?;
+        }
+        let mut pos = MAGIC.len();
+        loop {
+            let remaining = buf.len() - pos;
+            if remaining == 0 {
+                return self.damage(
+                    pos,
+                    0,
+                    format!("file ends at byte {pos} without a footer (truncated?)"),
+                );
+            }
+            if remaining < 9 {
+                return self.damage(
+                    pos,
+                    remaining,
+                    format!("file ends inside a record header at byte {pos} (truncated?)"),
+                );
+            }
+            let op = buf[pos];
+            let len = read_u64(buf, pos + 1).unwrap_or(u64::MAX);
+            let body_start = pos + 9;
+            let avail = (buf.len() - body_start) as u64;
+            if len > avail {
+                let what = format!(
+                    "{} record at byte {pos} declares {len} bytes but only {avail} remain (truncated or corrupt length)",
+                    op_name(op)
+                );
+                if self.mode == Mode::Fail {
+                    return self.damage(pos, 0, what);
+                }
+                match self.resync(pos + 1) {
+                    Some(next) => {
+                        self.damage(pos, next - pos, what)?;
+                        pos = next;
+                        continue;
+                    }
+                    None => return self.damage(pos, buf.len() - pos, what),
+                }
+            }
+            let body = &buf[body_start..body_start + len as usize];
+            let next = body_start + len as usize;
+            match op {
+                OP_FOOTER | OP_DATA_END => {
+                    self.report.complete = true;
+                    return Ok(());
+                }
+                OP_SCHEMA | OP_CHANNEL | OP_MESSAGE | OP_METADATA => {
+                    if let Err(RecordProblem(what)) = self.record(op, body, pos, visit)? {
+                        self.damage(pos, next - pos, what)?;
+                    }
+                }
+                OP_CHUNK => {
+                    if let Err(RecordProblem(what)) = self.chunk(body, pos, visit)? {
+                        self.report.lost_chunks += 1;
+                        self.damage(pos, next - pos, what)?;
+                    }
+                }
+                OP_HEADER | 0x07..=0x0B | 0x0D | 0x0E => {}
+                _ if op >= 0x80 => {} // user-defined records: skipped per the spec
+                other => {
+                    let what = format!("unknown record opcode 0x{other:02x} at byte {pos}");
+                    if self.mode == Mode::Fail {
+                        return self.damage(pos, 0, what);
+                    }
+                    match self.resync(pos + 1) {
+                        Some(n) => {
+                            self.damage(pos, n - pos, what)?;
+                            pos = n;
+                            continue;
+                        }
+                        None => return self.damage(pos, buf.len() - pos, what),
+                    }
+                }
+            }
+            pos = next;
+        }
+    }
+
+    /// Find the next offset after `from` where a chunk, message, data-end or footer record starts
+    /// and parses, for recovery after a damaged length field.
+    fn resync(&self, from: usize) -> Option<usize> {
+        let buf = self.buf;
+        let mut at = from;
+        while at + 9 <= buf.len() {
+            let op = buf[at];
+            if matches!(op, OP_CHUNK | OP_MESSAGE | OP_DATA_END | OP_FOOTER) {
+                let len = read_u64(buf, at + 1)?;
+                let avail = (buf.len() - at - 9) as u64;
+                if len <= avail {
+                    let body = &buf[at + 9..at + 9 + len as usize];
+                    let ok = match op {
+                        OP_CHUNK => chunk_records(body).is_ok(),
+                        OP_MESSAGE => match mcap::parse_record(op, body) {
+                            Ok(Record::Message { header, .. }) => {
+                                len >= 22 && self.channels.contains_key(&header.channel_id)
+                            }
+                            _ => false,
+                        },
+                        OP_DATA_END => len == 4,
+                        _ => len == 20,
+                    };
+                    if ok {
+                        return Some(at);
+                    }
+                }
+            }
+            at += 1;
+        }
+        None
+    }
+
+    fn record(
+        &mut self,
+        op: u8,
+        body: &[u8],
+        offset: usize,
+        visit: &mut dyn FnMut(Event<'_>) -> Result<(), String>,
+    ) -> Result<Result<(), RecordProblem>, WalkError> {
+        let rec = match mcap::parse_record(op, body) {
+            Ok(r) => r,
+            Err(e) => {
+                return Ok(Err(RecordProblem(format!(
+                    "{} record at byte {offset} does not parse: {e}",
+                    op_name(op)
+                ))));
+            }
+        };
+        self.apply(rec, offset, visit)
+    }
+
+    fn chunk(
+        &mut self,
+        body: &[u8],
+        offset: usize,
+        visit: &mut dyn FnMut(Event<'_>) -> Result<(), String>,
+    ) -> Result<Result<(), RecordProblem>, WalkError> {
+        let owned;
+        let records = match chunk_records(body) {
+            Ok(ChunkBody::Plain(data)) => {
+                owned = data;
+                match split_records(&owned) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        return Ok(Err(RecordProblem(format!("chunk at byte {offset}: {e}"))));
+                    }
+                }
+            }
+            Ok(ChunkBody::Records(r)) => r,
+            Err(e) => return Ok(Err(RecordProblem(format!("chunk at byte {offset}: {e}")))),
+        };
+        for rec in records {
+            if let Err(p) = self.apply(rec, offset, visit)? {
+                return Ok(Err(p));
+            }
+        }
+        Ok(Ok(()))
+    }
+
+    fn apply(
+        &mut self,
+        rec: Record<'_>,
+        offset: usize,
+        visit: &mut dyn FnMut(Event<'_>) -> Result<(), String>,
+    ) -> Result<Result<(), RecordProblem>, WalkError> {
+        match rec {
+            Record::Schema { header, .. } => {
+                if header.id == 0 {
+                    return Ok(Err(RecordProblem(format!(
+                        "schema at byte {offset} has the reserved id 0"
+                    ))));
+                }
+                self.schemas.insert(
+                    header.id,
+                    Arc::new(SchemaInfo {
+                        name: header.name,
+                        encoding: header.encoding,
+                    }),
+                );
+            }
+            Record::Channel(c) => {
+                let schema = self.schemas.get(&c.schema_id).cloned();
+                self.channels.insert(
+                    c.id,
+                    Arc::new(ChannelInfo {
+                        id: c.id,
+                        topic: c.topic,
+                        message_encoding: c.message_encoding,
+                        schema,
+                    }),
+                );
+            }
+            Record::Message { header, data } => match self.channels.get(&header.channel_id) {
+                Some(ch) => {
+                    let ch = ch.clone();
+                    let ordinal = self.ordinal;
+                    self.ordinal += 1;
+                    self.report.messages += 1;
+                    visit(Event::Message(MessageRef {
+                        channel: &ch,
+                        log_time: header.log_time,
+                        publish_time: header.publish_time,
+                        data: data.as_ref(),
+                        offset: offset as u64,
+                        ordinal,
+                    }))
+                    .map_err(WalkError::Visitor)?;
+                }
+                None => self.report.orphan_messages += 1,
+            },
+            Record::Metadata(m) => {
+                visit(Event::Metadata {
+                    name: &m.name,
+                    entries: &m.metadata,
+                })
+                .map_err(WalkError::Visitor)?;
+            }
+            _ => {}
+        }
+        Ok(Ok(()))
+    }
+}
+
+enum ChunkBody<'a> {
+    /// Decompressed, CRC-checked bytes of the chunk's records.
+    Plain(Vec<u8>),
+    /// Records already read (through the `mcap` crate, for compressions we don't open here).
+    Records(Vec<Record<'a>>),
+}
+
+/// Open a chunk record body: check its header, decompress and check the CRC.
+fn chunk_records(body: &[u8]) -> Result<ChunkBody<'static>, String> {
+    let (header, data) = match mcap::parse_record(OP_CHUNK, body) {
+        Ok(Record::Chunk { header, data }) => (header, data),
+        Ok(_) => return Err("not a chunk".into()),
+        Err(e) => return Err(format!("header does not parse: {e}")),
+    };
+    if header.uncompressed_size > (1 << 34) {
+        return Err(format!(
+            "implausible uncompressed size {}",
+            header.uncompressed_size
+        ));
+    }
+    let plain: Vec<u8> = match header.compression.as_str() {
+        "" => data.to_vec(),
+        "zstd" => zstd::bulk::decompress(&data, header.uncompressed_size as usize)
+            .map_err(|e| format!("zstd: {e}"))?,
+        _ => {
+            let reader = mcap::read::ChunkReader::new(header, &data).map_err(|e| e.to_string())?;
+            let mut out = Vec::new();
+            for r in reader {
+                out.push(r.map_err(|e| e.to_string())?.into_owned());
+            }
+            return Ok(ChunkBody::Records(out));
+        }
+    };
+    if plain.len() as u64 != header.uncompressed_size {
+        return Err(format!(
+            "decompressed to {} bytes, header says {}",
+            plain.len(),
+            header.uncompressed_size
+        ));
+    }
+    if header.uncompressed_crc != 0 {
+        let crc = crc32fast::hash(&plain);
+        if crc != header.uncompressed_crc {
+            return Err(format!(
+                "CRC mismatch (stored {:08x}, computed {crc:08x})",
+                header.uncompressed_crc
+            ));
+        }
+    }
+    Ok(ChunkBody::Plain(plain))
+}
+
+/// Split decompressed chunk bytes into records, borrowing from `plain`.
+fn split_records(plain: &[u8]) -> Result<Vec<Record<'_>>, String> {
+    let mut out = Vec::new();
+    let mut pos = 0usize;
+    while pos < plain.len() {
+        let op = plain[pos];
+        let len = read_u64(plain, pos + 1).ok_or("record header cut short")?;
+        let start = pos + 9;
+        if len > (plain.len() - start) as u64 {
+            return Err(format!(
+                "inner {} record at chunk byte {pos} overruns the chunk",
+                op_name(op)
+            ));
+        }
+        let body = &plain[start..start + len as usize];
+        if matches!(op, OP_SCHEMA | OP_CHANNEL | OP_MESSAGE) {
+            let rec = mcap::parse_record(op, body)
+                .map_err(|e| format!("inner {} record does not parse: {e}", op_name(op)))?;
+            out.push(rec);
+        }
+        pos = start + len as usize;
+    }
+    Ok(out)
+}

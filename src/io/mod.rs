@@ -1,0 +1,17 @@
+//! Reading and writing recorded data and run tables.
+//!
+//! - [`mcap_scan`]: offset-aware record walk over MCAP files, with damage recovery.
+//! - [`mcap_reader`]: ROS 2 sessions — index (pass 1) and paired-frame streaming (pass 2).
+//! - [`cdr`], [`ros2`]: the CDR codec and the ROS 2 messages reachflow reads and writes.
+//! - [`ros2_writer`]: writing ROS 2 profile MCAP files (tests, the simulator, `import`).
+//! - [`image`], [`frame`]: colour and depth decoding; the decoded frame frame stages receive.
+//! - [`parquet`]: atomic, Hive-partitioned Parquet tables.
+
+pub mod cdr;
+pub mod frame;
+pub mod image;
+pub mod mcap_reader;
+pub mod mcap_scan;
+pub mod parquet;
+pub mod ros2;
+pub mod ros2_writer;

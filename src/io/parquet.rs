@@ -1,0 +1,254 @@
+//! Run tables on disk: Parquet with zstd, Hive-partitioned by `session`, written atomically.
+//!
+//! A [`TableWriter`] writes into a fresh folder under `<run>/.tmp/` and [`TableWriter::finish`]
+//! renames it into `<run>/<table>/` in one step, so a reader (or a re-run after a crash) only ever
+//! sees complete tables. Session-partitioned tables keep `session` in the path
+//! (`session=<s>/part-00000.parquet`), not in the files, as Hive layouts do.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use datafusion::arrow::array::{Array, AsArray, RecordBatch};
+use datafusion::arrow::compute::filter_record_batch;
+use datafusion::arrow::datatypes::{Schema, SchemaRef};
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::properties::WriterProperties;
+use thiserror::Error;
+
+use crate::stages::TableDecl;
+
+/// Why a table could not be written.
+#[derive(Debug, Error)]
+pub enum TableError {
+    /// A filesystem operation failed.
+    #[error("cannot write table `{table}` at {}: {source}", path.display())]
+    Io {
+        /// Table name.
+        table: String,
+        /// The path involved.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// Parquet or Arrow refused the data.
+    #[error("cannot write table `{table}`: {what}")]
+    Data {
+        /// Table name.
+        table: String,
+        /// What went wrong.
+        what: String,
+    },
+}
+
+/// Characters kept as they are in a partition value; anything else becomes `_`.
+pub fn safe_partition_value(s: &str) -> String {
+    let v: String = s
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.') {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    if v.is_empty() || v.starts_with('.') {
+        format!("_{v}")
+    } else {
+        v
+    }
+}
+
+fn props() -> WriterProperties {
+    WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).unwrap_or_default()))
+        .set_max_row_group_row_count(Some(65_536))
+        .build()
+}
+
+/// Writes one table, atomically.
+pub struct TableWriter {
+    decl: TableDecl,
+    file_schema: SchemaRef,
+    tmp_dir: PathBuf,
+    final_dir: PathBuf,
+    writers: BTreeMap<String, ArrowWriter<File>>,
+    rows: u64,
+}
+
+impl TableWriter {
+    /// Start writing `decl` for the run at `run_dir`.
+    pub fn create(run_dir: &Path, decl: &TableDecl) -> Result<Self, TableError> {
+        let stamp = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
+        let tmp_dir =
+            run_dir
+                .join(".tmp")
+                .join(format!("{}-{}-{stamp}", decl.name, std::process::id()));
+        std::fs::create_dir_all(&tmp_dir).map_err(|source| TableError::Io {
+            table: decl.name.clone(),
+            path: tmp_dir.clone(),
+            source,
+        })?;
+        let file_schema = if decl.by_session {
+            let fields: Vec<_> = decl
+                .schema
+                .fields()
+                .iter()
+                .filter(|f| f.name() != "session")
+                .cloned()
+                .collect();
+            Arc::new(Schema::new(fields))
+        } else {
+            decl.schema.clone()
+        };
+        Ok(Self {
+            final_dir: run_dir.join(&decl.name),
+            decl: decl.clone(),
+            file_schema,
+            tmp_dir,
+            writers: BTreeMap::new(),
+            rows: 0,
+        })
+    }
+
+    fn data_err(&self, what: impl ToString) -> TableError {
+        TableError::Data {
+            table: self.decl.name.clone(),
+            what: what.to_string(),
+        }
+    }
+
+    fn writer(&mut self, session: Option<&str>) -> Result<&mut ArrowWriter<File>, TableError> {
+        let key = session.map(safe_partition_value).unwrap_or_default();
+        if !self.writers.contains_key(&key) {
+            let dir = match session {
+                Some(_) => self.tmp_dir.join(format!("session={key}")),
+                None => self.tmp_dir.clone(),
+            };
+            let path = dir.join("part-00000.parquet");
+            let io = |source| TableError::Io {
+                table: self.decl.name.clone(),
+                path: path.clone(),
+                source,
+            };
+            std::fs::create_dir_all(&dir).map_err(io)?;
+            let f = File::create(&path).map_err(io)?;
+            let w = ArrowWriter::try_new(f, self.file_schema.clone(), Some(props()))
+                .map_err(|e| self.data_err(e))?;
+            self.writers.insert(key.clone(), w);
+        }
+        let table = self.decl.name.clone();
+        self.writers.get_mut(&key).ok_or(TableError::Data {
+            table,
+            what: "writer vanished".into(),
+        })
+    }
+
+    /// Append a batch with the table's full schema (sessions may be mixed).
+    pub fn write(&mut self, batch: &RecordBatch) -> Result<(), TableError> {
+        if batch.num_rows() == 0 {
+            return Ok(());
+        }
+        if batch.schema().fields() != self.decl.schema.fields() {
+            return Err(self.data_err(format!(
+                "batch schema {:?} differs from the declared schema {:?}",
+                batch.schema(),
+                self.decl.schema
+            )));
+        }
+        self.rows += batch.num_rows() as u64;
+        if !self.decl.by_session {
+            let b = batch.clone();
+            return self.writer(None)?.write(&b).map_err(|e| TableError::Data {
+                table: self.decl.name.clone(),
+                what: e.to_string(),
+            });
+        }
+        let idx = batch
+            .schema()
+            .index_of("session")
+            .map_err(|e| self.data_err(e))?;
+        let sessions = batch.column(idx).as_string::<i32>().clone();
+        let mut distinct: Vec<String> = Vec::new();
+        for i in 0..sessions.len() {
+            let s = sessions.value(i);
+            if !distinct.iter().any(|d| d == s) {
+                distinct.push(s.to_string());
+            }
+        }
+        for s in distinct {
+            let part = if sessions.len() == 1 || (0..sessions.len()).all(|i| sessions.value(i) == s)
+            {
+                batch.clone()
+            } else {
+                let mask: datafusion::arrow::array::BooleanArray = (0..sessions.len())
+                    .map(|i| Some(sessions.value(i) == s))
+                    .collect();
+                filter_record_batch(batch, &mask).map_err(|e| self.data_err(e))?
+            };
+            let mut cols = part.columns().to_vec();
+            cols.remove(idx);
+            let file_batch = RecordBatch::try_new(self.file_schema.clone(), cols)
+                .map_err(|e| self.data_err(e))?;
+            let name = self.decl.name.clone();
+            self.writer(Some(&s))?
+                .write(&file_batch)
+                .map_err(|e| TableError::Data {
+                    table: name,
+                    what: e.to_string(),
+                })?;
+        }
+        Ok(())
+    }
+
+    /// Close the files and move the table into place, replacing any older version. Returns the
+    /// row count.
+    pub fn finish(mut self) -> Result<u64, TableError> {
+        if !self.decl.by_session && self.writers.is_empty() {
+            self.writer(None)?; // an empty table is still a readable file with its schema
+        }
+        for (_, w) in std::mem::take(&mut self.writers) {
+            w.close().map_err(|e| TableError::Data {
+                table: self.decl.name.clone(),
+                what: e.to_string(),
+            })?;
+        }
+        let io = |path: &Path, source| TableError::Io {
+            table: self.decl.name.clone(),
+            path: path.to_path_buf(),
+            source,
+        };
+        let mut old = None;
+        if self.final_dir.exists() {
+            let trash = self.tmp_dir.with_extension("old");
+            std::fs::rename(&self.final_dir, &trash).map_err(|e| io(&self.final_dir, e))?;
+            old = Some(trash);
+        }
+        std::fs::rename(&self.tmp_dir, &self.final_dir).map_err(|e| io(&self.tmp_dir, e))?;
+        if let Some(trash) = old {
+            let _ = std::fs::remove_dir_all(trash);
+        }
+        Ok(self.rows)
+    }
+}
+
+impl Drop for TableWriter {
+    fn drop(&mut self) {
+        // An unfinished table leaves nothing behind.
+        if self.tmp_dir.exists() {
+            self.writers.clear();
+            let _ = std::fs::remove_dir_all(&self.tmp_dir);
+        }
+    }
+}
+
+/// Number of rows in a column that are null (used by tests and summaries).
+pub fn null_count(a: &dyn Array) -> usize {
+    a.null_count()
+}

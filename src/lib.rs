@@ -1,0 +1,18 @@
+//! reachflow: recorded orchard RGB-D sessions → columnar datasets → learned reachability.
+//!
+//! The dataflow (see ARCHITECTURE.md): a pipeline file ([`config`]) declares sources and stages
+//! from the registry ([`stages`]); the [`runner`] streams frames from MCAP bags ([`io`]) through
+//! frame stages in parallel partitions, runs table stages, and writes every table as Parquet under
+//! the run directory with a manifest; [`sql`] queries those tables with DataFusion; [`sim`]
+//! records built-in sessions; [`cli`] is the command line.
+
+pub mod cli;
+pub mod config;
+pub mod io;
+pub mod runner;
+pub mod sim;
+pub mod sql;
+pub mod stages;
+
+/// reachflow's version, recorded in every manifest.
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");

@@ -1,0 +1,206 @@
+//! `manifest.json`: what a run wrote, so re-runs can skip unchanged stages and SQL can find
+//! tables.
+//!
+//! Per stage: its kind, the config hash, the input hashes (files' content hashes for sources,
+//! upstream stage keys for stages), the combined cache key, each table's row count, layout and
+//! schema, timings, the reachflow version, and what input was lost. Written atomically after
+//! every stage.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::sync::Arc;
+
+use datafusion::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use serde::{Deserialize, Serialize};
+
+use crate::stages::TableDecl;
+
+/// The file name inside a run directory.
+pub const FILE_NAME: &str = "manifest.json";
+
+/// The whole manifest.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Manifest {
+    /// reachflow version that last wrote it.
+    pub reachflow_version: String,
+    /// Pipeline name.
+    pub pipeline: String,
+    /// The pipeline file.
+    pub pipeline_file: String,
+    /// Per stage id.
+    pub stages: BTreeMap<String, StageRecord>,
+}
+
+/// One stage's record.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct StageRecord {
+    /// The kind.
+    pub kind: String,
+    /// reachflow version that ran it.
+    pub version: String,
+    /// blake3 of kind + canonical config.
+    pub config_hash: String,
+    /// Input name → hash (file content hash, or upstream stage key).
+    pub input_hashes: BTreeMap<String, String>,
+    /// blake3 of version, config hash and input hashes: equal keys mean the same tables.
+    pub key: String,
+    /// The tables it wrote.
+    pub tables: BTreeMap<String, TableRecord>,
+    /// Unix time (ms) when it finished.
+    pub finished_unix_ms: u64,
+    /// Wall time it took, seconds.
+    pub seconds: f64,
+    /// Input lost to corruption (sources with `on_corrupt: recover`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lost: Option<Lost>,
+}
+
+/// What was lost reading damaged input.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Lost {
+    /// Bytes given up.
+    pub bytes: u64,
+    /// Chunks given up.
+    pub chunks: u64,
+    /// Messages that did not decode.
+    pub messages: u64,
+    /// Frames dropped because an image did not decode.
+    pub frames: u64,
+    /// Each damaged place.
+    pub places: Vec<LostPlace>,
+}
+
+impl Lost {
+    /// Whether anything was lost.
+    pub fn any(&self) -> bool {
+        self.bytes > 0
+            || self.chunks > 0
+            || self.messages > 0
+            || self.frames > 0
+            || !self.places.is_empty()
+    }
+}
+
+/// One damaged place in an input file.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct LostPlace {
+    /// The file.
+    pub file: String,
+    /// Byte offset.
+    pub offset: u64,
+    /// Bytes given up there.
+    pub bytes: u64,
+    /// What was wrong.
+    pub what: String,
+}
+
+/// One table's record.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct TableRecord {
+    /// Folder relative to the run directory.
+    pub path: String,
+    /// Row count.
+    pub rows: u64,
+    /// Hive-partitioned by session.
+    pub by_session: bool,
+    /// Columns.
+    pub schema: Vec<ColumnRecord>,
+}
+
+/// One column.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct ColumnRecord {
+    /// Name.
+    pub name: String,
+    /// Arrow type, as Arrow prints it (`Int64`, `Utf8`, ...).
+    #[serde(rename = "type")]
+    pub data_type: String,
+    /// Nullable.
+    pub nullable: bool,
+}
+
+impl TableRecord {
+    /// The record of a declared table with `rows` rows.
+    pub fn of(decl: &TableDecl, rows: u64) -> Self {
+        Self {
+            path: decl.name.clone(),
+            rows,
+            by_session: decl.by_session,
+            schema: decl
+                .schema
+                .fields()
+                .iter()
+                .map(|f| ColumnRecord {
+                    name: f.name().clone(),
+                    data_type: f.data_type().to_string(),
+                    nullable: f.is_nullable(),
+                })
+                .collect(),
+        }
+    }
+
+    /// The Arrow schema back from the record.
+    pub fn arrow_schema(&self) -> Result<SchemaRef, String> {
+        let fields = self
+            .schema
+            .iter()
+            .map(|c| {
+                DataType::from_str(&c.data_type)
+                    .map(|t| Field::new(&c.name, t, c.nullable))
+                    .map_err(|e| {
+                        format!(
+                            "column `{}` has unreadable type `{}`: {e}",
+                            c.name, c.data_type
+                        )
+                    })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Arc::new(Schema::new(fields)))
+    }
+}
+
+impl Manifest {
+    /// Read `<run_dir>/manifest.json`; `Ok(None)` when there is none.
+    pub fn read(run_dir: &Path) -> Result<Option<Self>, String> {
+        let path = run_dir.join(FILE_NAME);
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(format!("cannot read {}: {e}", path.display())),
+        };
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| format!("{}: not a reachflow manifest ({e})", path.display()))
+    }
+
+    /// Write atomically (temp file + rename).
+    pub fn write(&self, run_dir: &Path) -> Result<PathBuf, std::io::Error> {
+        let path = run_dir.join(FILE_NAME);
+        let tmp = run_dir.join(format!(".{FILE_NAME}.tmp-{}", std::process::id()));
+        let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
+        std::fs::write(&tmp, text + "\n")?;
+        std::fs::rename(&tmp, &path)?;
+        Ok(path)
+    }
+
+    /// Every table of the run: name → record.
+    pub fn tables(&self) -> BTreeMap<&str, &TableRecord> {
+        self.stages
+            .values()
+            .flat_map(|s| s.tables.iter().map(|(n, t)| (n.as_str(), t)))
+            .collect()
+    }
+}
+
+/// Hex blake3 of some bytes.
+pub fn hash_bytes(b: &[u8]) -> String {
+    blake3::hash(b).to_hex().to_string()
+}
+
+/// Hex blake3 of a file's content (memory-mapped, multi-threaded for large files).
+pub fn hash_file(path: &Path) -> Result<String, std::io::Error> {
+    let mut h = blake3::Hasher::new();
+    h.update_mmap_rayon(path)?;
+    Ok(h.finalize().to_hex().to_string())
+}

@@ -1,0 +1,804 @@
+//! The runner: executes a validated [`Pipeline`] into a run directory.
+//!
+//! Push model, in dependency order. A source indexes its files in parallel (one file per rayon
+//! task) and writes its tables from the index alone. Frame stages rooted at the same source run
+//! together in one pass: frames stream from each session in partitions, every frame of a
+//! partition is decoded once (in parallel) with the union of what the stages need, and each stage
+//! turns the partition into rows. Table stages (SQL) read finished tables through DataFusion.
+//! Every table goes through an atomic [`TableWriter`]; `manifest.json` is rewritten after every
+//! node, and a node whose cache key (version, config, inputs) is unchanged and whose tables exist
+//! is skipped unless `force` is set.
+
+pub mod manifest;
+pub mod progress;
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use rayon::prelude::*;
+use thiserror::Error;
+
+use crate::config::{Node, NodeConfig, Pipeline};
+use crate::io::frame::{self, Frame, Needs};
+use crate::io::mcap_reader::{self, RawFrame, ReadError, ReadOptions, SessionIndex};
+use crate::io::mcap_scan::Mode;
+use crate::io::parquet::{TableError, TableWriter};
+use crate::stages::mcap::{McapSourceConfig, OnCorrupt};
+use crate::stages::{Role, SourceConfig, StageConfig, TableDecl};
+use manifest::{Lost, LostPlace, Manifest, StageRecord, TableRecord};
+pub use progress::ProgressMode;
+use progress::Task;
+
+/// How to run.
+#[derive(Debug, Clone, Copy)]
+pub struct RunOptions {
+    /// Re-run every node even when its cache key is unchanged.
+    pub force: bool,
+    /// How to show progress.
+    pub progress: ProgressMode,
+}
+
+/// Why a run failed.
+#[derive(Debug, Error)]
+pub enum RunError {
+    /// A source could not read its input.
+    #[error("source `{id}`: {source}")]
+    Read {
+        /// Source id.
+        id: String,
+        /// The reading error (names the file and, for damage, the byte offset).
+        #[source]
+        source: ReadError,
+    },
+    /// A node failed.
+    #[error("{role} `{id}`: {what}")]
+    Node {
+        /// `source`, `stage`.
+        role: &'static str,
+        /// Node id.
+        id: String,
+        /// What went wrong, and the fix where known.
+        what: String,
+    },
+    /// A table could not be written.
+    #[error("stage `{id}`: {source}")]
+    Table {
+        /// Node id.
+        id: String,
+        /// The table error.
+        #[source]
+        source: TableError,
+    },
+    /// The run directory or manifest could not be written.
+    #[error("run directory {}: {what}", path.display())]
+    RunDir {
+        /// The path.
+        path: PathBuf,
+        /// What went wrong.
+        what: String,
+    },
+}
+
+fn node_err(n: &Node, what: impl Into<String>) -> RunError {
+    RunError::Node {
+        role: if n.role == Role::Source {
+            "source"
+        } else {
+            "stage"
+        },
+        id: n.id.clone(),
+        what: what.into(),
+    }
+}
+
+/// What happened to one node.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeOutcome {
+    /// Node id.
+    pub id: String,
+    /// Its kind.
+    pub kind: String,
+    /// Whether it ran (false: skipped, cache key unchanged).
+    pub ran: bool,
+    /// Rows per table.
+    pub rows: BTreeMap<String, u64>,
+    /// Seconds it took this time.
+    pub seconds: f64,
+}
+
+/// The result of a run.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// Per node, in execution order.
+    pub outcomes: Vec<NodeOutcome>,
+    /// Input lost to damage, summed over sources (including skipped ones, from the manifest).
+    pub lost: Lost,
+}
+
+impl RunSummary {
+    /// Whether input was lost (exit code 3).
+    pub fn input_lost(&self) -> bool {
+        self.lost.any()
+    }
+}
+
+fn hash_json(v: &serde_json::Value) -> String {
+    manifest::hash_bytes(v.to_string().as_bytes())
+}
+
+fn now_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0)
+}
+
+/// Kind, canonical config and declared output schemas: a new build that changes a table's
+/// columns re-runs the stage.
+fn config_hash(n: &Node) -> String {
+    let schemas: Vec<String> = n
+        .outputs
+        .iter()
+        .map(|t| format!("{}:{:?}", t.name, t.schema))
+        .collect();
+    hash_json(&serde_json::json!({"kind": n.kind, "config": n.canonical, "outputs": schemas}))
+}
+
+fn combined_key(config_hash: &str, inputs: &BTreeMap<String, String>) -> String {
+    let v = serde_json::json!({"version": crate::VERSION, "config": config_hash, "inputs": inputs});
+    hash_json(&v)
+}
+
+struct Ctx<'a> {
+    p: &'a Pipeline,
+    opts: RunOptions,
+    manifest: Manifest,
+    keys: HashMap<String, String>,
+    indexes: HashMap<String, Arc<Vec<SessionIndex>>>,
+    files: HashMap<String, Vec<PathBuf>>,
+    outcomes: Vec<NodeOutcome>,
+}
+
+impl Ctx<'_> {
+    fn run_dir(&self) -> &Path {
+        &self.p.run_dir
+    }
+
+    fn fresh(&self, n: &Node, key: &str) -> bool {
+        if self.opts.force {
+            return false;
+        }
+        match self.manifest.stages.get(&n.id) {
+            Some(rec) => {
+                rec.key == key
+                    && n.outputs.iter().all(|t| {
+                        rec.tables.contains_key(&t.name) && self.run_dir().join(&t.name).is_dir()
+                    })
+            }
+            None => false,
+        }
+    }
+
+    fn save(&mut self) -> Result<(), RunError> {
+        self.manifest
+            .write(&self.p.run_dir)
+            .map(|_| ())
+            .map_err(|e| RunError::RunDir {
+                path: self.p.run_dir.clone(),
+                what: format!("cannot write manifest.json: {e}"),
+            })
+    }
+
+    fn skip(&mut self, n: &Node) {
+        let rows = self
+            .manifest
+            .stages
+            .get(&n.id)
+            .map(|r| r.tables.iter().map(|(k, t)| (k.clone(), t.rows)).collect())
+            .unwrap_or_default();
+        self.outcomes.push(NodeOutcome {
+            id: n.id.clone(),
+            kind: n.kind.clone(),
+            ran: false,
+            rows,
+            seconds: 0.0,
+        });
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn record(
+        &mut self,
+        n: &Node,
+        key: String,
+        inputs: BTreeMap<String, String>,
+        tables: BTreeMap<String, TableRecord>,
+        seconds: f64,
+        lost: Option<Lost>,
+    ) -> Result<(), RunError> {
+        let rows = tables.iter().map(|(k, t)| (k.clone(), t.rows)).collect();
+        self.manifest.stages.insert(
+            n.id.clone(),
+            StageRecord {
+                kind: n.kind.clone(),
+                version: crate::VERSION.to_string(),
+                config_hash: config_hash(n),
+                input_hashes: inputs,
+                key,
+                tables,
+                finished_unix_ms: now_ms(),
+                seconds,
+                lost,
+            },
+        );
+        self.outcomes.push(NodeOutcome {
+            id: n.id.clone(),
+            kind: n.kind.clone(),
+            ran: true,
+            rows,
+            seconds,
+        });
+        self.save()
+    }
+}
+
+/// Run `p`.
+pub fn run(p: &Pipeline, opts: RunOptions) -> Result<RunSummary, RunError> {
+    std::fs::create_dir_all(&p.run_dir).map_err(|e| RunError::RunDir {
+        path: p.run_dir.clone(),
+        what: format!("cannot create it: {e}"),
+    })?;
+    let mut manifest = match Manifest::read(&p.run_dir) {
+        Ok(m) => m.unwrap_or_default(),
+        Err(e) => {
+            eprintln!("warning: {e}; starting a fresh manifest (every stage re-runs)");
+            Manifest::default()
+        }
+    };
+    manifest.reachflow_version = crate::VERSION.to_string();
+    manifest.pipeline = p.name.clone();
+    manifest.pipeline_file = p.file.display().to_string();
+    // Forget stages that are no longer in the pipeline file.
+    manifest.stages.retain(|id, _| p.node(id).is_some());
+    let mut cx = Ctx {
+        p,
+        opts,
+        manifest,
+        keys: HashMap::new(),
+        indexes: HashMap::new(),
+        files: HashMap::new(),
+        outcomes: Vec::new(),
+    };
+    let mut done: Vec<String> = Vec::new();
+    for n in &p.nodes {
+        if done.contains(&n.id) {
+            continue;
+        }
+        match &n.config {
+            NodeConfig::Source(SourceConfig::Mcap(c)) => run_source(&mut cx, n, c)?,
+            NodeConfig::Stage(StageConfig::Sql(c)) => run_sql(&mut cx, n, &c.query)?,
+            NodeConfig::Stage(_) => {
+                let group = frame_group(&mut cx, n);
+                done.extend(group.iter().map(|m| m.id.clone()));
+                run_frame_group(&mut cx, n, group)?;
+            }
+        }
+    }
+    let mut lost = Lost::default();
+    for rec in cx.manifest.stages.values() {
+        if let Some(l) = &rec.lost {
+            lost.bytes += l.bytes;
+            lost.chunks += l.chunks;
+            lost.messages += l.messages;
+            lost.frames += l.frames;
+            lost.places.extend(l.places.iter().cloned());
+        }
+    }
+    let _ = std::fs::remove_dir(p.run_dir.join(".tmp"));
+    Ok(RunSummary {
+        run_dir: p.run_dir.clone(),
+        outcomes: cx.outcomes,
+        lost,
+    })
+}
+
+fn read_options(c: &McapSourceConfig) -> ReadOptions {
+    ReadOptions {
+        topics: c.topics.clone(),
+        mode: match c.on_corrupt {
+            OnCorrupt::Fail => Mode::Fail,
+            OnCorrupt::Recover => Mode::Recover,
+        },
+        sync_tolerance_ms: c.sync_tolerance_ms,
+    }
+}
+
+fn glob_files(n: &Node, patterns: &[String]) -> Result<Vec<PathBuf>, RunError> {
+    let mut files = Vec::new();
+    for pat in patterns {
+        let paths =
+            glob::glob(pat).map_err(|e| node_err(n, format!("bad path pattern `{pat}`: {e}")))?;
+        for p in paths {
+            match p {
+                Ok(p) if p.is_file() => files.push(p),
+                Ok(_) => {}
+                Err(e) => return Err(node_err(n, format!("cannot list `{pat}`: {e}"))),
+            }
+        }
+    }
+    files.sort();
+    files.dedup();
+    Ok(files)
+}
+
+fn source_files(
+    n: &Node,
+    c: &McapSourceConfig,
+    progress: ProgressMode,
+) -> Result<Vec<PathBuf>, RunError> {
+    let mut files = glob_files(n, &c.paths)?;
+    if files.is_empty() {
+        if let Some(g) = &c.generate {
+            let task = Task::new(
+                progress,
+                &format!("{} generate", n.id),
+                u64::from(g.sessions) * u64::from(g.frames_per_session),
+                "frames",
+            );
+            let written = crate::sim::record_sessions(
+                Path::new(&g.out_dir),
+                g.sessions,
+                g.frames_per_session,
+                g.seed,
+                &|k| task.inc(k),
+            )
+            .map_err(|e| node_err(n, format!("cannot record the built-in sessions: {e}")))?;
+            task.finish(&format!(
+                "recorded {} sessions into {}",
+                written.len(),
+                g.out_dir
+            ));
+            files = glob_files(n, &c.paths)?;
+            if files.is_empty() {
+                return Err(node_err(
+                    n,
+                    format!(
+                        "recorded sessions into `{}` but `paths` ({}) does not match them",
+                        g.out_dir,
+                        c.paths.join(", ")
+                    ),
+                ));
+            }
+        } else {
+            return Err(node_err(
+                n,
+                format!(
+                    "no file matches `paths` ({}), relative to {}",
+                    c.paths.join(", "),
+                    std::env::current_dir()
+                        .map(|d| d.display().to_string())
+                        .unwrap_or_else(|_| "the working directory".into())
+                ),
+            ));
+        }
+    }
+    Ok(files)
+}
+
+fn index_all(
+    n: &Node,
+    files: &[PathBuf],
+    opts: &ReadOptions,
+    progress: ProgressMode,
+) -> Result<Vec<SessionIndex>, RunError> {
+    let task = Task::new(
+        progress,
+        &format!("{} index", n.id),
+        files.len() as u64,
+        "files",
+    );
+    let results: Vec<Result<SessionIndex, ReadError>> = files
+        .par_iter()
+        .map(|f| {
+            let r = mcap_reader::index_file(f, opts);
+            task.inc(1);
+            r
+        })
+        .collect();
+    let mut out = Vec::with_capacity(results.len());
+    for r in results {
+        out.push(r.map_err(|source| RunError::Read {
+            id: n.id.clone(),
+            source,
+        })?);
+    }
+    let mut seen: HashMap<String, &Path> = HashMap::new();
+    for idx in &mut out {
+        idx.session = crate::io::parquet::safe_partition_value(&idx.session);
+    }
+    for idx in &out {
+        if let Some(prev) = seen.insert(idx.session.clone(), &idx.file) {
+            return Err(node_err(
+                n,
+                format!(
+                    "session `{}` comes from two files, {} and {}; sessions must be unique",
+                    idx.session,
+                    prev.display(),
+                    idx.file.display()
+                ),
+            ));
+        }
+    }
+    let frames: usize = out.iter().map(|i| i.frames.len()).sum();
+    task.finish(&format!("{} sessions, {frames} frames", out.len()));
+    Ok(out)
+}
+
+fn source_lost(indexes: &[SessionIndex]) -> Option<Lost> {
+    let mut l = Lost::default();
+    for idx in indexes {
+        let (b, c, m) = idx.lost();
+        l.bytes += b;
+        l.chunks += c;
+        l.messages += m;
+        for d in &idx.report.damage {
+            l.places.push(LostPlace {
+                file: idx.file.display().to_string(),
+                offset: d.offset,
+                bytes: d.bytes,
+                what: d.what.clone(),
+            });
+        }
+    }
+    l.any().then_some(l)
+}
+
+fn run_source(cx: &mut Ctx<'_>, n: &Node, c: &McapSourceConfig) -> Result<(), RunError> {
+    let start = Instant::now();
+    let files = source_files(n, c, cx.opts.progress)?;
+    let mut inputs = BTreeMap::new();
+    for f in &files {
+        let h = manifest::hash_file(f).map_err(|e| RunError::Read {
+            id: n.id.clone(),
+            source: ReadError::Io {
+                file: f.clone(),
+                source: e,
+            },
+        })?;
+        inputs.insert(format!("file:{}", f.display()), h);
+    }
+    let key = combined_key(&config_hash(n), &inputs);
+    cx.keys.insert(n.id.clone(), key.clone());
+    cx.files.insert(n.id.clone(), files.clone());
+    if cx.fresh(n, &key) {
+        cx.skip(n);
+        if let Some(l) = cx.manifest.stages.get(&n.id).and_then(|r| r.lost.clone()) {
+            report_lost(&n.id, &l);
+        }
+        return Ok(());
+    }
+    let opts = read_options(c);
+    let indexes = index_all(n, &files, &opts, cx.opts.progress)?;
+    let batches = crate::stages::mcap::batches(&n.outputs, &indexes).map_err(|e| node_err(n, e))?;
+    let mut tables = BTreeMap::new();
+    for (decl, batch) in n.outputs.iter().zip(batches) {
+        let rows = write_table(cx.run_dir(), n, decl, std::iter::once(batch))?;
+        tables.insert(decl.name.clone(), TableRecord::of(decl, rows));
+    }
+    let lost = source_lost(&indexes);
+    if let Some(l) = &lost {
+        report_lost(&n.id, l);
+    }
+    cx.indexes.insert(n.id.clone(), Arc::new(indexes));
+    cx.record(n, key, inputs, tables, start.elapsed().as_secs_f64(), lost)
+}
+
+fn report_lost(id: &str, l: &Lost) {
+    eprintln!(
+        "warning: source `{id}` lost input: {} bytes, {} chunks, {} messages, {} frames",
+        l.bytes, l.chunks, l.messages, l.frames
+    );
+    for p in &l.places {
+        eprintln!(
+            "  {}: byte {}: {} ({} bytes)",
+            p.file, p.offset, p.what, p.bytes
+        );
+    }
+}
+
+fn write_table(
+    run_dir: &Path,
+    n: &Node,
+    decl: &TableDecl,
+    batches: impl Iterator<Item = datafusion::arrow::array::RecordBatch>,
+) -> Result<u64, RunError> {
+    let terr = |source| RunError::Table {
+        id: n.id.clone(),
+        source,
+    };
+    let mut w = TableWriter::create(run_dir, decl).map_err(terr)?;
+    for b in batches {
+        w.write(&b).map_err(terr)?;
+    }
+    w.finish().map_err(terr)
+}
+
+/// The root source of a frame-aligned node.
+fn root_source<'p>(p: &'p Pipeline, n: &'p Node) -> Option<&'p Node> {
+    let mut cur = n;
+    for _ in 0..p.nodes.len() + 1 {
+        if cur.role == Role::Source {
+            return Some(cur);
+        }
+        cur = p.node(cur.upstream.first()?)?;
+    }
+    None
+}
+
+/// Frame stages sharing `first`'s root source, in order; computes their keys.
+fn frame_group<'p>(cx: &mut Ctx<'p>, first: &'p Node) -> Vec<&'p Node> {
+    let root = root_source(cx.p, first).map(|r| r.id.clone());
+    let mut group = Vec::new();
+    for n in &cx.p.nodes {
+        if n.role != Role::Frame || root_source(cx.p, n).map(|r| r.id.clone()) != root {
+            continue;
+        }
+        let inputs: BTreeMap<String, String> = n
+            .upstream
+            .iter()
+            .map(|u| (u.clone(), cx.keys.get(u).cloned().unwrap_or_default()))
+            .collect();
+        let key = combined_key(&config_hash(n), &inputs);
+        cx.keys.insert(n.id.clone(), key);
+        group.push(n);
+    }
+    group
+}
+
+/// How many frames are decoded and processed together.
+fn partition_size() -> usize {
+    (rayon::current_num_threads() * 4).clamp(8, 64)
+}
+
+fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<(), RunError> {
+    let start = Instant::now();
+    let stale: Vec<&Node> = group
+        .iter()
+        .copied()
+        .filter(|n| {
+            let key = cx.keys.get(&n.id).cloned().unwrap_or_default();
+            !cx.fresh(n, &key)
+        })
+        .collect();
+    for n in &group {
+        if !stale.iter().any(|s| s.id == n.id) {
+            cx.skip(n);
+        }
+    }
+    if stale.is_empty() {
+        return Ok(());
+    }
+    let Some(root) = root_source(cx.p, first) else {
+        return Err(node_err(first, "has no source upstream"));
+    };
+    let NodeConfig::Source(SourceConfig::Mcap(src)) = &root.config else {
+        return Err(node_err(first, "its source is not an MCAP source"));
+    };
+    let opts = read_options(src);
+    let indexes = match cx.indexes.get(&root.id) {
+        Some(i) => i.clone(),
+        None => {
+            let files = cx.files.get(&root.id).cloned().unwrap_or_default();
+            Arc::new(index_all(root, &files, &opts, cx.opts.progress)?)
+        }
+    };
+    struct Running<'n> {
+        node: &'n Node,
+        cfg: &'n crate::stages::frame_quality::FrameQualityConfig,
+        writer: TableWriter,
+    }
+    let mut running = Vec::new();
+    let mut needs = Needs::default();
+    for n in &stale {
+        let NodeConfig::Stage(StageConfig::FrameQuality(cfg)) = &n.config else {
+            return Err(node_err(n, "is not a frame stage"));
+        };
+        let decl = n
+            .outputs
+            .first()
+            .ok_or_else(|| node_err(n, "declares no table"))?;
+        let writer = TableWriter::create(cx.run_dir(), decl).map_err(|source| RunError::Table {
+            id: n.id.clone(),
+            source,
+        })?;
+        needs = needs.union(cfg.needs());
+        running.push(Running {
+            node: n,
+            cfg,
+            writer,
+        });
+    }
+    let total: u64 = indexes.iter().map(|i| i.frames.len() as u64).sum();
+    let label = stale
+        .iter()
+        .map(|n| n.id.as_str())
+        .collect::<Vec<_>>()
+        .join("+");
+    let task = Task::new(cx.opts.progress, &label, total, "frames");
+    let psize = partition_size();
+    let mut lost_frames = 0u64;
+    let mut lost_places = Vec::new();
+    for idx in indexes.iter() {
+        let session: Arc<str> = idx.session.as_str().into();
+        let mut buf: Vec<RawFrame> = Vec::with_capacity(psize);
+        let mut failure: Option<RunError> = None;
+        let mut process =
+            |buf: &mut Vec<RawFrame>, running: &mut Vec<Running<'_>>| -> Result<(), RunError> {
+                buf.sort_by_key(|r| r.frame);
+                let decoded: Vec<Result<Frame, frame::FrameError>> = buf
+                    .par_iter()
+                    .map(|r| frame::decode(session.clone(), r, needs))
+                    .collect();
+                let mut frames = Vec::with_capacity(decoded.len());
+                for d in decoded {
+                    match d {
+                        Ok(f) => frames.push(f),
+                        Err(e) if opts.mode == Mode::Recover => {
+                            lost_frames += 1;
+                            lost_places.push(LostPlace {
+                                file: idx.file.display().to_string(),
+                                offset: 0,
+                                bytes: 0,
+                                what: e.to_string(),
+                            });
+                        }
+                        Err(e) => {
+                            return Err(RunError::Read {
+                                id: root.id.clone(),
+                                source: ReadError::Content {
+                                    file: idx.file.clone(),
+                                    what: format!(
+                                        "{e} (set `on_corrupt: recover` to skip such frames)"
+                                    ),
+                                },
+                            });
+                        }
+                    }
+                }
+                for r in running.iter_mut() {
+                    let batch = r
+                        .cfg
+                        .run(&frames, &r.node.outputs[0].schema)
+                        .map_err(|e| node_err(r.node, e))?;
+                    r.writer.write(&batch).map_err(|source| RunError::Table {
+                        id: r.node.id.clone(),
+                        source,
+                    })?;
+                }
+                task.inc(buf.len() as u64);
+                buf.clear();
+                Ok(())
+            };
+        let streamed = mcap_reader::stream_frames(idx, opts.mode, &mut |raw| {
+            buf.push(raw);
+            if buf.len() >= psize
+                && let Err(e) = process(&mut buf, &mut running)
+            {
+                failure = Some(e);
+                return Err("stopped".into());
+            }
+            Ok(())
+        });
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        streamed.map_err(|source| RunError::Read {
+            id: root.id.clone(),
+            source,
+        })?;
+        process(&mut buf, &mut running)?;
+    }
+    task.finish(&format!("{total} frames"));
+    let seconds = start.elapsed().as_secs_f64();
+    let lost = (lost_frames > 0).then(|| Lost {
+        frames: lost_frames,
+        places: lost_places,
+        ..Lost::default()
+    });
+    if let Some(l) = &lost {
+        report_lost(&root.id, l);
+    }
+    for r in running {
+        let n = r.node;
+        let rows = r.writer.finish().map_err(|source| RunError::Table {
+            id: n.id.clone(),
+            source,
+        })?;
+        let decl = &n.outputs[0];
+        let mut tables = BTreeMap::new();
+        tables.insert(decl.name.clone(), TableRecord::of(decl, rows));
+        let inputs: BTreeMap<String, String> = n
+            .upstream
+            .iter()
+            .map(|u| (u.clone(), cx.keys.get(u).cloned().unwrap_or_default()))
+            .collect();
+        let key = cx.keys.get(&n.id).cloned().unwrap_or_default();
+        cx.record(n, key, inputs, tables, seconds, lost.clone())?;
+    }
+    Ok(())
+}
+
+fn run_sql(cx: &mut Ctx<'_>, n: &Node, query: &str) -> Result<(), RunError> {
+    let start = Instant::now();
+    let inputs: BTreeMap<String, String> = n
+        .upstream
+        .iter()
+        .map(|u| (u.clone(), cx.keys.get(u).cloned().unwrap_or_default()))
+        .collect();
+    let key = combined_key(&config_hash(n), &inputs);
+    cx.keys.insert(n.id.clone(), key.clone());
+    if cx.fresh(n, &key) {
+        cx.skip(n);
+        return Ok(());
+    }
+    let decl = n
+        .outputs
+        .first()
+        .ok_or_else(|| node_err(n, "declares no table"))?
+        .clone();
+    let run_dir = cx.run_dir().to_path_buf();
+    let tables: Vec<(String, TableRecord)> = n
+        .inputs
+        .iter()
+        .filter_map(|name| {
+            cx.manifest
+                .tables()
+                .get(name.as_str())
+                .map(|t| (name.clone(), (*t).clone()))
+        })
+        .collect();
+    let rt = crate::sql::runtime().map_err(|e| node_err(n, e.to_string()))?;
+    let batches = rt
+        .block_on(async {
+            let ctx = datafusion::prelude::SessionContext::new();
+            for (name, t) in &tables {
+                crate::sql::register(&ctx, &run_dir, name, t).await?;
+            }
+            crate::sql::collect(&ctx, query).await
+        })
+        .map_err(|e| node_err(n, format!("query failed: {e}")))?
+        .1;
+    let mut fixed = Vec::with_capacity(batches.len());
+    for b in batches {
+        // Columns by name: the declared order puts a partition column last.
+        let cols = decl
+            .schema
+            .fields()
+            .iter()
+            .map(|f| {
+                b.column_by_name(f.name()).cloned().ok_or_else(|| {
+                    node_err(
+                        n,
+                        format!("query result lacks planned column `{}`", f.name()),
+                    )
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let b = datafusion::arrow::array::RecordBatch::try_new(decl.schema.clone(), cols).map_err(
+            |e| {
+                node_err(
+                    n,
+                    format!("query result does not match its planned schema: {e}"),
+                )
+            },
+        )?;
+        fixed.push(b);
+    }
+    let rows = write_table(&run_dir, n, &decl, fixed.into_iter())?;
+    let mut out = BTreeMap::new();
+    out.insert(decl.name.clone(), TableRecord::of(&decl, rows));
+    cx.record(n, key, inputs, out, start.elapsed().as_secs_f64(), None)
+}

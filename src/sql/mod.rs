@@ -1,0 +1,175 @@
+//! SQL over a run's tables, on DataFusion.
+//!
+//! Every table in a run's manifest is registered under its name as a Parquet listing table;
+//! session-partitioned tables expose `session` from their Hive paths. The same session serves
+//! `reachflow sql`, the `sql` table stage, and schema planning at validate time (against empty
+//! in-memory tables of the declared schemas, so no data is read).
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use datafusion::arrow::array::RecordBatch;
+use datafusion::arrow::datatypes::{DataType, Schema, SchemaRef};
+use datafusion::datasource::MemTable;
+use datafusion::datasource::file_format::parquet::ParquetFormat;
+use datafusion::datasource::listing::ListingOptions;
+use datafusion::prelude::SessionContext;
+use thiserror::Error;
+
+use crate::runner::manifest::{Manifest, TableRecord};
+
+/// Why a query failed.
+#[derive(Debug, Error)]
+pub enum SqlError {
+    /// DataFusion rejected or failed the query.
+    #[error("{0}")]
+    Query(String),
+    /// The run directory has no usable manifest.
+    #[error("{0}")]
+    Run(String),
+    /// Output could not be written.
+    #[error("cannot write {}: {source}", path.display())]
+    Io {
+        /// The output path.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+}
+
+fn q(e: impl std::fmt::Display) -> SqlError {
+    SqlError::Query(e.to_string())
+}
+
+/// A tokio runtime for DataFusion's async API (reachflow itself is synchronous).
+pub fn runtime() -> Result<tokio::runtime::Runtime, SqlError> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .map_err(q)
+}
+
+/// Register the tables of a run (as its manifest lists them) in a new session.
+pub async fn open_run(run_dir: &Path, manifest: &Manifest) -> Result<SessionContext, SqlError> {
+    let ctx = SessionContext::new();
+    for (name, t) in manifest.tables() {
+        register(&ctx, run_dir, name, t).await?;
+    }
+    Ok(ctx)
+}
+
+/// Register one table of a run.
+pub async fn register(
+    ctx: &SessionContext,
+    run_dir: &Path,
+    name: &str,
+    t: &TableRecord,
+) -> Result<(), SqlError> {
+    let dir = run_dir.join(&t.path);
+    let dir = std::fs::canonicalize(&dir).map_err(|e| {
+        SqlError::Run(format!(
+            "table `{name}` is listed in the manifest but {} is missing ({e}); re-run the pipeline",
+            dir.display()
+        ))
+    })?;
+    let schema = t.arrow_schema().map_err(SqlError::Run)?;
+    let mut opts =
+        ListingOptions::new(Arc::new(ParquetFormat::default())).with_file_extension(".parquet");
+    let file_schema = if t.by_session {
+        opts = opts.with_table_partition_cols(vec![("session".to_string(), DataType::Utf8)]);
+        let fields: Vec<_> = schema
+            .fields()
+            .iter()
+            .filter(|f| f.name() != "session")
+            .cloned()
+            .collect();
+        Arc::new(Schema::new(fields))
+    } else {
+        schema
+    };
+    let url = format!("{}/", dir.display());
+    ctx.register_listing_table(name, url, opts, Some(file_schema), None)
+        .await
+        .map_err(q)
+}
+
+/// Run `sql` and collect the batches.
+pub async fn collect(
+    ctx: &SessionContext,
+    sql: &str,
+) -> Result<(SchemaRef, Vec<RecordBatch>), SqlError> {
+    let df = ctx.sql(sql).await.map_err(q)?;
+    let schema: SchemaRef = Arc::new(df.schema().as_arrow().clone());
+    let batches = df.collect().await.map_err(q)?;
+    Ok((schema, batches))
+}
+
+/// The output schema of `sql` over empty tables with the given schemas (no data read).
+pub fn plan_schema(tables: &[(String, SchemaRef)], sql: &str) -> Result<SchemaRef, String> {
+    let rt = runtime().map_err(|e| e.to_string())?;
+    rt.block_on(async {
+        let ctx = SessionContext::new();
+        for (name, schema) in tables {
+            let t = MemTable::try_new(schema.clone(), vec![vec![]]).map_err(|e| e.to_string())?;
+            ctx.register_table(name.as_str(), Arc::new(t))
+                .map_err(|e| e.to_string())?;
+        }
+        let df = ctx.sql(sql).await.map_err(|e| e.to_string())?;
+        Ok(Arc::new(df.schema().as_arrow().clone()))
+    })
+}
+
+/// Output formats of `reachflow sql`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// An aligned text table.
+    Table,
+    /// CSV with a header row.
+    Csv,
+    /// One JSON object per line (NDJSON).
+    Json,
+}
+
+/// Render batches in `format`.
+pub fn render(
+    schema: &SchemaRef,
+    batches: &[RecordBatch],
+    format: Format,
+) -> Result<Vec<u8>, SqlError> {
+    let mut out = Vec::new();
+    match format {
+        Format::Table => {
+            let s = datafusion::arrow::util::pretty::pretty_format_batches(batches).map_err(q)?;
+            if batches.iter().all(|b| b.num_rows() == 0) {
+                let names: Vec<&str> = schema.fields().iter().map(|f| f.name().as_str()).collect();
+                out.extend_from_slice(
+                    format!("(no rows; columns: {})\n", names.join(", ")).as_bytes(),
+                );
+            } else {
+                out.extend_from_slice(s.to_string().as_bytes());
+                out.push(b'\n');
+            }
+        }
+        Format::Csv => {
+            let mut w = datafusion::arrow::csv::WriterBuilder::new()
+                .with_header(true)
+                .build(&mut out);
+            if batches.is_empty() {
+                w.write(&RecordBatch::new_empty(schema.clone()))
+                    .map_err(q)?;
+            }
+            for b in batches {
+                w.write(b).map_err(q)?;
+            }
+        }
+        Format::Json => {
+            let mut w = datafusion::arrow::json::LineDelimitedWriter::new(&mut out);
+            for b in batches {
+                w.write(b).map_err(q)?;
+            }
+            w.finish().map_err(q)?;
+        }
+    }
+    Ok(out)
+}

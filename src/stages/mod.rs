@@ -1,0 +1,413 @@
+//! The stage registry: every source, stage and experiment kind a pipeline file may name.
+//!
+//! One `match` per question (parse a config, declare output tables, document the kind) keeps the
+//! list of kinds in one place; `reachflow stages`, the pipeline JSON Schema and validation all read
+//! it. A kind's config is a serde struct validated without data; its output schema is declared from
+//! its input schemas, so `reachflow validate` can check a whole pipeline before reading a byte.
+
+pub mod frame_quality;
+pub mod mcap;
+pub mod sql;
+
+use std::sync::Arc;
+
+use datafusion::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use serde_json::Value;
+
+/// Which section of a pipeline file a kind belongs to, and how the runner drives it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// Reads recorded data and produces the frames of a session (`sources:`).
+    Source,
+    /// Runs once per frame on its decoded images and upstream rows (`stages:`).
+    Frame,
+    /// A columnar transform of whole tables (`stages:`).
+    Table,
+    /// An experiment over finished tables (`experiments:`).
+    Experiment,
+}
+
+impl Role {
+    /// The word used in docs and messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Source => "source",
+            Role::Frame => "frame stage",
+            Role::Table => "table stage",
+            Role::Experiment => "experiment",
+        }
+    }
+}
+
+/// What `reachflow stages` shows for a kind.
+#[derive(Debug, Clone)]
+pub struct KindDoc {
+    /// The `kind:` value.
+    pub name: &'static str,
+    /// Where it goes and how it runs.
+    pub role: Role,
+    /// One paragraph on what it does.
+    pub summary: &'static str,
+    /// The JSON Schema of its own config fields (without `id`, `kind`, `inputs`).
+    pub schema: Value,
+}
+
+/// The source kinds, in the order `reachflow stages` lists them.
+pub const SOURCE_KINDS: &[&str] = &["mcap"];
+/// The stage kinds (frame and table stages).
+pub const STAGE_KINDS: &[&str] = &["frame_quality", "sql"];
+/// The experiment kinds. None exist in this version; the section is accepted empty.
+pub const EXPERIMENT_KINDS: &[&str] = &[];
+
+/// Every kind with its docs and config schema.
+pub fn kinds() -> Vec<KindDoc> {
+    vec![
+        KindDoc {
+            name: "mcap",
+            role: Role::Source,
+            summary: mcap::SUMMARY,
+            schema: schema_of::<mcap::McapSourceConfig>(),
+        },
+        KindDoc {
+            name: "frame_quality",
+            role: Role::Frame,
+            summary: frame_quality::SUMMARY,
+            schema: schema_of::<frame_quality::FrameQualityConfig>(),
+        },
+        KindDoc {
+            name: "sql",
+            role: Role::Table,
+            summary: sql::SUMMARY,
+            schema: schema_of::<sql::SqlConfig>(),
+        },
+    ]
+}
+
+/// The docs of one kind.
+pub fn kind_doc(name: &str) -> Option<KindDoc> {
+    kinds().into_iter().find(|k| k.name == name)
+}
+
+fn schema_of<T: schemars::JsonSchema>() -> Value {
+    let schema = schemars::SchemaGenerator::default().into_root_schema_for::<T>();
+    serde_json::to_value(schema).unwrap_or(Value::Null)
+}
+
+/// A table a node writes: its name (queryable in SQL), Arrow schema and layout.
+#[derive(Debug, Clone)]
+pub struct TableDecl {
+    /// Table name: the node id, or `<id>_<suffix>` for a node's extra tables.
+    pub name: String,
+    /// Full schema, including the `session` column (last) when `by_session`.
+    pub schema: SchemaRef,
+    /// Hive-partitioned by `session` (rows belong to frames of a session).
+    pub by_session: bool,
+}
+
+impl TableDecl {
+    /// A session-partitioned table whose other columns are `fields`. `session` comes last, as
+    /// DataFusion lists Hive partition columns after the file columns, so the declared schema is
+    /// exactly the schema SQL sees.
+    pub fn by_session(name: impl Into<String>, fields: Vec<Field>) -> Self {
+        let mut all = fields;
+        all.push(Field::new("session", DataType::Utf8, false));
+        Self {
+            name: name.into(),
+            schema: Arc::new(Schema::new(all)),
+            by_session: true,
+        }
+    }
+}
+
+/// A config problem found while declaring output schemas: which field, and what is wrong.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SchemaProblem {
+    /// The config key at fault (`query`), or `None` for the stage as a whole.
+    pub field: Option<&'static str>,
+    /// What is wrong and how to fix it.
+    pub message: String,
+}
+
+/// A parsed source config.
+#[derive(Debug, Clone)]
+pub enum SourceConfig {
+    /// ROS 2 MCAP recordings.
+    Mcap(mcap::McapSourceConfig),
+}
+
+impl SourceConfig {
+    /// Build from the kind-specific fields (already schema-checked).
+    pub fn parse(kind: &str, fields: Value) -> Result<Self, String> {
+        match kind {
+            "mcap" => serde_json::from_value(fields)
+                .map(SourceConfig::Mcap)
+                .map_err(|e| e.to_string()),
+            other => Err(format!("unknown source kind `{other}`")),
+        }
+    }
+
+    /// The canonical config (defaults filled in), hashed for caching.
+    pub fn canonical(&self) -> Value {
+        match self {
+            SourceConfig::Mcap(c) => serde_json::to_value(c).unwrap_or(Value::Null),
+        }
+    }
+
+    /// The tables this source writes.
+    pub fn outputs(&self, id: &str) -> Vec<TableDecl> {
+        match self {
+            SourceConfig::Mcap(_) => mcap::outputs(id),
+        }
+    }
+}
+
+/// The schema of one input table as a stage sees it.
+#[derive(Debug, Clone)]
+pub struct InputTable {
+    /// Table name.
+    pub name: String,
+    /// Its schema.
+    pub schema: SchemaRef,
+    /// Whether the producing node is a source or frame stage (frame-aligned rows).
+    pub frame_aligned: bool,
+}
+
+/// A parsed stage config.
+#[derive(Debug, Clone)]
+pub enum StageConfig {
+    /// Per-frame image statistics.
+    FrameQuality(frame_quality::FrameQualityConfig),
+    /// A SQL query over input tables.
+    Sql(sql::SqlConfig),
+}
+
+impl StageConfig {
+    /// Build from the kind-specific fields (already schema-checked).
+    pub fn parse(kind: &str, fields: Value) -> Result<Self, String> {
+        let r = match kind {
+            "frame_quality" => serde_json::from_value(fields).map(StageConfig::FrameQuality),
+            "sql" => serde_json::from_value(fields).map(StageConfig::Sql),
+            other => return Err(format!("unknown stage kind `{other}`")),
+        };
+        r.map_err(|e| e.to_string())
+    }
+
+    /// How the runner drives this stage.
+    pub fn role(&self) -> Role {
+        match self {
+            StageConfig::FrameQuality(_) => Role::Frame,
+            StageConfig::Sql(_) => Role::Table,
+        }
+    }
+
+    /// The canonical config (defaults filled in), hashed for caching.
+    pub fn canonical(&self) -> Value {
+        let v = match self {
+            StageConfig::FrameQuality(c) => serde_json::to_value(c),
+            StageConfig::Sql(c) => serde_json::to_value(c),
+        };
+        v.unwrap_or(Value::Null)
+    }
+
+    /// Declare the output tables from the input tables, or say what is wrong.
+    pub fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        match self {
+            StageConfig::FrameQuality(c) => c.outputs(id, inputs),
+            StageConfig::Sql(c) => c.outputs(id, inputs),
+        }
+    }
+}
+
+/// Check that `input` has each `(column, type)`; the message lists what it does have.
+pub fn require_columns(
+    input: &InputTable,
+    needed: &[(&str, DataType)],
+) -> Result<(), SchemaProblem> {
+    for (name, ty) in needed {
+        match input.schema.field_with_name(name) {
+            Ok(f) if f.data_type() == ty => {}
+            Ok(f) => {
+                return Err(SchemaProblem {
+                    field: Some("inputs"),
+                    message: format!(
+                        "input `{}` has column `{name}` of type {}, but {ty} is needed",
+                        input.name,
+                        f.data_type()
+                    ),
+                });
+            }
+            Err(_) => {
+                let have: Vec<&str> = input
+                    .schema
+                    .fields()
+                    .iter()
+                    .map(|f| f.name().as_str())
+                    .collect();
+                return Err(SchemaProblem {
+                    field: Some("inputs"),
+                    message: format!(
+                        "input `{}` has no column `{name}` ({ty}); its columns are {}",
+                        input.name,
+                        have.join(", ")
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The text `reachflow stages` prints for one kind: role, summary and every config field with
+/// its type, default and doc.
+pub fn describe(d: &KindDoc) -> String {
+    let mut s = format!("{} ({})\n", d.name, d.role.name());
+    s.push_str(&wrap(d.summary, 4));
+    let common = match d.role {
+        Role::Source => "    id (string, required): unique id; names the node's tables\n",
+        _ => {
+            "    id (string, required): unique id; names the node's table\n    inputs (list of table names, required): what the stage reads\n"
+        }
+    };
+    s.push_str("  fields:\n");
+    s.push_str(common);
+    describe_props(&d.schema, &d.schema, "", &mut s);
+    s.push('\n');
+    s
+}
+
+fn describe_props(root: &Value, node: &Value, prefix: &str, out: &mut String) {
+    let node = deref(root, node);
+    let Some(props) = node.get("properties").and_then(Value::as_object) else {
+        return;
+    };
+    let required: Vec<&str> = node
+        .get("required")
+        .and_then(Value::as_array)
+        .map(|a| a.iter().filter_map(Value::as_str).collect())
+        .unwrap_or_default();
+    for (name, p) in props {
+        let target = deref(root, p);
+        let ty = type_name(root, p);
+        let mut line = format!("    {prefix}{name} ({ty}");
+        if required.contains(&name.as_str()) {
+            line.push_str(", required");
+        } else if let Some(def) = p.get("default").or_else(|| target.get("default"))
+            && !def.is_object()
+        {
+            line.push_str(&format!(", default {def}"));
+        }
+        line.push(')');
+        let doc = p
+            .get("description")
+            .or_else(|| target.get("description"))
+            .and_then(Value::as_str)
+            .unwrap_or("");
+        if !doc.is_empty() {
+            line.push_str(": ");
+            line.push_str(doc);
+        }
+        out.push_str(&line);
+        out.push('\n');
+        if target.get("properties").is_some() {
+            describe_props(root, target, &format!("{prefix}{name}."), out);
+        } else if let Some(inner) = nullable_object(root, p) {
+            describe_props(root, inner, &format!("{prefix}{name}."), out);
+        }
+    }
+}
+
+fn deref<'a>(root: &'a Value, v: &'a Value) -> &'a Value {
+    match v
+        .get("$ref")
+        .and_then(Value::as_str)
+        .and_then(|r| r.strip_prefix('#'))
+    {
+        Some(p) => root.pointer(p).unwrap_or(v),
+        None => v,
+    }
+}
+
+fn nullable_object<'a>(root: &'a Value, v: &'a Value) -> Option<&'a Value> {
+    let branches = v.get("anyOf").or_else(|| v.get("oneOf"))?.as_array()?;
+    branches
+        .iter()
+        .map(|b| deref(root, b))
+        .find(|b| b.get("properties").is_some())
+}
+
+fn type_name(root: &Value, v: &Value) -> String {
+    let t = deref(root, v);
+    if let Some(e) = t.get("enum").and_then(Value::as_array) {
+        let opts: Vec<String> = e
+            .iter()
+            .filter_map(Value::as_str)
+            .map(str::to_string)
+            .collect();
+        return format!("one of {}", opts.join(" | "));
+    }
+    if let Some(variants) = t.get("oneOf").and_then(Value::as_array) {
+        let opts: Vec<String> = variants
+            .iter()
+            .filter_map(|b| {
+                b.get("const")
+                    .or_else(|| b.get("enum").and_then(|e| e.get(0)))
+            })
+            .filter_map(Value::as_str)
+            .map(str::to_string)
+            .collect();
+        if !opts.is_empty() {
+            return format!("one of {}", opts.join(" | "));
+        }
+    }
+    if let Some(inner) = nullable_object(root, v) {
+        let _ = inner;
+        return "mapping, optional".into();
+    }
+    match t.get("type") {
+        Some(Value::String(s)) if s == "array" => {
+            let item = t
+                .get("items")
+                .map(|i| type_name(root, i))
+                .unwrap_or_else(|| "any".into());
+            format!("list of {item}")
+        }
+        Some(Value::String(s)) if s == "object" => "mapping".into(),
+        Some(Value::String(s)) => s.clone(),
+        Some(Value::Array(a)) => {
+            let names: Vec<&str> = a
+                .iter()
+                .filter_map(Value::as_str)
+                .filter(|s| *s != "null")
+                .collect();
+            format!("{}, optional", names.join(" or "))
+        }
+        _ => "any".into(),
+    }
+}
+
+fn wrap(text: &str, indent: usize) -> String {
+    let mut out = String::new();
+    let mut line = String::new();
+    for word in text.split_whitespace() {
+        if line.len() + word.len() + 1 > 96 - indent && !line.is_empty() {
+            out.push_str(&" ".repeat(indent));
+            out.push_str(&line);
+            out.push('\n');
+            line.clear();
+        }
+        if !line.is_empty() {
+            line.push(' ');
+        }
+        line.push_str(word);
+    }
+    if !line.is_empty() {
+        out.push_str(&" ".repeat(indent));
+        out.push_str(&line);
+        out.push('\n');
+    }
+    out
+}
