@@ -37,12 +37,24 @@ impl Diagnostics {
         }
     }
 
-    /// Record one problem.
+    /// Record one problem. A message of several lines (DataFusion's, say) is joined into one,
+    /// so that every printed problem is one `file:line:col:` line.
     pub fn push(&mut self, pos: Pos, path: impl Into<String>, message: impl Into<String>) {
+        let message: String = message.into();
+        let message = if message.contains('\n') {
+            let lines: Vec<&str> = message
+                .lines()
+                .map(str::trim)
+                .filter(|l| !l.is_empty())
+                .collect();
+            lines.join(" ")
+        } else {
+            message
+        };
         self.items.push(Diagnostic {
             pos,
             path: path.into(),
-            message: message.into(),
+            message,
         });
     }
 

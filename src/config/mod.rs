@@ -244,6 +244,7 @@ pub fn parse(path: &Path, text: &str) -> Result<Pipeline, ConfigError> {
     schema::check(&top_schema(), &doc, "", &pos, &mut diags);
 
     let mut items = Vec::new();
+    let mut broken = Vec::new();
     for (section, kinds) in [
         ("sources", SOURCE_KINDS),
         ("stages", STAGE_KINDS),
@@ -251,8 +252,16 @@ pub fn parse(path: &Path, text: &str) -> Result<Pipeline, ConfigError> {
     ] {
         if let Some(Value::Array(list)) = doc.get(section) {
             for (i, v) in list.iter().enumerate() {
-                if let Some(item) = check_item(section, kinds, i, v, &pos, &mut diags) {
-                    items.push(item);
+                match check_item(section, kinds, i, v, &pos, &mut diags) {
+                    Some(item) => items.push(item),
+                    None => {
+                        if let Some(id) = v.get("id").and_then(Value::as_str) {
+                            broken.push(Broken {
+                                id: id.to_string(),
+                                source: section == "sources",
+                            });
+                        }
+                    }
                 }
             }
         }
@@ -267,7 +276,7 @@ pub fn parse(path: &Path, text: &str) -> Result<Pipeline, ConfigError> {
         .and_then(Value::as_str)
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from("runs").join(&name));
-    let nodes = resolve(items, &pos, &mut diags);
+    let nodes = resolve(items, &broken, &pos, &mut diags);
     if !diags.is_empty() {
         return Err(ConfigError::Invalid(diags.sorted()));
     }
@@ -294,15 +303,17 @@ fn check_item(
         "stages" => "stage",
         _ => "experiment",
     };
+    let valid_kinds = if kinds.is_empty() {
+        format!("this version has no {singular} kinds; leave `{section}` empty")
+    } else {
+        format!("{singular} kinds are {}", diag::choices(kinds))
+    };
     let kind = match obj.get("kind") {
         None => {
             diags.push(
                 pos.value_pos(&pointer),
                 key_path(&pointer),
-                format!(
-                    "missing `kind`; {singular} kinds are {}",
-                    diag::choices(kinds)
-                ),
+                format!("missing `kind`; {valid_kinds}"),
             );
             return None;
         }
@@ -316,10 +327,7 @@ fn check_item(
             diags.push(
                 pos.value_pos(&p),
                 key_path(&p),
-                format!(
-                    "unknown {singular} kind {shown}; {singular} kinds are {}",
-                    diag::choices(kinds)
-                ),
+                format!("unknown {singular} kind {shown}; {valid_kinds}"),
             );
             return None;
         }
@@ -364,8 +372,32 @@ fn check_item(
     }
 }
 
+/// A node whose own config has problems (already reported): its tables are not declared, but
+/// an input naming them is not reported again as unknown.
+struct Broken {
+    id: String,
+    source: bool,
+}
+
+impl Broken {
+    /// Whether `table` is (probably) one of this node's tables: its id, or `<id>_…` for a
+    /// source, whose extra tables are named so.
+    fn may_produce(&self, table: &str) -> bool {
+        table == self.id
+            || (self.source
+                && table
+                    .strip_prefix(self.id.as_str())
+                    .is_some_and(|rest| rest.starts_with('_')))
+    }
+}
+
 /// Check ids, inputs and cycles, order the nodes and declare their tables.
-fn resolve(items: Vec<Item>, pos: &PosMap, diags: &mut Diagnostics) -> Vec<Node> {
+fn resolve(
+    items: Vec<Item>,
+    broken: &[Broken],
+    pos: &PosMap,
+    diags: &mut Diagnostics,
+) -> Vec<Node> {
     // Duplicate ids and table names.
     let mut table_owner: HashMap<String, usize> = HashMap::new();
     let mut first_pos: HashMap<String, Pos> = HashMap::new();
@@ -438,6 +470,8 @@ fn resolve(items: Vec<Item>, pos: &PosMap, diags: &mut Diagnostics) -> Vec<Node>
                         deps[n].push(m);
                     }
                 }
+                // Its producer's problems are reported at the producer.
+                None if broken.iter().any(|b| b.may_produce(input)) => ok[n] = false,
                 None => {
                     diags.push(
                         pos.value_pos(&p),

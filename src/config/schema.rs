@@ -76,8 +76,82 @@ pub fn check(schema: &Value, instance: &Value, base: &str, pos: &PosMap, diags: 
                     ),
                 );
             }
+            jsonschema::error::ValidationErrorKind::OneOfNotValid
+            | jsonschema::error::ValidationErrorKind::AnyOf => {
+                let rel = split_pointer(err.instance_path.as_str());
+                let before = diags.items.len();
+                if let Some(node) = schema_at(schema, &rel) {
+                    explain_alternatives(schema, node, &err.instance, &pointer, pos, diags);
+                }
+                if diags.items.len() == before {
+                    diags.push(pos.value_pos(&pointer), key_path(&pointer), err.to_string());
+                }
+            }
+            jsonschema::error::ValidationErrorKind::Pattern { pattern } => diags.push(
+                pos.value_pos(&pointer),
+                key_path(&pointer),
+                format!(
+                    "invalid value {}; it must match the pattern `{pattern}`",
+                    describe(err.instance.as_ref())
+                ),
+            ),
             _ => diags.push(pos.value_pos(&pointer), key_path(&pointer), err.to_string()),
         }
+    }
+}
+
+/// Say why `instance` (at `pointer`) matches none of the `oneOf`/`anyOf` branches of `node`:
+/// for a closed set of values (a Rust enum), list them; for an optional mapping
+/// (`anyOf: [T, null]`), check it against `T` so that the problems inside are reported one by
+/// one, each at its own position.
+fn explain_alternatives(
+    root: &Value,
+    node: &Value,
+    instance: &Value,
+    pointer: &str,
+    pos: &PosMap,
+    diags: &mut Diagnostics,
+) {
+    let Some(branches) = ["oneOf", "anyOf"]
+        .iter()
+        .find_map(|k| node.get(*k).and_then(Value::as_array))
+    else {
+        return;
+    };
+    let branches: Vec<&Value> = branches.iter().map(|b| resolve(root, b)).collect();
+    let is_null = |b: &Value| b.get("type").and_then(Value::as_str) == Some("null");
+    let mut values = Vec::new();
+    let mut closed = true;
+    for b in branches.iter().filter(|b| !is_null(b)) {
+        if let Some(c) = b.get("const") {
+            values.push(plain(c));
+        } else if let Some(Value::Array(e)) = b.get("enum") {
+            values.extend(e.iter().map(plain));
+        } else {
+            closed = false;
+        }
+    }
+    if closed && !values.is_empty() {
+        diags.push(
+            pos.value_pos(pointer),
+            key_path(pointer),
+            format!(
+                "invalid value {}; valid values are {}",
+                describe(instance),
+                choices(&values)
+            ),
+        );
+        return;
+    }
+    if instance.is_object()
+        && let Some(branch) = branches.iter().find(|b| b.get("properties").is_some())
+    {
+        // Check against that branch alone, with the root's definitions still reachable.
+        let mut sub = (*branch).clone();
+        if let (Some(o), Some(defs)) = (sub.as_object_mut(), root.get("$defs")) {
+            o.entry("$defs").or_insert_with(|| defs.clone());
+        }
+        check(&sub, instance, pointer, pos, diags);
     }
 }
 
@@ -126,8 +200,8 @@ fn split_pointer(p: &str) -> Vec<&str> {
     p.split('/').skip(1).collect()
 }
 
-/// The property names the schema allows for the object at relative pointer `rel`.
-fn property_names(root: &Value, rel: &[&str]) -> Vec<String> {
+/// The schema (with `$ref`s followed) of the value at relative pointer `rel`.
+fn schema_at<'a>(root: &'a Value, rel: &[&str]) -> Option<&'a Value> {
     let mut node = resolve(root, root);
     for seg in rel {
         let next = if seg.parse::<usize>().is_ok() && node.get("items").is_some() {
@@ -135,11 +209,16 @@ fn property_names(root: &Value, rel: &[&str]) -> Vec<String> {
         } else {
             object_branch(root, node).and_then(|o| o.get("properties")?.get(*seg))
         };
-        match next {
-            Some(n) => node = resolve(root, n),
-            None => return Vec::new(),
-        }
+        node = resolve(root, next?);
     }
+    Some(node)
+}
+
+/// The property names the schema allows for the object at relative pointer `rel`.
+fn property_names(root: &Value, rel: &[&str]) -> Vec<String> {
+    let Some(node) = schema_at(root, rel) else {
+        return Vec::new();
+    };
     let mut names: Vec<String> = object_branch(root, node)
         .and_then(|o| o.get("properties"))
         .and_then(Value::as_object)

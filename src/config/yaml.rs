@@ -282,7 +282,16 @@ fn run_pass(source: &str, chars: &[char]) -> PassOutcome {
                 Err(err) => {
                     match unknown_alias_at(chars, &err) {
                         Some(alias) => unknown_alias = Some(alias),
-                        None => builder.errors.push(syntax_error(&err)),
+                        None => {
+                            let mut error = syntax_error(&err);
+                            if let Some((c, at)) = builder.open_flow() {
+                                // The usual cause: a `[` or `{` never closed, which saphyr
+                                // only notices lines later.
+                                error.message =
+                                    format!("{}; the `{c}` opened at {at} is still open here", error.message);
+                            }
+                            builder.errors.push(error);
+                        }
                     }
                     break;
                 }
@@ -307,6 +316,24 @@ fn run_pass(source: &str, chars: &[char]) -> PassOutcome {
 /// Turns a scanner error into a [`YamlError`] at the scanner's position.
 fn syntax_error(err: &ScanError) -> YamlError {
     YamlError::new(Pos::from_marker(*err.marker()), err.info().to_string())
+}
+
+/// The char at 1-based `pos` (lines end at `\n`), if there is one.
+fn char_at_pos(chars: &[char], pos: Pos) -> Option<char> {
+    let line_start = match pos.line {
+        0 | 1 => 0,
+        n => {
+            chars
+                .iter()
+                .enumerate()
+                .filter(|(_, c)| **c == '\n')
+                .nth(n - 2)?
+                .0
+                + 1
+        }
+    };
+    let c = *chars.get(line_start + pos.col.checked_sub(1)?)?;
+    (c != '\n').then_some(c)
 }
 
 /// If `err` is saphyr's "unknown anchor" error, describes the alias.
@@ -629,6 +656,15 @@ impl<'a> Builder<'a> {
 }
 
 impl Builder<'_> {
+    /// The innermost open flow collection (`[` or `{`) and where it starts.
+    fn open_flow(&self) -> Option<(char, Pos)> {
+        self.stack.iter().rev().find_map(|frame| {
+            let (Frame::Seq { pos, .. } | Frame::Map { pos, .. }) = frame;
+            let c = char_at_pos(self.chars, *pos)?;
+            matches!(c, '[' | '{').then_some((c, *pos))
+        })
+    }
+
     /// The char at a marker, if the marker is inside the text.
     fn char_at(&self, mark: Marker) -> Option<char> {
         self.chars.get(mark.index()).copied()

@@ -1,0 +1,1 @@
+//! Pipeline-file validation tests (being written).

@@ -1,0 +1,7 @@
+//! reachflow's integration tests: one binary, helpers in `common`.
+
+mod common;
+mod config;
+mod mcap;
+mod runner;
+mod sql;

@@ -1,0 +1,157 @@
+//! The runner: tables on disk, the manifest, caching and re-runs.
+
+use crate::common::{cli, pipeline, small_spec, sql_csv, tmp, write_bag};
+
+const STAGES: &str = "stages:
+  - id: quality
+    kind: frame_quality
+    inputs: [frames]
+    min_depth_m: 0.5
+  - id: per_session
+    kind: sql
+    inputs: [frames, quality]
+    query: SELECT f.session, count(*) AS n, avg(q.depth_valid_frac) AS valid FROM frames f JOIN quality q USING (session, frame) GROUP BY f.session
+";
+
+fn statuses(stdout: &str) -> Vec<(String, bool)> {
+    stdout
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let mut w = l.split_whitespace();
+            let id = w.next()?.to_string();
+            Some((id, l.contains(" ran in ")))
+        })
+        .collect()
+}
+
+#[test]
+fn tables_land_as_hive_partitioned_parquet_with_a_manifest() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    write_bag(&bags, &small_spec("alpha", 6));
+    write_bag(&bags, &small_spec("beta", 4));
+    let p = pipeline(dir.path(), "", STAGES);
+    let out = cli(dir.path(), &["run", p.to_str().unwrap(), "--progress", "lines"]);
+    assert_eq!(out.code, 0, "{out:?}");
+    assert!(out.stderr.contains("[quality]"), "progress lines on stderr: {}", out.stderr);
+    let run = dir.path().join("run");
+    for t in ["frames", "frames_sessions", "frames_unpaired", "quality", "per_session"] {
+        assert!(run.join(t).is_dir(), "table {t}");
+    }
+    assert!(run.join("frames/session=alpha/part-00000.parquet").is_file());
+    assert!(run.join("frames/session=beta/part-00000.parquet").is_file());
+    assert!(run.join("quality/session=alpha/part-00000.parquet").is_file());
+    assert!(!run.join(".tmp").exists());
+
+    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["pipeline"], "test");
+    let frames = &m["stages"]["frames"];
+    assert_eq!(frames["kind"], "mcap");
+    assert_eq!(frames["tables"]["frames"]["rows"], 10);
+    assert_eq!(frames["tables"]["frames_sessions"]["rows"], 2);
+    assert_eq!(frames["tables"]["frames"]["by_session"], true);
+    let inputs = frames["input_hashes"].as_object().unwrap();
+    assert_eq!(inputs.len(), 2);
+    assert!(inputs.keys().all(|k| k.starts_with("file:")));
+    assert_eq!(frames["config_hash"].as_str().unwrap().len(), 64);
+    let cols: Vec<&str> = frames["tables"]["frames"]["schema"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(cols.first(), Some(&"frame"));
+    assert_eq!(cols.last(), Some(&"session"));
+    assert_eq!(m["stages"]["quality"]["input_hashes"]["frames"], frames["key"]);
+    assert_eq!(m["stages"]["quality"]["tables"]["quality"]["rows"], 10);
+
+    let csv = sql_csv(&run, "SELECT session, n, valid > 0.5 AND valid < 1.0 AS plausible FROM per_session ORDER BY session");
+    assert_eq!(csv, "session,n,plausible\nalpha,6,true\nbeta,4,true\n");
+}
+
+#[test]
+fn unchanged_stages_are_skipped_and_changes_rerun_what_depends_on_them() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    write_bag(&bags, &small_spec("one", 5));
+    let p = pipeline(dir.path(), "", STAGES);
+    let run = |args: &[&str]| {
+        let mut a = vec!["run", p.to_str().unwrap(), "--progress", "quiet"];
+        a.extend_from_slice(args);
+        let o = cli(dir.path(), &a);
+        assert_eq!(o.code, 0, "{o:?}");
+        statuses(&o.stdout)
+    };
+    let all = |v: &[(String, bool)], ran: bool| v.iter().all(|(_, r)| *r == ran);
+    assert!(all(&run(&[]), true));
+    let second = run(&[]);
+    assert_eq!(second.len(), 3);
+    assert!(all(&second, false), "second run skips: {second:?}");
+
+    // A changed stage config re-runs it and what reads it, not its source.
+    let text = std::fs::read_to_string(&p).unwrap().replace("min_depth_m: 0.5", "min_depth_m: 0.8");
+    std::fs::write(&p, text).unwrap();
+    let third = run(&[]);
+    assert_eq!(
+        third,
+        vec![("frames".into(), false), ("quality".into(), true), ("per_session".into(), true)]
+    );
+
+    // --force re-runs everything.
+    assert!(all(&run(&["--force"]), true));
+
+    // New input data re-runs the source and everything after it.
+    write_bag(&bags, &small_spec("two", 3));
+    let fifth = run(&[]);
+    assert!(all(&fifth, true), "{fifth:?}");
+    let csv = sql_csv(&dir.path().join("run"), "SELECT count(*) AS n FROM frames");
+    assert_eq!(csv, "n\n8\n");
+
+    // A deleted table is rebuilt even when the key matches.
+    std::fs::remove_dir_all(dir.path().join("run/quality")).unwrap();
+    let sixth = run(&[]);
+    assert_eq!(sixth[1], ("quality".into(), true));
+}
+
+#[test]
+fn a_missing_input_folder_names_the_pattern() {
+    let dir = tmp();
+    let p = pipeline(dir.path(), "", "");
+    let out = cli(dir.path(), &["run", p.to_str().unwrap(), "--progress", "quiet"]);
+    assert_eq!(out.code, 1);
+    assert!(out.stderr.contains("no file matches") && out.stderr.contains("bags/*.mcap"), "{}", out.stderr);
+}
+
+#[test]
+fn generate_records_the_built_in_sessions_once_and_reuses_them() {
+    let dir = tmp();
+    let data = dir.path().join("bags");
+    let extra = format!(
+        "    generate:\n      sessions: 2\n      frames_per_session: 3\n      seed: 5\n      out_dir: \"{}\"\n",
+        data.display()
+    );
+    let p = pipeline(dir.path(), &extra, "");
+    let out = cli(dir.path(), &["run", p.to_str().unwrap(), "--progress", "quiet"]);
+    assert_eq!(out.code, 0, "{out:?}");
+    let files: Vec<_> = std::fs::read_dir(&data).unwrap().flatten().map(|e| e.file_name()).collect();
+    assert_eq!(files.len(), 2, "{files:?}");
+    let first = std::fs::read(data.join("session-00.mcap")).unwrap();
+    let out = cli(dir.path(), &["run", p.to_str().unwrap(), "--progress", "quiet"]);
+    assert_eq!(out.code, 0);
+    assert!(out.stdout.contains("skipped"));
+    assert_eq!(std::fs::read(data.join("session-00.mcap")).unwrap(), first, "not re-recorded");
+    let csv = sql_csv(&dir.path().join("run"), "SELECT session, rgb_width, rgb_height, depth_width, depth_height, count(*) AS n FROM frames GROUP BY 1,2,3,4,5 ORDER BY 1");
+    assert_eq!(csv, "session,rgb_width,rgb_height,depth_width,depth_height,n\nsession-00,1920,1080,512,424,3\nsession-01,1920,1080,512,424,3\n");
+}
+
+#[test]
+fn recording_is_byte_identical_for_a_seed() {
+    let dir = tmp();
+    let a = write_bag(dir.path(), &small_spec("same", 4));
+    let first = std::fs::read(&a).unwrap();
+    let b = write_bag(dir.path(), &small_spec("same", 4));
+    assert_eq!(std::fs::read(b).unwrap(), first);
+}
