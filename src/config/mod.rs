@@ -486,7 +486,8 @@ fn resolve(
             }
         }
     }
-    // Cycles, and a dependency order.
+    // Cycles, and a dependency order (without the nodes on or after a cycle, which are
+    // reported, so that the rest is still checked).
     let order = match topo_order(&deps) {
         Ok(o) => o,
         Err(cycle) => {
@@ -504,14 +505,14 @@ fn resolve(
                 );
                 ok[i] = false;
             }
-            return Vec::new();
+            acyclic_order(&deps)
         }
     };
     // Declare schemas in dependency order.
     let mut nodes: Vec<Option<Node>> = (0..items.len()).map(|_| None).collect();
     let mut schemas: HashMap<String, (TableDecl, bool)> = HashMap::new();
     let mut items: Vec<Option<Item>> = items.into_iter().map(Some).collect();
-    for n in order {
+    for &n in &order {
         let Some(it) = items[n].take() else { continue };
         let upstream_ok = deps[n].iter().all(|&m| ok[m]);
         if !ok[n] || !upstream_ok {
@@ -567,15 +568,43 @@ fn resolve(
             outputs,
         });
     }
-    let order_again = topo_order(&deps).unwrap_or_default();
-    order_again
-        .into_iter()
-        .filter_map(|n| nodes[n].take())
-        .collect()
+    order.into_iter().filter_map(|n| nodes[n].take()).collect()
 }
 
-/// Kahn's algorithm, stable by declaration order; `Err` holds one cycle.
+/// Every node in dependency order, or `Err` with one cycle.
 fn topo_order(deps: &[Vec<usize>]) -> Result<Vec<usize>, Vec<usize>> {
+    let n = deps.len();
+    let out = acyclic_order(deps);
+    if out.len() == n {
+        return Ok(out);
+    }
+    let mut done = vec![false; n];
+    for &i in &out {
+        done[i] = true;
+    }
+    // Walk back along unresolved dependencies until a node repeats.
+    let start = (0..n).find(|&i| !done[i]).unwrap_or(0);
+    let mut seen = vec![usize::MAX; n];
+    let mut path = Vec::new();
+    let mut cur = start;
+    loop {
+        if seen[cur] != usize::MAX {
+            let mut cycle: Vec<usize> = path[seen[cur]..].to_vec();
+            cycle.reverse();
+            return Err(cycle);
+        }
+        seen[cur] = path.len();
+        path.push(cur);
+        match deps[cur].iter().find(|&&d| !done[d]) {
+            Some(&d) => cur = d,
+            None => return Err(vec![cur]),
+        }
+    }
+}
+
+/// Kahn's algorithm, stable by declaration order: the nodes that are neither on a cycle nor
+/// after one, every node after its dependencies.
+fn acyclic_order(deps: &[Vec<usize>]) -> Vec<usize> {
     let n = deps.len();
     let mut indeg: Vec<usize> = deps.iter().map(Vec::len).collect();
     let mut users: Vec<Vec<usize>> = vec![Vec::new(); n];
@@ -596,26 +625,5 @@ fn topo_order(deps: &[Vec<usize>]) -> Result<Vec<usize>, Vec<usize>> {
             }
         }
     }
-    if out.len() == n {
-        return Ok(out);
-    }
-    // Walk back along unresolved dependencies until a node repeats.
-    let start = (0..n).find(|&i| indeg[i] > 0).unwrap_or(0);
-    let mut seen = vec![usize::MAX; n];
-    let mut path = Vec::new();
-    let mut cur = start;
-    loop {
-        if seen[cur] != usize::MAX {
-            let cycle: Vec<usize> = path[seen[cur]..].to_vec();
-            let mut c = cycle;
-            c.reverse();
-            return Err(c);
-        }
-        seen[cur] = path.len();
-        path.push(cur);
-        match deps[cur].iter().find(|&&d| indeg[d] > 0) {
-            Some(&d) => cur = d,
-            None => return Err(vec![cur]),
-        }
-    }
+    out
 }

@@ -287,8 +287,10 @@ fn run_pass(source: &str, chars: &[char]) -> PassOutcome {
                             if let Some((c, at)) = builder.open_flow() {
                                 // The usual cause: a `[` or `{` never closed, which saphyr
                                 // only notices lines later.
-                                error.message =
-                                    format!("{}; the `{c}` opened at {at} is still open here", error.message);
+                                error.message = format!(
+                                    "{}; the `{c}` opened at {at} is still open here",
+                                    error.message
+                                );
                             }
                             builder.errors.push(error);
                         }
@@ -1664,8 +1666,23 @@ experiments:
         let errors = errs("a: [1, 2");
         assert_eq!(
             messages(&errors),
-            ["2:1: while parsing a flow sequence, expected ',' or ']'"]
+            [
+                "2:1: while parsing a flow sequence, expected ',' or ']'; the `[` opened at 1:4 is still open here"
+            ]
         );
+
+        // An unclosed `[` is noticed lines later; the message points back at it.
+        let errors = errs("a:\n  b: [x, {c: 1}\nd: 2\n");
+        assert_eq!(errors.len(), 1, "{errors:?}");
+        assert!(
+            errors[0]
+                .message
+                .ends_with("; the `[` opened at 2:6 is still open here"),
+            "{errors:?}"
+        );
+        // Outside any flow collection there is nothing to point back at.
+        let errors = errs("a:\n\tb: 1\n");
+        assert!(!errors[0].message.contains("still open"), "{errors:?}");
 
         let errors = errs("a:\n\tb: 1\n");
         assert_eq!(

@@ -308,7 +308,7 @@ fn describe_props(root: &Value, node: &Value, prefix: &str, out: &mut String) {
             .unwrap_or("");
         if !doc.is_empty() {
             line.push_str(": ");
-            line.push_str(doc);
+            line.push_str(&doc.split_whitespace().collect::<Vec<_>>().join(" "));
         }
         out.push_str(&line);
         out.push('\n');

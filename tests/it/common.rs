@@ -67,7 +67,14 @@ pub fn cli(cwd: &Path, args: &[&str]) -> Out {
 pub fn sql_csv(run: &Path, query: &str) -> String {
     let o = cli(
         run.parent().unwrap_or(run),
-        &["sql", "--run", &run.display().to_string(), "--format", "csv", query],
+        &[
+            "sql",
+            "--run",
+            &run.display().to_string(),
+            "--format",
+            "csv",
+            query,
+        ],
     );
     assert_eq!(o.code, 0, "sql failed: {}", o.stderr);
     o.stdout

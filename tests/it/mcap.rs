@@ -22,7 +22,15 @@ fn opts(mode: Mode) -> ReadOptions {
 fn check_frames(idx: &SessionIndex, spec: &SessionSpec, exact_rgb: bool) {
     let mut seen = Vec::new();
     mcap_reader::stream_frames(idx, Mode::Fail, &mut |raw| {
-        let f = frame::decode("s".into(), &raw, Needs { rgb: true, depth: true }).map_err(|e| e.to_string())?;
+        let f = frame::decode(
+            "s".into(),
+            &raw,
+            Needs {
+                rgb: true,
+                depth: true,
+            },
+        )
+        .map_err(|e| e.to_string())?;
         let (rgb, mm) = pattern::render(spec.seed, raw.frame, spec.rgb_size, spec.depth_size);
         let c = f.rgb.as_ref().ok_or("no rgb")?;
         let d = f.depth.as_ref().ok_or("no depth")?;
@@ -31,12 +39,20 @@ fn check_frames(idx: &SessionIndex, spec: &SessionSpec, exact_rgb: bool) {
         if exact_rgb {
             assert_eq!(c.data, rgb.data, "frame {}: colour differs", raw.frame);
         } else {
-            let err: f64 = c.data.iter().zip(&rgb.data).map(|(a, b)| (*a as f64 - *b as f64).abs()).sum::<f64>()
+            let err: f64 = c
+                .data
+                .iter()
+                .zip(&rgb.data)
+                .map(|(a, b)| (*a as f64 - *b as f64).abs())
+                .sum::<f64>()
                 / c.data.len() as f64;
             assert!(err < 10.0, "frame {}: JPEG colour error {err}", raw.frame);
         }
         for (got, want) in d.m.iter().zip(&mm) {
-            assert!((got - *want as f32 / 1000.0).abs() < 1e-6, "depth {got} vs {want} mm");
+            assert!(
+                (got - *want as f32 / 1000.0).abs() < 1e-6,
+                "depth {got} vs {want} mm"
+            );
         }
         seen.push(raw.frame);
         Ok(())
@@ -49,11 +65,23 @@ fn check_frames(idx: &SessionIndex, spec: &SessionSpec, exact_rgb: bool) {
 #[test]
 fn every_colour_and_depth_encoding_reads_back_exactly() {
     let dir = tmp();
-    for (k, rgb) in [RgbEncoding::Jpeg, RgbEncoding::Png, RgbEncoding::RawBgr8, RgbEncoding::RawRgb8]
+    for (k, rgb) in [
+        RgbEncoding::Jpeg,
+        RgbEncoding::Png,
+        RgbEncoding::RawBgr8,
+        RgbEncoding::RawRgb8,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        for (j, depth) in [
+            DepthEncoding::Mm16,
+            DepthEncoding::M32,
+            DepthEncoding::Png16,
+        ]
         .into_iter()
         .enumerate()
-    {
-        for (j, depth) in [DepthEncoding::Mm16, DepthEncoding::M32, DepthEncoding::Png16].into_iter().enumerate() {
+        {
             let mut spec = small_spec(&format!("enc{k}{j}"), 3);
             spec.rgb_encoding = rgb;
             spec.depth_encoding = depth;
@@ -97,26 +125,44 @@ fn bags_from_other_writers_read_the_same() {
     use reachflow::io::cdr::Endianness;
     let dir = tmp();
     let base = small_spec("base", 4);
-    let reference = mcap_reader::index_file(&write_bag(dir.path(), &base), &opts(Mode::Fail)).unwrap();
-    let variants: Vec<(&str, Box<dyn Fn(&mut SessionSpec)>)> = vec![
-        ("big_endian", Box::new(|s| s.writer.endianness = Endianness::Big)),
-        ("short_names", Box::new(|s| s.writer.short_schema_names = true)),
-        ("no_metadata", Box::new(|s| s.writer.channel_metadata = false)),
+    let reference =
+        mcap_reader::index_file(&write_bag(dir.path(), &base), &opts(Mode::Fail)).unwrap();
+    type Change = Box<dyn Fn(&mut SessionSpec)>;
+    let variants: Vec<(&str, Change)> = vec![
+        (
+            "big_endian",
+            Box::new(|s| s.writer.endianness = Endianness::Big),
+        ),
+        (
+            "short_names",
+            Box::new(|s| s.writer.short_schema_names = true),
+        ),
+        (
+            "no_metadata",
+            Box::new(|s| s.writer.channel_metadata = false),
+        ),
         ("no_summary", Box::new(|s| s.writer.summary = false)),
         ("unchunked", Box::new(|s| s.writer.chunked = false)),
-        ("lz4", Box::new(|s| s.writer.compression = Some(mcap::Compression::Lz4))),
+        (
+            "lz4",
+            Box::new(|s| s.writer.compression = Some(mcap::Compression::Lz4)),
+        ),
         ("uncompressed", Box::new(|s| s.writer.compression = None)),
-        ("small_chunks", Box::new(|s| {
-            s.writer.chunk_size = Some(2048);
-            s.writer.summary = false;
-        })),
+        (
+            "small_chunks",
+            Box::new(|s| {
+                s.writer.chunk_size = Some(2048);
+                s.writer.summary = false;
+            }),
+        ),
     ];
     for (name, change) in variants {
         let mut spec = base.clone();
         spec.name = name.into();
         change(&mut spec);
         let path = write_bag(dir.path(), &spec);
-        let idx = mcap_reader::index_file(&path, &opts(Mode::Fail)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let idx = mcap_reader::index_file(&path, &opts(Mode::Fail))
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(idx.session, name, "session from the metadata record");
         assert_eq!(idx.frames, reference.frames, "{name}: same pairing");
         let stamps: Vec<i64> = idx.rgb.iter().map(|m| m.stamp_ns).collect();
@@ -137,7 +183,11 @@ fn pairing_tolerates_jitter_and_counts_a_missing_partner() {
     let idx = mcap_reader::index_file(&write_bag(dir.path(), &spec), &opts(Mode::Fail)).unwrap();
     assert_eq!(idx.rgb.len(), 9);
     assert_eq!(idx.depth.len(), 8);
-    assert_eq!(idx.frames.len(), 7, "10 frames minus 2 without depth minus 1 without colour");
+    assert_eq!(
+        idx.frames.len(),
+        7,
+        "10 frames minus 2 without depth minus 1 without colour"
+    );
     for f in &idx.frames {
         assert!(f.dt_ms.abs() <= 8.0 + 1e-6, "dt {}", f.dt_ms);
     }
@@ -154,7 +204,11 @@ fn pairing_tolerates_jitter_and_counts_a_missing_partner() {
     let mut spec = small_spec("wide", 20);
     spec.depth_jitter_ms = 30.0;
     let idx = mcap_reader::index_file(&write_bag(dir.path(), &spec), &opts(Mode::Fail)).unwrap();
-    assert!(idx.frames.len() < 20 && !idx.frames.is_empty(), "{} paired", idx.frames.len());
+    assert!(
+        idx.frames.len() < 20 && !idx.frames.is_empty(),
+        "{} paired",
+        idx.frames.len()
+    );
     assert_eq!(idx.frames.len() * 2 + idx.unpaired.len(), 40);
     for f in &idx.frames {
         assert!(f.dt_ms.abs() <= 20.0);
@@ -189,18 +243,33 @@ fn truncated_file_fails_with_offset_or_recovers_the_intact_part() {
     truncate(&path, full * 6 / 10);
     match mcap_reader::index_file(&path, &opts(Mode::Fail)) {
         Err(ReadError::Corrupt { offset, what, .. }) => {
-            assert!(offset > 0 && (offset as usize) <= full * 6 / 10, "offset {offset}");
+            assert!(
+                offset > 0 && (offset as usize) <= full * 6 / 10,
+                "offset {offset}"
+            );
             assert!(what.contains("truncated"), "{what}");
         }
         other => panic!("expected a corrupt error, got {other:?}"),
     }
     let idx = mcap_reader::index_file(&path, &opts(Mode::Recover)).expect("recover");
-    assert!(idx.frames.len() >= 4 && idx.frames.len() < 12, "{} frames kept", idx.frames.len());
+    assert!(
+        idx.frames.len() >= 4 && idx.frames.len() < 12,
+        "{} frames kept",
+        idx.frames.len()
+    );
     assert!(idx.report.lost_bytes() > 0);
     // The kept frames decode.
     let mut n = 0;
     mcap_reader::stream_frames(&idx, Mode::Recover, &mut |raw| {
-        frame::decode("s".into(), &raw, Needs { rgb: true, depth: true }).map_err(|e| e.to_string())?;
+        frame::decode(
+            "s".into(),
+            &raw,
+            Needs {
+                rgb: true,
+                depth: true,
+            },
+        )
+        .map_err(|e| e.to_string())?;
         n += 1;
         Ok(())
     })
@@ -215,9 +284,13 @@ fn bit_flip_in_a_chunk_is_caught_by_its_crc() {
     let full = std::fs::metadata(&path).unwrap().len() as usize;
     let intact = mcap_reader::index_file(&path, &opts(Mode::Fail)).unwrap();
     flip(&path, full / 2);
-    let err = mcap_reader::index_file(&path, &opts(Mode::Fail)).expect_err("damage must be noticed");
+    let err =
+        mcap_reader::index_file(&path, &opts(Mode::Fail)).expect_err("damage must be noticed");
     let msg = err.to_string();
-    assert!(msg.contains("corrupt at byte") && msg.contains("flip.mcap"), "{msg}");
+    assert!(
+        msg.contains("corrupt at byte") && msg.contains("flip.mcap"),
+        "{msg}"
+    );
     let idx = mcap_reader::index_file(&path, &opts(Mode::Recover)).expect("recover");
     assert!(idx.report.lost_chunks >= 1, "{:?}", idx.report);
     assert!(!idx.frames.is_empty() && idx.frames.len() < intact.frames.len());
@@ -253,7 +326,14 @@ fn damaged_bytes_anywhere_never_panic() {
             for mode in [Mode::Fail, Mode::Recover] {
                 if let Ok(idx) = mcap_reader::index_file(&target, &opts(mode)) {
                     let _ = mcap_reader::stream_frames(&idx, mode, &mut |raw| {
-                        let _ = frame::decode("s".into(), &raw, Needs { rgb: true, depth: true });
+                        let _ = frame::decode(
+                            "s".into(),
+                            &raw,
+                            Needs {
+                                rgb: true,
+                                depth: true,
+                            },
+                        );
                         Ok(())
                     });
                 }
@@ -272,15 +352,30 @@ fn run_fails_on_a_corrupt_bag_without_partial_tables_and_recovers_with_exit_3() 
     let full = std::fs::metadata(&path).unwrap().len() as usize;
     flip(&path, full / 2);
 
-    let p = pipeline(dir.path(), "", "stages:\n  - id: quality\n    kind: frame_quality\n    inputs: [frames]\n");
-    let out = cli(dir.path(), &["run", p.to_str().unwrap(), "--progress", "quiet"]);
+    let p = pipeline(
+        dir.path(),
+        "",
+        "stages:\n  - id: quality\n    kind: frame_quality\n    inputs: [frames]\n",
+    );
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
     assert_eq!(out.code, 1, "{out:?}");
-    assert!(out.stderr.contains("damaged.mcap") && out.stderr.contains("corrupt at byte"), "{}", out.stderr);
+    assert!(
+        out.stderr.contains("damaged.mcap") && out.stderr.contains("corrupt at byte"),
+        "{}",
+        out.stderr
+    );
     let run = dir.path().join("run");
     for t in ["frames", "frames_sessions", "frames_unpaired", "quality"] {
         assert!(!run.join(t).exists(), "no partial table {t}");
     }
-    let leftovers: Vec<_> = std::fs::read_dir(&run).unwrap().flatten().map(|e| e.file_name()).collect();
+    let leftovers: Vec<_> = std::fs::read_dir(&run)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name())
+        .collect();
     assert!(leftovers.iter().all(|n| n != ".tmp"), "{leftovers:?}");
 
     let p = pipeline(
@@ -288,27 +383,52 @@ fn run_fails_on_a_corrupt_bag_without_partial_tables_and_recovers_with_exit_3() 
         "    on_corrupt: recover\n",
         "stages:\n  - id: quality\n    kind: frame_quality\n    inputs: [frames]\n",
     );
-    let out = cli(dir.path(), &["run", p.to_str().unwrap(), "--progress", "quiet"]);
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
     assert_eq!(out.code, 3, "{out:?}");
-    assert!(out.stderr.contains("lost input") && out.stderr.contains("damaged.mcap"), "{}", out.stderr);
+    assert!(
+        out.stderr.contains("lost input") && out.stderr.contains("damaged.mcap"),
+        "{}",
+        out.stderr
+    );
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run.join("manifest.json")).unwrap()).unwrap();
     let lost = &manifest["stages"]["frames"]["lost"];
-    assert!(lost["bytes"].as_u64().unwrap() > 0 && lost["chunks"].as_u64().unwrap() >= 1, "{lost}");
-    let sessions = crate::common::sql_csv(&run, "SELECT session, frames, lost_chunks FROM frames_sessions ORDER BY session");
+    assert!(
+        lost["bytes"].as_u64().unwrap() > 0 && lost["chunks"].as_u64().unwrap() >= 1,
+        "{lost}"
+    );
+    let sessions = crate::common::sql_csv(
+        &run,
+        "SELECT session, frames, lost_chunks FROM frames_sessions ORDER BY session",
+    );
     let lines: Vec<&str> = sessions.lines().collect();
     assert_eq!(lines[0], "session,frames,lost_chunks");
-    assert!(lines[1].starts_with("damaged,") && !lines[1].ends_with(",0"), "{sessions}");
+    assert!(
+        lines[1].starts_with("damaged,") && !lines[1].ends_with(",0"),
+        "{sessions}"
+    );
     assert_eq!(lines[2], "healthy,5,0");
     // A cached re-run still reports the loss.
-    let again = cli(dir.path(), &["run", p.to_str().unwrap(), "--progress", "quiet"]);
+    let again = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
     assert_eq!(again.code, 3);
     assert!(again.stdout.contains("skipped"));
 
     // inspect says what is wrong and where.
     let out = cli(dir.path(), &["inspect", path.to_str().unwrap()]);
     assert_eq!(out.code, 3, "{out:?}");
-    assert!(out.stdout.contains("damage:") && out.stdout.contains("chunk(s) unreadable") && out.stdout.contains("  byte "), "{}", out.stdout);
+    assert!(
+        out.stdout.contains("damage:")
+            && out.stdout.contains("chunk(s) unreadable")
+            && out.stdout.contains("  byte "),
+        "{}",
+        out.stdout
+    );
 }
 
 #[test]
@@ -326,7 +446,11 @@ fn inspect_lists_topics_counts_schemas_and_time_range() {
         "tf2_msgs/msg/TFMessage",
         "damage:   none",
     ] {
-        assert!(out.stdout.contains(want), "missing {want:?} in\n{}", out.stdout);
+        assert!(
+            out.stdout.contains(want),
+            "missing {want:?} in\n{}",
+            out.stdout
+        );
     }
     let not_mcap = dir.path().join("notes.mcap");
     std::fs::write(&not_mcap, "hello").unwrap();
@@ -345,5 +469,8 @@ fn wrong_schema_on_a_role_topic_is_a_clear_error() {
     let path = write_bag(dir.path(), &spec);
     let err = mcap_reader::index_file(&path, &opts(Mode::Fail)).expect_err("schema mismatch");
     let msg = err.to_string();
-    assert!(msg.contains("/kinect2/hd/camera_info") && msg.contains("CameraInfo"), "{msg}");
+    assert!(
+        msg.contains("/kinect2/hd/camera_info") && msg.contains("CameraInfo"),
+        "{msg}"
+    );
 }

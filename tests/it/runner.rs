@@ -33,19 +33,39 @@ fn tables_land_as_hive_partitioned_parquet_with_a_manifest() {
     write_bag(&bags, &small_spec("alpha", 6));
     write_bag(&bags, &small_spec("beta", 4));
     let p = pipeline(dir.path(), "", STAGES);
-    let out = cli(dir.path(), &["run", p.to_str().unwrap(), "--progress", "lines"]);
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "lines"],
+    );
     assert_eq!(out.code, 0, "{out:?}");
-    assert!(out.stderr.contains("[quality]"), "progress lines on stderr: {}", out.stderr);
+    assert!(
+        out.stderr.contains("[quality]"),
+        "progress lines on stderr: {}",
+        out.stderr
+    );
     let run = dir.path().join("run");
-    for t in ["frames", "frames_sessions", "frames_unpaired", "quality", "per_session"] {
+    for t in [
+        "frames",
+        "frames_sessions",
+        "frames_unpaired",
+        "quality",
+        "per_session",
+    ] {
         assert!(run.join(t).is_dir(), "table {t}");
     }
-    assert!(run.join("frames/session=alpha/part-00000.parquet").is_file());
+    assert!(
+        run.join("frames/session=alpha/part-00000.parquet")
+            .is_file()
+    );
     assert!(run.join("frames/session=beta/part-00000.parquet").is_file());
-    assert!(run.join("quality/session=alpha/part-00000.parquet").is_file());
+    assert!(
+        run.join("quality/session=alpha/part-00000.parquet")
+            .is_file()
+    );
     assert!(!run.join(".tmp").exists());
 
-    let m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("manifest.json")).unwrap()).unwrap();
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(m["pipeline"], "test");
     let frames = &m["stages"]["frames"];
     assert_eq!(frames["kind"], "mcap");
@@ -64,10 +84,16 @@ fn tables_land_as_hive_partitioned_parquet_with_a_manifest() {
         .collect();
     assert_eq!(cols.first(), Some(&"frame"));
     assert_eq!(cols.last(), Some(&"session"));
-    assert_eq!(m["stages"]["quality"]["input_hashes"]["frames"], frames["key"]);
+    assert_eq!(
+        m["stages"]["quality"]["input_hashes"]["frames"],
+        frames["key"]
+    );
     assert_eq!(m["stages"]["quality"]["tables"]["quality"]["rows"], 10);
 
-    let csv = sql_csv(&run, "SELECT session, n, valid > 0.5 AND valid < 1.0 AS plausible FROM per_session ORDER BY session");
+    let csv = sql_csv(
+        &run,
+        "SELECT session, n, valid > 0.5 AND valid < 1.0 AS plausible FROM per_session ORDER BY session",
+    );
     assert_eq!(csv, "session,n,plausible\nalpha,6,true\nbeta,4,true\n");
 }
 
@@ -92,12 +118,18 @@ fn unchanged_stages_are_skipped_and_changes_rerun_what_depends_on_them() {
     assert!(all(&second, false), "second run skips: {second:?}");
 
     // A changed stage config re-runs it and what reads it, not its source.
-    let text = std::fs::read_to_string(&p).unwrap().replace("min_depth_m: 0.5", "min_depth_m: 0.8");
+    let text = std::fs::read_to_string(&p)
+        .unwrap()
+        .replace("min_depth_m: 0.5", "min_depth_m: 0.8");
     std::fs::write(&p, text).unwrap();
     let third = run(&[]);
     assert_eq!(
         third,
-        vec![("frames".into(), false), ("quality".into(), true), ("per_session".into(), true)]
+        vec![
+            ("frames".into(), false),
+            ("quality".into(), true),
+            ("per_session".into(), true)
+        ]
     );
 
     // --force re-runs everything.
@@ -120,9 +152,16 @@ fn unchanged_stages_are_skipped_and_changes_rerun_what_depends_on_them() {
 fn a_missing_input_folder_names_the_pattern() {
     let dir = tmp();
     let p = pipeline(dir.path(), "", "");
-    let out = cli(dir.path(), &["run", p.to_str().unwrap(), "--progress", "quiet"]);
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
     assert_eq!(out.code, 1);
-    assert!(out.stderr.contains("no file matches") && out.stderr.contains("bags/*.mcap"), "{}", out.stderr);
+    assert!(
+        out.stderr.contains("no file matches") && out.stderr.contains("bags/*.mcap"),
+        "{}",
+        out.stderr
+    );
 }
 
 #[test]
@@ -134,17 +173,37 @@ fn generate_records_the_built_in_sessions_once_and_reuses_them() {
         data.display()
     );
     let p = pipeline(dir.path(), &extra, "");
-    let out = cli(dir.path(), &["run", p.to_str().unwrap(), "--progress", "quiet"]);
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
     assert_eq!(out.code, 0, "{out:?}");
-    let files: Vec<_> = std::fs::read_dir(&data).unwrap().flatten().map(|e| e.file_name()).collect();
+    let files: Vec<_> = std::fs::read_dir(&data)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name())
+        .collect();
     assert_eq!(files.len(), 2, "{files:?}");
     let first = std::fs::read(data.join("session-00.mcap")).unwrap();
-    let out = cli(dir.path(), &["run", p.to_str().unwrap(), "--progress", "quiet"]);
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
     assert_eq!(out.code, 0);
     assert!(out.stdout.contains("skipped"));
-    assert_eq!(std::fs::read(data.join("session-00.mcap")).unwrap(), first, "not re-recorded");
-    let csv = sql_csv(&dir.path().join("run"), "SELECT session, rgb_width, rgb_height, depth_width, depth_height, count(*) AS n FROM frames GROUP BY 1,2,3,4,5 ORDER BY 1");
-    assert_eq!(csv, "session,rgb_width,rgb_height,depth_width,depth_height,n\nsession-00,1920,1080,512,424,3\nsession-01,1920,1080,512,424,3\n");
+    assert_eq!(
+        std::fs::read(data.join("session-00.mcap")).unwrap(),
+        first,
+        "not re-recorded"
+    );
+    let csv = sql_csv(
+        &dir.path().join("run"),
+        "SELECT session, rgb_width, rgb_height, depth_width, depth_height, count(*) AS n FROM frames GROUP BY 1,2,3,4,5 ORDER BY 1",
+    );
+    assert_eq!(
+        csv,
+        "session,rgb_width,rgb_height,depth_width,depth_height,n\nsession-00,1920,1080,512,424,3\nsession-01,1920,1080,512,424,3\n"
+    );
 }
 
 #[test]

@@ -11,7 +11,10 @@ fn small_run() -> (tempfile::TempDir, std::path::PathBuf) {
     write_bag(&bags, &a);
     write_bag(&bags, &small_spec("south", 3));
     let p = pipeline(dir.path(), "", "");
-    let out = cli(dir.path(), &["run", p.to_str().unwrap(), "--progress", "quiet"]);
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
     assert_eq!(out.code, 0, "{out:?}");
     let run = dir.path().join("run");
     (dir, run)
@@ -38,15 +41,50 @@ fn frames_table_snapshot() {
 fn shipped_queries_run_on_a_run() {
     let (dir, run) = small_run();
     let q = concat!(env!("CARGO_MANIFEST_DIR"), "/queries");
-    let out = cli(dir.path(), &["sql", "--run", run.to_str().unwrap(), "--format", "csv", "-f", &format!("{q}/frames_per_session.sql")]);
+    let out = cli(
+        dir.path(),
+        &[
+            "sql",
+            "--run",
+            run.to_str().unwrap(),
+            "--format",
+            "csv",
+            "-f",
+            &format!("{q}/frames_per_session.sql"),
+        ],
+    );
     assert_eq!(out.code, 0, "{out:?}");
     assert!(out.stdout.starts_with("session,frames,"), "{}", out.stdout);
-    assert!(out.stdout.contains("\nnorth,3,") && out.stdout.contains("\nsouth,3,"), "{}", out.stdout);
-    let out = cli(dir.path(), &["sql", "--run", run.to_str().unwrap(), "--format", "csv", "-f", &format!("{q}/unpaired_messages.sql")]);
+    assert!(
+        out.stdout.contains("\nnorth,3,") && out.stdout.contains("\nsouth,3,"),
+        "{}",
+        out.stdout
+    );
+    let out = cli(
+        dir.path(),
+        &[
+            "sql",
+            "--run",
+            run.to_str().unwrap(),
+            "--format",
+            "csv",
+            "-f",
+            &format!("{q}/unpaired_messages.sql"),
+        ],
+    );
     assert_eq!(out.code, 0, "{out:?}");
     assert!(out.stdout.contains("north,rgb,"), "{}", out.stdout);
     for f in std::fs::read_dir(q).unwrap().flatten() {
-        let out = cli(dir.path(), &["sql", "--run", run.to_str().unwrap(), "-f", f.path().to_str().unwrap()]);
+        let out = cli(
+            dir.path(),
+            &[
+                "sql",
+                "--run",
+                run.to_str().unwrap(),
+                "-f",
+                f.path().to_str().unwrap(),
+            ],
+        );
         assert_eq!(out.code, 0, "{}: {}", f.path().display(), out.stderr);
     }
 }
@@ -57,15 +95,43 @@ fn formats_and_output_files() {
     let r = run.to_str().unwrap();
     let q = "SELECT session, count(*) AS n FROM frames GROUP BY session ORDER BY session";
     let json = cli(dir.path(), &["sql", "--run", r, "--format", "json", q]);
-    assert_eq!(json.stdout, "{\"session\":\"north\",\"n\":3}\n{\"session\":\"south\",\"n\":3}\n");
+    assert_eq!(
+        json.stdout,
+        "{\"session\":\"north\",\"n\":3}\n{\"session\":\"south\",\"n\":3}\n"
+    );
     let table = cli(dir.path(), &["sql", "--run", r, q]);
     assert!(table.stdout.contains("| north   | 3 |"), "{}", table.stdout);
     let out_file = dir.path().join("out.csv");
-    let o = cli(dir.path(), &["sql", "--run", r, "--format", "csv", "--out", out_file.to_str().unwrap(), q]);
+    let o = cli(
+        dir.path(),
+        &[
+            "sql",
+            "--run",
+            r,
+            "--format",
+            "csv",
+            "--out",
+            out_file.to_str().unwrap(),
+            q,
+        ],
+    );
     assert_eq!(o.code, 0);
-    assert_eq!(std::fs::read_to_string(out_file).unwrap(), "session,n\nnorth,3\nsouth,3\n");
+    assert_eq!(
+        std::fs::read_to_string(out_file).unwrap(),
+        "session,n\nnorth,3\nsouth,3\n"
+    );
     // The run can be named by its pipeline file too.
-    let o = cli(dir.path(), &["sql", "--run", dir.path().join("pipeline.yaml").to_str().unwrap(), "--format", "csv", "SELECT count(*) AS n FROM frames_unpaired"]);
+    let o = cli(
+        dir.path(),
+        &[
+            "sql",
+            "--run",
+            dir.path().join("pipeline.yaml").to_str().unwrap(),
+            "--format",
+            "csv",
+            "SELECT count(*) AS n FROM frames_unpaired",
+        ],
+    );
     assert_eq!(o.stdout, "n\n1\n");
 }
 
@@ -76,7 +142,10 @@ fn query_errors_are_reported_not_panicked() {
     let o = cli(dir.path(), &["sql", "--run", r, "SELECT nope FROM frames"]);
     assert_eq!(o.code, 1);
     assert!(o.stderr.contains("nope"), "{}", o.stderr);
-    let o = cli(dir.path(), &["sql", "--run", dir.path().to_str().unwrap(), "SELECT 1"]);
+    let o = cli(
+        dir.path(),
+        &["sql", "--run", dir.path().to_str().unwrap(), "SELECT 1"],
+    );
     assert_eq!(o.code, 2);
     assert!(o.stderr.contains("no manifest.json"), "{}", o.stderr);
 }

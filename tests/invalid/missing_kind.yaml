@@ -1,0 +1,9 @@
+# expect-error: :8:5: stages[0]: missing `kind`; stage kinds are `frame_quality` or `sql`
+name: no_kind
+sources:
+  - id: frames
+    kind: mcap
+    paths: [data/*.mcap]
+stages:
+  - id: quality
+    inputs: [frames]
