@@ -256,10 +256,12 @@ pub fn parse(path: &Path, text: &str) -> Result<Pipeline, ConfigError> {
                     Some(item) => items.push(item),
                     None => {
                         if let Some(id) = v.get("id").and_then(Value::as_str) {
-                            broken.push(Broken {
-                                id: id.to_string(),
-                                source: section == "sources",
-                            });
+                            let kind = v.get("kind").and_then(Value::as_str).unwrap_or("");
+                            let tables = match section {
+                                "sources" => stages::source_table_names(kind, id),
+                                _ => vec![id.to_string()],
+                            };
+                            broken.push(Broken { tables });
                         }
                     }
                 }
@@ -375,19 +377,14 @@ fn check_item(
 /// A node whose own config has problems (already reported): its tables are not declared, but
 /// an input naming them is not reported again as unknown.
 struct Broken {
-    id: String,
-    source: bool,
+    /// The tables it would have written, had its config been valid.
+    tables: Vec<String>,
 }
 
 impl Broken {
-    /// Whether `table` is (probably) one of this node's tables: its id, or `<id>_…` for a
-    /// source, whose extra tables are named so.
+    /// Whether `table` is one of this node's tables.
     fn may_produce(&self, table: &str) -> bool {
-        table == self.id
-            || (self.source
-                && table
-                    .strip_prefix(self.id.as_str())
-                    .is_some_and(|rest| rest.starts_with('_')))
+        self.tables.iter().any(|t| t == table)
     }
 }
 
@@ -449,7 +446,9 @@ fn resolve(
     // Inputs exist.
     let all_tables: Vec<String> = {
         let mut v: Vec<String> = table_owner.keys().cloned().collect();
+        v.extend(broken.iter().flat_map(|b| b.tables.iter().cloned()));
         v.sort();
+        v.dedup();
         v
     };
     let mut deps: Vec<Vec<usize>> = vec![Vec::new(); items.len()];

@@ -71,7 +71,7 @@ pub fn check(schema: &Value, instance: &Value, base: &str, pos: &PosMap, diags: 
                     key_path(&pointer),
                     format!(
                         "invalid value {}; valid values are {}",
-                        describe(err.instance.as_ref()),
+                        err.instance,
                         choices(&opts)
                     ),
                 );
@@ -92,7 +92,7 @@ pub fn check(schema: &Value, instance: &Value, base: &str, pos: &PosMap, diags: 
                 key_path(&pointer),
                 format!(
                     "invalid value {}; it must match the pattern `{pattern}`",
-                    describe(err.instance.as_ref())
+                    err.instance
                 ),
             ),
             _ => diags.push(pos.value_pos(&pointer), key_path(&pointer), err.to_string()),
@@ -137,7 +137,7 @@ fn explain_alternatives(
             key_path(pointer),
             format!(
                 "invalid value {}; valid values are {}",
-                describe(instance),
+                instance,
                 choices(&values)
             ),
         );

@@ -128,6 +128,15 @@ pub struct SchemaProblem {
     pub message: String,
 }
 
+/// The tables a source of `kind` with `id` writes (known from the kind alone, so problems in
+/// its config don't hide them from the inputs check).
+pub fn source_table_names(kind: &str, id: &str) -> Vec<String> {
+    match kind {
+        "mcap" => mcap::outputs(id).into_iter().map(|t| t.name).collect(),
+        _ => vec![id.to_string()],
+    }
+}
+
 /// A parsed source config.
 #[derive(Debug, Clone)]
 pub enum SourceConfig {

@@ -1,7 +1,7 @@
 # expect-error: many_problems.yaml: 11 problems found
 # expect-error: many_problems.yaml:15:1: run_directory: unknown key `run_directory`
 # expect-error: many_problems.yaml:20:24: sources[0].sync_tolerance_ms: wrong type: expected number, found string "fast"
-# expect-error: many_problems.yaml:21:17: sources[0].on_corrupt: invalid value string "maybe"; valid values are `fail` or `recover`
+# expect-error: many_problems.yaml:21:17: sources[0].on_corrupt: invalid value "maybe"; valid values are `fail` or `recover`
 # expect-error: many_problems.yaml:23:7: sources[0].topics.colour: unknown key `colour`
 # expect-error: many_problems.yaml:29:11: stages[0].kind: unknown stage kind `frame_qualty`
 # expect-error: many_problems.yaml:31:5: stages[1]: missing required key `query`

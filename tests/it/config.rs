@@ -150,7 +150,11 @@ fn the_multi_problem_file_reports_every_problem_at_its_place() {
         out.stderr
     );
     // `by_frames` reads a table of the broken source `frames`: not reported a second time.
-    assert!(!out.stderr.contains("frames_sessions"), "{}", out.stderr);
+    assert!(
+        !out.stderr.contains("unknown input `frames_sessions`"),
+        "{}",
+        out.stderr
+    );
 }
 
 /// The diagnostics `config::load` gives for one invalid file.
@@ -200,7 +204,7 @@ fn unknown_keys_and_kinds_point_at_the_offending_key_or_value() {
             8,
             17,
             "sources[0].on_corrupt",
-            "invalid value string \"maybe\"",
+            "invalid value \"maybe\"",
         ),
     ];
     for (file, line, col, path, message) in cases {
