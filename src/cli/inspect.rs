@@ -68,6 +68,22 @@ pub fn run(file: &Path) -> Result<i32> {
         }
         Err(WalkError::Visitor(w)) => anyhow::bail!("{}: {w}", file.display()),
     };
+    // Message-level damage (a colour, depth, calibration or tf message whose CDR does not
+    // decode) is only visible to the ROS 2 reader: ask it too, with the default topics.
+    let opts = crate::io::mcap_reader::ReadOptions {
+        topics: crate::stages::mcap::Topics::default(),
+        mode: Mode::Recover,
+        sync_tolerance_ms: 20.0,
+    };
+    let mut report = report;
+    if let Ok(idx) = crate::io::mcap_reader::index_file(file, &opts) {
+        for d in idx.report.damage {
+            if !report.damage.contains(&d) {
+                report.damage.push(d);
+            }
+        }
+        report.damage.sort_by_key(|d| d.offset);
+    }
     let mut out = std::io::stdout().lock();
     writeln!(out, "file:     {} ({len} bytes)", file.display())?;
     if let Some(s) = &session {

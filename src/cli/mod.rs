@@ -112,7 +112,17 @@ pub fn main() -> i32 {
             return code;
         }
     };
-    match dispatch(cli) {
+    // Last line of defence: a bug anywhere becomes exit code 1 with a message, not a crash.
+    let outcome = match std::panic::catch_unwind(|| dispatch(cli)) {
+        Ok(r) => r,
+        Err(_) => {
+            eprintln!(
+                "error: internal error (a bug in reachflow); please report it with the command and input"
+            );
+            return EXIT_FAILED;
+        }
+    };
+    match outcome {
         Ok(code) => code,
         Err(e) => {
             if is_broken_pipe(&e) {

@@ -439,7 +439,19 @@ fn resolve(
         if let NodeConfig::Stage(_) = it.config
             && ok[n]
         {
-            table_owner.entry(it.id.clone()).or_insert(n);
+            if let Some(&other) = table_owner.get(&it.id) {
+                diags.push(
+                    pos.value_pos(&id_ptr),
+                    key_path(&id_ptr),
+                    format!(
+                        "stage id `{}` clashes with a table of `{}`; pick another id",
+                        it.id, items[other].id
+                    ),
+                );
+                ok[n] = false;
+            } else {
+                table_owner.insert(it.id.clone(), n);
+            }
         }
         declared.push(outs);
     }

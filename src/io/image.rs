@@ -51,6 +51,10 @@ pub enum ImageError {
     },
 }
 
+/// Largest image reachflow decodes, in pixels (a 1080p frame is 2.1 Mpx). A corrupt header
+/// asking for more is an error, not an allocation.
+pub const MAX_PIXELS: u64 = 64 * 1024 * 1024;
+
 const RGB_SUPPORTED: &str = "CompressedImage jpeg/png, Image bgr8/rgb8";
 const DEPTH_SUPPORTED: &str =
     "Image 16UC1 (mm) or 32FC1 (m), CompressedImage `16UC1; png compressed`";
@@ -136,7 +140,13 @@ fn decode_jpeg(data: &[u8]) -> Result<RgbImage, ImageError> {
     use zune_jpeg::zune_core::bytestream::ZCursor;
     use zune_jpeg::zune_core::colorspace::ColorSpace;
     use zune_jpeg::zune_core::options::DecoderOptions;
-    let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
+    let opts = DecoderOptions::default()
+        .jpeg_set_out_colorspace(ColorSpace::RGB)
+        .set_max_width(16_384)
+        .set_max_height(16_384);
+    if let Some((w, h)) = compressed_size(data) {
+        check_pixels("colour", w, h)?;
+    }
     let mut dec = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(data), opts);
     let pixels = dec
         .decode()
@@ -168,10 +178,15 @@ fn decode_png(data: &[u8], role: &'static str) -> Result<PngPixels, ImageError> 
     let mut reader = dec
         .read_info()
         .map_err(|e| corrupt(role, format!("PNG: {e}")))?;
+    let (w, h) = (reader.info().width, reader.info().height);
+    check_pixels(role, w, h)?;
     let size = reader
         .output_buffer_size()
         .ok_or_else(|| corrupt(role, "PNG too large"))?;
-    let mut buf = vec![0u8; size];
+    let mut buf = Vec::new();
+    buf.try_reserve_exact(size)
+        .map_err(|_| corrupt(role, format!("PNG of {w}x{h} does not fit in memory")))?;
+    buf.resize(size, 0);
     let info = reader
         .next_frame(&mut buf)
         .map_err(|e| corrupt(role, format!("PNG: {e}")))?;
@@ -214,6 +229,19 @@ fn png_to_rgb(p: PngPixels) -> Result<RgbImage, ImageError> {
     })
 }
 
+fn check_pixels(role: &'static str, w: u32, h: u32) -> Result<(), ImageError> {
+    if w == 0 || h == 0 {
+        return Err(corrupt(role, format!("image size {w}x{h} is empty")));
+    }
+    if u64::from(w) * u64::from(h) > MAX_PIXELS {
+        return Err(corrupt(
+            role,
+            format!("image size {w}x{h} exceeds the {MAX_PIXELS}-pixel limit"),
+        ));
+    }
+    Ok(())
+}
+
 /// Decode a raw sensor_msgs/Image colour payload (`bgr8` or `rgb8`).
 pub fn decode_rgb_raw(
     encoding: &str,
@@ -233,6 +261,7 @@ pub fn decode_rgb_raw(
             });
         }
     };
+    check_pixels("colour", width, height)?;
     let row = width as usize * 3;
     let step = step as usize;
     if step < row || data.len() < step * height as usize {
@@ -282,6 +311,7 @@ pub fn decode_depth_raw(
             });
         }
     };
+    check_pixels("depth", width, height)?;
     let row = width as usize * bpp;
     let step = step as usize;
     if step < row || data.len() < step * height as usize {
@@ -461,6 +491,18 @@ mod tests {
         assert_eq!(d.data, vec![3, 2, 1]);
         let d = decode_rgb_raw("rgb8", 1, 1, 4, &[1, 2, 3, 0]).unwrap();
         assert_eq!(d.data, vec![1, 2, 3]);
+    }
+
+    #[test]
+    fn empty_or_huge_sizes_are_errors_not_panics_or_allocations() {
+        assert!(decode_depth_raw("16UC1", 0, 5, 0, false, &[]).is_err());
+        assert!(decode_rgb_raw("bgr8", 0, 0, 0, &[]).is_err());
+        assert!(decode_depth_raw("16UC1", 100_000, 100_000, 200_000, false, &[0; 8]).is_err());
+        // A PNG header claiming 2^31 x 2^31 pixels.
+        let mut png = encode_depth_png(1, 1, &[5]).unwrap();
+        png[16..20].copy_from_slice(&0x7FFF_FFFFu32.to_be_bytes());
+        png[20..24].copy_from_slice(&0x7FFF_FFFFu32.to_be_bytes());
+        assert!(decode_depth_compressed("png", &png).is_err());
     }
 
     #[test]

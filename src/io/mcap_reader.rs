@@ -40,7 +40,7 @@ pub enum ReadError {
         source: std::io::Error,
     },
     /// The file is damaged at `offset` (and the mode is `fail`).
-    #[error("{}: corrupt at byte {offset}: {what} (set `on_corrupt: recover` to use the intact part)", file.display())]
+    #[error("{}: corrupt at byte {offset}: {what}", file.display())]
     Corrupt {
         /// The file.
         file: PathBuf,
@@ -341,6 +341,7 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
     let mut bad_messages: Vec<mcap_scan::Damage> = Vec::new();
     let mut fatal: Option<ReadError> = None;
     let mut time_range: Option<(i64, i64)> = None;
+    let mut seen_topics: std::collections::BTreeSet<String> = std::collections::BTreeSet::new();
 
     let mut visit = |ev: Event<'_>| -> Result<(), String> {
         let m = match ev {
@@ -359,6 +360,9 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
             None => (lt, lt),
             Some((a, b)) => (a.min(lt), b.max(lt)),
         });
+        if !seen_topics.contains(&m.channel.topic) {
+            seen_topics.insert(m.channel.topic.clone());
+        }
         let Some((role, rank)) = role_of(&opts.topics, &m.channel.topic) else {
             return Ok(());
         };
@@ -471,7 +475,11 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
     let mut report = match walked {
         Ok(r) => r,
         Err(WalkError::Corrupt { offset, what }) => {
-            return Err(ReadError::Corrupt { file, offset, what });
+            return Err(ReadError::Corrupt {
+                file,
+                offset,
+                what: with_hint(what, opts.mode),
+            });
         }
         Err(WalkError::Visitor(what)) => return Err(ReadError::Content { file, what }),
     };
@@ -481,7 +489,7 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
         return Err(ReadError::Corrupt {
             file,
             offset: first.offset,
-            what: first.what.clone(),
+            what: with_hint(first.what.clone(), opts.mode),
         });
     }
     report.damage.extend(bad_messages);
@@ -489,13 +497,18 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
 
     let (rgb_topic, rgb) = choose_topic(rgb);
     let (depth_topic, depth) = choose_topic(depth);
-    if rgb.is_empty() && depth.is_empty() && report.damage.is_empty() {
+    if (rgb.is_empty() || depth.is_empty()) && report.damage.is_empty() {
+        let (role, list) = if rgb.is_empty() {
+            ("colour", &opts.topics.rgb)
+        } else {
+            ("depth", &opts.topics.depth)
+        };
         return Err(ReadError::Content {
             file,
             what: format!(
-                "no colour or depth messages; looked for colour on {} and depth on {} (set `topics:` in the source)",
-                opts.topics.rgb.join(", "),
-                opts.topics.depth.join(", ")
+                "no {role} messages on {}; the file has {} (set `topics:` in the source)",
+                list.join(", "),
+                seen_topics.iter().cloned().collect::<Vec<_>>().join(", ")
             ),
         });
     }
@@ -523,6 +536,13 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
         lost_messages,
         time_range,
     })
+}
+
+fn with_hint(what: String, mode: Mode) -> String {
+    match mode {
+        Mode::Fail => format!("{what} (set `on_corrupt: recover` to use the intact part)"),
+        Mode::Recover => what,
+    }
 }
 
 /// Keep the messages of the best-ranked topic present, sorted by stamp.
@@ -556,8 +576,8 @@ fn nearest(sorted: &[MsgMeta], stamp: i64) -> Option<(usize, i64)> {
     let mut best: Option<(usize, i64)> = None;
     for j in [i.wrapping_sub(1), i] {
         if let Some(m) = sorted.get(j) {
-            let d = m.stamp_ns - stamp;
-            if best.is_none_or(|(_, bd)| d.abs() < bd.abs()) {
+            let d = m.stamp_ns.saturating_sub(stamp);
+            if best.is_none_or(|(_, bd)| d.saturating_abs() < bd.saturating_abs()) {
                 best = Some((j, d));
             }
         }
@@ -565,21 +585,44 @@ fn nearest(sorted: &[MsgMeta], stamp: i64) -> Option<(usize, i64)> {
     best
 }
 
-/// Pair colour with depth: every candidate pair within tolerance, taken greedily by smallest
-/// |Δt| so each message is used once (deterministic; ties by colour order).
+/// Pair colour with depth: candidate pairs are each message's nearest neighbours of the other
+/// role within tolerance (two per message, so the work stays linear even when stamps repeat),
+/// taken greedily by smallest |Δt| so each message is used once (deterministic; ties by colour
+/// order).
 pub fn pair(rgb: &[MsgMeta], depth: &[MsgMeta], tol_ms: f64) -> (Vec<FramePair>, Vec<Unpaired>) {
-    let tol_ns = (tol_ms * 1e6).round() as i64;
+    let tol_ns = if tol_ms.is_finite() && tol_ms > 0.0 {
+        (tol_ms * 1e6).min(1e15) as i64
+    } else {
+        0
+    };
     let mut cands: Vec<(i64, usize, usize)> = Vec::new();
+    let mut consider = |i: usize, j: usize| {
+        let d = depth[j]
+            .stamp_ns
+            .saturating_sub(rgb[i].stamp_ns)
+            .saturating_abs();
+        if d <= tol_ns {
+            cands.push((d, i, j));
+        }
+    };
     for (i, r) in rgb.iter().enumerate() {
-        let lo = depth.partition_point(|d| d.stamp_ns < r.stamp_ns - tol_ns);
-        for (j, d) in depth.iter().enumerate().skip(lo) {
-            if d.stamp_ns > r.stamp_ns + tol_ns {
-                break;
+        let lb = depth.partition_point(|d| d.stamp_ns < r.stamp_ns);
+        for j in [lb.wrapping_sub(1), lb] {
+            if j < depth.len() {
+                consider(i, j);
             }
-            cands.push(((d.stamp_ns - r.stamp_ns).abs(), i, j));
+        }
+    }
+    for (j, d) in depth.iter().enumerate() {
+        let lb = rgb.partition_point(|r| r.stamp_ns < d.stamp_ns);
+        for i in [lb.wrapping_sub(1), lb] {
+            if i < rgb.len() {
+                consider(i, j);
+            }
         }
     }
     cands.sort_unstable();
+    cands.dedup();
     let mut rgb_used = vec![false; rgb.len()];
     let mut depth_used = vec![false; depth.len()];
     let mut frames = Vec::new();
@@ -590,7 +633,7 @@ pub fn pair(rgb: &[MsgMeta], depth: &[MsgMeta], tol_ms: f64) -> (Vec<FramePair>,
             frames.push(FramePair {
                 rgb: i,
                 depth: j,
-                dt_ms: (depth[j].stamp_ns - rgb[i].stamp_ns) as f64 / 1e6,
+                dt_ms: depth[j].stamp_ns.saturating_sub(rgb[i].stamp_ns) as f64 / 1e6,
             });
         }
     }
@@ -608,7 +651,7 @@ pub fn pair(rgb: &[MsgMeta], depth: &[MsgMeta], tol_ms: f64) -> (Vec<FramePair>,
         unpaired.push(Unpaired {
             role: RoleKind::Depth,
             stamp_ns: d.stamp_ns,
-            nearest_dt_ms: nearest(rgb, d.stamp_ns).map(|(_, x)| -x as f64 / 1e6),
+            nearest_dt_ms: nearest(rgb, d.stamp_ns).map(|(_, x)| -(x as f64) / 1e6),
         });
     }
     (frames, unpaired)
@@ -623,6 +666,8 @@ pub struct RawFrame {
     pub rgb: (MsgType, Vec<u8>),
     /// The depth message (CDR) and its type.
     pub depth: (MsgType, Vec<u8>),
+    /// Byte offsets of the records holding the colour and depth messages.
+    pub offsets: (u64, u64),
 }
 
 /// Pass 2: walk the file again and call `on_frame` for every paired frame, in file order of
@@ -634,6 +679,9 @@ pub fn stream_frames(
 ) -> Result<(), ReadError> {
     guarded(&index.file, || stream_inner(index, mode, on_frame))
 }
+
+/// Most payload bytes held while waiting for partners during streaming (bounded memory).
+pub const MAX_PENDING_BYTES: usize = 512 << 20;
 
 /// Colour and depth payloads of a frame whose partner may not have arrived yet.
 type HalfFrame = (Option<Vec<u8>>, Option<Vec<u8>>);
@@ -650,6 +698,7 @@ fn stream_inner(
         needed.insert(index.depth[f.depth].ordinal, (n as u32, false));
     }
     let mut pending: HashMap<u32, HalfFrame> = HashMap::new();
+    let mut pending_bytes = 0usize;
     let mut visit = |ev: Event<'_>| -> Result<(), String> {
         let Event::Message(m) = ev else {
             return Ok(());
@@ -658,20 +707,30 @@ fn stream_inner(
             return Ok(());
         };
         let slot = pending.entry(frame).or_default();
+        pending_bytes += m.data.len();
         if is_rgb {
             slot.0 = Some(m.data.to_vec());
         } else {
             slot.1 = Some(m.data.to_vec());
         }
+        if pending_bytes > MAX_PENDING_BYTES {
+            return Err(format!(
+                "more than {} MiB of colour/depth messages wait for their partners; the file's \
+                 colour and depth messages are too far apart in log order to stream",
+                MAX_PENDING_BYTES >> 20
+            ));
+        }
         if slot.0.is_some()
             && slot.1.is_some()
             && let Some((Some(r), Some(d))) = pending.remove(&frame)
         {
+            pending_bytes = pending_bytes.saturating_sub(r.len() + d.len());
             let pair = &index.frames[frame as usize];
             on_frame(RawFrame {
                 frame,
                 rgb: (index.rgb[pair.rgb].msg_type, r),
                 depth: (index.depth[pair.depth].msg_type, d),
+                offsets: (index.rgb[pair.rgb].offset, index.depth[pair.depth].offset),
             })?;
         }
         Ok(())
@@ -681,11 +740,68 @@ fn stream_inner(
         Err(WalkError::Corrupt { offset, what }) => Err(ReadError::Corrupt {
             file: index.file.clone(),
             offset,
-            what,
+            what: with_hint(what, mode),
         }),
         Err(WalkError::Visitor(what)) => Err(ReadError::Content {
             file: index.file.clone(),
             what,
         }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn meta(stamp_ns: i64, ordinal: u64) -> MsgMeta {
+        MsgMeta {
+            ordinal,
+            offset: 0,
+            rank: 0,
+            stamp_ns,
+            log_time_ns: stamp_ns,
+            encoding: String::new(),
+            width: None,
+            height: None,
+            bytes: 0,
+            msg_type: MsgType::Image,
+        }
+    }
+
+    #[test]
+    fn pairs_nearest_within_tolerance_each_message_once() {
+        let ms = 1_000_000;
+        let rgb: Vec<MsgMeta> = [0, 66, 133, 200]
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| meta(t * ms, i as u64))
+            .collect();
+        let depth: Vec<MsgMeta> = [3, 70, 160]
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| meta(t * ms, 10 + i as u64))
+            .collect();
+        let (frames, unpaired) = pair(&rgb, &depth, 20.0);
+        let got: Vec<(usize, usize)> = frames.iter().map(|f| (f.rgb, f.depth)).collect();
+        assert_eq!(
+            got,
+            vec![(0, 0), (1, 1)],
+            "160 ms is 27 ms from 133: beyond 20 ms"
+        );
+        assert_eq!(unpaired.len(), 3);
+        assert_eq!(frames[0].dt_ms, 3.0);
+    }
+
+    #[test]
+    fn equal_stamps_and_absurd_tolerances_stay_linear_and_never_overflow() {
+        let rgb: Vec<MsgMeta> = (0..20_000).map(|i| meta(0, i)).collect();
+        let depth: Vec<MsgMeta> = (0..20_000).map(|i| meta(0, 100_000 + i)).collect();
+        let (frames, unpaired) = pair(&rgb, &depth, 20.0);
+        assert_eq!(frames.len() * 2 + unpaired.len(), 40_000);
+        let far = vec![meta(i64::MIN, 0), meta(i64::MAX, 1)];
+        for tol in [f64::INFINITY, f64::NAN, -5.0, 1e300] {
+            let (f, u) = pair(&far, &far, tol);
+            assert_eq!(f.len() * 2 + u.len(), 4);
+        }
     }
 }

@@ -313,16 +313,27 @@ impl<'b> Walker<'b> {
                 let avail = (buf.len() - at - 9) as u64;
                 if len <= avail {
                     let body = &buf[at + 9..at + 9 + len as usize];
+                    let next = at + 9 + len as usize;
+                    // The record after a candidate must start plausibly too (or be the end).
+                    let next_ok = next == buf.len()
+                        || (next + 9 <= buf.len()
+                            && matches!(buf[next], OP_FOOTER..=OP_DATA_END)
+                            && read_u64(buf, next + 1)
+                                .is_some_and(|l| l <= (buf.len() - next - 9) as u64));
                     let ok = match op {
-                        OP_CHUNK => chunk_records(body).is_ok(),
-                        OP_MESSAGE => match mcap::parse_record(op, body) {
-                            Ok(Record::Message { header, .. }) => {
-                                len >= 22 && self.channels.contains_key(&header.channel_id)
-                            }
-                            _ => false,
-                        },
-                        OP_DATA_END => len == 4,
-                        _ => len == 20,
+                        OP_CHUNK => next_ok && chunk_records(body).is_ok(),
+                        OP_MESSAGE => {
+                            next_ok
+                                && match mcap::parse_record(op, body) {
+                                    Ok(Record::Message { header, .. }) => {
+                                        len >= 22 && self.channels.contains_key(&header.channel_id)
+                                    }
+                                    _ => false,
+                                }
+                        }
+                        OP_DATA_END => len == 4 && next_ok && next < buf.len(),
+                        // A footer is 20 bytes and only the end magic follows it.
+                        _ => len == 20 && next + MAGIC.len() == buf.len() && &buf[next..] == MAGIC,
                     };
                     if ok {
                         return Some(at);
@@ -459,7 +470,7 @@ fn chunk_records(body: &[u8]) -> Result<ChunkBody<'static>, String> {
         Ok(_) => return Err("not a chunk".into()),
         Err(e) => return Err(format!("header does not parse: {e}")),
     };
-    if header.uncompressed_size > (1 << 34) {
+    if header.uncompressed_size > (1 << 32) {
         return Err(format!(
             "implausible uncompressed size {}",
             header.uncompressed_size
@@ -467,8 +478,29 @@ fn chunk_records(body: &[u8]) -> Result<ChunkBody<'static>, String> {
     }
     let plain: Vec<u8> = match header.compression.as_str() {
         "" => data.to_vec(),
-        "zstd" => zstd::bulk::decompress(&data, header.uncompressed_size as usize)
-            .map_err(|e| format!("zstd: {e}"))?,
+        "zstd" => {
+            // Check the size the zstd frame itself declares before allocating what the chunk
+            // header claims: a flipped bit there must not become a 4 GiB allocation.
+            match zstd::zstd_safe::get_frame_content_size(&data) {
+                Ok(Some(n)) if n != header.uncompressed_size => {
+                    return Err(format!(
+                        "header says {} uncompressed bytes, the zstd frame says {n}",
+                        header.uncompressed_size
+                    ));
+                }
+                Ok(Some(_)) => {}
+                Ok(None) if header.uncompressed_size > (1 << 30) => {
+                    return Err(format!(
+                        "implausible uncompressed size {} for a zstd frame without a size",
+                        header.uncompressed_size
+                    ));
+                }
+                Ok(None) => {}
+                Err(_) => return Err("zstd: not a zstd frame".into()),
+            }
+            zstd::bulk::decompress(&data, header.uncompressed_size as usize)
+                .map_err(|e| format!("zstd: {e}"))?
+        }
         _ => {
             let reader = mcap::read::ChunkReader::new(header, &data).map_err(|e| e.to_string())?;
             let mut out = Vec::new();

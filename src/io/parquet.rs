@@ -183,6 +183,11 @@ impl TableWriter {
             }
         }
         for s in distinct {
+            if safe_partition_value(&s) != s {
+                return Err(self.data_err(format!(
+                    "session value `{s}` can't name a partition folder; use letters, digits, `_`, `-` and `.` only"
+                )));
+            }
             let part = if sessions.len() == 1 || (0..sessions.len()).all(|i| sessions.value(i) == s)
             {
                 batch.clone()
@@ -230,7 +235,13 @@ impl TableWriter {
             std::fs::rename(&self.final_dir, &trash).map_err(|e| io(&self.final_dir, e))?;
             old = Some(trash);
         }
-        std::fs::rename(&self.tmp_dir, &self.final_dir).map_err(|e| io(&self.tmp_dir, e))?;
+        if let Err(e) = std::fs::rename(&self.tmp_dir, &self.final_dir) {
+            // Put the previous version back rather than leave no table at all.
+            if let Some(trash) = &old {
+                let _ = std::fs::rename(trash, &self.final_dir);
+            }
+            return Err(io(&self.tmp_dir, e));
+        }
         if let Some(trash) = old {
             let _ = std::fs::remove_dir_all(trash);
         }

@@ -261,6 +261,8 @@ pub fn run(p: &Pipeline, opts: RunOptions) -> Result<RunSummary, RunError> {
     manifest.reachflow_version = crate::VERSION.to_string();
     manifest.pipeline = p.name.clone();
     manifest.pipeline_file = p.file.display().to_string();
+    // Leftovers of an interrupted run (Ctrl-C, crash) are incomplete by definition.
+    let _ = std::fs::remove_dir_all(p.run_dir.join(".tmp"));
     // Forget stages that are no longer in the pipeline file.
     manifest.stages.retain(|id, _| p.node(id).is_some());
     let mut cx = Ctx {
@@ -643,14 +645,24 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
                     .map(|r| frame::decode(session.clone(), r, needs))
                     .collect();
                 let mut frames = Vec::with_capacity(decoded.len());
-                for d in decoded {
+                for (d, raw) in decoded.into_iter().zip(buf.iter()) {
+                    // The record of the image that failed (colour first, it is decoded first).
+                    let offset = match &d {
+                        Err(frame::FrameError::Cdr { role: "depth", .. }) => raw.offsets.1,
+                        Err(frame::FrameError::Image { source, .. })
+                            if source.to_string().contains("depth") =>
+                        {
+                            raw.offsets.1
+                        }
+                        _ => raw.offsets.0,
+                    };
                     match d {
                         Ok(f) => frames.push(f),
                         Err(e) if opts.mode == Mode::Recover => {
                             lost_frames += 1;
                             lost_places.push(LostPlace {
                                 file: idx.file.display().to_string(),
-                                offset: 0,
+                                offset,
                                 bytes: 0,
                                 what: e.to_string(),
                             });
@@ -658,8 +670,9 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
                         Err(e) => {
                             return Err(RunError::Read {
                                 id: root.id.clone(),
-                                source: ReadError::Content {
+                                source: ReadError::Corrupt {
                                     file: idx.file.clone(),
+                                    offset,
                                     what: format!(
                                         "{e} (set `on_corrupt: recover` to skip such frames)"
                                     ),
@@ -703,7 +716,7 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
     }
     task.finish(&format!("{total} frames"));
     let seconds = start.elapsed().as_secs_f64();
-    let lost = (lost_frames > 0).then(|| Lost {
+    let mut lost = (lost_frames > 0).then(|| Lost {
         frames: lost_frames,
         places: lost_places,
         ..Lost::default()
@@ -726,7 +739,8 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
             .map(|u| (u.clone(), cx.keys.get(u).cloned().unwrap_or_default()))
             .collect();
         let key = cx.keys.get(&n.id).cloned().unwrap_or_default();
-        cx.record(n, key, inputs, tables, seconds, lost.clone())?;
+        // The loss belongs to the pass, not to each stage: record it once.
+        cx.record(n, key, inputs, tables, seconds, lost.take())?;
     }
     Ok(())
 }

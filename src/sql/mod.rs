@@ -54,7 +54,10 @@ pub fn runtime() -> Result<tokio::runtime::Runtime, SqlError> {
 pub async fn open_run(run_dir: &Path, manifest: &Manifest) -> Result<SessionContext, SqlError> {
     let ctx = SessionContext::new();
     for (name, t) in manifest.tables() {
-        register(&ctx, run_dir, name, t).await?;
+        // One missing table should not make the others unqueryable.
+        if let Err(e) = register(&ctx, run_dir, name, t).await {
+            eprintln!("warning: {e}");
+        }
     }
     Ok(ctx)
 }

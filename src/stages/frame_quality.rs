@@ -28,9 +28,11 @@ and, with `color_stats`, mean colour luma. Input: a frames table. Output: one ro
 pub struct FrameQualityConfig {
     /// Nearest depth counted as valid, in metres (Kinect v2: 0.5).
     #[serde(default = "default_min_depth_m")]
+    #[schemars(range(min = 0.0, max = 100.0))]
     pub min_depth_m: f64,
     /// Farthest depth counted as valid, in metres (Kinect v2: 4.5).
     #[serde(default = "default_max_depth_m")]
+    #[schemars(range(min = 0.0, max = 100.0))]
     pub max_depth_m: f64,
     /// Also decode the colour image and report its mean luma (costs a JPEG decode per frame).
     #[serde(default)]
@@ -156,7 +158,7 @@ impl FrameQualityConfig {
             Some(d) => {
                 d.m.iter()
                     .copied()
-                    .filter(|&z| z >= lo && z <= hi)
+                    .filter(|&z| z > 0.0 && z >= lo && z <= hi)
                     .collect()
             }
             None => Vec::new(),

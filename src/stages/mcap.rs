@@ -30,6 +30,7 @@ pub struct McapSourceConfig {
     pub topics: Topics,
     /// Largest colour–depth stamp difference that still pairs two messages, in milliseconds.
     #[serde(default = "default_sync_tolerance_ms")]
+    #[schemars(range(min = 0.0, max = 10000.0))]
     pub sync_tolerance_ms: f64,
     /// What to do with a corrupt or truncated file: `fail` stops the run with the file and byte
     /// offset; `recover` uses the intact messages, counts the loss and exits with code 3.

@@ -90,7 +90,33 @@ pub fn kind_doc(name: &str) -> Option<KindDoc> {
 
 fn schema_of<T: schemars::JsonSchema>() -> Value {
     let schema = schemars::SchemaGenerator::default().into_root_schema_for::<T>();
-    serde_json::to_value(schema).unwrap_or(Value::Null)
+    let mut v = serde_json::to_value(schema).unwrap_or(Value::Null);
+    add_integer_bounds(&mut v);
+    v
+}
+
+/// schemars marks `u32` fields with `format: uint32`, which JSON Schema validators ignore; add
+/// the `maximum` so an out-of-range number is reported at its key, not by serde later.
+fn add_integer_bounds(v: &mut Value) {
+    match v {
+        Value::Object(o) => {
+            let max = match o.get("format").and_then(Value::as_str) {
+                Some("uint8") => Some(u64::from(u8::MAX)),
+                Some("uint16") => Some(u64::from(u16::MAX)),
+                Some("uint32") => Some(u64::from(u32::MAX)),
+                Some("uint64") | Some("uint") => Some(i64::MAX as u64),
+                _ => None,
+            };
+            if let Some(m) = max {
+                o.entry("maximum").or_insert(Value::from(m));
+            }
+            for x in o.values_mut() {
+                add_integer_bounds(x);
+            }
+        }
+        Value::Array(a) => a.iter_mut().for_each(add_integer_bounds),
+        _ => {}
+    }
 }
 
 /// A table a node writes: its name (queryable in SQL), Arrow schema and layout.

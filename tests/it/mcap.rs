@@ -474,3 +474,27 @@ fn wrong_schema_on_a_role_topic_is_a_clear_error() {
         "{msg}"
     );
 }
+
+#[test]
+fn a_missing_depth_topic_names_what_the_file_has() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    write_bag(&bags, &small_spec("only", 2));
+    let p = pipeline(
+        dir.path(),
+        "    topics:\n      depth: [/camera/depth]\n",
+        "",
+    );
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
+    assert_eq!(out.code, 1, "{out:?}");
+    assert!(
+        out.stderr.contains("no depth messages on /camera/depth")
+            && out.stderr.contains("/kinect2/sd/image_depth"),
+        "{}",
+        out.stderr
+    );
+}
