@@ -18,6 +18,8 @@ pub struct Needs {
     pub rgb: bool,
     /// The depth image.
     pub depth: bool,
+    /// The simulator's ground truth (when the bag has it).
+    pub gt: bool,
 }
 
 impl Needs {
@@ -26,6 +28,7 @@ impl Needs {
         Needs {
             rgb: self.rgb || o.rgb,
             depth: self.depth || o.depth,
+            gt: self.gt || o.gt,
         }
     }
 }
@@ -41,6 +44,8 @@ pub struct Frame {
     pub rgb: Option<RgbImage>,
     /// The depth image, when needed.
     pub depth: Option<DepthImage>,
+    /// Ground truth, when needed and present.
+    pub gt: Option<super::ground_truth::GtFrame>,
 }
 
 /// Why a frame could not be decoded.
@@ -53,6 +58,14 @@ pub enum FrameError {
         frame: u32,
         /// `colour` or `depth`.
         role: &'static str,
+        /// What is wrong.
+        what: String,
+    },
+    /// The ground-truth message did not parse.
+    #[error("frame {frame}: {what}")]
+    GroundTruth {
+        /// Frame number.
+        frame: u32,
         /// What is wrong.
         what: String,
     },
@@ -114,10 +127,18 @@ pub fn decode(session: Arc<str>, raw: &RawFrame, needs: Needs) -> Result<Frame, 
     } else {
         None
     };
+    let gt = match (&raw.gt, needs.gt) {
+        (Some(data), true) => Some(
+            super::ground_truth::parse(data)
+                .map_err(|what| FrameError::GroundTruth { frame, what })?,
+        ),
+        _ => None,
+    };
     Ok(Frame {
         session,
         frame,
         rgb,
         depth,
+        gt,
     })
 }

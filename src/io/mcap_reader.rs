@@ -80,6 +80,8 @@ pub enum RoleKind {
     DepthInfo,
     /// Static transforms.
     Tf,
+    /// Simulator ground truth (JSON).
+    Gt,
 }
 
 impl RoleKind {
@@ -91,6 +93,7 @@ impl RoleKind {
             RoleKind::RgbInfo => "rgb_info",
             RoleKind::DepthInfo => "depth_info",
             RoleKind::Tf => "tf",
+            RoleKind::Gt => "ground_truth",
         }
     }
 }
@@ -155,6 +158,8 @@ pub struct FramePair {
     pub depth: usize,
     /// depth stamp − colour stamp, in ms.
     pub dt_ms: f64,
+    /// Walk ordinal of the ground-truth message for this colour frame, when the bag has one.
+    pub gt: Option<u64>,
 }
 
 /// A colour or depth message without a partner.
@@ -258,6 +263,7 @@ fn role_of(topics: &Topics, topic: &str) -> Option<(RoleKind, usize)> {
         (RoleKind::RgbInfo, &topics.rgb_info),
         (RoleKind::DepthInfo, &topics.depth_info),
         (RoleKind::Tf, &topics.tf),
+        (RoleKind::Gt, &topics.ground_truth),
     ];
     for (role, list) in lists {
         if let Some(rank) = list.iter().position(|t| t == topic) {
@@ -273,6 +279,7 @@ fn accepted_types(role: RoleKind) -> &'static str {
         RoleKind::Depth => "sensor_msgs/msg/Image or sensor_msgs/msg/CompressedImage",
         RoleKind::RgbInfo | RoleKind::DepthInfo => "sensor_msgs/msg/CameraInfo",
         RoleKind::Tf => "tf2_msgs/msg/TFMessage",
+        RoleKind::Gt => "JSON",
     }
 }
 
@@ -283,6 +290,7 @@ fn type_fits(role: RoleKind, t: MsgType) -> bool {
         }
         RoleKind::RgbInfo | RoleKind::DepthInfo => t == MsgType::CameraInfo,
         RoleKind::Tf => t == MsgType::TfMessage,
+        RoleKind::Gt => false,
     }
 }
 
@@ -342,6 +350,7 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
     let mut fatal: Option<ReadError> = None;
     let mut time_range: Option<(i64, i64)> = None;
     let mut seen_topics: std::collections::BTreeSet<String> = std::collections::BTreeSet::new();
+    let mut gt: Vec<(i64, u64)> = Vec::new();
 
     let mut visit = |ev: Event<'_>| -> Result<(), String> {
         let m = match ev {
@@ -372,6 +381,13 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
             .as_ref()
             .map(|s| s.name.as_str())
             .unwrap_or("");
+        if role == RoleKind::Gt {
+            // JSON ground truth, keyed by the colour stamp it describes (its log time).
+            if m.channel.message_encoding == "json" {
+                gt.push((lt, m.ordinal));
+            }
+            return Ok(());
+        }
         let msg_type = MsgType::from_schema_name(schema_name).filter(|t| type_fits(role, *t));
         let Some(msg_type) = msg_type else {
             fatal = Some(ReadError::Content {
@@ -464,6 +480,7 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
                     bad_messages.push(bad(e.to_string()));
                 }
             },
+            RoleKind::Gt => {} // handled above, before the CDR checks
         }
         Ok(())
     };
@@ -512,7 +529,13 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
             ),
         });
     }
-    let (frames, unpaired) = pair(&rgb, &depth, opts.sync_tolerance_ms);
+    let (mut frames, unpaired) = pair(&rgb, &depth, opts.sync_tolerance_ms);
+    gt.sort_unstable();
+    for f in &mut frames {
+        let stamp = rgb[f.rgb].stamp_ns;
+        let k = gt.partition_point(|g| g.0 < stamp);
+        f.gt = gt.get(k).filter(|g| g.0 == stamp).map(|g| g.1);
+    }
     let tf = pick_transform(&transforms);
     let session = session_name.unwrap_or_else(|| {
         path.file_stem()
@@ -634,6 +657,7 @@ pub fn pair(rgb: &[MsgMeta], depth: &[MsgMeta], tol_ms: f64) -> (Vec<FramePair>,
                 rgb: i,
                 depth: j,
                 dt_ms: depth[j].stamp_ns.saturating_sub(rgb[i].stamp_ns) as f64 / 1e6,
+                gt: None,
             });
         }
     }
@@ -668,6 +692,8 @@ pub struct RawFrame {
     pub depth: (MsgType, Vec<u8>),
     /// Byte offsets of the records holding the colour and depth messages.
     pub offsets: (u64, u64),
+    /// The ground-truth message (JSON), when the bag has one for this frame.
+    pub gt: Option<Vec<u8>>,
 }
 
 /// Pass 2: walk the file again and call `on_frame` for every paired frame, in file order of
@@ -683,8 +709,13 @@ pub fn stream_frames(
 /// Most payload bytes held while waiting for partners during streaming (bounded memory).
 pub const MAX_PENDING_BYTES: usize = 512 << 20;
 
-/// Colour and depth payloads of a frame whose partner may not have arrived yet.
-type HalfFrame = (Option<Vec<u8>>, Option<Vec<u8>>);
+/// The payloads of a frame gathered so far: colour, depth, ground truth.
+#[derive(Default)]
+struct Partial {
+    rgb: Option<Vec<u8>>,
+    depth: Option<Vec<u8>>,
+    gt: Option<Vec<u8>>,
+}
 
 fn stream_inner(
     index: &SessionIndex,
@@ -692,26 +723,31 @@ fn stream_inner(
     on_frame: &mut dyn FnMut(RawFrame) -> Result<(), String>,
 ) -> Result<(), ReadError> {
     let map = map_file(&index.file)?;
-    let mut needed: HashMap<u64, (u32, bool)> = HashMap::with_capacity(index.frames.len() * 2);
+    // ordinal -> (frame, part: 0 colour, 1 depth, 2 ground truth)
+    let mut needed: HashMap<u64, (u32, u8)> = HashMap::with_capacity(index.frames.len() * 3);
     for (n, f) in index.frames.iter().enumerate() {
-        needed.insert(index.rgb[f.rgb].ordinal, (n as u32, true));
-        needed.insert(index.depth[f.depth].ordinal, (n as u32, false));
+        needed.insert(index.rgb[f.rgb].ordinal, (n as u32, 0));
+        needed.insert(index.depth[f.depth].ordinal, (n as u32, 1));
+        if let Some(g) = f.gt {
+            needed.insert(g, (n as u32, 2));
+        }
     }
-    let mut pending: HashMap<u32, HalfFrame> = HashMap::new();
+    let mut pending: HashMap<u32, Partial> = HashMap::new();
     let mut pending_bytes = 0usize;
     let mut visit = |ev: Event<'_>| -> Result<(), String> {
         let Event::Message(m) = ev else {
             return Ok(());
         };
-        let Some(&(frame, is_rgb)) = needed.get(&m.ordinal) else {
+        let Some(&(frame, part)) = needed.get(&m.ordinal) else {
             return Ok(());
         };
+        let pair = &index.frames[frame as usize];
         let slot = pending.entry(frame).or_default();
         pending_bytes += m.data.len();
-        if is_rgb {
-            slot.0 = Some(m.data.to_vec());
-        } else {
-            slot.1 = Some(m.data.to_vec());
+        match part {
+            0 => slot.rgb = Some(m.data.to_vec()),
+            1 => slot.depth = Some(m.data.to_vec()),
+            _ => slot.gt = Some(m.data.to_vec()),
         }
         if pending_bytes > MAX_PENDING_BYTES {
             return Err(format!(
@@ -720,17 +756,23 @@ fn stream_inner(
                 MAX_PENDING_BYTES >> 20
             ));
         }
-        if slot.0.is_some()
-            && slot.1.is_some()
-            && let Some((Some(r), Some(d))) = pending.remove(&frame)
+        let complete =
+            slot.rgb.is_some() && slot.depth.is_some() && (pair.gt.is_none() || slot.gt.is_some());
+        if complete
+            && let Some(Partial {
+                rgb: Some(r),
+                depth: Some(d),
+                gt,
+            }) = pending.remove(&frame)
         {
-            pending_bytes = pending_bytes.saturating_sub(r.len() + d.len());
-            let pair = &index.frames[frame as usize];
+            pending_bytes =
+                pending_bytes.saturating_sub(r.len() + d.len() + gt.as_ref().map_or(0, Vec::len));
             on_frame(RawFrame {
                 frame,
                 rgb: (index.rgb[pair.rgb].msg_type, r),
                 depth: (index.depth[pair.depth].msg_type, d),
                 offsets: (index.rgb[pair.rgb].offset, index.depth[pair.depth].offset),
+                gt,
             })?;
         }
         Ok(())

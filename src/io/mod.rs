@@ -4,11 +4,13 @@
 //! - [`mcap_reader`]: ROS 2 sessions — index (pass 1) and paired-frame streaming (pass 2).
 //! - [`cdr`], [`ros2`]: the CDR codec and the ROS 2 messages reachflow reads and writes.
 //! - [`ros2_writer`]: writing ROS 2 profile MCAP files (tests, the simulator, `import`).
+//! - [`ground_truth`]: the simulator's per-frame apple list on `/sim/apples`.
 //! - [`image`], [`frame`]: colour and depth decoding; the decoded frame frame stages receive.
 //! - [`parquet`]: atomic, Hive-partitioned Parquet tables.
 
 pub mod cdr;
 pub mod frame;
+pub mod ground_truth;
 pub mod image;
 pub mod mcap_reader;
 pub mod mcap_scan;

@@ -599,13 +599,16 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
     };
     struct Running<'n> {
         node: &'n Node,
-        cfg: &'n crate::stages::frame_quality::FrameQualityConfig,
+        cfg: &'n dyn crate::stages::FrameStage,
         writer: TableWriter,
     }
     let mut running = Vec::new();
     let mut needs = Needs::default();
     for n in &stale {
-        let NodeConfig::Stage(StageConfig::FrameQuality(cfg)) = &n.config else {
+        let Some(cfg) = (match &n.config {
+            NodeConfig::Stage(s) => s.frame_stage(),
+            NodeConfig::Source(_) => None,
+        }) else {
             return Err(node_err(n, "is not a frame stage"));
         };
         let decl = n

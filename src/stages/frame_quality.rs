@@ -15,7 +15,7 @@ use rayon::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::{InputTable, SchemaProblem, TableDecl, require_columns};
+use super::{FrameStage, InputTable, SchemaProblem, TableDecl, require_columns};
 use crate::io::frame::{Frame, Needs};
 
 /// One line for `reachflow stages`.
@@ -108,50 +108,6 @@ impl FrameQualityConfig {
         Ok(vec![TableDecl::by_session(id, fields())])
     }
 
-    /// The images this stage reads.
-    pub fn needs(&self) -> Needs {
-        Needs {
-            rgb: self.color_stats,
-            depth: true,
-        }
-    }
-
-    /// Rows for a partition of frames (all of one session), in frame order.
-    pub fn run(
-        &self,
-        frames: &[Frame],
-        schema: &datafusion::arrow::datatypes::SchemaRef,
-    ) -> Result<RecordBatch, String> {
-        let rows: Vec<Row> = frames.par_iter().map(|f| self.row(f)).collect();
-        let n = rows.len();
-        let mut session = StringBuilder::with_capacity(n, n * 8);
-        let mut frame = UInt32Builder::with_capacity(n);
-        let mut valid = Float64Builder::with_capacity(n);
-        let mut min = Float64Builder::with_capacity(n);
-        let mut med = Float64Builder::with_capacity(n);
-        let mut max = Float64Builder::with_capacity(n);
-        let mut luma = Float64Builder::with_capacity(n);
-        for (f, r) in frames.iter().zip(&rows) {
-            session.append_value(&f.session);
-            frame.append_value(f.frame);
-            valid.append_value(r.valid_frac);
-            min.append_option(r.min);
-            med.append_option(r.median);
-            max.append_option(r.max);
-            luma.append_option(r.luma);
-        }
-        let cols: Vec<ArrayRef> = vec![
-            Arc::new(frame.finish()),
-            Arc::new(valid.finish()),
-            Arc::new(min.finish()),
-            Arc::new(med.finish()),
-            Arc::new(max.finish()),
-            Arc::new(luma.finish()),
-            Arc::new(session.finish()),
-        ];
-        RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
-    }
-
     fn row(&self, f: &Frame) -> Row {
         let (lo, hi) = (self.min_depth_m as f32, self.max_depth_m as f32);
         let mut vals: Vec<f32> = match &f.depth {
@@ -195,6 +151,53 @@ impl FrameQualityConfig {
     }
 }
 
+impl FrameStage for FrameQualityConfig {
+    /// The images this stage reads.
+    fn needs(&self) -> Needs {
+        Needs {
+            rgb: self.color_stats,
+            depth: true,
+            gt: false,
+        }
+    }
+
+    /// Rows for a partition of frames (all of one session), in frame order.
+    fn run(
+        &self,
+        frames: &[Frame],
+        schema: &datafusion::arrow::datatypes::SchemaRef,
+    ) -> Result<RecordBatch, String> {
+        let rows: Vec<Row> = frames.par_iter().map(|f| self.row(f)).collect();
+        let n = rows.len();
+        let mut session = StringBuilder::with_capacity(n, n * 8);
+        let mut frame = UInt32Builder::with_capacity(n);
+        let mut valid = Float64Builder::with_capacity(n);
+        let mut min = Float64Builder::with_capacity(n);
+        let mut med = Float64Builder::with_capacity(n);
+        let mut max = Float64Builder::with_capacity(n);
+        let mut luma = Float64Builder::with_capacity(n);
+        for (f, r) in frames.iter().zip(&rows) {
+            session.append_value(&f.session);
+            frame.append_value(f.frame);
+            valid.append_value(r.valid_frac);
+            min.append_option(r.min);
+            med.append_option(r.median);
+            max.append_option(r.max);
+            luma.append_option(r.luma);
+        }
+        let cols: Vec<ArrayRef> = vec![
+            Arc::new(frame.finish()),
+            Arc::new(valid.finish()),
+            Arc::new(min.finish()),
+            Arc::new(med.finish()),
+            Arc::new(max.finish()),
+            Arc::new(luma.finish()),
+            Arc::new(session.finish()),
+        ];
+        RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
+
 struct Row {
     valid_frac: f64,
     min: Option<f64>,
@@ -215,6 +218,7 @@ mod tests {
             session: "s".into(),
             frame: 3,
             rgb: None,
+            gt: None,
             depth: Some(DepthImage {
                 width: 5,
                 height: 1,

@@ -70,6 +70,8 @@ pub struct Topics {
     pub depth_info: Vec<String>,
     /// Static transforms (tf2_msgs/TFMessage), for `arm_base` → colour optical frame.
     pub tf: Vec<String>,
+    /// Simulator ground truth (JSON, one message per colour frame); absent in real bags.
+    pub ground_truth: Vec<String>,
 }
 
 impl Default for Topics {
@@ -87,6 +89,7 @@ impl Default for Topics {
             rgb_info: v(&["/kinect2/hd/camera_info"]),
             depth_info: v(&["/kinect2/sd/camera_info"]),
             tf: v(&["/tf_static"]),
+            ground_truth: v(&[crate::io::ground_truth::TOPIC]),
         }
     }
 }

@@ -6,6 +6,7 @@
 //! its input schemas, so `reachflow validate` can check a whole pipeline before reading a byte.
 
 pub mod frame_quality;
+pub mod gt_apples;
 pub mod mcap;
 pub mod sql;
 
@@ -55,7 +56,7 @@ pub struct KindDoc {
 /// The source kinds, in the order `reachflow stages` lists them.
 pub const SOURCE_KINDS: &[&str] = &["mcap"];
 /// The stage kinds (frame and table stages).
-pub const STAGE_KINDS: &[&str] = &["frame_quality", "sql"];
+pub const STAGE_KINDS: &[&str] = &["frame_quality", "gt_apples", "sql"];
 /// The experiment kinds. None exist in this version; the section is accepted empty.
 pub const EXPERIMENT_KINDS: &[&str] = &[];
 
@@ -73,6 +74,12 @@ pub fn kinds() -> Vec<KindDoc> {
             role: Role::Frame,
             summary: frame_quality::SUMMARY,
             schema: schema_of::<frame_quality::FrameQualityConfig>(),
+        },
+        KindDoc {
+            name: "gt_apples",
+            role: Role::Frame,
+            summary: gt_apples::SUMMARY,
+            schema: schema_of::<gt_apples::GtApplesConfig>(),
         },
         KindDoc {
             name: "sql",
@@ -212,6 +219,8 @@ pub struct InputTable {
 pub enum StageConfig {
     /// Per-frame image statistics.
     FrameQuality(frame_quality::FrameQualityConfig),
+    /// The simulator's ground truth.
+    GtApples(gt_apples::GtApplesConfig),
     /// A SQL query over input tables.
     Sql(sql::SqlConfig),
 }
@@ -221,6 +230,7 @@ impl StageConfig {
     pub fn parse(kind: &str, fields: Value) -> Result<Self, String> {
         let r = match kind {
             "frame_quality" => serde_json::from_value(fields).map(StageConfig::FrameQuality),
+            "gt_apples" => serde_json::from_value(fields).map(StageConfig::GtApples),
             "sql" => serde_json::from_value(fields).map(StageConfig::Sql),
             other => return Err(format!("unknown stage kind `{other}`")),
         };
@@ -230,7 +240,7 @@ impl StageConfig {
     /// How the runner drives this stage.
     pub fn role(&self) -> Role {
         match self {
-            StageConfig::FrameQuality(_) => Role::Frame,
+            StageConfig::FrameQuality(_) | StageConfig::GtApples(_) => Role::Frame,
             StageConfig::Sql(_) => Role::Table,
         }
     }
@@ -239,6 +249,7 @@ impl StageConfig {
     pub fn canonical(&self) -> Value {
         let v = match self {
             StageConfig::FrameQuality(c) => serde_json::to_value(c),
+            StageConfig::GtApples(c) => serde_json::to_value(c),
             StageConfig::Sql(c) => serde_json::to_value(c),
         };
         v.unwrap_or(Value::Null)
@@ -252,7 +263,31 @@ impl StageConfig {
     ) -> Result<Vec<TableDecl>, SchemaProblem> {
         match self {
             StageConfig::FrameQuality(c) => c.outputs(id, inputs),
+            StageConfig::GtApples(c) => c.outputs(id, inputs),
             StageConfig::Sql(c) => c.outputs(id, inputs),
+        }
+    }
+}
+
+/// The runtime of a frame stage: what it needs decoded, and rows for a partition of frames.
+pub trait FrameStage: Sync {
+    /// The images (and ground truth) this stage reads.
+    fn needs(&self) -> crate::io::frame::Needs;
+    /// Rows for `frames` (all of one session, in frame order), with the declared `schema`.
+    fn run(
+        &self,
+        frames: &[crate::io::frame::Frame],
+        schema: &SchemaRef,
+    ) -> Result<datafusion::arrow::array::RecordBatch, String>;
+}
+
+impl StageConfig {
+    /// The frame-stage runtime, for frame stages.
+    pub fn frame_stage(&self) -> Option<&dyn FrameStage> {
+        match self {
+            StageConfig::FrameQuality(c) => Some(c),
+            StageConfig::GtApples(c) => Some(c),
+            StageConfig::Sql(_) => None,
         }
     }
 }

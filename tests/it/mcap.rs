@@ -28,6 +28,7 @@ fn check_frames(idx: &SessionIndex, spec: &SessionSpec, exact_rgb: bool) {
             Needs {
                 rgb: true,
                 depth: true,
+                gt: true,
             },
         )
         .map_err(|e| e.to_string())?;
@@ -267,6 +268,7 @@ fn truncated_file_fails_with_offset_or_recovers_the_intact_part() {
             Needs {
                 rgb: true,
                 depth: true,
+                gt: true,
             },
         )
         .map_err(|e| e.to_string())?;
@@ -332,6 +334,7 @@ fn damaged_bytes_anywhere_never_panic() {
                             Needs {
                                 rgb: true,
                                 depth: true,
+                                gt: true,
                             },
                         );
                         Ok(())
