@@ -370,10 +370,11 @@ fn stages_lists_every_kind_with_its_fields() {
             .unwrap_or_else(|| panic!("no `{}` section in:\n{}", head.trim(), out.stdout));
         let section = &out.stdout[start..];
         let section = &section[..section.find("\n\n").unwrap_or(section.len())];
-        let props = kind.schema["properties"]
+        let props: Vec<&str> = kind.schema["properties"]
             .as_object()
-            .unwrap_or_else(|| panic!("{} has no properties", kind.name));
-        for field in props.keys().map(String::as_str).chain(["id"]) {
+            .map(|m| m.keys().map(String::as_str).collect())
+            .unwrap_or_default();
+        for field in props.into_iter().chain(["id"]) {
             assert!(
                 section.contains(&format!("\n    {field} (")),
                 "`{}` does not document `{field}`:\n{section}",
@@ -412,8 +413,9 @@ fn stages_with_an_unknown_kind_is_a_usage_error() {
     assert_eq!(out.code, 2, "{out:?}");
     assert!(out.stdout.is_empty(), "{out:?}");
     assert!(
-        out.stderr
-            .contains("unknown kind `nope`; kinds are `mcap`, `frame_quality` or `sql`"),
+        out.stderr.contains(
+            "unknown kind `nope`; kinds are `mcap`, `frame_quality`, `gt_apples` or `sql`"
+        ),
         "{out:?}"
     );
 }
