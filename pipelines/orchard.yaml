@@ -12,6 +12,7 @@ sources:
     generate:
       sessions: 6
       frames_per_session: 420
+      total_frames: 2519
       seed: 2026
       out_dir: data/orchard
 stages:

@@ -93,6 +93,54 @@ enum Command {
         /// The MCAP file.
         file: PathBuf,
     },
+    /// Record simulated orchard sessions (Kinect v2 colour + depth, calibration, /tf_static and
+    /// /sim/apples ground truth) as ROS 2 MCAP files, one per session. Prints frames/s.
+    Simulate {
+        /// Number of sessions.
+        #[arg(long, default_value_t = 1)]
+        sessions: u32,
+        /// Frames per session.
+        #[arg(long, default_value_t = 60)]
+        frames_per_session: u32,
+        /// Seed; the same seed gives byte-identical files.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// `mcap`: one ROS 2 bag per session; `folders`: the Kinect image-folder layout (colour
+        /// BMP + depth PNG per frame, calibration YAML), as `reachflow import` reads it.
+        #[arg(long, value_enum, default_value = "mcap")]
+        layout: Layout,
+    },
+    /// Record Kinect image folders (colour BMP + 16-bit depth PNG pairs and calibration YAML)
+    /// into ROS 2 MCAP, one file per session, losslessly.
+    Import {
+        /// Colour files with `{session}` and `{frame}` captures, e.g. 'kinect/{session}/rgb_{frame}.bmp'.
+        #[arg(long)]
+        rgb: String,
+        /// Depth files with the same captures, e.g. 'kinect/{session}/depth_{frame}.png'.
+        #[arg(long)]
+        depth: String,
+        /// Colour calibration (ROS camera_calibration or OpenCV YAML).
+        #[arg(long)]
+        rgb_calibration: PathBuf,
+        /// Depth calibration (ROS camera_calibration or OpenCV YAML).
+        #[arg(long)]
+        depth_calibration: PathBuf,
+        /// Time between frames in ms (folders carry no stamps).
+        #[arg(long, default_value_t = 1000.0 / 15.0)]
+        frame_period_ms: f64,
+        /// Output folder for the MCAP files.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Layout {
+    Mcap,
+    Folders,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -180,6 +228,31 @@ fn dispatch(cli: Cli) -> Result<i32> {
             out.as_deref(),
         ),
         Command::Inspect { file } => inspect::run(&file),
+        Command::Simulate {
+            sessions,
+            frames_per_session,
+            seed,
+            out,
+            layout,
+        } => cmd_simulate(sessions, frames_per_session, seed, &out, layout),
+        Command::Import {
+            rgb,
+            depth,
+            rgb_calibration,
+            depth_calibration,
+            frame_period_ms,
+            out,
+        } => {
+            let spec = crate::io::folders::FolderSpec {
+                rgb,
+                depth,
+                rgb_calibration,
+                depth_calibration,
+                frame_period_ms,
+                arm_translation_m: crate::sim::ARM_T,
+            };
+            cmd_import(&spec, &out)
+        }
     }
 }
 
@@ -227,6 +300,75 @@ fn cmd_run(pipeline: &Path, force: bool, progress: ProgressArg) -> Result<i32> {
         )?;
         return Ok(EXIT_INPUT_LOST);
     }
+    Ok(EXIT_OK)
+}
+
+/// Bytes of a file, or of every file below a folder.
+fn disk_bytes(p: &Path) -> u64 {
+    match std::fs::metadata(p) {
+        Ok(m) if m.is_dir() => std::fs::read_dir(p)
+            .map(|rd| rd.flatten().map(|e| disk_bytes(&e.path())).sum())
+            .unwrap_or(0),
+        Ok(m) => m.len(),
+        Err(_) => 0,
+    }
+}
+
+fn cmd_import(spec: &crate::io::folders::FolderSpec, out: &Path) -> Result<i32> {
+    if !(spec.frame_period_ms.is_finite() && spec.frame_period_ms > 0.0) {
+        return Err(UsageError("--frame-period-ms must be a positive number".into()).into());
+    }
+    let task = runner::progress::Task::new(ProgressMode::Auto, "import", 0, "frames");
+    let done = crate::io::folders::import(spec, out, &|k| task.inc(k)).map_err(|e| anyhow!(e))?;
+    task.finish("imported");
+    let mut o = std::io::stdout().lock();
+    for (file, frames, unpaired) in &done {
+        writeln!(
+            o,
+            "{}: {frames} frames{}",
+            file.display(),
+            if *unpaired > 0 {
+                format!(", {unpaired} without a partner file (left out)")
+            } else {
+                String::new()
+            }
+        )?;
+    }
+    Ok(EXIT_OK)
+}
+
+fn cmd_simulate(sessions: u32, frames: u32, seed: u64, out: &Path, layout: Layout) -> Result<i32> {
+    if sessions == 0 || frames == 0 {
+        return Err(
+            UsageError("--sessions and --frames-per-session must be at least 1".into()).into(),
+        );
+    }
+    let total = u64::from(sessions) * u64::from(frames);
+    let task = runner::progress::Task::new(ProgressMode::Auto, "simulate", total, "frames");
+    let start = std::time::Instant::now();
+    let counts = vec![frames; sessions as usize];
+    let files = match layout {
+        Layout::Mcap => crate::sim::record_sessions(out, &counts, seed, &|k| task.inc(k)),
+        Layout::Folders => {
+            let base = crate::sim::SessionSpec::kinect("base", 0, seed);
+            crate::sim::write_folders(out, &base, &counts, seed, &|k| task.inc(k))
+        }
+    }
+    .map_err(|e| anyhow!(e))?;
+    let secs = start.elapsed().as_secs_f64();
+    task.finish(&format!("{total} frames"));
+    let bytes: u64 = files.iter().map(|f| disk_bytes(f)).sum();
+    let mut o = std::io::stdout().lock();
+    for f in &files {
+        writeln!(o, "{}", f.display())?;
+    }
+    writeln!(
+        o,
+        "simulated and recorded {total} frames in {secs:.1} s: {:.1} frames/s, {:.1} MB on disk ({} threads)",
+        total as f64 / secs.max(1e-9),
+        bytes as f64 / 1e6,
+        rayon::current_num_threads()
+    )?;
     Ok(EXIT_OK)
 }
 

@@ -9,6 +9,7 @@
 //! - [`parquet`]: atomic, Hive-partitioned Parquet tables.
 
 pub mod cdr;
+pub mod folders;
 pub mod frame;
 pub mod ground_truth;
 pub mod image;

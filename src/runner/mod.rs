@@ -25,7 +25,7 @@ use crate::io::frame::{self, Frame, Needs};
 use crate::io::mcap_reader::{self, RawFrame, ReadError, ReadOptions, SessionIndex};
 use crate::io::mcap_scan::Mode;
 use crate::io::parquet::{TableError, TableWriter};
-use crate::stages::mcap::{McapSourceConfig, OnCorrupt};
+use crate::stages::mcap::{FoldersSourceConfig, McapSourceConfig, OnCorrupt};
 use crate::stages::{Role, SourceConfig, StageConfig, TableDecl};
 use manifest::{Lost, LostPlace, Manifest, StageRecord, TableRecord};
 pub use progress::ProgressMode;
@@ -281,6 +281,7 @@ pub fn run(p: &Pipeline, opts: RunOptions) -> Result<RunSummary, RunError> {
         }
         match &n.config {
             NodeConfig::Source(SourceConfig::Mcap(c)) => run_source(&mut cx, n, c)?,
+            NodeConfig::Source(SourceConfig::Folders(c)) => run_folders(&mut cx, n, c)?,
             NodeConfig::Stage(StageConfig::Sql(c)) => run_sql(&mut cx, n, &c.query)?,
             NodeConfig::Stage(_) => {
                 let group = frame_group(&mut cx, n);
@@ -318,6 +319,115 @@ fn read_options(c: &McapSourceConfig) -> ReadOptions {
     }
 }
 
+fn source_read_options(s: &SourceConfig) -> ReadOptions {
+    match s {
+        SourceConfig::Mcap(c) => read_options(c),
+        SourceConfig::Folders(c) => folder_read_options(c),
+    }
+}
+
+fn folder_read_options(c: &FoldersSourceConfig) -> ReadOptions {
+    ReadOptions {
+        topics: crate::stages::mcap::Topics::default(),
+        mode: Mode::Fail,
+        sync_tolerance_ms: (c.frame_period_ms / 2.0).min(1.0),
+    }
+}
+
+fn folder_spec(c: &FoldersSourceConfig) -> crate::io::folders::FolderSpec {
+    crate::io::folders::FolderSpec {
+        rgb: c.rgb.clone(),
+        depth: c.depth.clone(),
+        rgb_calibration: PathBuf::from(&c.rgb_calibration),
+        depth_calibration: PathBuf::from(&c.depth_calibration),
+        frame_period_ms: c.frame_period_ms,
+        arm_translation_m: c.arm_translation_m,
+    }
+}
+
+/// A `folders` source: fingerprint the image files (size + mtime: hashing gigabytes of BMP on
+/// every run would cost more than the import), import into `<run>/imports/<id>/` when they
+/// changed, then index the recorded MCAP files like an `mcap` source.
+fn run_folders(cx: &mut Ctx<'_>, n: &Node, c: &FoldersSourceConfig) -> Result<(), RunError> {
+    let start = Instant::now();
+    let spec = folder_spec(c);
+    let sessions = crate::io::folders::sessions(&spec).map_err(|e| node_err(n, e))?;
+    if sessions.is_empty() {
+        return Err(node_err(
+            n,
+            format!(
+                "no files match `{}` or `{}` (relative to the working directory)",
+                c.rgb, c.depth
+            ),
+        ));
+    }
+    let mut inputs = BTreeMap::new();
+    let mut paths: Vec<PathBuf> =
+        vec![spec.rgb_calibration.clone(), spec.depth_calibration.clone()];
+    for s in &sessions {
+        for (r, d) in s.frames.values() {
+            paths.extend(r.iter().cloned());
+            paths.extend(d.iter().cloned());
+        }
+    }
+    for p in &paths {
+        let md = std::fs::metadata(p).map_err(|e| RunError::Read {
+            id: n.id.clone(),
+            source: ReadError::Io {
+                file: p.clone(),
+                source: e,
+            },
+        })?;
+        let mtime = md
+            .modified()
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
+        inputs.insert(
+            format!("file:{}", p.display()),
+            format!("size={} mtime_ns={mtime}", md.len()),
+        );
+    }
+    let key = combined_key(&config_hash(n), &inputs);
+    cx.keys.insert(n.id.clone(), key.clone());
+    let import_dir = cx.run_dir().join("imports").join(&n.id);
+    let imported = |dir: &Path| -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map(|rd| {
+                rd.flatten()
+                    .map(|e| e.path())
+                    .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+                    .collect()
+            })
+            .unwrap_or_default();
+        v.sort();
+        v
+    };
+    if cx.fresh(n, &key) && !imported(&import_dir).is_empty() {
+        cx.files.insert(n.id.clone(), imported(&import_dir));
+        cx.skip(n);
+        return Ok(());
+    }
+    let _ = std::fs::remove_dir_all(&import_dir);
+    let total: u64 = sessions.iter().map(|s| s.frames.len() as u64).sum();
+    let task = Task::new(
+        cx.opts.progress,
+        &format!("{} import", n.id),
+        total,
+        "frames",
+    );
+    crate::io::folders::import(&spec, &import_dir, &|k| task.inc(k)).map_err(|e| node_err(n, e))?;
+    task.finish(&format!(
+        "recorded {} sessions into {}",
+        sessions.len(),
+        import_dir.display()
+    ));
+    let files = imported(&import_dir);
+    cx.files.insert(n.id.clone(), files.clone());
+    finish_source(cx, n, &files, key, inputs, &folder_read_options(c), start)
+}
+
 fn glob_files(n: &Node, patterns: &[String]) -> Result<Vec<PathBuf>, RunError> {
     let mut files = Vec::new();
     for pat in patterns {
@@ -344,20 +454,21 @@ fn source_files(
     let mut files = glob_files(n, &c.paths)?;
     if files.is_empty() {
         if let Some(g) = &c.generate {
+            let counts = match g.total_frames {
+                Some(t) => crate::sim::split_frames(t, g.sessions),
+                None => vec![g.frames_per_session; g.sessions as usize],
+            };
             let task = Task::new(
                 progress,
                 &format!("{} generate", n.id),
-                u64::from(g.sessions) * u64::from(g.frames_per_session),
+                counts.iter().map(|&c| u64::from(c)).sum(),
                 "frames",
             );
-            let written = crate::sim::record_sessions(
-                Path::new(&g.out_dir),
-                g.sessions,
-                g.frames_per_session,
-                g.seed,
-                &|k| task.inc(k),
-            )
-            .map_err(|e| node_err(n, format!("cannot record the built-in sessions: {e}")))?;
+            let written =
+                crate::sim::record_sessions(Path::new(&g.out_dir), &counts, g.seed, &|k| {
+                    task.inc(k)
+                })
+                .map_err(|e| node_err(n, format!("cannot record the built-in sessions: {e}")))?;
             task.finish(&format!(
                 "recorded {} sessions into {}",
                 written.len(),
@@ -482,7 +593,21 @@ fn run_source(cx: &mut Ctx<'_>, n: &Node, c: &McapSourceConfig) -> Result<(), Ru
         }
         return Ok(());
     }
-    let opts = read_options(c);
+    finish_source(cx, n, &files, key, inputs, &read_options(c), start)
+}
+
+/// Index `files`, write the source's tables and record them.
+fn finish_source(
+    cx: &mut Ctx<'_>,
+    n: &Node,
+    files: &[PathBuf],
+    key: String,
+    inputs: BTreeMap<String, String>,
+    opts: &ReadOptions,
+    start: Instant,
+) -> Result<(), RunError> {
+    let files = files.to_vec();
+    let opts = opts.clone();
     let indexes = index_all(n, &files, &opts, cx.opts.progress)?;
     let batches = crate::stages::mcap::batches(&n.outputs, &indexes).map_err(|e| node_err(n, e))?;
     let mut tables = BTreeMap::new();
@@ -586,10 +711,10 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
     let Some(root) = root_source(cx.p, first) else {
         return Err(node_err(first, "has no source upstream"));
     };
-    let NodeConfig::Source(SourceConfig::Mcap(src)) = &root.config else {
-        return Err(node_err(first, "its source is not an MCAP source"));
+    let NodeConfig::Source(src) = &root.config else {
+        return Err(node_err(first, "has no source upstream"));
     };
-    let opts = read_options(src);
+    let opts = source_read_options(src);
     let indexes = match cx.indexes.get(&root.id) {
         Some(i) => i.clone(),
         None => {

@@ -400,19 +400,26 @@ pub fn write_session(
     Ok(())
 }
 
-/// The built-in data: `sessions` Kinect v2 sessions of `frames` frames into `out_dir`, as
-/// `session-<n>.mcap`. Returns the files.
+/// `total` frames split over `sessions` as evenly as possible (earlier sessions get the extra).
+pub fn split_frames(total: u32, sessions: u32) -> Vec<u32> {
+    let sessions = sessions.max(1);
+    (0..sessions)
+        .map(|s| total / sessions + u32::from(s < total % sessions))
+        .collect()
+}
+
+/// The built-in data: one Kinect v2 session per entry of `frames` (its frame count) into
+/// `out_dir`, as `session-<n>.mcap`. Returns the files.
 pub fn record_sessions(
     out_dir: &Path,
-    sessions: u32,
-    frames: u32,
+    frames: &[u32],
     seed: u64,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<Vec<PathBuf>, String> {
     std::fs::create_dir_all(out_dir)
         .map_err(|e| format!("cannot create {}: {e}", out_dir.display()))?;
     let mut out = Vec::new();
-    for s in 0..sessions {
+    for (s, &frames) in frames.iter().enumerate() {
         let name = format!("session-{s:02}");
         let path = out_dir.join(format!("{name}.mcap"));
         let tmp = out_dir.join(format!(".{name}.mcap.tmp"));
@@ -425,6 +432,69 @@ pub fn record_sessions(
         std::fs::rename(&tmp, &path)
             .map_err(|e| format!("cannot rename into {}: {e}", path.display()))?;
         out.push(path);
+    }
+    Ok(out)
+}
+
+/// The image-folder layout of a session set (DESIGN.md §3.2), as the simulator writes it.
+pub const FOLDER_RGB_PATTERN: &str = "{session}/rgb_{frame}.bmp";
+/// Depth files of the folder layout.
+pub const FOLDER_DEPTH_PATTERN: &str = "{session}/depth_{frame}.png";
+
+/// Write sessions in the Kinect image-folder layout instead of MCAP: `calibration/rgb.yaml`,
+/// `calibration/depth.yaml` and one date-stamped folder per session with `rgb_<frame>.bmp` and
+/// `depth_<frame>.png` (16-bit mm). `base` gives sizes and scene; names and seeds are set per
+/// session as [`record_sessions`] does. Returns the session folders.
+pub fn write_folders(
+    out_dir: &Path,
+    base: &SessionSpec,
+    frames: &[u32],
+    seed: u64,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<Vec<PathBuf>, String> {
+    use crate::io::folders::{Calibration, write_calibration};
+    let cal_dir = out_dir.join("calibration");
+    std::fs::create_dir_all(&cal_dir)
+        .map_err(|e| format!("cannot create {}: {e}", cal_dir.display()))?;
+    let cal = |size: (u32, u32), k: [f64; 4]| Calibration {
+        width: size.0,
+        height: size.1,
+        k: [k[0], 0.0, k[2], 0.0, k[1], k[3], 0.0, 0.0, 1.0],
+        d: [0.0; 5],
+    };
+    write_calibration(
+        &cal_dir.join("rgb.yaml"),
+        "kinect2_rgb",
+        &cal(base.rgb_size, RGB_K),
+    )?;
+    write_calibration(
+        &cal_dir.join("depth.yaml"),
+        "kinect2_ir",
+        &cal(base.depth_size, DEPTH_K),
+    )?;
+    let mut out = Vec::new();
+    for (s, &n) in frames.iter().enumerate() {
+        let dir = out_dir.join(format!("2025-09-{:02}_session-{s:02}", 10 + s % 20));
+        std::fs::create_dir_all(&dir)
+            .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        let mut spec = base.clone();
+        spec.seed = seed.wrapping_mul(1000).wrapping_add(s as u64);
+        let results: Vec<Result<(), String>> = (0..n)
+            .into_par_iter()
+            .map(|k| {
+                let (rgb, mm) = pattern::render(spec.seed, k, spec.rgb_size, spec.depth_size);
+                crate::io::folders::write_bmp(&dir.join(format!("rgb_{k:06}.bmp")), &rgb)?;
+                let png = image::encode_depth_png(spec.depth_size.0, spec.depth_size.1, &mm)
+                    .map_err(|e| e.to_string())?;
+                let p = dir.join(format!("depth_{k:06}.png"));
+                std::fs::write(&p, png)
+                    .map_err(|e| format!("cannot write {}: {e}", p.display()))?;
+                progress(1);
+                Ok(())
+            })
+            .collect();
+        results.into_iter().collect::<Result<Vec<()>, String>>()?;
+        out.push(dir);
     }
     Ok(out)
 }

@@ -102,6 +102,10 @@ pub struct Generate {
     pub sessions: u32,
     /// Frames per session.
     pub frames_per_session: u32,
+    /// Total frames instead, split over the sessions as evenly as possible (the paper's
+    /// dataset: 2,519 frames in 6 sessions).
+    #[serde(default)]
+    pub total_frames: Option<u32>,
     /// Seed; the same seed gives byte-identical files.
     #[serde(default)]
     pub seed: u64,
@@ -377,3 +381,40 @@ pub fn batches(
         RecordBatch::try_new(unpaired_decl.schema.clone(), cols).map_err(|e| e.to_string())?;
     Ok(vec![frames, sessions, unpaired])
 }
+
+/// Config of a `folders` source: Kinect image folders (colour BMP + depth PNG pairs), recorded
+/// into ROS 2 MCAP under the run directory and then read like an `mcap` source.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FoldersSourceConfig {
+    /// Colour files with `{session}` and `{frame}` captures, e.g.
+    /// `data/kinect/{session}/rgb_{frame}.bmp` (relative to the working directory).
+    pub rgb: String,
+    /// Depth files (16-bit PNG, mm) with the same captures, e.g. `data/kinect/{session}/depth_{frame}.png`.
+    pub depth: String,
+    /// Colour camera calibration (ROS camera_calibration or OpenCV YAML).
+    pub rgb_calibration: String,
+    /// Depth camera calibration (ROS camera_calibration or OpenCV YAML).
+    pub depth_calibration: String,
+    /// Time between frames in milliseconds (image folders carry no stamps).
+    #[serde(default = "default_frame_period_ms")]
+    #[schemars(range(min = 0.001, max = 1000000.0))]
+    pub frame_period_ms: f64,
+    /// `arm_base` → colour optical frame translation in metres (rotation identity; paper value).
+    #[serde(default = "default_arm_translation_m")]
+    pub arm_translation_m: [f64; 3],
+}
+
+fn default_frame_period_ms() -> f64 {
+    1000.0 / 15.0
+}
+
+fn default_arm_translation_m() -> [f64; 3] {
+    [0.76, 0.44, 0.485]
+}
+
+/// One line for `reachflow stages` (folders).
+pub const FOLDERS_SUMMARY: &str = "Reads Kinect image folders (the paper's layout): colour BMP and \
+16-bit depth PNG pairs selected by `{session}`/`{frame}` patterns, with camera-calibration YAML. \
+They are recorded (losslessly) into ROS 2 MCAP under the run directory once, then read like the \
+`mcap` source; the same tables result.";

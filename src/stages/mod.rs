@@ -54,7 +54,7 @@ pub struct KindDoc {
 }
 
 /// The source kinds, in the order `reachflow stages` lists them.
-pub const SOURCE_KINDS: &[&str] = &["mcap"];
+pub const SOURCE_KINDS: &[&str] = &["mcap", "folders"];
 /// The stage kinds (frame and table stages).
 pub const STAGE_KINDS: &[&str] = &["frame_quality", "gt_apples", "sql"];
 /// The experiment kinds. None exist in this version; the section is accepted empty.
@@ -68,6 +68,12 @@ pub fn kinds() -> Vec<KindDoc> {
             role: Role::Source,
             summary: mcap::SUMMARY,
             schema: schema_of::<mcap::McapSourceConfig>(),
+        },
+        KindDoc {
+            name: "folders",
+            role: Role::Source,
+            summary: mcap::FOLDERS_SUMMARY,
+            schema: schema_of::<mcap::FoldersSourceConfig>(),
         },
         KindDoc {
             name: "frame_quality",
@@ -165,7 +171,7 @@ pub struct SchemaProblem {
 /// its config don't hide them from the inputs check).
 pub fn source_table_names(kind: &str, id: &str) -> Vec<String> {
     match kind {
-        "mcap" => mcap::outputs(id).into_iter().map(|t| t.name).collect(),
+        "mcap" | "folders" => mcap::outputs(id).into_iter().map(|t| t.name).collect(),
         _ => vec![id.to_string()],
     }
 }
@@ -175,6 +181,8 @@ pub fn source_table_names(kind: &str, id: &str) -> Vec<String> {
 pub enum SourceConfig {
     /// ROS 2 MCAP recordings.
     Mcap(mcap::McapSourceConfig),
+    /// Kinect image folders, recorded into MCAP first.
+    Folders(mcap::FoldersSourceConfig),
 }
 
 impl SourceConfig {
@@ -184,6 +192,9 @@ impl SourceConfig {
             "mcap" => serde_json::from_value(fields)
                 .map(SourceConfig::Mcap)
                 .map_err(|e| e.to_string()),
+            "folders" => serde_json::from_value(fields)
+                .map(SourceConfig::Folders)
+                .map_err(|e| e.to_string()),
             other => Err(format!("unknown source kind `{other}`")),
         }
     }
@@ -192,13 +203,14 @@ impl SourceConfig {
     pub fn canonical(&self) -> Value {
         match self {
             SourceConfig::Mcap(c) => serde_json::to_value(c).unwrap_or(Value::Null),
+            SourceConfig::Folders(c) => serde_json::to_value(c).unwrap_or(Value::Null),
         }
     }
 
     /// The tables this source writes.
     pub fn outputs(&self, id: &str) -> Vec<TableDecl> {
         match self {
-            SourceConfig::Mcap(_) => mcap::outputs(id),
+            SourceConfig::Mcap(_) | SourceConfig::Folders(_) => mcap::outputs(id),
         }
     }
 }

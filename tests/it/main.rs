@@ -2,6 +2,7 @@
 
 mod common;
 mod config;
+mod folders;
 mod mcap;
 mod runner;
 mod sql;
