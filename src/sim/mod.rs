@@ -8,6 +8,8 @@
 //! source all record through here.
 
 pub mod pattern;
+pub mod render;
+pub mod scene;
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -17,6 +19,7 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 
 use crate::io::cdr::Endianness;
+use crate::io::ground_truth::{GtApple, GtFrame};
 use crate::io::image::{self, RgbImage};
 use crate::io::ros2::{
     CameraInfo, CompressedImage, Header, Image, MsgType, Quaternion, TfMessage, Time, Transform,
@@ -30,6 +33,15 @@ pub const RGB_K: [f64; 4] = [1081.37, 1081.37, 959.5, 539.5];
 pub const DEPTH_K: [f64; 4] = [365.5, 365.5, 257.0, 205.0];
 /// Arm base → colour optical frame translation (m), rotation identity (paper).
 pub const ARM_T: [f64; 3] = [0.76, 0.44, 0.485];
+
+/// What the cameras look at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SceneKind {
+    /// The orchard ([`scene`], [`render`]): Kinect v2 sizes only, with ground truth.
+    Orchard,
+    /// A cheap synthetic pattern ([`pattern`]) at any size, without ground truth (tests).
+    Pattern,
+}
 
 /// How colour is recorded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -88,6 +100,10 @@ pub struct SessionSpec {
     pub writer: Ros2WriterOptions,
     /// Session start (ns since the epoch).
     pub start_ns: i64,
+    /// What is rendered.
+    pub scene: SceneKind,
+    /// Session number within its set (varies the row, light and camera path).
+    pub session: u32,
 }
 
 impl SessionSpec {
@@ -112,6 +128,8 @@ impl SessionSpec {
             ),
             writer: Ros2WriterOptions::default(),
             start_ns: 1_700_000_000_000_000_000 + (seed as i64 % 1000) * 1_000_000_000,
+            scene: SceneKind::Orchard,
+            session: 0,
         }
     }
 }
@@ -152,14 +170,82 @@ struct Encoded {
     depth_type: MsgType,
 }
 
+/// One rendered frame before encoding.
+struct Rendered {
+    rgb: RgbImage,
+    mm: Vec<u16>,
+    apples: Option<Vec<GtApple>>,
+}
+
+fn render_one(spec: &SessionSpec, orchard: Option<&scene::Scene>, k: u32) -> Rendered {
+    match orchard {
+        Some(sc) => {
+            let f = render::render_frame(sc, k);
+            let apples = f
+                .apples
+                .iter()
+                .map(|a| GtApple {
+                    id: a.id,
+                    centre: a.centre_cam,
+                    radius: a.radius_m,
+                    visible_fraction: a.visible_fraction,
+                    bbox: a.bbox,
+                    visible_bbox: a.visible_bbox,
+                    next_row: a.next_row,
+                })
+                .collect();
+            Rendered {
+                rgb: RgbImage {
+                    width: f.rgb.width,
+                    height: f.rgb.height,
+                    data: f.rgb.data,
+                },
+                mm: f.depth_mm,
+                apples: Some(apples),
+            }
+        }
+        None => {
+            let (rgb, mm) = pattern::render(spec.seed, k, spec.rgb_size, spec.depth_size);
+            Rendered {
+                rgb,
+                mm,
+                apples: None,
+            }
+        }
+    }
+}
+
+/// The orchard row a session drives along, long enough for its frames.
+fn orchard_for(spec: &SessionSpec) -> Result<Option<scene::Scene>, String> {
+    match spec.scene {
+        SceneKind::Pattern => Ok(None),
+        SceneKind::Orchard => {
+            if spec.rgb_size != (scene::COLOR_WIDTH, scene::COLOR_HEIGHT)
+                || spec.depth_size != (scene::DEPTH_WIDTH, scene::DEPTH_HEIGHT)
+            {
+                return Err(format!(
+                    "the orchard renders Kinect v2 sizes only ({}x{} colour, {}x{} depth)",
+                    scene::COLOR_WIDTH,
+                    scene::COLOR_HEIGHT,
+                    scene::DEPTH_WIDTH,
+                    scene::DEPTH_HEIGHT
+                ));
+            }
+            let row = (f64::from(spec.frames) * scene::DEFAULT_STATION_STEP_M + 3.0)
+                .min(scene::MAX_ROW_LENGTH_M);
+            Ok(Some(scene::session_scene(spec.seed, spec.session, row)))
+        }
+    }
+}
+
 fn encode_frame(
     spec: &SessionSpec,
-    i: u32,
+    r: &Rendered,
     stamp: Time,
     dstamp: Time,
     e: Endianness,
 ) -> Result<Encoded, String> {
-    let (rgb, mm) = pattern::render(spec.seed, i, spec.rgb_size, spec.depth_size);
+    let (rgb, mm) = (&r.rgb, &r.mm);
     let rgb_header = Header {
         stamp,
         frame_id: "kinect2_rgb_optical_frame".into(),
@@ -172,11 +258,11 @@ fn encode_frame(
         RgbEncoding::Jpeg | RgbEncoding::Png => {
             let (data, format) = if spec.rgb_encoding == RgbEncoding::Jpeg {
                 (
-                    image::encode_jpeg(&rgb, spec.jpeg_quality).map_err(|e| e.to_string())?,
+                    image::encode_jpeg(rgb, spec.jpeg_quality).map_err(|e| e.to_string())?,
                     "bgr8; jpeg compressed bgr8",
                 )
             } else {
-                (encode_png_rgb(&rgb)?, "bgr8; png compressed bgr8")
+                (encode_png_rgb(rgb)?, "bgr8; png compressed bgr8")
             };
             let msg = CompressedImage {
                 header: rgb_header,
@@ -256,7 +342,7 @@ fn encode_frame(
             (msg.encode(e), MsgType::Image)
         }
         DepthEncoding::Png16 => {
-            let data = image::encode_depth_png(w, h, &mm).map_err(|e| e.to_string())?;
+            let data = image::encode_depth_png(w, h, mm).map_err(|e| e.to_string())?;
             let msg = CompressedImage {
                 header: depth_header,
                 format: "16UC1; png compressed".into(),
@@ -324,27 +410,51 @@ pub fn write_session(
         .map_err(|e| e.to_string())?;
 
     let t0 = Time::from_ns(spec.start_ns);
+    let [ox, oy, oz] = scene::DEPTH_OFFSET_M;
+    let depth_tf = TransformStamped {
+        header: Header {
+            stamp: t0,
+            frame_id: "kinect2_rgb_optical_frame".into(),
+        },
+        child_frame_id: "kinect2_ir_optical_frame".into(),
+        transform: Transform {
+            translation: Vector3 {
+                x: ox,
+                y: oy,
+                z: oz,
+            },
+            rotation: Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            },
+        },
+    };
     let tfm = TfMessage {
-        transforms: vec![TransformStamped {
-            header: Header {
-                stamp: t0,
-                frame_id: "arm_base".into(),
-            },
-            child_frame_id: "kinect2_rgb_optical_frame".into(),
-            transform: Transform {
-                translation: Vector3 {
-                    x: ARM_T[0],
-                    y: ARM_T[1],
-                    z: ARM_T[2],
+        transforms: vec![
+            TransformStamped {
+                header: Header {
+                    stamp: t0,
+                    frame_id: "arm_base".into(),
                 },
-                rotation: Quaternion {
-                    x: 0.0,
-                    y: 0.0,
-                    z: 0.0,
-                    w: 1.0,
+                child_frame_id: "kinect2_rgb_optical_frame".into(),
+                transform: Transform {
+                    translation: Vector3 {
+                        x: ARM_T[0],
+                        y: ARM_T[1],
+                        z: ARM_T[2],
+                    },
+                    rotation: Quaternion {
+                        x: 0.0,
+                        y: 0.0,
+                        z: 0.0,
+                        w: 1.0,
+                    },
                 },
             },
-        }],
+            depth_tf,
+        ],
     };
     let t0u = spec.start_ns.max(0) as u64;
     w.write(tf, t0u, t0u, &tfm.encode(e))
@@ -356,23 +466,47 @@ pub fn write_session(
     w.write(depth_info, t0u, t0u, &di.encode(e))
         .map_err(|e| e.to_string())?;
 
+    let orchard = orchard_for(spec)?;
+    let gt_ch = match orchard {
+        Some(_) => Some(
+            w.add_json_channel(
+                crate::io::ground_truth::TOPIC,
+                "reachflow/GroundTruthApples",
+            )
+            .map_err(|e| e.to_string())?,
+        ),
+        None => None,
+    };
     // Render and encode in parallel batches; write in order.
     let batch = (rayon::current_num_threads() * 2).max(2) as u32;
     let mut i = 0u32;
     while i < spec.frames {
         let end = (i + batch).min(spec.frames);
-        let encoded: Vec<Result<(u32, i64, i64, Encoded), String>> = (i..end)
+        type Done = (u32, i64, i64, Encoded, Option<Vec<u8>>);
+        let encoded: Vec<Result<Done, String>> = (i..end)
             .into_par_iter()
             .map(|k| {
                 let ts = spec.start_ns + 1_000_000 + (k as f64 * spec.period_ms * 1e6) as i64;
                 let jitter = unit_noise(spec.seed, k as u64) * spec.depth_jitter_ms;
                 let ds = ts + (jitter * 1e6) as i64;
-                let enc = encode_frame(spec, k, Time::from_ns(ts), Time::from_ns(ds), e)?;
-                Ok((k, ts, ds, enc))
+                let r = render_one(spec, orchard.as_ref(), k);
+                let enc = encode_frame(spec, &r, Time::from_ns(ts), Time::from_ns(ds), e)?;
+                let gt = match r.apples {
+                    Some(apples) => Some(
+                        serde_json::to_vec(&GtFrame {
+                            frame: k,
+                            stamp_ns: ts,
+                            apples,
+                        })
+                        .map_err(|e| e.to_string())?,
+                    ),
+                    None => None,
+                };
+                Ok((k, ts, ds, enc, gt))
             })
             .collect();
         for r in encoded {
-            let (k, ts, ds, enc) = r?;
+            let (k, ts, ds, enc, gt) = r?;
             debug_assert_eq!(enc.rgb_type, rgb_type);
             debug_assert_eq!(enc.depth_type, depth_type);
             let (tsu, dsu) = (ts.max(0) as u64, ds.max(0) as u64);
@@ -383,6 +517,9 @@ pub fn write_session(
             }
             if !spec.drop_depth.contains(&k) {
                 msgs.push((dsu, depth_ch, enc.depth));
+            }
+            if let (Some(ch), Some(g)) = (gt_ch, gt) {
+                msgs.push((tsu, ch, g));
             }
             msgs.sort_by_key(|m| (m.0, m.1));
             for (t, ch, data) in msgs {
@@ -423,11 +560,9 @@ pub fn record_sessions(
         let name = format!("session-{s:02}");
         let path = out_dir.join(format!("{name}.mcap"));
         let tmp = out_dir.join(format!(".{name}.mcap.tmp"));
-        let spec = SessionSpec::kinect(
-            &name,
-            frames,
-            seed.wrapping_mul(1000).wrapping_add(s as u64),
-        );
+        let mut spec = SessionSpec::kinect(&name, frames, seed);
+        spec.session = s as u32;
+        spec.start_ns += s as i64 * 3_600_000_000_000;
         write_session(&tmp, &spec, progress)?;
         std::fs::rename(&tmp, &path)
             .map_err(|e| format!("cannot rename into {}: {e}", path.display()))?;
@@ -478,11 +613,14 @@ pub fn write_folders(
         std::fs::create_dir_all(&dir)
             .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
         let mut spec = base.clone();
-        spec.seed = seed.wrapping_mul(1000).wrapping_add(s as u64);
+        spec.seed = seed;
+        spec.session = s as u32;
+        spec.frames = n;
+        let orchard = orchard_for(&spec)?;
         let results: Vec<Result<(), String>> = (0..n)
             .into_par_iter()
             .map(|k| {
-                let (rgb, mm) = pattern::render(spec.seed, k, spec.rgb_size, spec.depth_size);
+                let Rendered { rgb, mm, .. } = render_one(&spec, orchard.as_ref(), k);
                 crate::io::folders::write_bmp(&dir.join(format!("rgb_{k:06}.bmp")), &rgb)?;
                 let png = image::encode_depth_png(spec.depth_size.0, spec.depth_size.1, &mm)
                     .map_err(|e| e.to_string())?;

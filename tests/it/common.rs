@@ -18,6 +18,7 @@ pub fn small_spec(name: &str, frames: u32) -> SessionSpec {
     let mut s = SessionSpec::kinect(name, frames, 11);
     s.rgb_size = (64, 48);
     s.depth_size = (32, 24);
+    s.scene = reachflow::sim::SceneKind::Pattern;
     s
 }
 

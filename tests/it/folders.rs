@@ -60,7 +60,7 @@ fn folders_import_losslessly_and_pair_by_frame_number() {
         )
         .map_err(|e| e.to_string())?;
         let folder_frame = [0, 2][raw.frame as usize];
-        let (rgb, mm) = pattern::render(4000, folder_frame, base.rgb_size, base.depth_size);
+        let (rgb, mm) = pattern::render(4, folder_frame, base.rgb_size, base.depth_size);
         assert_eq!(f.rgb.unwrap().data, rgb.data);
         let got: Vec<u16> = f
             .depth

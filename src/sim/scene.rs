@@ -1,0 +1,1017 @@
+//! The orchard scene: a trellised apple row seen by a Kinect v2 on a harvester (DESIGN.md §3.3).
+//!
+//! # Model
+//! * **Frames.** The world frame is the colour camera's optical frame at frame 0 of the session:
+//!   x right (along the aisle), y down, z forward (toward the fruit wall). The platform moves
+//!   along +x in stations: frame `k`'s colour camera sits at `(k · station_step_m, 0, 0)` plus a
+//!   small seeded wobble (± [`Scene::wobble_m`] on each axis, orientation unchanged). The depth
+//!   camera has the same orientation and its optical centre at colour + [`DEPTH_OFFSET_M`].
+//! * **Cameras.** Ideal pinholes with the Kinect v2 intrinsics [`COLOR_INTRINSICS`] and
+//!   [`DEPTH_INTRINSICS`] (pixel centres at integer coordinates, no distortion).
+//! * **Front row.** A fruiting wall whose plane lies at z = 0.9–1.4 m (drawn per session),
+//!   leaning slightly (z changes with y) and undulating along x. Tall spindle trees every
+//!   0.8–1.0 m: a trunk (vertical cylinder, r 4–6 cm, from the ground up) continued by a thinner
+//!   leader, roughly horizontal branches (r 1–2 cm, tips ±0.2 m in z about the wall), leaves as
+//!   oriented elliptic discs (5–10 cm long, normals biased toward the camera, dark to light
+//!   green, a few yellowish) clustered along branches and the leader, and apples as spheres
+//!   (r 35–45 mm, red to blush-yellow with a per-apple blush) hanging in clusters of 1–5 below
+//!   the branches. Trellis posts (r 5 cm) every 8–10 m carry 2–3 horizontal wires (r 2 mm).
+//! * **Next row.** A second wall at z = 3.2–3.7 m with its own trees, leaves and apples (coarser
+//!   leaves: it is only ever seen small). Its apples are real apples of the ground truth.
+//! * **Ground and sky.** The ground is the plane y = 1.0–1.2 m (grass/soil texture); the sky is
+//!   what no ray hits above it.
+//! * **Light.** Per session: sun elevation 20–70°, any azimuth, strength 0.3 (overcast) … 1.0
+//!   (full sun), an ambient term, and an exposure offset of ±0.3 EV. A smooth seeded shade field
+//!   over the wall (times a fall-off into the canopy away from the sun) gives each primitive a
+//!   sun visibility in [0, 1].
+//!
+//! Everything is drawn from a splitmix64 hash of (seed, session, object kind, object index), so
+//! a scene is a pure function of its arguments and every object is stable within its session.
+
+/// Colour image width (px).
+pub const COLOR_WIDTH: u32 = 1920;
+/// Colour image height (px).
+pub const COLOR_HEIGHT: u32 = 1080;
+/// Colour focal length, x (px).
+pub const COLOR_FX: f64 = 1081.37;
+/// Colour focal length, y (px).
+pub const COLOR_FY: f64 = 1081.37;
+/// Colour principal point, x (px).
+pub const COLOR_CX: f64 = 959.5;
+/// Colour principal point, y (px).
+pub const COLOR_CY: f64 = 539.5;
+/// Depth image width (px).
+pub const DEPTH_WIDTH: u32 = 512;
+/// Depth image height (px).
+pub const DEPTH_HEIGHT: u32 = 424;
+/// Depth focal length, x (px).
+pub const DEPTH_FX: f64 = 365.5;
+/// Depth focal length, y (px).
+pub const DEPTH_FY: f64 = 365.5;
+/// Depth principal point, x (px).
+pub const DEPTH_CX: f64 = 257.0;
+/// Depth principal point, y (px).
+pub const DEPTH_CY: f64 = 205.0;
+/// Depth optical centre relative to the colour optical centre (m, same orientation).
+pub const DEPTH_OFFSET_M: [f64; 3] = [-0.052, 0.0, 0.0];
+/// Default distance between consecutive stations (m).
+pub const DEFAULT_STATION_STEP_M: f64 = 0.10;
+/// Longest row [`session_scene`] plants (m); memory grows by about 0.25 MB per metre.
+pub const MAX_ROW_LENGTH_M: f64 = 400.0;
+/// Nearest valid depth (m).
+pub const DEPTH_MIN_M: f64 = 0.5;
+/// Farthest valid depth (m).
+pub const DEPTH_MAX_M: f64 = 4.5;
+
+/// Pinhole intrinsics of one camera (pixel centres at integer coordinates).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Intrinsics {
+    /// Width (px).
+    pub width: u32,
+    /// Height (px).
+    pub height: u32,
+    /// Focal length x (px).
+    pub fx: f64,
+    /// Focal length y (px).
+    pub fy: f64,
+    /// Principal point x (px).
+    pub cx: f64,
+    /// Principal point y (px).
+    pub cy: f64,
+}
+
+impl Intrinsics {
+    /// Projects a point of the camera frame to pixel coordinates; `None` behind the camera.
+    pub fn project(&self, p: [f64; 3]) -> Option<[f64; 2]> {
+        if p[2] > 1e-9 && p.iter().all(|v| v.is_finite()) {
+            Some([
+                self.fx * p[0] / p[2] + self.cx,
+                self.fy * p[1] / p[2] + self.cy,
+            ])
+        } else {
+            None
+        }
+    }
+
+    /// Whether pixel coordinates lie in the image, `[0, width-1] × [0, height-1]`.
+    pub fn contains(&self, uv: [f64; 2]) -> bool {
+        uv[0] >= 0.0
+            && uv[0] <= f64::from(self.width - 1)
+            && uv[1] >= 0.0
+            && uv[1] <= f64::from(self.height - 1)
+    }
+}
+
+/// Kinect v2 colour camera.
+pub const COLOR_INTRINSICS: Intrinsics = Intrinsics {
+    width: COLOR_WIDTH,
+    height: COLOR_HEIGHT,
+    fx: COLOR_FX,
+    fy: COLOR_FY,
+    cx: COLOR_CX,
+    cy: COLOR_CY,
+};
+
+/// Kinect v2 depth camera.
+pub const DEPTH_INTRINSICS: Intrinsics = Intrinsics {
+    width: DEPTH_WIDTH,
+    height: DEPTH_HEIGHT,
+    fx: DEPTH_FX,
+    fy: DEPTH_FY,
+    cx: DEPTH_CX,
+    cy: DEPTH_CY,
+};
+
+/// Depth noise standard deviation at depth `z_m` (m): 1.5 mm + 1.5 mm·z².
+pub fn depth_sigma_m(z_m: f64) -> f64 {
+    0.0015 + 0.0015 * z_m * z_m
+}
+
+// ---------------------------------------------------------------------------------------------
+// Hashing and seeded draws.
+
+/// The splitmix64 finaliser.
+pub fn splitmix64(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
+
+/// A hash of a sequence of words (order matters).
+pub fn hash_words(words: &[u64]) -> u64 {
+    let mut h = 0x243F_6A88_85A3_08D3u64;
+    for &w in words {
+        h = splitmix64(h ^ w);
+    }
+    h
+}
+
+/// Maps a hash to [0, 1).
+pub fn unit_from_hash(h: u64) -> f64 {
+    (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// Stream of draws from one seed (splitmix64 sequence).
+#[derive(Debug, Clone)]
+pub(crate) struct Draw(u64);
+
+impl Draw {
+    pub(crate) fn new(words: &[u64]) -> Self {
+        Self(hash_words(words))
+    }
+    pub(crate) fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        splitmix64(self.0)
+    }
+    /// Uniform in [0, 1).
+    pub(crate) fn unit(&mut self) -> f64 {
+        unit_from_hash(self.next_u64())
+    }
+    /// Uniform in [a, b).
+    pub(crate) fn range(&mut self, a: f64, b: f64) -> f64 {
+        a + (b - a) * self.unit()
+    }
+    /// Approximately standard normal (Irwin–Hall of 4 uniforms, rescaled).
+    pub(crate) fn normal(&mut self) -> f64 {
+        let h = self.next_u64();
+        let s: u64 = (0..4).map(|k| (h >> (16 * k)) & 0xFFFF).sum();
+        (s as f64 / 65535.0 - 2.0) * (3.0f64).sqrt()
+    }
+    /// Whether a draw falls below `p`.
+    pub(crate) fn chance(&mut self, p: f64) -> bool {
+        self.unit() < p
+    }
+}
+
+// Object kinds in the hash (keep stable: they define the scene).
+const K_SESSION: u64 = 1;
+const K_TREE: u64 = 2;
+const K_POST: u64 = 3;
+const K_WOBBLE: u64 = 4;
+const K_FIELD: u64 = 5;
+const K_GROUND: u64 = 6;
+const K_APPLE_ID: u64 = 7;
+const K_ROW: u64 = 8;
+
+// ---------------------------------------------------------------------------------------------
+// Small vector helpers.
+
+pub(crate) type V3 = [f64; 3];
+
+pub(crate) fn add(a: V3, b: V3) -> V3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+pub(crate) fn sub(a: V3, b: V3) -> V3 {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+pub(crate) fn scale(a: V3, s: f64) -> V3 {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+pub(crate) fn dot(a: V3, b: V3) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+pub(crate) fn cross(a: V3, b: V3) -> V3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+pub(crate) fn norm(a: V3) -> f64 {
+    dot(a, a).sqrt()
+}
+pub(crate) fn normalize(a: V3) -> V3 {
+    let n = norm(a);
+    if n > 1e-12 && n.is_finite() {
+        scale(a, 1.0 / n)
+    } else {
+        [0.0, 0.0, -1.0]
+    }
+}
+
+/// sRGB 8-bit value → linear reflectance.
+pub(crate) fn srgb(c: [f64; 3]) -> [f32; 3] {
+    let f = |v: f64| ((v / 255.0).clamp(0.0, 1.0)).powf(2.2) as f32;
+    [f(c[0]), f(c[1]), f(c[2])]
+}
+
+fn lerp3(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
+    [
+        a[0] + (b[0] - a[0]) * t,
+        a[1] + (b[1] - a[1]) * t,
+        a[2] + (b[2] - a[2]) * t,
+    ]
+}
+
+fn smoothstep(e0: f64, e1: f64, x: f64) -> f64 {
+    let t = ((x - e0) / (e1 - e0)).clamp(0.0, 1.0);
+    t * t * (3.0 - 2.0 * t)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Scene types.
+
+/// Session lighting.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Light {
+    /// Unit vector toward the sun (world = camera axes: x right, y down, z forward).
+    pub sun_dir: [f64; 3],
+    /// Sun elevation above the horizon (degrees, 20–70).
+    pub sun_elevation_deg: f64,
+    /// Sun azimuth (degrees; 0 = behind the camera, lighting the wall's face; 180 = behind
+    /// the wall).
+    pub sun_azimuth_deg: f64,
+    /// Direct light strength: 0.3 overcast … 1.0 full sun.
+    pub sun_strength: f64,
+    /// Ambient (sky) light strength.
+    pub ambient: f64,
+    /// Exposure offset (EV, ±0.3).
+    pub exposure_ev: f64,
+}
+
+/// What a cylinder is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CylinderKind {
+    /// Trunk or leader of a tree.
+    Trunk,
+    /// A branch.
+    Branch,
+    /// A trellis post.
+    Post,
+    /// A trellis wire.
+    Wire,
+}
+
+/// A finite open cylinder (no caps).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cylinder {
+    /// Axis start (world, m).
+    pub p0: [f64; 3],
+    /// Axis end (world, m).
+    pub p1: [f64; 3],
+    /// Radius (m).
+    pub radius: f64,
+    /// What it is.
+    pub kind: CylinderKind,
+    /// Linear albedo.
+    pub albedo: [f32; 3],
+    /// Sun visibility in [0, 1].
+    pub sun_vis: f32,
+    /// Belongs to the next row.
+    pub next_row: bool,
+}
+
+/// A leaf: a flat elliptic disc.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Leaf {
+    /// Centre (world, m).
+    pub centre: [f64; 3],
+    /// Unit normal (either face; shading uses the face toward the viewer).
+    pub normal: [f64; 3],
+    /// Unit long axis (in the leaf plane).
+    pub axis_u: [f64; 3],
+    /// Unit short axis (in the leaf plane, `normal × axis_u`).
+    pub axis_v: [f64; 3],
+    /// Half length along `axis_u` (m).
+    pub half_length: f64,
+    /// Half width along `axis_v` (m).
+    pub half_width: f64,
+    /// Linear albedo.
+    pub albedo: [f32; 3],
+    /// Sun visibility in [0, 1].
+    pub sun_vis: f32,
+    /// Belongs to the next row.
+    pub next_row: bool,
+}
+
+/// An apple: a sphere with a base colour and a blush.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Apple {
+    /// Stable id within the session (a hash of seed, session, row, tree and index).
+    pub id: u64,
+    /// Centre (world, m).
+    pub centre: [f64; 3],
+    /// Radius (m).
+    pub radius: f64,
+    /// Linear base colour.
+    pub base: [f32; 3],
+    /// Linear blush colour.
+    pub blush: [f32; 3],
+    /// Unit direction of the blush's centre on the skin.
+    pub blush_dir: [f64; 3],
+    /// Blush coverage in [0, 1].
+    pub blush_amount: f32,
+    /// Sun visibility in [0, 1].
+    pub sun_vis: f32,
+    /// Belongs to the next row (never reachable).
+    pub next_row: bool,
+}
+
+/// One session's orchard row, light and camera path.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    /// Seed of the run.
+    pub seed: u64,
+    /// Session number.
+    pub session: u32,
+    /// Length of the planted row (m), starting at x = 0.
+    pub row_length_m: f64,
+    /// Platform advance per frame (m).
+    pub station_step_m: f64,
+    /// Amplitude of the seeded camera wobble per axis (m); 0 disables it.
+    pub wobble_m: f64,
+    /// Mean z of the front wall plane (m).
+    pub wall_z_m: f64,
+    /// Mean z of the next row's wall plane (m).
+    pub next_row_z_m: f64,
+    /// The ground plane is y = `ground_y_m` (m).
+    pub ground_y_m: f64,
+    /// Session light.
+    pub light: Light,
+    /// Leaves, sorted by centre x.
+    pub leaves: Vec<Leaf>,
+    /// Apples, sorted by centre x.
+    pub apples: Vec<Apple>,
+    /// Trunks, branches, posts and wires, sorted by axis midpoint x.
+    pub cylinders: Vec<Cylinder>,
+    /// Max |x − centre x| over each list's objects (m): leaves, apples, cylinders.
+    pub(crate) half_extent_x: [f64; 3],
+    /// 256×256 tileable ground texture in [0, 1] at 4 cm per texel.
+    pub(crate) ground_tex: Vec<f32>,
+}
+
+/// Side of the ground texture (texels).
+pub(crate) const GROUND_TEX: usize = 256;
+/// Ground texel size (m).
+pub(crate) const GROUND_TEXEL_M: f64 = 0.04;
+
+impl Scene {
+    /// Colour camera position (world, m) at `frame`.
+    pub fn camera_position(&self, frame: u32) -> [f64; 3] {
+        let x = f64::from(frame) * self.station_step_m;
+        if self.wobble_m <= 0.0 || !self.wobble_m.is_finite() {
+            return [x, 0.0, 0.0];
+        }
+        let mut d = Draw::new(&[
+            self.seed,
+            u64::from(self.session),
+            K_WOBBLE,
+            u64::from(frame),
+        ]);
+        let w = self.wobble_m.min(0.05);
+        [x + d.range(-w, w), d.range(-w, w), d.range(-w, w)]
+    }
+
+    /// Depth camera position (world, m) at `frame`.
+    pub fn depth_camera_position(&self, frame: u32) -> [f64; 3] {
+        add(self.camera_position(frame), DEPTH_OFFSET_M)
+    }
+
+    /// Number of frames whose station lies on the planted row.
+    pub fn frames_on_row(&self) -> u32 {
+        let n = (self.row_length_m / self.station_step_m).floor();
+        if n.is_finite() && n >= 0.0 {
+            (n as u64).min(u64::from(u32::MAX)) as u32 + 1
+        } else {
+            1
+        }
+    }
+
+    /// Index range of a list sorted by x whose objects may overlap [x0, x1].
+    pub(crate) fn x_range<T>(
+        list: &[T],
+        key: impl Fn(&T) -> f64,
+        ext: f64,
+        x0: f64,
+        x1: f64,
+    ) -> std::ops::Range<usize> {
+        let lo = list.partition_point(|o| key(o) < x0 - ext);
+        let hi = list.partition_point(|o| key(o) <= x1 + ext);
+        lo..hi.max(lo)
+    }
+}
+
+/// Per-row layout parameters.
+struct RowSpec {
+    row: u64,
+    z0: f64,
+    undulation_amp: f64,
+    undulation_len: f64,
+    undulation_phase: f64,
+    lean: f64,
+    spacing: f64,
+    top_y: f64,
+    leaf_scale: f64,
+    leaf_density: f64,
+    apples_per_tree: f64,
+    next_row: bool,
+}
+
+impl RowSpec {
+    fn wall_z(&self, x: f64, y: f64) -> f64 {
+        self.z0
+            + self.undulation_amp
+                * (std::f64::consts::TAU * x / self.undulation_len + self.undulation_phase).sin()
+            + self.lean * y
+    }
+}
+
+/// Smooth value noise in [0, 1] at (x, y) with lattice spacing `cell`.
+fn value_noise(key: u64, x: f64, y: f64, cell: f64) -> f64 {
+    let (fx, fy) = (x / cell, y / cell);
+    let (ix, iy) = (fx.floor(), fy.floor());
+    let (tx, ty) = (fx - ix, fy - iy);
+    let (sx, sy) = (tx * tx * (3.0 - 2.0 * tx), ty * ty * (3.0 - 2.0 * ty));
+    let (ix, iy) = (ix as i64, iy as i64);
+    let h = |a: i64, b: i64| unit_from_hash(hash_words(&[key, a as u64, b as u64]));
+    let v00 = h(ix, iy);
+    let v10 = h(ix + 1, iy);
+    let v01 = h(ix, iy + 1);
+    let v11 = h(ix + 1, iy + 1);
+    let a = v00 + (v10 - v00) * sx;
+    let b = v01 + (v11 - v01) * sx;
+    a + (b - a) * sy
+}
+
+struct Builder<'a> {
+    seed: u64,
+    session: u32,
+    light: &'a Light,
+    leaves: Vec<Leaf>,
+    apples: Vec<Apple>,
+    cylinders: Vec<Cylinder>,
+    red_share: f64,
+    ground_y: f64,
+}
+
+impl Builder<'_> {
+    /// Sun visibility of a point of row `spec`: the seeded shade field times a fall-off into
+    /// the canopy away from the sun.
+    fn sun_vis(&self, spec: &RowSpec, p: V3) -> f32 {
+        let key = hash_words(&[self.seed, u64::from(self.session), K_FIELD, spec.row]);
+        let n = 0.65 * value_noise(key, p[0], p[1], 0.55)
+            + 0.35 * value_noise(key ^ 0x55, p[0], p[1], 0.18);
+        let field = smoothstep(0.32, 0.62, n);
+        let depth = ((p[2] - (spec.wall_z(p[0], p[1]) - 0.22)) / 0.44).clamp(0.0, 1.0);
+        let toward_sun = if self.light.sun_dir[2] < 0.0 {
+            depth
+        } else {
+            1.0 - depth
+        };
+        let top = (0.5 - p[1]).clamp(0.0, 1.5) / 1.5; // higher canopy sees more sun
+        (field * (1.0 - 0.65 * toward_sun) * (0.8 + 0.2 * top)).clamp(0.0, 1.0) as f32
+    }
+
+    fn leaf(&mut self, spec: &RowSpec, d: &mut Draw, centre: V3) {
+        // Normal biased toward the camera (−z) and a little toward the sky (−y).
+        let g = [d.normal(), d.normal(), d.normal()];
+        let n = normalize(add(g, [0.0, -0.35, -1.3]));
+        let r = normalize([d.normal(), d.normal() + 0.8, d.normal()]);
+        let u = normalize(cross(n, r));
+        let u = if norm(cross(n, r)) < 1e-6 {
+            normalize(cross(n, [1.0, 0.0, 0.0]))
+        } else {
+            u
+        };
+        let v = cross(n, u);
+        let len = d.range(0.05, 0.10) * spec.leaf_scale;
+        let half_length = 0.5 * len;
+        let half_width = half_length * d.range(0.42, 0.62);
+        let t = d.unit();
+        let base = if d.chance(0.07) {
+            lerp3([120.0, 128.0, 45.0], [150.0, 150.0, 60.0], d.unit())
+        } else {
+            lerp3([30.0, 58.0, 22.0], [92.0, 128.0, 42.0], t * t)
+        };
+        let albedo = srgb(base);
+        let sun_vis = self.sun_vis(spec, centre);
+        self.leaves.push(Leaf {
+            centre,
+            normal: n,
+            axis_u: u,
+            axis_v: v,
+            half_length,
+            half_width,
+            albedo,
+            sun_vis,
+            next_row: spec.next_row,
+        });
+    }
+
+    fn leaves_around(&mut self, spec: &RowSpec, d: &mut Draw, p: V3, n: usize, spread: f64) {
+        for _ in 0..n {
+            let c = add(
+                p,
+                [
+                    d.normal() * spread,
+                    d.normal() * spread * 0.8,
+                    d.normal() * spread,
+                ],
+            );
+            self.leaf(spec, d, c);
+        }
+    }
+
+    fn apple_colour(&self, d: &mut Draw) -> ([f32; 3], [f32; 3], f32) {
+        if d.chance(self.red_share) {
+            let base = [
+                d.range(150.0, 195.0),
+                d.range(28.0, 55.0),
+                d.range(22.0, 38.0),
+            ];
+            let blush = [
+                d.range(105.0, 140.0),
+                d.range(12.0, 24.0),
+                d.range(18.0, 30.0),
+            ];
+            (srgb(base), srgb(blush), d.range(0.5, 1.0) as f32)
+        } else {
+            let base = [
+                d.range(195.0, 225.0),
+                d.range(150.0, 185.0),
+                d.range(45.0, 80.0),
+            ];
+            let blush = [
+                d.range(175.0, 205.0),
+                d.range(35.0, 60.0),
+                d.range(25.0, 40.0),
+            ];
+            (srgb(base), srgb(blush), d.range(0.2, 0.75) as f32)
+        }
+    }
+
+    fn tree(&mut self, spec: &RowSpec, index: u64, x: f64) {
+        let mut d = Draw::new(&[self.seed, u64::from(self.session), K_TREE, spec.row, index]);
+        let bark = |d: &mut Draw| {
+            srgb([
+                d.range(70.0, 95.0),
+                d.range(58.0, 75.0),
+                d.range(45.0, 58.0),
+            ])
+        };
+        let zt = spec.wall_z(x, 0.0) + d.range(-0.03, 0.03);
+        let ground = self.ground_y;
+        let mid_y = d.range(-0.35, -0.1);
+        let top = spec.top_y + d.range(-0.08, 0.08);
+        let lean = [d.range(-0.03, 0.03), 0.0, d.range(-0.03, 0.03)];
+        let base = [x, ground + 0.05, spec.wall_z(x, ground)];
+        let mid = add([x, mid_y, zt], lean);
+        let tip = add([x, top, spec.wall_z(x, top)], scale(lean, 1.6));
+        let trunk_r = d.range(0.04, 0.06);
+        let albedo = bark(&mut d);
+        let sv = self.sun_vis(spec, mid);
+        self.cylinders.push(Cylinder {
+            p0: base,
+            p1: mid,
+            radius: trunk_r,
+            kind: CylinderKind::Trunk,
+            albedo,
+            sun_vis: sv,
+            next_row: spec.next_row,
+        });
+        self.cylinders.push(Cylinder {
+            p0: mid,
+            p1: tip,
+            radius: trunk_r * d.range(0.45, 0.6),
+            kind: CylinderKind::Trunk,
+            albedo,
+            sun_vis: sv,
+            next_row: spec.next_row,
+        });
+        let axis_at = |y: f64| -> V3 {
+            if y > mid_y {
+                let t = ((y - base[1]) / (mid_y - base[1])).clamp(0.0, 1.0);
+                add(base, scale(sub(mid, base), t))
+            } else {
+                let t = ((y - mid_y) / (top - mid_y)).clamp(0.0, 1.0);
+                add(mid, scale(sub(tip, mid), t))
+            }
+        };
+        // Branches from the first wire height up to the top.
+        let mut branches: Vec<(V3, V3)> = Vec::new();
+        let first = ground - d.range(0.45, 0.6);
+        let mut y = first;
+        let mut side = if d.chance(0.5) { 1.0 } else { -1.0 };
+        while y > top + 0.12 {
+            let h = ((first - y) / (first - top)).clamp(0.0, 1.0);
+            let n_here = if d.chance(0.3) { 2 } else { 1 };
+            for _ in 0..n_here {
+                let len = (0.55 - 0.3 * h) * d.range(0.65, 1.1) * spec.leaf_scale.sqrt();
+                let start = axis_at(y);
+                let ang: f64 = d.range(-0.45, 0.45);
+                let dir = [side * ang.cos(), 0.0, ang.sin()];
+                let dz = (dir[2] * len).clamp(-0.2, 0.2);
+                let end = [
+                    start[0] + dir[0] * len,
+                    start[1] + d.range(-0.08, 0.16),
+                    spec.wall_z(start[0] + dir[0] * len, y) + dz + d.range(-0.04, 0.04),
+                ];
+                let r = 0.02 - 0.008 * h + d.range(-0.002, 0.002);
+                self.cylinders.push(Cylinder {
+                    p0: start,
+                    p1: end,
+                    radius: r.max(0.01),
+                    kind: CylinderKind::Branch,
+                    albedo: bark(&mut d),
+                    sun_vis: self.sun_vis(spec, end),
+                    next_row: spec.next_row,
+                });
+                branches.push((start, end));
+                side = -side;
+            }
+            y -= d.range(0.1, 0.17);
+        }
+        // Leaves along branches and the leader.
+        let density = spec.leaf_density;
+        for &(a, b) in &branches {
+            let len = norm(sub(b, a));
+            let steps = ((len / 0.06).ceil() as usize).max(1);
+            for s in 0..=steps + 1 {
+                let t = 0.1 + (s as f64 / steps as f64) * 1.0;
+                let p = add(a, scale(sub(b, a), t));
+                let n = (density * d.range(1.2, 4.2)).round() as usize;
+                self.leaves_around(spec, &mut d, p, n, 0.06 * spec.leaf_scale.sqrt());
+            }
+        }
+        let mut y = first;
+        while y > top - 0.1 {
+            let p = axis_at(y.max(top));
+            let n = (density * d.range(1.5, 4.0)).round() as usize;
+            self.leaves_around(spec, &mut d, p, n, 0.09);
+            y -= 0.07;
+        }
+        // Fill leaves scattered through the canopy volume of this tree.
+        let fill = (density * 70.0 * spec.spacing) as usize;
+        for _ in 0..fill {
+            let yy = d.range(top, first + 0.05);
+            let xx = x + d.range(-0.55, 0.55) * spec.spacing;
+            let zz = spec.wall_z(xx, yy) + d.range(-0.2, 0.2);
+            self.leaf(spec, &mut d, [xx, yy, zz]);
+        }
+        // Apple clusters hanging below branches.
+        if branches.is_empty() {
+            return;
+        }
+        let total_len: f64 = branches.iter().map(|(a, b)| norm(sub(*b, *a))).sum();
+        let n_apples = (spec.apples_per_tree * d.range(0.6, 1.4)).round() as usize;
+        let mut placed: Vec<(V3, f64)> = Vec::new();
+        let mut k = 0u64;
+        let mut attempts = 0;
+        while placed.len() < n_apples && attempts < n_apples * 4 + 8 {
+            attempts += 1;
+            let mut pick = d.unit() * total_len;
+            let mut br = branches[0];
+            for &(a, b) in &branches {
+                let l = norm(sub(b, a));
+                if pick <= l {
+                    br = (a, b);
+                    break;
+                }
+                pick -= l;
+            }
+            let size = [1usize, 1, 2, 2, 3, 3, 4, 5][(d.unit() * 8.0) as usize % 8];
+            let t = d.range(0.2, 0.95);
+            let on = add(br.0, scale(sub(br.1, br.0), t));
+            let r0 = d.range(0.035, 0.045);
+            let mut prev = add(
+                on,
+                [
+                    d.range(-0.02, 0.02),
+                    r0 + d.range(0.015, 0.04),
+                    d.range(-0.04, 0.02),
+                ],
+            );
+            let mut prev_r = r0;
+            for m in 0..size {
+                let r = if m == 0 { r0 } else { d.range(0.035, 0.045) };
+                let mut ok = None;
+                for _ in 0..8 {
+                    let c = if m == 0 {
+                        prev
+                    } else {
+                        let dir = normalize([d.normal(), d.normal() * 0.8 + 0.3, d.normal() * 0.7]);
+                        add(prev, scale(dir, prev_r + r + 0.002))
+                    };
+                    let free = placed
+                        .iter()
+                        .all(|(q, rq)| norm(sub(c, *q)) >= r + rq + 0.001);
+                    let in_canopy = c[1] > spec.top_y && c[1] < ground - 0.35;
+                    if free && in_canopy {
+                        ok = Some(c);
+                        break;
+                    }
+                }
+                let Some(c) = ok else { break };
+                placed.push((c, r));
+                prev = c;
+                prev_r = r;
+                let (base_c, blush, amount) = self.apple_colour(&mut d);
+                let bdir = normalize([d.normal(), d.normal() - 0.8, d.normal() - 0.6]);
+                let id = hash_words(&[
+                    self.seed,
+                    u64::from(self.session),
+                    K_APPLE_ID,
+                    spec.row,
+                    index,
+                    k,
+                ]);
+                k += 1;
+                let sun_vis = self.sun_vis(spec, c);
+                self.apples.push(Apple {
+                    id,
+                    centre: c,
+                    radius: r,
+                    base: base_c,
+                    blush,
+                    blush_dir: bdir,
+                    blush_amount: amount,
+                    sun_vis,
+                    next_row: spec.next_row,
+                });
+                if placed.len() >= n_apples {
+                    break;
+                }
+            }
+            // A few leaves around each cluster.
+            let nl = (density * d.range(2.0, 5.0)).round() as usize;
+            self.leaves_around(spec, &mut d, add(prev, [0.0, -0.03, -0.02]), nl, 0.06);
+        }
+    }
+
+    fn row(&mut self, spec: &RowSpec, x0: f64, x1: f64) {
+        // Trees.
+        let mut d = Draw::new(&[self.seed, u64::from(self.session), K_ROW, spec.row]);
+        let phase = d.range(0.0, spec.spacing);
+        let n = ((x1 - x0) / spec.spacing).ceil().max(0.0) as u64;
+        for i in 0..=n {
+            let mut j = Draw::new(&[self.seed, u64::from(self.session), K_TREE, spec.row, i, 1]);
+            let x = x0 + phase + i as f64 * spec.spacing + j.range(-0.06, 0.06);
+            if x <= x1 {
+                self.tree(spec, i, x);
+            }
+        }
+        // Posts and wires.
+        let mut d = Draw::new(&[self.seed, u64::from(self.session), K_POST, spec.row]);
+        let wire_ys: Vec<f64> = if d.chance(0.5) {
+            vec![0.45, -0.2]
+        } else {
+            vec![0.5, 0.0, -0.55]
+        };
+        let wire_ys: Vec<f64> = wire_ys.iter().map(|y| y + d.range(-0.05, 0.05)).collect();
+        let post_albedo = srgb([
+            d.range(95.0, 125.0),
+            d.range(85.0, 105.0),
+            d.range(70.0, 85.0),
+        ]);
+        let wire_albedo = srgb([165.0, 165.0, 170.0]);
+        let mut x = x0 - d.range(0.0, 2.0);
+        let mut prev: Option<f64> = None;
+        let top = spec.top_y - 0.15;
+        while x <= x1 + 10.0 {
+            let z = spec.wall_z(x, 0.0) + 0.06;
+            let c = Cylinder {
+                p0: [x, self.ground_y + 0.05, z],
+                p1: [x, top, z],
+                radius: 0.05,
+                kind: CylinderKind::Post,
+                albedo: post_albedo,
+                sun_vis: self.sun_vis(spec, [x, 0.0, z - 0.2]),
+                next_row: spec.next_row,
+            };
+            self.cylinders.push(c);
+            if let Some(px) = prev {
+                let pz = spec.wall_z(px, 0.0) + 0.06;
+                for &wy in &wire_ys {
+                    self.cylinders.push(Cylinder {
+                        p0: [px, wy, pz],
+                        p1: [x, wy, z],
+                        radius: 0.002,
+                        kind: CylinderKind::Wire,
+                        albedo: wire_albedo,
+                        sun_vis: self.sun_vis(spec, [0.5 * (px + x), wy, z - 0.2]),
+                        next_row: spec.next_row,
+                    });
+                }
+            }
+            prev = Some(x);
+            x += d.range(8.0, 10.0);
+        }
+    }
+}
+
+/// Builds session `session`'s scene: a row `row_length_m` long (clamped to 1 m … [`MAX_ROW_LENGTH_M`]) starting at
+/// x = 0, planted from 2.5 m before its start to 2.5 m after its end, and the next row behind.
+pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
+    let row_length_m = if row_length_m.is_finite() {
+        row_length_m.clamp(1.0, MAX_ROW_LENGTH_M)
+    } else {
+        1.0
+    };
+    let mut d = Draw::new(&[seed, u64::from(session), K_SESSION]);
+    let elevation = d.range(20.0, 70.0);
+    let azimuth = d.range(0.0, 360.0);
+    let (el, az) = (elevation.to_radians(), azimuth.to_radians());
+    let sun_dir = normalize([el.cos() * az.sin(), -el.sin(), -el.cos() * az.cos()]);
+    let strength = d.range(0.3, 1.0);
+    let light = Light {
+        sun_dir,
+        sun_elevation_deg: elevation,
+        sun_azimuth_deg: azimuth,
+        sun_strength: strength,
+        ambient: 0.3 + 0.35 * (1.0 - strength),
+        exposure_ev: d.range(-0.3, 0.3),
+    };
+    let wall_z = d.range(0.9, 1.4);
+    let next_z = d.range(3.2, 3.7);
+    let ground_y = d.range(1.0, 1.2);
+    let front = RowSpec {
+        row: 0,
+        z0: wall_z,
+        undulation_amp: d.range(0.0, 0.06),
+        undulation_len: d.range(6.0, 15.0),
+        undulation_phase: d.range(0.0, std::f64::consts::TAU),
+        lean: d.range(-0.06, 0.06),
+        spacing: d.range(0.8, 1.0),
+        top_y: d.range(-1.0, -0.85),
+        leaf_scale: 1.0,
+        leaf_density: d.range(0.85, 1.15),
+        apples_per_tree: d.range(26.0, 36.0),
+        next_row: false,
+    };
+    let next = RowSpec {
+        row: 1,
+        z0: next_z,
+        undulation_amp: d.range(0.0, 0.06),
+        undulation_len: d.range(6.0, 15.0),
+        undulation_phase: d.range(0.0, std::f64::consts::TAU),
+        lean: d.range(-0.06, 0.06),
+        spacing: d.range(0.8, 1.0),
+        top_y: d.range(-1.0, -0.85),
+        leaf_scale: 1.45,
+        leaf_density: d.range(0.85, 1.15) / 1.9,
+        apples_per_tree: d.range(26.0, 36.0),
+        next_row: true,
+    };
+    let red_share = d.range(0.35, 0.95);
+    let mut b = Builder {
+        seed,
+        session,
+        light: &light,
+        leaves: Vec::new(),
+        apples: Vec::new(),
+        cylinders: Vec::new(),
+        red_share,
+        ground_y,
+    };
+    b.row(&front, -2.5, row_length_m + 2.5);
+    // The next row is seen over a wider angle: plant it 4 m further on both sides.
+    b.row(&next, -6.5, row_length_m + 6.5);
+    let Builder {
+        mut leaves,
+        mut apples,
+        mut cylinders,
+        ..
+    } = b;
+    leaves.sort_by(|a, b| a.centre[0].total_cmp(&b.centre[0]));
+    apples.sort_by(|a, b| a.centre[0].total_cmp(&b.centre[0]));
+    let mid = |c: &Cylinder| 0.5 * (c.p0[0] + c.p1[0]);
+    cylinders.sort_by(|a, b| mid(a).total_cmp(&mid(b)));
+    let ext_leaf = leaves.iter().map(|l| l.half_length).fold(0.0, f64::max);
+    let ext_apple = apples.iter().map(|a| a.radius).fold(0.0, f64::max);
+    let ext_cyl = cylinders
+        .iter()
+        .map(|c| 0.5 * (c.p1[0] - c.p0[0]).abs() + c.radius)
+        .fold(0.0, f64::max);
+    // Ground texture: two octaves of tileable value noise plus grain.
+    let key = hash_words(&[seed, u64::from(session), K_GROUND]);
+    let mut ground_tex = vec![0f32; GROUND_TEX * GROUND_TEX];
+    let period = GROUND_TEX as i64;
+    let tile_noise = |cell: i64, x: i64, y: i64, k: u64| -> f64 {
+        let cells = period / cell;
+        let (cx, cy) = (x / cell, y / cell);
+        let (tx, ty) = (
+            (x % cell) as f64 / cell as f64,
+            (y % cell) as f64 / cell as f64,
+        );
+        let h = |a: i64, b: i64| {
+            unit_from_hash(hash_words(&[
+                key,
+                k,
+                a.rem_euclid(cells) as u64,
+                b.rem_euclid(cells) as u64,
+            ]))
+        };
+        let (sx, sy) = (tx * tx * (3.0 - 2.0 * tx), ty * ty * (3.0 - 2.0 * ty));
+        let a = h(cx, cy) + (h(cx + 1, cy) - h(cx, cy)) * sx;
+        let b2 = h(cx, cy + 1) + (h(cx + 1, cy + 1) - h(cx, cy + 1)) * sx;
+        a + (b2 - a) * sy
+    };
+    for y in 0..GROUND_TEX {
+        for x in 0..GROUND_TEX {
+            let (xi, yi) = (x as i64, y as i64);
+            let v = 0.55 * tile_noise(32, xi, yi, 1)
+                + 0.3 * tile_noise(8, xi, yi, 2)
+                + 0.15 * unit_from_hash(hash_words(&[key, 3, x as u64, y as u64]));
+            ground_tex[y * GROUND_TEX + x] = v as f32;
+        }
+    }
+    Scene {
+        seed,
+        session,
+        row_length_m,
+        station_step_m: DEFAULT_STATION_STEP_M,
+        wobble_m: 0.01,
+        wall_z_m: wall_z,
+        next_row_z_m: next_z,
+        ground_y_m: ground_y,
+        light,
+        leaves,
+        apples,
+        cylinders,
+        half_extent_x: [ext_leaf, ext_apple, ext_cyl],
+        ground_tex,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scene_is_deterministic_and_in_spec() {
+        let a = session_scene(7, 3, 12.0);
+        let b = session_scene(7, 3, 12.0);
+        assert_eq!(a.leaves, b.leaves);
+        assert_eq!(a.apples, b.apples);
+        assert_eq!(a.cylinders, b.cylinders);
+        assert!((0.9..=1.4).contains(&a.wall_z_m));
+        assert!((3.0..=4.0).contains(&a.next_row_z_m));
+        let el = a.light.sun_elevation_deg;
+        assert!((20.0..=70.0).contains(&el));
+        for ap in &a.apples {
+            assert!((0.035..=0.045).contains(&ap.radius));
+            if ap.next_row {
+                assert!((2.9..4.2).contains(&ap.centre[2]), "{:?}", ap.centre);
+            } else {
+                assert!((0.6..1.7).contains(&ap.centre[2]), "{:?}", ap.centre);
+            }
+        }
+        let mut ids: Vec<u64> = a.apples.iter().map(|a| a.id).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        assert_eq!(ids.len(), a.apples.len());
+        let c = session_scene(7, 4, 12.0);
+        assert_ne!(a.wall_z_m, c.wall_z_m);
+    }
+
+    #[test]
+    fn odd_arguments_do_not_panic() {
+        for len in [f64::NAN, -5.0, 0.0, f64::INFINITY, 1e12] {
+            let s = session_scene(u64::MAX, u32::MAX, len);
+            assert!(s.row_length_m >= 1.0);
+            let _ = s.camera_position(u32::MAX);
+            let _ = s.frames_on_row();
+        }
+    }
+}
