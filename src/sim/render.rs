@@ -140,6 +140,21 @@ fn ffloor32(x: f32) -> f32 {
     if t > x { t - 1.0 } else { t }
 }
 
+/// The colour camera at half resolution (960×540, same field of view): visibility and shading
+/// run at this size and the result is upsampled bilinearly (a soft, Kinect-like image) before
+/// vignetting and noise are applied at full resolution.
+const COLOR_HALF: Intrinsics = Intrinsics {
+    width: COLOR_INTRINSICS.width / 2,
+    height: COLOR_INTRINSICS.height / 2,
+    fx: COLOR_INTRINSICS.fx / 2.0,
+    fy: COLOR_INTRINSICS.fy / 2.0,
+    cx: (COLOR_INTRINSICS.cx + 0.5) / 2.0 - 0.5,
+    cy: (COLOR_INTRINSICS.cy + 0.5) / 2.0 - 0.5,
+};
+
+/// Distance of the plane standing in for the rows beyond the next one (m; out of depth range).
+const FAR_ROW_Z_M: f64 = 6.8;
+
 /// Nearest depth at which primitives are rasterised (m).
 const NEAR_M: f64 = 0.05;
 
@@ -249,7 +264,11 @@ fn for_spans(cam: &Cam, m: &Quad, bb: [usize; 4], mut f: impl FnMut(usize, f64, 
             }
         }
         for &(x0, x1) in &runs {
-            if !(x0 <= x1) {
+            // Also skips NaN bounds.
+            if x0
+                .partial_cmp(&x1)
+                .is_none_or(|o| o == std::cmp::Ordering::Greater)
+            {
                 continue;
             }
             let a0 = fceil(cx + fx * x0).max(i0 as f64);
@@ -297,17 +316,13 @@ fn raster(
                 let (wx, wy, wz) = (n[0] / nc, n[1] / nc, n[2] / nc);
                 let dw = (wx / cam.k.fx) as f32;
                 for_spans(cam, &m, bb, |j, y, i_lo, i_hi| {
-                    CNT[0].fetch_add(
-                        (i_hi - i_lo + 1) as u64,
-                        std::sync::atomic::Ordering::Relaxed,
-                    );
-                    CNT[3].fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     let mut wv = (wx * cam.x_of(i_lo) + wy * y + wz) as f32;
                     let row = j * w;
                     let ws = &mut wbuf[row + i_lo..=row + i_hi];
                     let ids = &mut idbuf[row + i_lo..=row + i_hi];
                     for (wp, ip) in ws.iter_mut().zip(ids.iter_mut()) {
-                        if wv > *wp && wv > 0.0 {
+                        // The buffer starts at 0 and only holds positive values.
+                        if wv > *wp {
                             *wp = wv;
                             *ip = id;
                         }
@@ -333,10 +348,6 @@ fn raster(
                 );
                 let mut count = 0u32;
                 for_spans(cam, &m, bb, |j, y, i_lo, i_hi| {
-                    CNT[1].fetch_add(
-                        (i_hi - i_lo + 1) as u64,
-                        std::sync::atomic::Ordering::Relaxed,
-                    );
                     count += (i_hi - i_lo + 1) as u32;
                     let row = j * w;
                     let dx = 1.0 / cam.k.fx;
@@ -394,10 +405,6 @@ fn raster(
                 let m = qadd(m, outer(q, q, -1.0));
                 let p0a = dot(p0, ax);
                 for_spans(cam, &m, bb, |j, y, i_lo, i_hi| {
-                    CNT[2].fetch_add(
-                        (i_hi - i_lo + 1) as u64,
-                        std::sync::atomic::Ordering::Relaxed,
-                    );
                     let row = j * w;
                     let dx = 1.0 / cam.k.fx;
                     let mut x = cam.x_of(i_lo);
@@ -431,8 +438,6 @@ fn raster(
     }
 }
 
-pub static CNT: [std::sync::atomic::AtomicU64; 4] =
-    [const { std::sync::atomic::AtomicU64::new(0) }; 4];
 /// xorshift64* stream.
 struct Xs(u64);
 
@@ -478,11 +483,11 @@ const NOISE_UNIT: f32 = 24.0;
 fn noise_field() -> &'static [i8] {
     static FIELD: OnceLock<Vec<i8>> = OnceLock::new();
     FIELD.get_or_init(|| {
-        let mut rng = Xs::new(&[0x4E01_5E, 0xF1E1D]);
+        let mut rng = Xs::new(&[0x004E_015E, 0x000F_1E1D]);
         (0..NOISE_ROWS * NOISE_STRIDE + 3 * COLOR_INTRINSICS.width as usize)
             .map(|_| {
                 let h = rng.next();
-                (gauss48(h) * NOISE_UNIT).round().clamp(-127.0, 127.0) as i8
+                (gauss48(h) * NOISE_UNIT) as i8
             })
             .collect()
     })
@@ -524,6 +529,8 @@ pub struct Renderer {
     sky_row: Vec<[f32; 3]>,
     lut: Box<[f32; LUT_N]>,
     xs: Vec<f32>,
+    dn_half: Vec<f32>,
+    tmp_row: Vec<f32>,
     vig_x3: Vec<f32>,
     dn_row: Vec<f32>,
 }
@@ -561,6 +568,7 @@ impl Renderer {
             COLOR_INTRINSICS.width as usize,
             COLOR_INTRINSICS.height as usize,
         );
+        let (hw, hh) = (COLOR_HALF.width as usize, COLOR_HALF.height as usize);
         let (dw, dh) = (
             DEPTH_INTRINSICS.width as usize,
             DEPTH_INTRINSICS.height as usize,
@@ -584,8 +592,10 @@ impl Renderer {
             .collect();
         Self {
             refs: Vec::new(),
-            cw: vec![0.0; cw * ch],
-            cid: vec![0; cw * ch],
+            cw: vec![0.0; hw * hh],
+            cid: vec![0; hw * hh],
+            dn_half: vec![0.0; 3 * hw * hh],
+            tmp_row: vec![0.0; 3 * hw],
             dw: vec![0.0; dw * dh],
             did: vec![0; dw * dh],
             dz: vec![0.0; dw * dh],
@@ -594,15 +604,15 @@ impl Renderer {
             vis: Vec::new(),
             shade: Vec::new(),
             vig_y: vig(ch, COLOR_INTRINSICS.cy, COLOR_INTRINSICS.fx * 1.15),
-            sky_row: vec![[0.0; 3]; ch],
+            sky_row: vec![[0.0; 3]; hh],
             lut: lut.try_into().unwrap_or_else(|_| Box::new([0.0; LUT_N])),
             vig_x3: vig(cw, COLOR_INTRINSICS.cx, COLOR_INTRINSICS.fx * 1.15)
                 .iter()
                 .flat_map(|&v| [v, v, v])
                 .collect(),
             dn_row: vec![0.0; 3 * cw],
-            xs: (0..cw)
-                .map(|i| ((i as f64 - COLOR_INTRINSICS.cx) / COLOR_INTRINSICS.fx) as f32)
+            xs: (0..hw)
+                .map(|i| ((i as f64 - COLOR_HALF.cx) / COLOR_HALF.fx) as f32)
                 .collect(),
         }
     }
@@ -648,14 +658,13 @@ impl Renderer {
     pub fn render(&mut self, scene: &Scene, frame: u32) -> Frame {
         let cpos = scene.camera_position(frame);
         let ccam = Cam {
-            k: COLOR_INTRINSICS,
+            k: COLOR_HALF,
             pos: cpos,
         };
         let dcam = Cam {
             k: DEPTH_INTRINSICS,
             pos: add(cpos, DEPTH_OFFSET_M),
         };
-        let t0 = std::time::Instant::now();
         self.gather(scene, cpos[0]);
         let n = self.refs.len();
         self.full.clear();
@@ -672,31 +681,18 @@ impl Renderer {
             &mut self.cid,
             Some(&mut self.full),
         );
-        let t1 = t0.elapsed();
         let rgb = self.shade_colour(scene, &ccam, frame);
-        let t2 = t0.elapsed();
-        let apples = self.ground_truth(scene, &ccam);
+        let apples = self.ground_truth(
+            scene,
+            &Cam {
+                k: COLOR_INTRINSICS,
+                pos: cpos,
+            },
+        );
         self.dw.fill(0.0);
         self.did.fill(0);
         raster(scene, &dcam, &self.refs, &mut self.dw, &mut self.did, None);
-        let t3 = t0.elapsed();
         let depth_mm = self.depth(scene, &dcam, frame);
-        if std::env::var_os("RF_TIMING").is_some() {
-            eprintln!(
-                "{:?}",
-                CNT.iter()
-                    .map(|c| c.swap(0, std::sync::atomic::Ordering::Relaxed))
-                    .collect::<Vec<_>>()
-            );
-            eprintln!(
-                "refs {} raster {:?} shade {:?} draster {:?} depth {:?}",
-                n,
-                t1,
-                t2 - t1,
-                t3 - t2,
-                t0.elapsed() - t3
-            );
-        }
         Frame {
             rgb,
             depth_mm,
@@ -784,7 +780,6 @@ impl Renderer {
         let _ = lf;
     }
 
-    #[inline(never)]
     fn shade_colour(&mut self, scene: &Scene, cam: &Cam, frame: u32) -> Rgb8 {
         self.prepare_shading(scene, cam);
         let (w, h) = (cam.w(), cam.h());
@@ -811,8 +806,15 @@ impl Renderer {
             });
         }
         let gy = (scene.ground_y_m - cam.pos[1]) as f32;
+        let far_t = (FAR_ROW_Z_M - cam.pos[2]) as f32;
+        let (cx0, cy0) = (cam.pos[0] as f32, cam.pos[1] as f32);
+        let far_top = (scene.ground_y_m - 2.3) as f32;
+        let far_k = (0.5 / GROUND_TEXEL_M) as f32;
+        let far_dark = scene::srgb([28.0, 42.0, 22.0]);
+        let far_lit = scene::srgb([70.0, 96.0, 40.0]);
+        let far_light = amb * 0.9 + sun * 0.35;
         let soil = scene::srgb([112.0, 95.0, 74.0]);
-        let grass = scene::srgb([70.0, 92.0, 38.0]);
+        let grass = scene::srgb([62.0, 96.0, 36.0]);
         let ground_light = amb * 0.9 + sun * 0.55 * (lt.sun_dir[1] as f32).abs();
         let lut: &[f32; LUT_N] = &self.lut;
         let tex = &scene.ground_tex;
@@ -826,7 +828,6 @@ impl Renderer {
         // Linear radiance → DN before vignetting (vignetting is applied in DN, which is exact
         // for a pure power law and close with the shoulder).
         let tone = |v: f32| lut[((v * lut_scale) as usize).min(LUT_N - 1)];
-        let mut data = vec![0u8; w * h * 3];
         // Leaves are flat: both halves' DN once per leaf.
         for s in self.shade.iter_mut().skip(1) {
             if s.s[3] < 0.0 {
@@ -836,7 +837,6 @@ impl Renderer {
         }
         let shade = &self.shade;
         let noise = noise_field();
-        let dn_row = &mut self.dn_row;
         for j in 0..h {
             let y = cam.y_of(j) as f32;
             let sky_lin = self.sky_row[j];
@@ -844,7 +844,7 @@ impl Renderer {
             let row = j * w;
             let ids = &self.cid[row..row + w];
             let wsr = &self.cw[row..row + w];
-            for (i, ((o, &idu), &wv)) in dn_row
+            for (i, ((o, &idu), &wv)) in self.dn_half[row * 3..(row + w) * 3]
                 .chunks_exact_mut(3)
                 .zip(ids.iter())
                 .zip(wsr.iter())
@@ -853,11 +853,7 @@ impl Renderer {
                 let id = idu as usize;
                 let x = xs[i];
                 if id == 0 {
-                    if y > 0.0 {
-                        // Ground plane, bilinear texture lookup.
-                        let t = gy / y;
-                        let gx = cxf + t * x * inv_texel;
-                        let gz = czf + t * inv_texel;
+                    let tex_at = |gx: f32, gz: f32| -> f32 {
                         let (fx0, fz0) = (ffloor32(gx), ffloor32(gz));
                         let (tx, tz) = (gx - fx0, gz - fz0);
                         let m = GROUND_TEX - 1;
@@ -870,10 +866,30 @@ impl Renderer {
                         };
                         let v0 = at(ix, iz) + (at(ix1, iz) - at(ix, iz)) * tx;
                         let v1 = at(ix, iz1) + (at(ix1, iz1) - at(ix, iz1)) * tx;
-                        let v = v0 + (v1 - v0) * tz;
-                        let g = ((v - 0.38) * 4.0).clamp(0.0, 1.0);
+                        v0 + (v1 - v0) * tz
+                    };
+                    // Rows further away: a mottled canopy band on a plane at FAR_ROW_Z.
+                    let yf = y * far_t + cy0;
+                    if yf > far_top && (y <= 0.0 || far_t * y < gy) {
+                        let v = tex_at((cx0 + far_t * x) * far_k, yf * far_k);
+                        let edge = far_top + 0.35 * v;
+                        if v > 0.36 && yf > edge {
+                            let k = (v - 0.36) * 1.6;
+                            for c in 0..3 {
+                                let base =
+                                    (far_dark[c] + (far_lit[c] - far_dark[c]) * k) * far_light;
+                                o[c] = tone(base + (sky_lin[c] * 0.6 - base) * 0.3);
+                            }
+                            continue;
+                        }
+                    }
+                    if y > 0.0 {
+                        // Ground plane, bilinear texture lookup.
+                        let t = gy / y;
+                        let v = tex_at(cxf + t * x * inv_texel, czf + t * inv_texel);
+                        let g = ((v - 0.3) * 4.0).clamp(0.0, 1.0);
                         let bright = (0.7 + 0.6 * v) * ground_light;
-                        let haze = (t * (1.0 / 25.0)).min(0.6);
+                        let haze = (t * (1.0 / 30.0)).min(0.5);
                         for c in 0..3 {
                             let base = (soil[c] + (grass[c] - soil[c]) * g) * bright;
                             o[c] = tone(base + (sky_lin[c] * 0.5 - base) * haze);
@@ -920,8 +936,8 @@ impl Renderer {
                         let e = (direct + ambt) * cav;
                         let spec = sun * sv * 0.45 * pow_n(dot3(n, s.h), 32)
                             + amb * 0.06 * pow_n(-n[2], 4);
-                        for k in 0..3 {
-                            o[k] = tone((s.c0[k] + (s.c1[k] - s.c0[k]) * bl) * e + spec);
+                        for (k, ok) in o.iter_mut().enumerate() {
+                            *ok = tone((s.c0[k] + (s.c1[k] - s.c0[k]) * bl) * e + spec);
                         }
                     }
                     Kind::Cyl => {
@@ -944,43 +960,75 @@ impl Renderer {
                         let grain = 0.85 + 0.3 * ((hb >> 8) as f32 * (1.0 / (1u32 << 24) as f32));
                         let spec = s.s[2] * sun * sv * 0.5 * pow_n(ndl.max(0.0), 8);
                         let e = (direct + ambt) * grain;
-                        for k in 0..3 {
-                            o[k] = tone(s.c0[k] * e + spec);
+                        for (ok, &a) in o.iter_mut().zip(s.c0.iter()) {
+                            *ok = tone(a * e + spec);
                         }
                     }
                 }
             }
-            // Vignetting and sensor noise (σ grows in the shadows), vectorisable.
+        }
+        // Bilinear 2× upsampling, then vignetting and sensor noise (σ grows in the shadows).
+        let (fw, fh) = (2 * w, 2 * h);
+        let mut data = vec![0u8; fw * fh * 3];
+        let (n3h, n3) = (3 * w, 3 * fw);
+        for jf in 0..fh {
+            let m = jf / 2;
+            let (a, b, wa) = if jf % 2 == 0 {
+                (m.saturating_sub(1), m, 0.25f32)
+            } else {
+                (m, (m + 1).min(h - 1), 0.75f32)
+            };
+            let ra = &self.dn_half[a * n3h..(a + 1) * n3h];
+            let rb = &self.dn_half[b * n3h..(b + 1) * n3h];
+            let tmp = &mut self.tmp_row[..n3h];
+            for ((t, &x), &y) in tmp.iter_mut().zip(ra).zip(rb) {
+                *t = x * wa + y * (1.0 - wa);
+            }
+            let dn_row = &mut self.dn_row[..n3];
+            for i in [0, w - 1] {
+                let (il, ir) = (i.saturating_sub(1), (i + 1).min(w - 1));
+                for c in 0..3 {
+                    let mid = tmp[3 * i + c];
+                    dn_row[6 * i + c] = 0.25 * tmp[3 * il + c] + 0.75 * mid;
+                    dn_row[6 * i + 3 + c] = 0.75 * mid + 0.25 * tmp[3 * ir + c];
+                }
+            }
+            for (o, w9) in dn_row[6..n3 - 6]
+                .chunks_exact_mut(6)
+                .zip(tmp.windows(9).step_by(3))
+            {
+                for c in 0..3 {
+                    let (l, m, r) = (w9[c], w9[3 + c], w9[6 + c]);
+                    o[c] = 0.25 * l + 0.75 * m;
+                    o[3 + c] = 0.75 * m + 0.25 * r;
+                }
+            }
             let hr = hash_words(&[
                 scene.seed,
                 u64::from(scene.session),
                 u64::from(frame),
                 0xC0_10E7,
-                j as u64,
+                jf as u64,
             ]);
             let src = (hr % NOISE_ROWS as u64) as usize * NOISE_STRIDE
                 + ((hr >> 32) % NOISE_SLACK as u64) as usize;
-            let nz = &noise[src..src + 3 * w];
-            let row_vig = self.vig_y[j];
-            let out = &mut data[row * 3..(row + w) * 3];
-            for (((o, &d), &n), &vg) in out
-                .iter_mut()
-                .zip(dn_row.iter())
-                .zip(nz.iter())
-                .zip(self.vig_x3.iter())
-            {
-                let dark = 1.0 - d * (1.0 / 255.0);
+            let row_vig = self.vig_y[jf];
+            let out = &mut data[jf * n3..(jf + 1) * n3];
+            let (d, nz, vg) = (&dn_row[..n3], &noise[src..src + n3], &self.vig_x3[..n3]);
+            for k in 0..n3 {
+                let dark = 1.0 - d[k] * (1.0 / 255.0);
                 let sigma = (1.6 + 2.6 * dark * dark) * (1.0 / NOISE_UNIT);
-                *o = (d * vg * row_vig + f32::from(n) * sigma + 0.5) as u8;
+                let v = d[k] * vg[k] * row_vig + f32::from(nz[k]) * sigma;
+                // Round to nearest via the 1.5·2²³ trick: the low mantissa byte is the DN.
+                out[k] = (v.clamp(0.0, 255.0) + 12_582_912.0).to_bits() as u8;
             }
         }
         Rgb8 {
-            width: w as u32,
-            height: h as u32,
+            width: fw as u32,
+            height: fh as u32,
             data,
         }
     }
-
     fn ground_truth(&self, scene: &Scene, cam: &Cam) -> Vec<GtApple> {
         let k = cam.k;
         let (wm, hm) = (f64::from(k.width - 1), f64::from(k.height - 1));
@@ -1028,10 +1076,11 @@ impl Renderer {
             };
             let visible_bbox = (v[0] > 0).then(|| {
                 [
-                    (f64::from(v[1]) - 0.5).clamp(0.0, wm),
-                    (f64::from(v[3]) - 0.5).clamp(0.0, hm),
-                    (f64::from(v[2]) + 0.5).clamp(0.0, wm),
-                    (f64::from(v[4]) + 0.5).clamp(0.0, hm),
+                    // Half-resolution pixel i covers full-resolution pixels 2i and 2i + 1.
+                    (2.0 * f64::from(v[1]) - 0.5).clamp(0.0, wm),
+                    (2.0 * f64::from(v[3]) - 0.5).clamp(0.0, hm),
+                    (2.0 * f64::from(v[2]) + 1.5).clamp(0.0, wm),
+                    (2.0 * f64::from(v[4]) + 1.5).clamp(0.0, hm),
                 ]
             });
             out.push(GtApple {
@@ -1179,4 +1228,256 @@ pub fn render_frame(scene: &Scene, frame: u32) -> Frame {
         let mut r = r.borrow_mut();
         r.get_or_insert_with(Renderer::new).render(scene, frame)
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::scene::{depth_sigma_m, session_scene};
+
+    fn scene(session: u32) -> Scene {
+        session_scene(42, session, 12.0)
+    }
+
+    #[test]
+    fn deterministic_across_threads_and_frames_differ() {
+        let s = scene(1);
+        let a = render_frame(&s, 3);
+        let b = Renderer::new().render(&s, 3);
+        assert!(a == b, "two renders of one frame differ");
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        let par: Vec<Frame> = pool.install(|| {
+            use rayon::prelude::*;
+            (2..6u32)
+                .into_par_iter()
+                .map(|f| render_frame(&s, f))
+                .collect()
+        });
+        assert!(par[1] == a, "parallel render differs");
+        assert!(par[0].rgb.data != a.rgb.data);
+        assert!(par[0].depth_mm != a.depth_mm);
+        assert_eq!(a.rgb.data.len(), 1920 * 1080 * 3);
+        assert_eq!(a.depth_mm.len(), 512 * 424);
+    }
+
+    #[test]
+    fn boxes_inside_image_and_contain_centre() {
+        let k = COLOR_INTRINSICS;
+        for session in 0..3 {
+            let s = scene(session);
+            for f in [0u32, 7, 19] {
+                let fr = render_frame(&s, f);
+                assert!(!fr.apples.is_empty());
+                for a in &fr.apples {
+                    let uv = k.project(a.centre_cam).unwrap();
+                    let [x0, y0, x1, y1] = a.bbox;
+                    assert!(0.0 <= x0 && x0 <= x1 && x1 <= 1919.0, "{a:?}");
+                    assert!(0.0 <= y0 && y0 <= y1 && y1 <= 1079.0, "{a:?}");
+                    assert!(
+                        x0 <= uv[0] && uv[0] <= x1 && y0 <= uv[1] && uv[1] <= y1,
+                        "{a:?}"
+                    );
+                    assert!((0.0..=1.0).contains(&a.visible_fraction));
+                    match a.visible_bbox {
+                        Some([vx0, vy0, vx1, vy1]) => {
+                            assert!(a.visible_fraction > 0.0);
+                            assert!(vx0 >= x0 - 1.0 && vx1 <= x1 + 1.0, "{a:?}");
+                            assert!(vy0 >= y0 - 1.0 && vy1 <= y1 + 1.0, "{a:?}");
+                        }
+                        None => assert_eq!(a.visible_fraction, 0.0),
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn depth_reads_apple_surfaces() {
+        let k = DEPTH_INTRINSICS;
+        let (mut good, mut total) = (0, 0);
+        for session in 0..4 {
+            let s = scene(session);
+            for f in (0..40).step_by(8) {
+                let fr = render_frame(&s, f);
+                for a in fr.apples.iter().filter(|a| a.visible_fraction >= 0.9) {
+                    let c = a.centre_cam;
+                    let front = [
+                        c[0] - DEPTH_OFFSET_M[0],
+                        c[1] - DEPTH_OFFSET_M[1],
+                        c[2] - a.radius_m - DEPTH_OFFSET_M[2],
+                    ];
+                    let Some(uv) = k.project(front) else { continue };
+                    let (u, v) = (uv[0].round(), uv[1].round());
+                    if u < 0.0 || v < 0.0 || u > 511.0 || v > 423.0 {
+                        continue;
+                    }
+                    total += 1;
+                    let d = fr.depth_mm[v as usize * 512 + u as usize];
+                    let z = front[2];
+                    let tol = 4.0 * depth_sigma_m(z) + 0.005;
+                    if d != 0 && (f64::from(d) / 1000.0 - z).abs() <= tol {
+                        good += 1;
+                    }
+                }
+            }
+        }
+        eprintln!("depth at apple fronts: {good}/{total}");
+        assert!(total >= 20, "{total}");
+        assert!(good as f64 >= 0.8 * total as f64, "{good}/{total}");
+    }
+
+    #[test]
+    fn invalid_depth_share_overcast_and_sunny() {
+        let mut seen = [false, false];
+        for session in 0..40 {
+            let s = scene(session);
+            let sun = s.light.sun_strength;
+            let kind = if sun < 0.45 {
+                0
+            } else if sun > 0.85 {
+                1
+            } else {
+                continue;
+            };
+            if seen[kind] {
+                continue;
+            }
+            seen[kind] = true;
+            let mut inv = 0usize;
+            let frames = 5;
+            for f in 0..frames {
+                let fr = render_frame(&s, f * 5);
+                inv += fr.depth_mm.iter().filter(|&&d| d == 0).count();
+            }
+            let share = inv as f64 / (frames as f64 * 512.0 * 424.0);
+            eprintln!(
+                "session {session}: sun {sun:.2}, invalid depth {:.1} %",
+                share * 100.0
+            );
+            assert!((0.01..=0.25).contains(&share), "{share}");
+        }
+        assert!(seen[0] && seen[1]);
+    }
+
+    #[test]
+    fn visible_apples_are_apple_coloured_and_counts_in_range() {
+        let mut r = Renderer::new();
+        let (mut ok, mut tested) = (0, 0);
+        let (mut counted, mut frames, mut occluded) = (0usize, 0usize, 0usize);
+        let mut next = 0usize;
+        for session in 0..4 {
+            let s = scene(session);
+            for f in 0..5u32 {
+                let fr = r.render(&s, f * 6);
+                frames += 1;
+                counted += fr
+                    .apples
+                    .iter()
+                    .filter(|a| a.visible_fraction >= 0.5)
+                    .count();
+                occluded += fr
+                    .apples
+                    .iter()
+                    .filter(|a| a.visible_fraction > 0.0 && a.visible_fraction < 0.7)
+                    .count();
+                for a in fr.apples.iter().filter(|a| a.next_row) {
+                    assert!((3.0..=4.2).contains(&a.centre_cam[2]), "{a:?}");
+                    next += 1;
+                }
+                // Colour of each visible apple's pixels, from the id buffer.
+                for (k, rf) in r.refs.iter().enumerate() {
+                    if rf.kind != Kind::Apple || r.vis[k + 1][0] < 40 {
+                        continue;
+                    }
+                    let id = k as u32 + 1;
+                    let (mut good, mut n) = (0, 0);
+                    let hw = COLOR_HALF.width as usize;
+                    for (p, &pid) in r.cid.iter().enumerate() {
+                        if pid == id {
+                            // The full-resolution pixel at this half-resolution pixel.
+                            let (i, j) = (p % hw, p / hw);
+                            let q = 2 * j * 1920 + 2 * i + 1920 + 1;
+                            let px = &fr.rgb.data[q * 3..q * 3 + 3];
+                            let (rr, g, b) = (f64::from(px[0]), f64::from(px[1]), f64::from(px[2]));
+                            n += 1;
+                            if rr > 0.9 * g && rr > 1.4 * b {
+                                good += 1;
+                            }
+                        }
+                    }
+                    tested += 1;
+                    if good as f64 >= 0.7 * n as f64 {
+                        ok += 1;
+                    }
+                }
+            }
+        }
+        let mean = counted as f64 / frames as f64;
+        eprintln!(
+            "apple-coloured {ok}/{tested}; mean visible (≥ 0.5) per frame {mean:.1}; \
+             partly occluded {occluded}; next-row GT {next}"
+        );
+        assert!(ok as f64 >= 0.9 * tested as f64, "{ok}/{tested}");
+        assert!((10.0..=25.0).contains(&mean), "{mean}");
+        assert!(occluded > 10);
+        assert!(next > 0);
+    }
+
+    #[test]
+    fn odd_frames_do_not_panic() {
+        let s = scene(2);
+        for f in [u32::MAX, u32::MAX / 2, 1_000_000] {
+            let fr = render_frame(&s, f);
+            assert!(fr.apples.is_empty());
+            assert_eq!(fr.depth_mm.len(), 512 * 424);
+        }
+        let mut s = session_scene(0, 0, 3.0);
+        s.station_step_m = f64::NAN;
+        s.wobble_m = f64::INFINITY;
+        let _ = render_frame(&s, 5);
+    }
+
+    /// `WRITE_PREVIEW=1 cargo test --release preview -- --nocapture` writes colour frames and
+    /// depth colour maps to /tmp/orchard-preview/.
+    #[test]
+    fn preview() {
+        if std::env::var_os("WRITE_PREVIEW").is_none() {
+            return;
+        }
+        let dir = std::path::Path::new("/tmp/orchard-preview");
+        std::fs::create_dir_all(dir).unwrap();
+        let write = |name: &str, w: u32, h: u32, data: &[u8]| {
+            let f = std::fs::File::create(dir.join(name)).unwrap();
+            let mut e = png::Encoder::new(std::io::BufWriter::new(f), w, h);
+            e.set_color(png::ColorType::Rgb);
+            e.set_depth(png::BitDepth::Eight);
+            e.write_header().unwrap().write_image_data(data).unwrap();
+        };
+        for session in 0..4 {
+            let s = scene(session);
+            let fr = render_frame(&s, 10);
+            eprintln!(
+                "session {session}: sun {:.2} el {:.0}° az {:.0}°, wall {:.2} m, {} GT apples",
+                s.light.sun_strength,
+                s.light.sun_elevation_deg,
+                s.light.sun_azimuth_deg,
+                s.wall_z_m,
+                fr.apples.len()
+            );
+            write(&format!("colour-{session}.png"), 1920, 1080, &fr.rgb.data);
+            let mut dm = vec![0u8; 512 * 424 * 3];
+            for (i, &d) in fr.depth_mm.iter().enumerate() {
+                if d > 0 {
+                    let t = ((f32::from(d) - 500.0) / 3500.0).clamp(0.0, 1.0);
+                    dm[i * 3] = (255.0 * t) as u8;
+                    dm[i * 3 + 1] = (255.0 * (1.0 - (2.0 * t - 1.0).abs())) as u8;
+                    dm[i * 3 + 2] = (255.0 * (1.0 - t)) as u8;
+                }
+            }
+            write(&format!("depth-{session}.png"), 512, 424, &dm);
+        }
+    }
 }

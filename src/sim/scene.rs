@@ -16,7 +16,7 @@
 //!   green, a few yellowish) clustered along branches and the leader, and apples as spheres
 //!   (r 35–45 mm, red to blush-yellow with a per-apple blush) hanging in clusters of 1–5 below
 //!   the branches. Trellis posts (r 5 cm) every 8–10 m carry 2–3 horizontal wires (r 2 mm).
-//! * **Next row.** A second wall at z = 3.2–3.7 m with its own trees, leaves and apples (coarser
+//! * **Next row.** A second wall at z = 3.3–3.7 m with its own trees, leaves and apples (coarser
 //!   leaves: it is only ever seen small). Its apples are real apples of the ground truth.
 //! * **Ground and sky.** The ground is the plane y = 1.0–1.2 m (grass/soil texture); the sky is
 //!   what no ray hits above it.
@@ -519,8 +519,8 @@ impl Builder<'_> {
         let half_length = 0.5 * len;
         let half_width = half_length * d.range(0.42, 0.62);
         let t = d.unit();
-        let base = if d.chance(0.07) {
-            lerp3([120.0, 128.0, 45.0], [150.0, 150.0, 60.0], d.unit())
+        let base = if d.chance(0.04) {
+            lerp3([100.0, 115.0, 45.0], [135.0, 140.0, 60.0], d.unit())
         } else {
             lerp3([30.0, 58.0, 22.0], [92.0, 128.0, 42.0], t * t)
         };
@@ -736,7 +736,9 @@ impl Builder<'_> {
                     let free = placed
                         .iter()
                         .all(|(q, rq)| norm(sub(c, *q)) >= r + rq + 0.001);
-                    let in_canopy = c[1] > spec.top_y && c[1] < ground - 0.35;
+                    let in_canopy = c[1] > spec.top_y
+                        && c[1] < ground - 0.35
+                        && (c[2] - spec.wall_z(c[0], c[1])).abs() <= 0.2;
                     if free && in_canopy {
                         ok = Some(c);
                         break;
@@ -863,7 +865,7 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         exposure_ev: d.range(-0.3, 0.3),
     };
     let wall_z = d.range(0.9, 1.4);
-    let next_z = d.range(3.2, 3.7);
+    let next_z = d.range(3.3, 3.7);
     let ground_y = d.range(1.0, 1.2);
     let front = RowSpec {
         row: 0,
@@ -875,22 +877,22 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         spacing: d.range(0.8, 1.0),
         top_y: d.range(-1.0, -0.85),
         leaf_scale: 1.0,
-        leaf_density: d.range(0.85, 1.15),
-        apples_per_tree: d.range(26.0, 36.0),
+        leaf_density: d.range(1.7, 2.3),
+        apples_per_tree: d.range(12.0, 18.0),
         next_row: false,
     };
     let next = RowSpec {
         row: 1,
         z0: next_z,
-        undulation_amp: d.range(0.0, 0.06),
+        undulation_amp: d.range(0.0, 0.03),
         undulation_len: d.range(6.0, 15.0),
         undulation_phase: d.range(0.0, std::f64::consts::TAU),
-        lean: d.range(-0.06, 0.06),
+        lean: d.range(-0.03, 0.03),
         spacing: d.range(0.8, 1.0),
         top_y: d.range(-1.0, -0.85),
-        leaf_scale: 1.45,
-        leaf_density: d.range(0.85, 1.15) / 1.9,
-        apples_per_tree: d.range(26.0, 36.0),
+        leaf_scale: 1.7,
+        leaf_density: d.range(1.7, 2.3) / 1.5,
+        apples_per_tree: d.range(14.0, 20.0),
         next_row: true,
     };
     let red_share = d.range(0.35, 0.95);
@@ -992,7 +994,7 @@ mod tests {
         for ap in &a.apples {
             assert!((0.035..=0.045).contains(&ap.radius));
             if ap.next_row {
-                assert!((2.9..4.2).contains(&ap.centre[2]), "{:?}", ap.centre);
+                assert!((3.02..4.18).contains(&ap.centre[2]), "{:?}", ap.centre);
             } else {
                 assert!((0.6..1.7).contains(&ap.centre[2]), "{:?}", ap.centre);
             }
