@@ -17,6 +17,14 @@ stages:
   - id: frame_quality
     kind: frame_quality
     inputs: [frames]
+  - id: gt_apples
+    kind: gt_apples
+    inputs: [frames]
+  - id: previews
+    kind: previews
+    inputs: [frames]
+    every_n_frames: 10
+    max_per_session: 3
   - id: session_summary
     kind: sql
     inputs: [frames, frame_quality]

@@ -346,7 +346,7 @@ fn folder_spec(c: &FoldersSourceConfig) -> crate::io::folders::FolderSpec {
 }
 
 /// A `folders` source: fingerprint the image files (size + mtime: hashing gigabytes of BMP on
-/// every run would cost more than the import), import into `<run>/imports/<id>/` when they
+/// every run would cost more than the import), import into `<run>/_imports/<id>/` (names starting with `_` can never clash with a table) when they
 /// changed, then index the recorded MCAP files like an `mcap` source.
 fn run_folders(cx: &mut Ctx<'_>, n: &Node, c: &FoldersSourceConfig) -> Result<(), RunError> {
     let start = Instant::now();
@@ -391,7 +391,7 @@ fn run_folders(cx: &mut Ctx<'_>, n: &Node, c: &FoldersSourceConfig) -> Result<()
     }
     let key = combined_key(&config_hash(n), &inputs);
     cx.keys.insert(n.id.clone(), key.clone());
-    let import_dir = cx.run_dir().join("imports").join(&n.id);
+    let import_dir = cx.run_dir().join("_imports").join(&n.id);
     let imported = |dir: &Path| -> Vec<PathBuf> {
         let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
             .map(|rd| {
@@ -723,6 +723,7 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
         }
     };
     struct Running<'n> {
+        ctx: crate::stages::StageContext,
         node: &'n Node,
         cfg: &'n dyn crate::stages::FrameStage,
         writer: TableWriter,
@@ -746,6 +747,10 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
         })?;
         needs = needs.union(cfg.needs());
         running.push(Running {
+            ctx: crate::stages::StageContext {
+                run_dir: cx.run_dir().to_path_buf(),
+                id: n.id.clone(),
+            },
             node: n,
             cfg,
             writer,
@@ -812,7 +817,7 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
                 for r in running.iter_mut() {
                     let batch = r
                         .cfg
-                        .run(&frames, &r.node.outputs[0].schema)
+                        .run(&frames, &r.node.outputs[0].schema, &r.ctx)
                         .map_err(|e| node_err(r.node, e))?;
                     r.writer.write(&batch).map_err(|source| RunError::Table {
                         id: r.node.id.clone(),

@@ -117,7 +117,7 @@ impl SessionSpec {
             depth_size: (512, 424),
             rgb_encoding: RgbEncoding::Jpeg,
             depth_encoding: DepthEncoding::Mm16,
-            jpeg_quality: 85,
+            jpeg_quality: 70,
             period_ms: 1000.0 / 15.0,
             depth_jitter_ms: 3.0,
             drop_depth: Vec::new(),

@@ -166,6 +166,7 @@ impl FrameStage for FrameQualityConfig {
         &self,
         frames: &[Frame],
         schema: &datafusion::arrow::datatypes::SchemaRef,
+        _ctx: &super::StageContext,
     ) -> Result<RecordBatch, String> {
         let rows: Vec<Row> = frames.par_iter().map(|f| self.row(f)).collect();
         let n = rows.len();

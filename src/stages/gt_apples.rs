@@ -89,7 +89,12 @@ impl FrameStage for GtApplesConfig {
         }
     }
 
-    fn run(&self, frames: &[Frame], schema: &SchemaRef) -> Result<RecordBatch, String> {
+    fn run(
+        &self,
+        frames: &[Frame],
+        schema: &SchemaRef,
+        _ctx: &super::StageContext,
+    ) -> Result<RecordBatch, String> {
         let n: usize = frames
             .iter()
             .filter_map(|f| f.gt.as_ref())

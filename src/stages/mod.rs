@@ -8,6 +8,7 @@
 pub mod frame_quality;
 pub mod gt_apples;
 pub mod mcap;
+pub mod previews;
 pub mod sql;
 
 use std::sync::Arc;
@@ -56,7 +57,7 @@ pub struct KindDoc {
 /// The source kinds, in the order `reachflow stages` lists them.
 pub const SOURCE_KINDS: &[&str] = &["mcap", "folders"];
 /// The stage kinds (frame and table stages).
-pub const STAGE_KINDS: &[&str] = &["frame_quality", "gt_apples", "sql"];
+pub const STAGE_KINDS: &[&str] = &["frame_quality", "gt_apples", "previews", "sql"];
 /// The experiment kinds. None exist in this version; the section is accepted empty.
 pub const EXPERIMENT_KINDS: &[&str] = &[];
 
@@ -86,6 +87,12 @@ pub fn kinds() -> Vec<KindDoc> {
             role: Role::Frame,
             summary: gt_apples::SUMMARY,
             schema: schema_of::<gt_apples::GtApplesConfig>(),
+        },
+        KindDoc {
+            name: "previews",
+            role: Role::Frame,
+            summary: previews::SUMMARY,
+            schema: schema_of::<previews::PreviewsConfig>(),
         },
         KindDoc {
             name: "sql",
@@ -233,6 +240,8 @@ pub enum StageConfig {
     FrameQuality(frame_quality::FrameQualityConfig),
     /// The simulator's ground truth.
     GtApples(gt_apples::GtApplesConfig),
+    /// PNG previews of sampled frames.
+    Previews(previews::PreviewsConfig),
     /// A SQL query over input tables.
     Sql(sql::SqlConfig),
 }
@@ -243,6 +252,7 @@ impl StageConfig {
         let r = match kind {
             "frame_quality" => serde_json::from_value(fields).map(StageConfig::FrameQuality),
             "gt_apples" => serde_json::from_value(fields).map(StageConfig::GtApples),
+            "previews" => serde_json::from_value(fields).map(StageConfig::Previews),
             "sql" => serde_json::from_value(fields).map(StageConfig::Sql),
             other => return Err(format!("unknown stage kind `{other}`")),
         };
@@ -252,7 +262,9 @@ impl StageConfig {
     /// How the runner drives this stage.
     pub fn role(&self) -> Role {
         match self {
-            StageConfig::FrameQuality(_) | StageConfig::GtApples(_) => Role::Frame,
+            StageConfig::FrameQuality(_) | StageConfig::GtApples(_) | StageConfig::Previews(_) => {
+                Role::Frame
+            }
             StageConfig::Sql(_) => Role::Table,
         }
     }
@@ -262,6 +274,7 @@ impl StageConfig {
         let v = match self {
             StageConfig::FrameQuality(c) => serde_json::to_value(c),
             StageConfig::GtApples(c) => serde_json::to_value(c),
+            StageConfig::Previews(c) => serde_json::to_value(c),
             StageConfig::Sql(c) => serde_json::to_value(c),
         };
         v.unwrap_or(Value::Null)
@@ -276,6 +289,7 @@ impl StageConfig {
         match self {
             StageConfig::FrameQuality(c) => c.outputs(id, inputs),
             StageConfig::GtApples(c) => c.outputs(id, inputs),
+            StageConfig::Previews(c) => c.outputs(id, inputs),
             StageConfig::Sql(c) => c.outputs(id, inputs),
         }
     }
@@ -290,7 +304,17 @@ pub trait FrameStage: Sync {
         &self,
         frames: &[crate::io::frame::Frame],
         schema: &SchemaRef,
+        ctx: &StageContext,
     ) -> Result<datafusion::arrow::array::RecordBatch, String>;
+}
+
+/// Where a running stage is: for stages that write files beside their table.
+#[derive(Debug, Clone)]
+pub struct StageContext {
+    /// The run directory.
+    pub run_dir: std::path::PathBuf,
+    /// The stage's id.
+    pub id: String,
 }
 
 impl StageConfig {
@@ -299,6 +323,7 @@ impl StageConfig {
         match self {
             StageConfig::FrameQuality(c) => Some(c),
             StageConfig::GtApples(c) => Some(c),
+            StageConfig::Previews(c) => Some(c),
             StageConfig::Sql(_) => None,
         }
     }

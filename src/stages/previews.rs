@@ -1,0 +1,210 @@
+//! `kind: previews` — PNG images of sampled frames for a person to look at (a frame stage).
+//!
+//! Every `every_n_frames`-th frame of each session (up to `max_per_session`) is written as
+//! `<run>/_previews/<id>/<session>/frame_<n>_rgb.png` and `frame_<n>_depth.png`, the depth as a
+//! colour map from `min_depth_m` (blue) to `max_depth_m` (red), invalid pixels black. The table
+//! lists the files written.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use datafusion::arrow::array::{ArrayRef, RecordBatch, StringBuilder, UInt32Builder};
+use datafusion::arrow::datatypes::{DataType, Field, SchemaRef};
+use rayon::prelude::*;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use super::{FrameStage, InputTable, SchemaProblem, StageContext, TableDecl, require_columns};
+use crate::io::frame::{Frame, Needs};
+use crate::io::image::{DepthImage, RgbImage};
+
+/// One line for `reachflow stages`.
+pub const SUMMARY: &str = "Writes PNG previews of sampled frames (colour, and depth as a colour \
+map) under <run>/_previews/<id>/<session>/ and lists them in a table.";
+
+/// Config of a `previews` stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PreviewsConfig {
+    /// Write every n-th frame of a session (frame 0 first).
+    #[serde(default = "default_every")]
+    #[schemars(range(min = 1))]
+    pub every_n_frames: u32,
+    /// At most this many frames per session.
+    #[serde(default = "default_max")]
+    pub max_per_session: u32,
+    /// Depth shown as blue, in metres.
+    #[serde(default = "default_min_depth_m")]
+    pub min_depth_m: f64,
+    /// Depth shown as red, in metres.
+    #[serde(default = "default_max_depth_m")]
+    pub max_depth_m: f64,
+}
+
+fn default_every() -> u32 {
+    50
+}
+fn default_max() -> u32 {
+    4
+}
+fn default_min_depth_m() -> f64 {
+    0.5
+}
+fn default_max_depth_m() -> f64 {
+    4.5
+}
+
+impl PreviewsConfig {
+    /// One input, a frames table.
+    pub fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        let [input] = inputs else {
+            return Err(SchemaProblem {
+                field: Some("inputs"),
+                message: format!(
+                    "needs exactly one input (a frames table), got {}",
+                    inputs.len()
+                ),
+            });
+        };
+        if !input.frame_aligned {
+            return Err(SchemaProblem {
+                field: Some("inputs"),
+                message: format!("input `{}` is not a frames table", input.name),
+            });
+        }
+        require_columns(
+            input,
+            &[("session", DataType::Utf8), ("frame", DataType::UInt32)],
+        )?;
+        if !(self.max_depth_m > self.min_depth_m) {
+            return Err(SchemaProblem {
+                field: Some("max_depth_m"),
+                message: "max_depth_m must be above min_depth_m".into(),
+            });
+        }
+        Ok(vec![TableDecl::by_session(
+            id,
+            vec![
+                Field::new("frame", DataType::UInt32, false),
+                Field::new("rgb_png", DataType::Utf8, false),
+                Field::new("depth_png", DataType::Utf8, false),
+            ],
+        )])
+    }
+
+    fn wanted(&self, frame: u32) -> bool {
+        let every = self.every_n_frames.max(1);
+        frame % every == 0 && frame / every < self.max_per_session
+    }
+}
+
+/// A blue → cyan → green → yellow → red ramp for t in [0, 1].
+fn ramp(t: f32) -> [u8; 3] {
+    let t = t.clamp(0.0, 1.0) * 4.0;
+    let (r, g, b) = match t as u32 {
+        0 => (0.0, t, 1.0),
+        1 => (0.0, 1.0, 2.0 - t),
+        2 => (t - 2.0, 1.0, 0.0),
+        _ => (1.0, (4.0 - t).max(0.0), 0.0),
+    };
+    [(r * 255.0) as u8, (g * 255.0) as u8, (b * 255.0) as u8]
+}
+
+fn depth_colour(d: &DepthImage, lo: f32, hi: f32) -> RgbImage {
+    let data =
+        d.m.iter()
+            .flat_map(|&z| {
+                if z <= 0.0 {
+                    [0, 0, 0]
+                } else {
+                    ramp((z - lo) / (hi - lo))
+                }
+            })
+            .collect();
+    RgbImage {
+        width: d.width,
+        height: d.height,
+        data,
+    }
+}
+
+fn write_png(path: &Path, img: &RgbImage) -> Result<(), String> {
+    let f = std::fs::File::create(path)
+        .map_err(|e| format!("cannot create {}: {e}", path.display()))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(f), img.width, img.height);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    let mut w = enc
+        .write_header()
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    w.write_image_data(&img.data)
+        .map_err(|e| format!("{}: {e}", path.display()))
+}
+
+impl FrameStage for PreviewsConfig {
+    fn needs(&self) -> Needs {
+        Needs {
+            rgb: true,
+            depth: true,
+            gt: false,
+        }
+    }
+
+    fn run(
+        &self,
+        frames: &[Frame],
+        schema: &SchemaRef,
+        ctx: &StageContext,
+    ) -> Result<RecordBatch, String> {
+        let picked: Vec<&Frame> = frames.iter().filter(|f| self.wanted(f.frame)).collect();
+        let written: Vec<Result<(String, String), String>> = picked
+            .par_iter()
+            .map(|f| {
+                let dir = ctx
+                    .run_dir
+                    .join("_previews")
+                    .join(&ctx.id)
+                    .join(&*f.session);
+                std::fs::create_dir_all(&dir)
+                    .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+                let rgb_path = dir.join(format!("frame_{:06}_rgb.png", f.frame));
+                let depth_path = dir.join(format!("frame_{:06}_depth.png", f.frame));
+                if let Some(c) = &f.rgb {
+                    write_png(&rgb_path, c)?;
+                }
+                if let Some(d) = &f.depth {
+                    write_png(
+                        &depth_path,
+                        &depth_colour(d, self.min_depth_m as f32, self.max_depth_m as f32),
+                    )?;
+                }
+                Ok((
+                    rgb_path.display().to_string(),
+                    depth_path.display().to_string(),
+                ))
+            })
+            .collect();
+        let mut frame = UInt32Builder::new();
+        let mut rgb = StringBuilder::new();
+        let mut depth = StringBuilder::new();
+        let mut session = StringBuilder::new();
+        for (f, w) in picked.iter().zip(written) {
+            let (r, d) = w?;
+            frame.append_value(f.frame);
+            rgb.append_value(r);
+            depth.append_value(d);
+            session.append_value(&f.session);
+        }
+        let cols: Vec<ArrayRef> = vec![
+            Arc::new(frame.finish()),
+            Arc::new(rgb.finish()),
+            Arc::new(depth.finish()),
+            Arc::new(session.finish()),
+        ];
+        RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
