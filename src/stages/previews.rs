@@ -80,7 +80,7 @@ impl PreviewsConfig {
             input,
             &[("session", DataType::Utf8), ("frame", DataType::UInt32)],
         )?;
-        if !(self.max_depth_m > self.min_depth_m) {
+        if self.max_depth_m.partial_cmp(&self.min_depth_m) != Some(std::cmp::Ordering::Greater) {
             return Err(SchemaProblem {
                 field: Some("max_depth_m"),
                 message: "max_depth_m must be above min_depth_m".into(),
@@ -98,7 +98,7 @@ impl PreviewsConfig {
 
     fn wanted(&self, frame: u32) -> bool {
         let every = self.every_n_frames.max(1);
-        frame % every == 0 && frame / every < self.max_per_session
+        frame.is_multiple_of(every) && frame / every < self.max_per_session
     }
 }
 

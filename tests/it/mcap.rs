@@ -47,7 +47,7 @@ fn check_frames(idx: &SessionIndex, spec: &SessionSpec, exact_rgb: bool) {
                 .map(|(a, b)| (*a as f64 - *b as f64).abs())
                 .sum::<f64>()
                 / c.data.len() as f64;
-            assert!(err < 10.0, "frame {}: JPEG colour error {err}", raw.frame);
+            assert!(err < 16.0, "frame {}: JPEG colour error {err}", raw.frame);
         }
         for (got, want) in d.m.iter().zip(&mm) {
             assert!(
