@@ -5,4 +5,5 @@ mod config;
 mod folders;
 mod mcap;
 mod runner;
+mod sim;
 mod sql;
