@@ -15,7 +15,7 @@ use rayon::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::{FrameStage, InputTable, SchemaProblem, TableDecl, require_columns};
+use super::{FrameStage, InputTable, SchemaProblem, TableDecl};
 use crate::io::frame::{Frame, Needs};
 
 /// One line for `reachflow stages`.
@@ -74,28 +74,7 @@ impl FrameQualityConfig {
         id: &str,
         inputs: &[InputTable],
     ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        let [input] = inputs else {
-            return Err(SchemaProblem {
-                field: Some("inputs"),
-                message: format!(
-                    "needs exactly one input (a frames table), got {}",
-                    inputs.len()
-                ),
-            });
-        };
-        if !input.frame_aligned {
-            return Err(SchemaProblem {
-                field: Some("inputs"),
-                message: format!(
-                    "input `{}` is not a frames table; a frame stage reads a source or another frame stage",
-                    input.name
-                ),
-            });
-        }
-        require_columns(
-            input,
-            &[("session", DataType::Utf8), ("frame", DataType::UInt32)],
-        )?;
+        super::frames_input(inputs)?;
         if !(self.min_depth_m >= 0.0 && self.max_depth_m > self.min_depth_m) {
             return Err(SchemaProblem {
                 field: Some("max_depth_m"),

@@ -14,7 +14,7 @@ use datafusion::arrow::datatypes::{DataType, Field, SchemaRef};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::{FrameStage, InputTable, SchemaProblem, TableDecl, require_columns};
+use super::{FrameStage, InputTable, SchemaProblem, TableDecl};
 use crate::io::frame::{Frame, Needs};
 
 /// One line for `reachflow stages`.
@@ -57,25 +57,7 @@ impl GtApplesConfig {
         id: &str,
         inputs: &[InputTable],
     ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        let [input] = inputs else {
-            return Err(SchemaProblem {
-                field: Some("inputs"),
-                message: format!(
-                    "needs exactly one input (a frames table), got {}",
-                    inputs.len()
-                ),
-            });
-        };
-        if !input.frame_aligned {
-            return Err(SchemaProblem {
-                field: Some("inputs"),
-                message: format!("input `{}` is not a frames table", input.name),
-            });
-        }
-        require_columns(
-            input,
-            &[("session", DataType::Utf8), ("frame", DataType::UInt32)],
-        )?;
+        super::frames_input(inputs)?;
         Ok(vec![TableDecl::by_session(id, fields())])
     }
 }

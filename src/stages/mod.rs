@@ -329,6 +329,34 @@ impl StageConfig {
     }
 }
 
+/// The one input of a frame stage: a frames table (from a source or another frame stage) with
+/// `session` and `frame`.
+pub fn frames_input(inputs: &[InputTable]) -> Result<&InputTable, SchemaProblem> {
+    let [input] = inputs else {
+        return Err(SchemaProblem {
+            field: Some("inputs"),
+            message: format!(
+                "needs exactly one input (a frames table), got {}",
+                inputs.len()
+            ),
+        });
+    };
+    if !input.frame_aligned {
+        return Err(SchemaProblem {
+            field: Some("inputs"),
+            message: format!(
+                "input `{}` is not a frames table; a frame stage reads a source or another frame stage",
+                input.name
+            ),
+        });
+    }
+    require_columns(
+        input,
+        &[("session", DataType::Utf8), ("frame", DataType::UInt32)],
+    )?;
+    Ok(input)
+}
+
 /// Check that `input` has each `(column, type)`; the message lists what it does have.
 pub fn require_columns(
     input: &InputTable,

@@ -14,7 +14,7 @@ use rayon::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::{FrameStage, InputTable, SchemaProblem, StageContext, TableDecl, require_columns};
+use super::{FrameStage, InputTable, SchemaProblem, StageContext, TableDecl};
 use crate::io::frame::{Frame, Needs};
 use crate::io::image::{DepthImage, RgbImage};
 
@@ -61,25 +61,7 @@ impl PreviewsConfig {
         id: &str,
         inputs: &[InputTable],
     ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        let [input] = inputs else {
-            return Err(SchemaProblem {
-                field: Some("inputs"),
-                message: format!(
-                    "needs exactly one input (a frames table), got {}",
-                    inputs.len()
-                ),
-            });
-        };
-        if !input.frame_aligned {
-            return Err(SchemaProblem {
-                field: Some("inputs"),
-                message: format!("input `{}` is not a frames table", input.name),
-            });
-        }
-        require_columns(
-            input,
-            &[("session", DataType::Utf8), ("frame", DataType::UInt32)],
-        )?;
+        super::frames_input(inputs)?;
         if self.max_depth_m.partial_cmp(&self.min_depth_m) != Some(std::cmp::Ordering::Greater) {
             return Err(SchemaProblem {
                 field: Some("max_depth_m"),

@@ -10,7 +10,12 @@ fn small_run() -> (tempfile::TempDir, std::path::PathBuf) {
     a.drop_depth = vec![2];
     write_bag(&bags, &a);
     write_bag(&bags, &small_spec("south", 3));
-    let p = pipeline(dir.path(), "", "");
+    // The tables the shipped queries read (the pattern scene has no ground truth: 0 rows).
+    let p = pipeline(
+        dir.path(),
+        "",
+        "stages:\n  - id: frame_quality\n    kind: frame_quality\n    inputs: [frames]\n  - id: gt_apples\n    kind: gt_apples\n    inputs: [frames]\n",
+    );
     let out = cli(
         dir.path(),
         &["run", p.to_str().unwrap(), "--progress", "quiet"],
