@@ -187,10 +187,27 @@ pub fn main() -> i32 {
             } else {
                 EXIT_FAILED
             };
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", chain_message(&e));
             code
         }
     }
+}
+
+/// The error and its causes as one line, `a: b: c`, leaving out a cause whose text the message
+/// already carries (library errors name their source in their own message).
+fn chain_message(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if out.contains(&text) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&text);
+    }
+    out
 }
 
 /// A usage problem found after argument parsing (exit code 2).

@@ -377,12 +377,12 @@ impl<'b> Walker<'b> {
                 match split_records(&owned) {
                     Ok(r) => r,
                     Err(e) => {
-                        return Ok(Err(RecordProblem(format!("chunk at byte {offset}: {e}"))));
+                        return Ok(Err(RecordProblem(format!("chunk: {e}"))));
                     }
                 }
             }
             Ok(ChunkBody::Records(r)) => r,
-            Err(e) => return Ok(Err(RecordProblem(format!("chunk at byte {offset}: {e}")))),
+            Err(e) => return Ok(Err(RecordProblem(format!("chunk: {e}")))),
         };
         for rec in records {
             if let Err(p) = self.apply(rec, offset, visit)? {
