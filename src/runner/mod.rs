@@ -446,14 +446,28 @@ fn glob_files(n: &Node, patterns: &[String]) -> Result<Vec<PathBuf>, RunError> {
     Ok(files)
 }
 
+/// The marker `generate:` leaves once every session is recorded; it holds the generate config,
+/// so an interrupted recording or a changed config records again instead of reading a partial
+/// or stale set.
+const GENERATED_MARKER: &str = ".reachflow-generated.json";
+
 fn source_files(
     n: &Node,
     c: &McapSourceConfig,
     progress: ProgressMode,
 ) -> Result<Vec<PathBuf>, RunError> {
     let mut files = glob_files(n, &c.paths)?;
-    if files.is_empty() {
-        if let Some(g) = &c.generate {
+    if let Some(g) = &c.generate {
+        let marker = Path::new(&g.out_dir).join(GENERATED_MARKER);
+        let wanted = serde_json::to_string(g).unwrap_or_default();
+        let done = std::fs::read_to_string(&marker).is_ok_and(|m| m == wanted);
+        if !done || files.is_empty() {
+            if !files.is_empty() {
+                eprintln!(
+                    "[{}] {} holds an incomplete or differently configured recording; recording it again",
+                    n.id, g.out_dir
+                );
+            }
             let counts = match g.total_frames {
                 Some(t) => crate::sim::split_frames(t, g.sessions),
                 None => vec![g.frames_per_session; g.sessions as usize],
@@ -464,11 +478,29 @@ fn source_files(
                 counts.iter().map(|&c| u64::from(c)).sum(),
                 "frames",
             );
+            let _ = std::fs::remove_file(&marker);
             let written =
                 crate::sim::record_sessions(Path::new(&g.out_dir), &counts, g.seed, &|k| {
                     task.inc(k)
                 })
                 .map_err(|e| node_err(n, format!("cannot record the built-in sessions: {e}")))?;
+            // Sessions of an earlier, larger recording in `out_dir` are not part of this one.
+            let canon = |p: &Path| std::fs::canonicalize(p).ok();
+            let kept: Vec<PathBuf> = written.iter().filter_map(|w| canon(w)).collect();
+            let out_canon = canon(Path::new(&g.out_dir));
+            for f in glob_files(n, &c.paths)? {
+                let Some(fc) = canon(&f) else { continue };
+                let stale = !kept.contains(&fc)
+                    && fc.parent().map(Path::to_path_buf) == out_canon
+                    && fc
+                        .file_name()
+                        .is_some_and(|x| x.to_string_lossy().starts_with("session-"));
+                if stale {
+                    let _ = std::fs::remove_file(&f);
+                }
+            }
+            std::fs::write(&marker, &wanted)
+                .map_err(|e| node_err(n, format!("cannot write {}: {e}", marker.display())))?;
             task.finish(&format!(
                 "recorded {} sessions into {}",
                 written.len(),
@@ -485,18 +517,19 @@ fn source_files(
                     ),
                 ));
             }
-        } else {
-            return Err(node_err(
-                n,
-                format!(
-                    "no file matches `paths` ({}), relative to {}",
-                    c.paths.join(", "),
-                    std::env::current_dir()
-                        .map(|d| d.display().to_string())
-                        .unwrap_or_else(|_| "the working directory".into())
-                ),
-            ));
         }
+    }
+    if files.is_empty() {
+        return Err(node_err(
+            n,
+            format!(
+                "no file matches `paths` ({}), relative to {}",
+                c.paths.join(", "),
+                std::env::current_dir()
+                    .map(|d| d.display().to_string())
+                    .unwrap_or_else(|_| "the working directory".into())
+            ),
+        ));
     }
     Ok(files)
 }

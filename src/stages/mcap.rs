@@ -36,7 +36,8 @@ pub struct McapSourceConfig {
     /// offset; `recover` uses the intact messages, counts the loss and exits with code 3.
     #[serde(default)]
     pub on_corrupt: OnCorrupt,
-    /// Record sessions into the `paths` folder first when no file matches (built-in data).
+    /// Record sessions into `out_dir` first (built-in data): on first use, after an interrupted
+    /// recording, or when these settings change; otherwise the recorded files are reused.
     #[serde(default)]
     pub generate: Option<Generate>,
 }

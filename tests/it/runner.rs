@@ -182,8 +182,13 @@ fn generate_records_the_built_in_sessions_once_and_reuses_them() {
         .unwrap()
         .flatten()
         .map(|e| e.file_name())
+        .filter(|n| n.to_string_lossy().ends_with(".mcap"))
         .collect();
     assert_eq!(files.len(), 2, "{files:?}");
+    assert!(
+        data.join(".reachflow-generated.json").is_file(),
+        "completion marker"
+    );
     let first = std::fs::read(data.join("session-00.mcap")).unwrap();
     let out = cli(
         dir.path(),
@@ -213,4 +218,47 @@ fn recording_is_byte_identical_for_a_seed() {
     let first = std::fs::read(&a).unwrap();
     let b = write_bag(dir.path(), &small_spec("same", 4));
     assert_eq!(std::fs::read(b).unwrap(), first);
+}
+
+#[test]
+fn an_interrupted_or_reconfigured_recording_is_recorded_again() {
+    let dir = tmp();
+    let data = dir.path().join("bags");
+    let generate = |sessions: u32, seed: u64| {
+        format!(
+            "    generate:\n      sessions: {sessions}\n      frames_per_session: 2\n      seed: {seed}\n      out_dir: \"{}\"\n",
+            data.display()
+        )
+    };
+    let p = pipeline(dir.path(), &generate(2, 1), "");
+    let run = || {
+        cli(
+            dir.path(),
+            &["run", p.to_str().unwrap(), "--progress", "quiet"],
+        )
+    };
+    assert_eq!(run().code, 0);
+    let first = std::fs::read(data.join("session-00.mcap")).unwrap();
+    // Interrupted: the marker and one session are missing.
+    std::fs::remove_file(data.join(".reachflow-generated.json")).unwrap();
+    std::fs::remove_file(data.join("session-01.mcap")).unwrap();
+    let o = run();
+    assert_eq!(o.code, 0, "{o:?}");
+    assert!(o.stderr.contains("recording it again"), "{}", o.stderr);
+    assert!(data.join("session-01.mcap").is_file());
+    assert_eq!(std::fs::read(data.join("session-00.mcap")).unwrap(), first);
+    // A smaller set with another seed replaces the old one entirely.
+    let p2 = pipeline(dir.path(), &generate(1, 2), "");
+    let o = cli(
+        dir.path(),
+        &["run", p2.to_str().unwrap(), "--progress", "quiet"],
+    );
+    assert_eq!(o.code, 0, "{o:?}");
+    assert!(
+        !data.join("session-01.mcap").exists(),
+        "stale session removed"
+    );
+    assert_ne!(std::fs::read(data.join("session-00.mcap")).unwrap(), first);
+    let csv = sql_csv(&dir.path().join("run"), "SELECT count(*) AS n FROM frames");
+    assert_eq!(csv, "n\n2\n");
 }
