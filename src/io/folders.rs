@@ -35,6 +35,19 @@ pub struct Calibration {
     pub d: [f64; 5],
 }
 
+impl Calibration {
+    /// A distortion-free pinhole camera of `size` with `[fx, fy, cx, cy]`.
+    pub fn pinhole(size: (u32, u32), fx_fy_cx_cy: [f64; 4]) -> Self {
+        let [fx, fy, cx, cy] = fx_fy_cx_cy;
+        Self {
+            width: size.0,
+            height: size.1,
+            k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+            d: [0.0; 5],
+        }
+    }
+}
+
 /// Read a ROS (`camera_matrix: {data: [...]}`, `image_width`) or OpenCV FileStorage
 /// (`%YAML:1.0`, `cameraMatrix: !!opencv-matrix`) calibration file.
 pub fn read_calibration(path: &Path) -> Result<Calibration, String> {
@@ -252,7 +265,8 @@ pub fn read_depth_png(path: &Path) -> Result<DepthImage, String> {
         .map_err(|e| format!("{}: {e}", path.display()))
 }
 
-fn camera_info(stamp: Time, frame: &str, c: &Calibration) -> CameraInfo {
+/// A plumb_bob CameraInfo message for calibration `c` (R = I, P = [K | 0]).
+pub fn camera_info(stamp: Time, frame: &str, c: &Calibration) -> CameraInfo {
     let k = c.k;
     CameraInfo {
         header: Header {

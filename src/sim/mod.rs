@@ -19,10 +19,11 @@ use std::path::{Path, PathBuf};
 use rayon::prelude::*;
 
 use crate::io::cdr::Endianness;
+use crate::io::folders::{Calibration, camera_info};
 use crate::io::ground_truth::{GtApple, GtFrame};
 use crate::io::image::{self, RgbImage};
 use crate::io::ros2::{
-    CameraInfo, CompressedImage, Header, Image, MsgType, Quaternion, TfMessage, Time, Transform,
+    CompressedImage, Header, Image, MsgType, Quaternion, TfMessage, Time, Transform,
     TransformStamped, Vector3,
 };
 use crate::io::ros2_writer::{Ros2Writer, Ros2WriterOptions};
@@ -131,24 +132,6 @@ impl SessionSpec {
             scene: SceneKind::Orchard,
             session: 0,
         }
-    }
-}
-
-fn camera_info(stamp: Time, frame: &str, size: (u32, u32), k4: [f64; 4]) -> CameraInfo {
-    let [fx, fy, cx, cy] = k4;
-    CameraInfo {
-        header: Header {
-            stamp,
-            frame_id: frame.into(),
-        },
-        height: size.1,
-        width: size.0,
-        distortion_model: "plumb_bob".into(),
-        d: vec![0.0; 5],
-        k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
-        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-        ..CameraInfo::default()
     }
 }
 
@@ -459,10 +442,18 @@ pub fn write_session(
     let t0u = spec.start_ns.max(0) as u64;
     w.write(tf, t0u, t0u, &tfm.encode(e))
         .map_err(|e| e.to_string())?;
-    let ci = camera_info(t0, "kinect2_rgb_optical_frame", spec.rgb_size, RGB_K);
+    let ci = camera_info(
+        t0,
+        "kinect2_rgb_optical_frame",
+        &Calibration::pinhole(spec.rgb_size, RGB_K),
+    );
     w.write(rgb_info, t0u, t0u, &ci.encode(e))
         .map_err(|e| e.to_string())?;
-    let di = camera_info(t0, "kinect2_ir_optical_frame", spec.depth_size, DEPTH_K);
+    let di = camera_info(
+        t0,
+        "kinect2_ir_optical_frame",
+        &Calibration::pinhole(spec.depth_size, DEPTH_K),
+    );
     w.write(depth_info, t0u, t0u, &di.encode(e))
         .map_err(|e| e.to_string())?;
 
@@ -587,25 +578,19 @@ pub fn write_folders(
     seed: u64,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<Vec<PathBuf>, String> {
-    use crate::io::folders::{Calibration, write_calibration};
+    use crate::io::folders::write_calibration;
     let cal_dir = out_dir.join("calibration");
     std::fs::create_dir_all(&cal_dir)
         .map_err(|e| format!("cannot create {}: {e}", cal_dir.display()))?;
-    let cal = |size: (u32, u32), k: [f64; 4]| Calibration {
-        width: size.0,
-        height: size.1,
-        k: [k[0], 0.0, k[2], 0.0, k[1], k[3], 0.0, 0.0, 1.0],
-        d: [0.0; 5],
-    };
     write_calibration(
         &cal_dir.join("rgb.yaml"),
         "kinect2_rgb",
-        &cal(base.rgb_size, RGB_K),
+        &Calibration::pinhole(base.rgb_size, RGB_K),
     )?;
     write_calibration(
         &cal_dir.join("depth.yaml"),
         "kinect2_ir",
-        &cal(base.depth_size, DEPTH_K),
+        &Calibration::pinhole(base.depth_size, DEPTH_K),
     )?;
     let mut out = Vec::new();
     for (s, &n) in frames.iter().enumerate() {
