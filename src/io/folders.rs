@@ -16,10 +16,7 @@ use std::path::{Path, PathBuf};
 use regex::Regex;
 
 use super::image::{DepthImage, RgbImage};
-use super::ros2::{
-    CameraInfo, Header, Image, MsgType, Quaternion, TfMessage, Time, Transform, TransformStamped,
-    Vector3,
-};
+use super::ros2::{CameraInfo, Header, Image, MsgType, TfMessage, Time, TransformStamped};
 use super::ros2_writer::{Ros2Writer, Ros2WriterOptions};
 
 /// Pinhole calibration of one camera.
@@ -352,28 +349,13 @@ fn import_session(
     let end = w.endianness();
     let t0_ns: i64 = 1_000_000_000;
     let t0 = Time::from_ns(t0_ns);
-    let [tx, ty, tz] = spec.arm_translation_m;
     let tfm = TfMessage {
-        transforms: vec![TransformStamped {
-            header: Header {
-                stamp: t0,
-                frame_id: "arm_base".into(),
-            },
-            child_frame_id: "kinect2_rgb_optical_frame".into(),
-            transform: Transform {
-                translation: Vector3 {
-                    x: tx,
-                    y: ty,
-                    z: tz,
-                },
-                rotation: Quaternion {
-                    x: 0.0,
-                    y: 0.0,
-                    z: 0.0,
-                    w: 1.0,
-                },
-            },
-        }],
+        transforms: vec![TransformStamped::translation(
+            t0,
+            "arm_base",
+            "kinect2_rgb_optical_frame",
+            spec.arm_translation_m,
+        )],
     };
     let t0u = t0_ns as u64;
     w.write(tf, t0u, t0u, &tfm.encode(end)).map_err(e)?;

@@ -408,6 +408,30 @@ pub struct TransformStamped {
 }
 
 impl TransformStamped {
+    /// A pure translation (identity rotation) from `parent` to `child`, in metres.
+    pub fn translation(stamp: Time, parent: &str, child: &str, t: [f64; 3]) -> Self {
+        Self {
+            header: Header {
+                stamp,
+                frame_id: parent.into(),
+            },
+            child_frame_id: child.into(),
+            transform: Transform {
+                translation: Vector3 {
+                    x: t[0],
+                    y: t[1],
+                    z: t[2],
+                },
+                rotation: Quaternion {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                    w: 1.0,
+                },
+            },
+        }
+    }
+
     /// Smallest possible encoded size (two empty strings with zero length, no padding):
     /// stamp 8 + two string lengths 8 + seven `float64` 56. Guards the sequence count of
     /// [`TfMessage`].

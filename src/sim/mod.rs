@@ -22,10 +22,7 @@ use crate::io::cdr::Endianness;
 use crate::io::folders::{Calibration, camera_info};
 use crate::io::ground_truth::{GtApple, GtFrame};
 use crate::io::image::{self, RgbImage};
-use crate::io::ros2::{
-    CompressedImage, Header, Image, MsgType, Quaternion, TfMessage, Time, Transform,
-    TransformStamped, Vector3,
-};
+use crate::io::ros2::{CompressedImage, Header, Image, MsgType, TfMessage, Time, TransformStamped};
 use crate::io::ros2_writer::{Ros2Writer, Ros2WriterOptions};
 
 /// Colour intrinsics of the Kinect v2 (DESIGN.md §3.3): fx, fy, cx, cy.
@@ -393,49 +390,15 @@ pub fn write_session(
         .map_err(|e| e.to_string())?;
 
     let t0 = Time::from_ns(spec.start_ns);
-    let [ox, oy, oz] = scene::DEPTH_OFFSET_M;
-    let depth_tf = TransformStamped {
-        header: Header {
-            stamp: t0,
-            frame_id: "kinect2_rgb_optical_frame".into(),
-        },
-        child_frame_id: "kinect2_ir_optical_frame".into(),
-        transform: Transform {
-            translation: Vector3 {
-                x: ox,
-                y: oy,
-                z: oz,
-            },
-            rotation: Quaternion {
-                x: 0.0,
-                y: 0.0,
-                z: 0.0,
-                w: 1.0,
-            },
-        },
-    };
+    let depth_tf = TransformStamped::translation(
+        t0,
+        "kinect2_rgb_optical_frame",
+        "kinect2_ir_optical_frame",
+        scene::DEPTH_OFFSET_M,
+    );
     let tfm = TfMessage {
         transforms: vec![
-            TransformStamped {
-                header: Header {
-                    stamp: t0,
-                    frame_id: "arm_base".into(),
-                },
-                child_frame_id: "kinect2_rgb_optical_frame".into(),
-                transform: Transform {
-                    translation: Vector3 {
-                        x: ARM_T[0],
-                        y: ARM_T[1],
-                        z: ARM_T[2],
-                    },
-                    rotation: Quaternion {
-                        x: 0.0,
-                        y: 0.0,
-                        z: 0.0,
-                        w: 1.0,
-                    },
-                },
-            },
+            TransformStamped::translation(t0, "arm_base", "kinect2_rgb_optical_frame", ARM_T),
             depth_tf,
         ],
     };
