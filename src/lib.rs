@@ -13,6 +13,7 @@ pub mod runner;
 pub mod sim;
 pub mod sql;
 pub mod stages;
+pub mod vision;
 
 /// reachflow's version, recorded in every manifest.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

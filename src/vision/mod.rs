@@ -1,0 +1,9 @@
+//! Finding apples in colour images: the detectors behind the `detect` stage.
+//!
+//! A detector turns one [`RgbImage`](crate::io::image::RgbImage) into [`Detection`]s in colour
+//! pixels. `color` segments apple colours at reduced resolution and splits touching apples; `onnx`
+//! runs a YOLOv8/YOLO11-format model with tract. Both share [`boxes`] (IoU, NMS).
+
+pub mod boxes;
+
+pub use boxes::{Detection, iou, nms};
