@@ -8,6 +8,7 @@
 
 pub mod cli;
 pub mod config;
+pub mod geometry;
 pub mod io;
 pub mod runner;
 pub mod sim;

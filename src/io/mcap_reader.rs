@@ -123,22 +123,7 @@ pub struct MsgMeta {
     pub msg_type: MsgType,
 }
 
-/// Pinhole intrinsics from a CameraInfo.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Intrinsics {
-    /// Image width.
-    pub width: u32,
-    /// Image height.
-    pub height: u32,
-    /// Focal length x (px).
-    pub fx: f64,
-    /// Focal length y (px).
-    pub fy: f64,
-    /// Principal point x (px).
-    pub cx: f64,
-    /// Principal point y (px).
-    pub cy: f64,
-}
+pub use crate::geometry::Intrinsics;
 
 /// A transform from /tf_static: translation (m) and rotation quaternion (x, y, z, w).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -196,6 +181,8 @@ pub struct SessionIndex {
     pub depth_info: Option<Intrinsics>,
     /// `arm_base` → colour optical frame, when /tf_static has it.
     pub tf: Option<Extrinsic>,
+    /// Colour optical ← depth optical frame (`p_rgb = R·p_depth + t`), when /tf_static has it.
+    pub depth_tf: Option<Extrinsic>,
     /// Paired frames in colour-stamp order; the position is the frame number.
     pub frames: Vec<FramePair>,
     /// Messages left without a partner.
@@ -537,6 +524,7 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
         f.gt = gt.get(k).filter(|g| g.0 == stamp).map(|g| g.1);
     }
     let tf = pick_transform(&transforms);
+    let depth_tf = pick_depth_transform(&transforms);
     let session = session_name.unwrap_or_else(|| {
         path.file_stem()
             .map(|s| s.to_string_lossy().into_owned())
@@ -553,6 +541,7 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
         rgb_info: rgb_info.map(|x| x.1),
         depth_info: depth_info.map(|x| x.1),
         tf,
+        depth_tf,
         frames,
         unpaired,
         report,
@@ -592,6 +581,57 @@ fn pick_transform(ts: &[ros2::TransformStamped]) -> Option<Extrinsic> {
         t: [tr.translation.x, tr.translation.y, tr.translation.z],
         q: [tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w],
     })
+}
+
+/// The colour ← depth transform: a /tf_static entry between the colour optical frame and the
+/// depth (`ir` or `depth`) optical frame, in either direction (inverted when published as
+/// depth ← colour).
+fn pick_depth_transform(ts: &[ros2::TransformStamped]) -> Option<Extrinsic> {
+    let is_rgb = |f: &str| f.ends_with("rgb_optical_frame");
+    let is_depth = |f: &str| f.ends_with("ir_optical_frame") || f.ends_with("depth_optical_frame");
+    let to_ext = |t: &ros2::TransformStamped| Extrinsic {
+        t: [
+            t.transform.translation.x,
+            t.transform.translation.y,
+            t.transform.translation.z,
+        ],
+        q: [
+            t.transform.rotation.x,
+            t.transform.rotation.y,
+            t.transform.rotation.z,
+            t.transform.rotation.w,
+        ],
+    };
+    if let Some(t) = ts
+        .iter()
+        .find(|t| is_rgb(&t.header.frame_id) && is_depth(&t.child_frame_id))
+    {
+        return Some(to_ext(t));
+    }
+    let t = ts
+        .iter()
+        .find(|t| is_depth(&t.header.frame_id) && is_rgb(&t.child_frame_id))?;
+    let e = to_ext(t);
+    let inv = crate::geometry::Pose::from_tq(e.t, e.q)?.inverse().0;
+    let q = inv.rotation.quaternion();
+    let v = inv.translation.vector;
+    Some(Extrinsic {
+        t: [v.x, v.y, v.z],
+        q: [q.i, q.j, q.k, q.w],
+    })
+}
+
+impl SessionIndex {
+    /// The session's camera calibration as geometry types (invalid values become `None`).
+    pub fn calib(&self) -> crate::geometry::SessionCalib {
+        use crate::geometry::Pose;
+        crate::geometry::SessionCalib {
+            rgb: self.rgb_info.filter(|k| k.is_valid()),
+            depth: self.depth_info.filter(|k| k.is_valid()),
+            arm_from_rgb: self.tf.and_then(|e| Pose::from_tq(e.t, e.q)),
+            rgb_from_depth: self.depth_tf.and_then(|e| Pose::from_tq(e.t, e.q)),
+        }
+    }
 }
 
 fn nearest(sorted: &[MsgMeta], stamp: i64) -> Option<(usize, i64)> {

@@ -718,6 +718,25 @@ fn frame_group<'p>(cx: &mut Ctx<'p>, first: &'p Node) -> Vec<&'p Node> {
     group
 }
 
+/// Whether `n` (transitively) reads the table of the group member `id`.
+fn depends_on(group: &[&Node], n: &Node, id: &str) -> bool {
+    let mut todo: Vec<&str> = n.upstream.iter().map(String::as_str).collect();
+    let mut seen: Vec<&str> = Vec::new();
+    while let Some(u) = todo.pop() {
+        if u == id {
+            return true;
+        }
+        if seen.contains(&u) {
+            continue;
+        }
+        seen.push(u);
+        if let Some(m) = group.iter().find(|m| m.id == u) {
+            todo.extend(m.upstream.iter().map(String::as_str));
+        }
+    }
+    false
+}
+
 /// How many frames are decoded and processed together.
 fn partition_size() -> usize {
     (rayon::current_num_threads() * 4).clamp(8, 64)
@@ -755,15 +774,27 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
             Arc::new(index_all(root, &files, &opts, cx.opts.progress)?)
         }
     };
+    // A stale stage needs the rows of its frame-stage inputs for every partition: those inputs
+    // run again (they are deterministic) even when their own tables are fresh, but only stale
+    // stages write.
+    let mut compute: Vec<&Node> = Vec::new();
+    for n in &group {
+        let needed = stale.iter().any(|s| s.id == n.id || depends_on(&group, s, &n.id));
+        if needed {
+            compute.push(n);
+        }
+    }
     struct Running<'n> {
         ctx: crate::stages::StageContext,
         node: &'n Node,
         cfg: &'n dyn crate::stages::FrameStage,
-        writer: TableWriter,
+        writer: Option<TableWriter>,
+        /// Positions in `running` of this stage's frame-stage inputs, in `inputs` order.
+        upstream: Vec<usize>,
     }
-    let mut running = Vec::new();
+    let mut running: Vec<Running<'_>> = Vec::new();
     let mut needs = Needs::default();
-    for n in &stale {
+    for n in &compute {
         let Some(cfg) = (match &n.config {
             NodeConfig::Stage(s) => s.frame_stage(),
             NodeConfig::Source(_) => None,
@@ -774,10 +805,21 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
             .outputs
             .first()
             .ok_or_else(|| node_err(n, "declares no table"))?;
-        let writer = TableWriter::create(cx.run_dir(), decl).map_err(|source| RunError::Table {
-            id: n.id.clone(),
-            source,
-        })?;
+        let writer = if stale.iter().any(|s| s.id == n.id) {
+            Some(
+                TableWriter::create(cx.run_dir(), decl).map_err(|source| RunError::Table {
+                    id: n.id.clone(),
+                    source,
+                })?,
+            )
+        } else {
+            None
+        };
+        let upstream = n
+            .upstream
+            .iter()
+            .filter_map(|u| running.iter().position(|r| &r.node.id == u))
+            .collect();
         needs = needs.union(cfg.needs());
         running.push(Running {
             ctx: crate::stages::StageContext {
@@ -787,6 +829,7 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
             node: n,
             cfg,
             writer,
+            upstream,
         });
     }
     let total: u64 = indexes.iter().map(|i| i.frames.len() as u64).sum();
@@ -801,6 +844,7 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
     let mut lost_places = Vec::new();
     for idx in indexes.iter() {
         let session: Arc<str> = idx.session.as_str().into();
+        let calib = idx.calib();
         let mut buf: Vec<RawFrame> = Vec::with_capacity(psize);
         let mut failure: Option<RunError> = None;
         let mut process =
@@ -847,15 +891,28 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
                         }
                     }
                 }
+                let mut outputs: Vec<datafusion::arrow::array::RecordBatch> =
+                    Vec::with_capacity(running.len());
                 for r in running.iter_mut() {
+                    let upstream: Vec<&datafusion::arrow::array::RecordBatch> =
+                        r.upstream.iter().map(|&i| &outputs[i]).collect();
+                    let part = crate::stages::Partition {
+                        session: &session,
+                        frames: &frames,
+                        upstream: &upstream,
+                        calib: &calib,
+                    };
                     let batch = r
                         .cfg
-                        .run(&frames, &r.node.outputs[0].schema, &r.ctx)
+                        .run(&part, &r.node.outputs[0].schema, &r.ctx)
                         .map_err(|e| node_err(r.node, e))?;
-                    r.writer.write(&batch).map_err(|source| RunError::Table {
-                        id: r.node.id.clone(),
-                        source,
-                    })?;
+                    if let Some(w) = r.writer.as_mut() {
+                        w.write(&batch).map_err(|source| RunError::Table {
+                            id: r.node.id.clone(),
+                            source,
+                        })?;
+                    }
+                    outputs.push(batch);
                 }
                 task.inc(buf.len() as u64);
                 buf.clear();
@@ -892,7 +949,10 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
     }
     for r in running {
         let n = r.node;
-        let rows = r.writer.finish().map_err(|source| RunError::Table {
+        let Some(writer) = r.writer else {
+            continue;
+        };
+        let rows = writer.finish().map_err(|source| RunError::Table {
             id: n.id.clone(),
             source,
         })?;

@@ -143,10 +143,11 @@ impl FrameStage for FrameQualityConfig {
     /// Rows for a partition of frames (all of one session), in frame order.
     fn run(
         &self,
-        frames: &[Frame],
+        part: &super::Partition<'_>,
         schema: &datafusion::arrow::datatypes::SchemaRef,
         _ctx: &super::StageContext,
     ) -> Result<RecordBatch, String> {
+        let frames = part.frames;
         let rows: Vec<Row> = frames.par_iter().map(|f| self.row(f)).collect();
         let n = rows.len();
         let mut session = StringBuilder::with_capacity(n, n * 8);

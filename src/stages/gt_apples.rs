@@ -15,7 +15,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::{FrameStage, InputTable, SchemaProblem, TableDecl};
-use crate::io::frame::{Frame, Needs};
+use crate::io::frame::Needs;
 
 /// One line for `reachflow stages`.
 pub const SUMMARY: &str = "The simulator's ground truth (/sim/apples) as a table: one row per \
@@ -73,10 +73,11 @@ impl FrameStage for GtApplesConfig {
 
     fn run(
         &self,
-        frames: &[Frame],
+        part: &super::Partition<'_>,
         schema: &SchemaRef,
         _ctx: &super::StageContext,
     ) -> Result<RecordBatch, String> {
+        let frames = part.frames;
         let n: usize = frames
             .iter()
             .filter_map(|f| f.gt.as_ref())

@@ -163,7 +163,8 @@ pub fn session_fields() -> Vec<Field> {
     v.push(Field::new("depth_height", DataType::UInt32, true));
     for n in [
         "depth_fx", "depth_fy", "depth_cx", "depth_cy", "tf_tx", "tf_ty", "tf_tz", "tf_qx",
-        "tf_qy", "tf_qz", "tf_qw",
+        "tf_qy", "tf_qz", "tf_qw", "depth_tf_tx", "depth_tf_ty", "depth_tf_tz", "depth_tf_qx",
+        "depth_tf_qy", "depth_tf_qz", "depth_tf_qw",
     ] {
         v.push(f(n));
     }
@@ -347,6 +348,12 @@ pub fn batches(
     }
     for k in 0..4 {
         cols.push(f64o(&|i| i.tf.map(|t| t.q[k])));
+    }
+    for k in 0..3 {
+        cols.push(f64o(&|i| i.depth_tf.map(|t| t.t[k])));
+    }
+    for k in 0..4 {
+        cols.push(f64o(&|i| i.depth_tf.map(|t| t.q[k])));
     }
     cols.rotate_left(1);
     let sessions =

@@ -299,13 +299,28 @@ impl StageConfig {
 pub trait FrameStage: Sync {
     /// The images (and ground truth) this stage reads.
     fn needs(&self) -> crate::io::frame::Needs;
-    /// Rows for `frames` (all of one session, in frame order), with the declared `schema`.
+    /// Rows for the partition's frames (all of one session, in frame order), with the
+    /// declared `schema`, in frame order.
     fn run(
         &self,
-        frames: &[crate::io::frame::Frame],
+        part: &Partition<'_>,
         schema: &SchemaRef,
         ctx: &StageContext,
     ) -> Result<datafusion::arrow::array::RecordBatch, String>;
+}
+
+/// One partition of frames as a frame stage sees it.
+#[derive(Debug, Clone, Copy)]
+pub struct Partition<'a> {
+    /// The session.
+    pub session: &'a str,
+    /// The decoded frames, in frame order (frames lost to damage in recover mode are absent).
+    pub frames: &'a [crate::io::frame::Frame],
+    /// The rows the stage's frame-stage inputs produced for these frames, in the order of the
+    /// stage's `inputs` (source tables are not listed: their frames are `frames`).
+    pub upstream: &'a [&'a datafusion::arrow::array::RecordBatch],
+    /// The session's camera calibration.
+    pub calib: &'a crate::geometry::SessionCalib,
 }
 
 /// Where a running stage is: for stages that write files beside their table.

@@ -138,10 +138,11 @@ impl FrameStage for PreviewsConfig {
 
     fn run(
         &self,
-        frames: &[Frame],
+        part: &super::Partition<'_>,
         schema: &SchemaRef,
         ctx: &StageContext,
     ) -> Result<RecordBatch, String> {
+        let frames = part.frames;
         let picked: Vec<&Frame> = frames.iter().filter(|f| self.wanted(f.frame)).collect();
         let written: Vec<Result<(String, String), String>> = picked
             .par_iter()

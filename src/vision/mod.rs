@@ -5,5 +5,6 @@
 //! runs a YOLOv8/YOLO11-format model with tract. Both share [`boxes`] (IoU, NMS).
 
 pub mod boxes;
+pub mod color;
 
 pub use boxes::{Detection, iou, nms};

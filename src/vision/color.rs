@@ -1,0 +1,537 @@
+//! The `color` detector: apples from colour and shape, no model needed.
+//!
+//! 1. **Downsample and classify** in one pass: each `factor × factor` block of the colour image
+//!    is averaged and called apple-coloured when it is red or pink (`r − g ≥ red_min`, and `g − b
+//!    ≤ pink_max` so that brown wood stays out), strongly red (`r − g ≥ strong_red_min`), or
+//!    blush yellow (`r − g ≥ yellow_red_min`, `r − b ≥ yellow_blue_min`, `r ≥ yellow_r_min`).
+//! 2. **Close** the mask (3×3 dilation then erosion) to fill highlights and leaf-edge nicks.
+//! 3. **Connected components** (8-connected); components smaller than `min_area_px` go.
+//! 4. **Split touching apples**: a chamfer distance transform of each component; its local maxima
+//!    are apple centres with the inscribed radius as their value. Peaks are taken largest first;
+//!    a peak joins an earlier one unless the distance transform dips along the segment between
+//!    them below `neck_ratio` of the smaller radius (a neck between two discs).
+//! 5. **Boxes**: each pixel goes to the peak with the smallest distance / radius; the box is the
+//!    extent of its pixels in colour pixels. The confidence is the product of how much of the
+//!    box's inscribed ellipse the pixels fill, the box's aspect, and size against `full_radius_px`.
+//!
+//! Everything runs at reduced resolution in flat `Vec`s without per-pixel allocation; a 1080p
+//! frame at `factor` 2 takes a few milliseconds of one core.
+
+use super::Detection;
+use crate::io::image::RgbImage;
+
+/// The colour detector's parameters (see the module docs for what each does).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ColorParams {
+    /// Downsampling factor (block size) before segmentation.
+    pub factor: u32,
+    /// Red/pink pixels: minimum `r − g`.
+    pub red_min: i32,
+    /// Red/pink pixels: maximum `g − b` (brown wood has `g` well above `b`).
+    pub pink_max: i32,
+    /// Strongly red pixels: minimum `r − g`, whatever `b` is.
+    pub strong_red_min: i32,
+    /// Yellow blush: minimum `r − g`.
+    pub yellow_red_min: i32,
+    /// Yellow blush: minimum `r − b`.
+    pub yellow_blue_min: i32,
+    /// Yellow blush: minimum `r`.
+    pub yellow_r_min: i32,
+    /// Smallest component kept, in reduced pixels.
+    pub min_area_px: u32,
+    /// Smallest peak radius (inscribed radius) that makes an apple, reduced pixels.
+    pub min_radius_px: f32,
+    /// Radius from which the size factor of the confidence is 1, reduced pixels.
+    pub full_radius_px: f32,
+    /// Two peaks are two apples when the distance transform between them dips below this share
+    /// of the smaller radius.
+    pub neck_ratio: f32,
+    /// Detections below this confidence are dropped.
+    pub min_confidence: f32,
+}
+
+impl Default for ColorParams {
+    fn default() -> Self {
+        ColorParams {
+            factor: 2,
+            red_min: 18,
+            pink_max: 8,
+            strong_red_min: 60,
+            yellow_red_min: 15,
+            yellow_blue_min: 90,
+            yellow_r_min: 150,
+            min_area_px: 12,
+            min_radius_px: 1.5,
+            full_radius_px: 5.0,
+            neck_ratio: 0.75,
+            min_confidence: 0.5,
+        }
+    }
+}
+
+/// Reusable buffers, so that a detector called frame after frame does not allocate.
+#[derive(Debug, Default)]
+pub struct Scratch {
+    mask: Vec<u8>,
+    tmp: Vec<u8>,
+    labels: Vec<u32>,
+    parent: Vec<u32>,
+    dist: Vec<u16>,
+}
+
+/// A component's extent in reduced pixels (inclusive) and its pixel count.
+#[derive(Debug, Clone, Copy)]
+struct Comp {
+    x0: u32,
+    y0: u32,
+    x1: u32,
+    y1: u32,
+    area: u32,
+}
+
+/// Chamfer weights (3-4): distances are in thirds of a pixel.
+const D1: u16 = 3;
+const D2: u16 = 4;
+
+/// Detect apples in `img`.
+pub fn detect(img: &RgbImage, p: &ColorParams, s: &mut Scratch) -> Vec<Detection> {
+    let f = p.factor.max(1);
+    let (w, h) = (img.width / f, img.height / f);
+    if w < 3 || h < 3 || img.data.len() < (img.width as usize * img.height as usize * 3) {
+        return Vec::new();
+    }
+    classify(img, p, f, w, h, &mut s.mask);
+    close(&mut s.mask, &mut s.tmp, w as usize, h as usize);
+    let comps = components(&s.mask, w as usize, h as usize, &mut s.labels, &mut s.parent);
+    let mut out = Vec::new();
+    for (label, c) in comps.iter().enumerate() {
+        if c.area < p.min_area_px {
+            continue;
+        }
+        split(c, label as u32 + 1, w as usize, p, f, s, &mut out);
+    }
+    out
+}
+
+fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, mask: &mut Vec<u8>) {
+    let (w, h, f) = (w as usize, h as usize, f as usize);
+    let stride = img.width as usize * 3;
+    mask.clear();
+    mask.resize(w * h, 0);
+    let n = (f * f) as i32;
+    for y in 0..h {
+        let row = &mut mask[y * w..(y + 1) * w];
+        for (x, m) in row.iter_mut().enumerate() {
+            let (mut r, mut g, mut b) = (0i32, 0i32, 0i32);
+            for dy in 0..f {
+                let base = (y * f + dy) * stride + x * f * 3;
+                for px in img.data[base..base + f * 3].chunks_exact(3) {
+                    r += px[0] as i32;
+                    g += px[1] as i32;
+                    b += px[2] as i32;
+                }
+            }
+            let (r, g, b) = (r / n, g / n, b / n);
+            let rg = r - g;
+            let apple = (rg >= p.red_min && g - b <= p.pink_max)
+                || rg >= p.strong_red_min
+                || (rg >= p.yellow_red_min && r - b >= p.yellow_blue_min && r >= p.yellow_r_min);
+            *m = apple as u8;
+        }
+    }
+}
+
+/// 3×3 closing: dilation then erosion, each separable (rows, then columns). The image border
+/// counts as background for the erosion, so nothing grows into the edge.
+fn close(mask: &mut [u8], tmp: &mut Vec<u8>, w: usize, h: usize) {
+    tmp.clear();
+    tmp.resize(w * h, 0);
+    morph(mask, tmp, w, h, true);
+    morph(mask, tmp, w, h, false);
+}
+
+fn morph(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate: bool) {
+    let op = |a: u8, b: u8| if dilate { a | b } else { a & b };
+    let edge = if dilate { 0 } else { 1 };
+    for y in 0..h {
+        let src = &mask[y * w..(y + 1) * w];
+        let dst = &mut tmp[y * w..(y + 1) * w];
+        for x in 0..w {
+            let l = if x > 0 { src[x - 1] } else { edge };
+            let r = if x + 1 < w { src[x + 1] } else { edge };
+            dst[x] = op(op(l, src[x]), r);
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            let u = if y > 0 { tmp[(y - 1) * w + x] } else { edge };
+            let d = if y + 1 < h { tmp[(y + 1) * w + x] } else { edge };
+            mask[y * w + x] = op(op(u, tmp[y * w + x]), d);
+        }
+    }
+}
+
+fn find(parent: &mut [u32], mut i: u32) -> u32 {
+    while parent[i as usize] != i {
+        let g = parent[parent[i as usize] as usize];
+        parent[i as usize] = g;
+        i = g;
+    }
+    i
+}
+
+/// Two-pass 8-connected labelling with union-find; labels are 1-based and dense, in raster
+/// order of each component's first pixel.
+fn components(
+    mask: &[u8],
+    w: usize,
+    h: usize,
+    labels: &mut Vec<u32>,
+    parent: &mut Vec<u32>,
+) -> Vec<Comp> {
+    labels.clear();
+    labels.resize(w * h, 0);
+    parent.clear();
+    parent.push(0);
+    for y in 0..h {
+        for x in 0..w {
+            if mask[y * w + x] == 0 {
+                continue;
+            }
+            let mut best = 0u32;
+            let mut neigh = [0u32; 4];
+            if x > 0 {
+                neigh[0] = labels[y * w + x - 1];
+            }
+            if y > 0 {
+                neigh[1] = labels[(y - 1) * w + x];
+                if x > 0 {
+                    neigh[2] = labels[(y - 1) * w + x - 1];
+                }
+                if x + 1 < w {
+                    neigh[3] = labels[(y - 1) * w + x + 1];
+                }
+            }
+            for &l in &neigh {
+                if l != 0 {
+                    let r = find(parent, l);
+                    if best == 0 {
+                        best = r;
+                    } else if r != best {
+                        let (a, b) = (best.min(r), best.max(r));
+                        parent[b as usize] = a;
+                        best = a;
+                    }
+                }
+            }
+            if best == 0 {
+                best = parent.len() as u32;
+                parent.push(best);
+            }
+            labels[y * w + x] = best;
+        }
+    }
+    // Dense relabelling.
+    let mut dense = vec![0u32; parent.len()];
+    let mut comps: Vec<Comp> = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let l = labels[y * w + x];
+            if l == 0 {
+                continue;
+            }
+            let root = find(parent, l) as usize;
+            if dense[root] == 0 {
+                comps.push(Comp {
+                    x0: x as u32,
+                    y0: y as u32,
+                    x1: x as u32,
+                    y1: y as u32,
+                    area: 0,
+                });
+                dense[root] = comps.len() as u32;
+            }
+            let d = dense[root];
+            labels[y * w + x] = d;
+            let c = &mut comps[d as usize - 1];
+            c.x0 = c.x0.min(x as u32);
+            c.x1 = c.x1.max(x as u32);
+            c.y1 = y as u32;
+            c.area += 1;
+        }
+    }
+    comps
+}
+
+/// A candidate apple centre inside a component (box-local reduced pixels).
+#[derive(Debug, Clone, Copy)]
+struct Peak {
+    x: usize,
+    y: usize,
+    /// Inscribed radius, reduced pixels.
+    r: f32,
+}
+
+fn split(
+    c: &Comp,
+    label: u32,
+    w: usize,
+    p: &ColorParams,
+    f: u32,
+    s: &mut Scratch,
+    out: &mut Vec<Detection>,
+) {
+    // Work in the component's box with a 1-pixel frame of background.
+    let bw = (c.x1 - c.x0 + 3) as usize;
+    let bh = (c.y1 - c.y0 + 3) as usize;
+    let dist = &mut s.dist;
+    dist.clear();
+    dist.resize(bw * bh, 0);
+    let inside = |bx: usize, by: usize| -> bool {
+        if bx == 0 || by == 0 || bx + 1 >= bw || by + 1 >= bh {
+            return false;
+        }
+        let gx = c.x0 as usize + bx - 1;
+        let gy = c.y0 as usize + by - 1;
+        s.labels[gy * w + gx] == label
+    };
+    for by in 0..bh {
+        for bx in 0..bw {
+            dist[by * bw + bx] = if inside(bx, by) { u16::MAX / 2 } else { 0 };
+        }
+    }
+    // Forward and backward chamfer passes.
+    for by in 1..bh - 1 {
+        for bx in 1..bw - 1 {
+            let i = by * bw + bx;
+            if dist[i] == 0 {
+                continue;
+            }
+            let v = dist[i]
+                .min(dist[i - 1] + D1)
+                .min(dist[i - bw] + D1)
+                .min(dist[i - bw - 1] + D2)
+                .min(dist[i - bw + 1] + D2);
+            dist[i] = v;
+        }
+    }
+    for by in (1..bh - 1).rev() {
+        for bx in (1..bw - 1).rev() {
+            let i = by * bw + bx;
+            if dist[i] == 0 {
+                continue;
+            }
+            let v = dist[i]
+                .min(dist[i + 1] + D1)
+                .min(dist[i + bw] + D1)
+                .min(dist[i + bw + 1] + D2)
+                .min(dist[i + bw - 1] + D2);
+            dist[i] = v;
+        }
+    }
+    // Local maxima (plateaus keep their first pixel in raster order).
+    let mut peaks: Vec<Peak> = Vec::new();
+    let min_d = (p.min_radius_px * D1 as f32) as u16;
+    for by in 1..bh - 1 {
+        for bx in 1..bw - 1 {
+            let i = by * bw + bx;
+            let d = dist[i];
+            if d == 0 || d < min_d {
+                continue;
+            }
+            let n = [
+                dist[i - bw - 1],
+                dist[i - bw],
+                dist[i - bw + 1],
+                dist[i - 1],
+                dist[i + 1],
+                dist[i + bw - 1],
+                dist[i + bw],
+                dist[i + bw + 1],
+            ];
+            // Strictly greater than earlier neighbours, at least later ones: one pixel per plateau.
+            let earlier_ok = n[..4].iter().all(|&v| d > v);
+            let later_ok = n[4..].iter().all(|&v| d >= v);
+            if earlier_ok && later_ok {
+                peaks.push(Peak {
+                    x: bx,
+                    y: by,
+                    r: d as f32 / D1 as f32,
+                });
+            }
+        }
+    }
+    if peaks.is_empty() {
+        // A thin component (all of it within `min_radius_px` of an edge): not an apple.
+        return;
+    }
+    peaks.sort_by(|a, b| b.r.total_cmp(&a.r).then((a.y, a.x).cmp(&(b.y, b.x))));
+    let mut kept: Vec<Peak> = Vec::new();
+    for pk in peaks {
+        let separate = kept.iter().all(|k| {
+            let (dx, dy) = (pk.x as f32 - k.x as f32, pk.y as f32 - k.y as f32);
+            let d = (dx * dx + dy * dy).sqrt();
+            if d <= k.r.max(pk.r) * 0.5 {
+                return false;
+            }
+            // Minimum of the distance transform along the segment.
+            let steps = d.ceil() as usize * 2;
+            let mut low = f32::MAX;
+            for t in 0..=steps {
+                let a = t as f32 / steps.max(1) as f32;
+                let x = (k.x as f32 + a * dx).round() as usize;
+                let y = (k.y as f32 + a * dy).round() as usize;
+                low = low.min(dist[y * bw + x] as f32 / D1 as f32);
+            }
+            low < p.neck_ratio * pk.r.min(k.r)
+        });
+        if separate {
+            kept.push(pk);
+        }
+    }
+    // Assign pixels to the peak with the smallest distance / radius.
+    let mut ext: Vec<(usize, usize, usize, usize, u32)> =
+        kept.iter().map(|_| (usize::MAX, usize::MAX, 0, 0, 0)).collect();
+    for by in 1..bh - 1 {
+        for bx in 1..bw - 1 {
+            if dist[by * bw + bx] == 0 {
+                continue;
+            }
+            let mut best = (f32::MAX, 0usize);
+            for (j, k) in kept.iter().enumerate() {
+                let (dx, dy) = (bx as f32 - k.x as f32, by as f32 - k.y as f32);
+                let q = (dx * dx + dy * dy).sqrt() / k.r.max(0.5);
+                if q < best.0 {
+                    best = (q, j);
+                }
+            }
+            // Pixels far outside every peak's disc are strays (a stalk, a wood patch).
+            if best.0 > 2.0 {
+                continue;
+            }
+            let e = &mut ext[best.1];
+            e.0 = e.0.min(bx);
+            e.1 = e.1.min(by);
+            e.2 = e.2.max(bx);
+            e.3 = e.3.max(by);
+            e.4 += 1;
+        }
+    }
+    let fs = f as f32;
+    for (k, e) in kept.iter().zip(&ext) {
+        if e.4 == 0 {
+            continue;
+        }
+        let (bw_px, bh_px) = ((e.2 - e.0 + 1) as f32, (e.3 - e.1 + 1) as f32);
+        let ellipse = std::f32::consts::FRAC_PI_4 * bw_px * bh_px;
+        let fill = (e.4 as f32 / ellipse).min(1.0);
+        let aspect = bw_px.min(bh_px) / bw_px.max(bh_px);
+        let size = (k.r / p.full_radius_px).min(1.0);
+        let confidence = (fill.sqrt() * aspect.sqrt() * size).clamp(0.0, 1.0);
+        if confidence < p.min_confidence {
+            continue;
+        }
+        let gx0 = (c.x0 as usize + e.0 - 1) as f32;
+        let gy0 = (c.y0 as usize + e.1 - 1) as f32;
+        let gx1 = (c.x0 as usize + e.2) as f32;
+        let gy1 = (c.y0 as usize + e.3) as f32;
+        out.push(Detection {
+            x0: gx0 * fs,
+            y0: gy0 * fs,
+            x1: gx1 * fs,
+            y1: gy1 * fs,
+            confidence,
+            class_id: 0,
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A grey-green image with red discs at `(cx, cy, r)` in full-resolution pixels.
+    fn scene(w: u32, h: u32, discs: &[(f32, f32, f32)]) -> RgbImage {
+        let mut data = vec![0u8; (w * h * 3) as usize];
+        for y in 0..h {
+            for x in 0..w {
+                let i = ((y * w + x) * 3) as usize;
+                let inside = discs.iter().any(|&(cx, cy, r)| {
+                    let (dx, dy) = (x as f32 + 0.5 - cx, y as f32 + 0.5 - cy);
+                    dx * dx + dy * dy <= r * r
+                });
+                let px = if inside { [180, 40, 50] } else { [70, 110, 60] };
+                data[i..i + 3].copy_from_slice(&px);
+            }
+        }
+        RgbImage {
+            width: w,
+            height: h,
+            data,
+        }
+    }
+
+    fn run(img: &RgbImage) -> Vec<Detection> {
+        detect(img, &ColorParams::default(), &mut Scratch::default())
+    }
+
+    #[test]
+    fn one_disc_gives_one_tight_box() {
+        let d = run(&scene(400, 300, &[(200.0, 150.0, 40.0)]));
+        assert_eq!(d.len(), 1, "{d:?}");
+        let b = d[0];
+        for (got, want) in [(b.x0, 160.0), (b.y0, 110.0), (b.x1, 240.0), (b.y1, 190.0)] {
+            assert!((got - want).abs() <= 2.0, "{b:?}");
+        }
+        assert!(b.confidence > 0.9, "{b:?}");
+    }
+
+    #[test]
+    fn touching_discs_are_split() {
+        let d = run(&scene(
+            400,
+            300,
+            &[(150.0, 150.0, 40.0), (230.0, 150.0, 40.0), (300.0, 230.0, 30.0)],
+        ));
+        assert_eq!(d.len(), 3, "{d:?}");
+        let mut xs: Vec<f32> = d.iter().map(|b| b.centre().0).collect();
+        xs.sort_by(f32::total_cmp);
+        for (got, want) in xs.iter().zip([150.0, 230.0, 300.0]) {
+            assert!((got - want).abs() <= 4.0, "{xs:?}");
+        }
+    }
+
+    #[test]
+    fn wood_and_leaves_and_thin_lines_are_not_apples() {
+        let mut img = scene(200, 200, &[]);
+        // A brown bar (trunk colour) and a thin red wire.
+        for y in 0..200u32 {
+            for x in 0..200u32 {
+                let i = ((y * 200 + x) * 3) as usize;
+                if (40..80).contains(&x) {
+                    img.data[i..i + 3].copy_from_slice(&[110, 80, 60]);
+                }
+                if (120..122).contains(&x) {
+                    img.data[i..i + 3].copy_from_slice(&[200, 30, 30]);
+                }
+            }
+        }
+        assert!(run(&img).is_empty());
+    }
+
+    #[test]
+    fn tiny_or_degenerate_images_give_nothing() {
+        let img = RgbImage {
+            width: 2,
+            height: 2,
+            data: vec![255; 12],
+        };
+        assert!(run(&img).is_empty());
+        let short = RgbImage {
+            width: 100,
+            height: 100,
+            data: vec![0; 10],
+        };
+        assert!(run(&short).is_empty());
+    }
+}
