@@ -14,6 +14,40 @@ sources:
       seed: 7
       out_dir: data/quickstart
 stages:
+  - id: detections
+    kind: detect
+    inputs: [frames]
+    detector: color
+    min_confidence: 0.5
+  - id: candidates
+    kind: depth
+    inputs: [detections]
+    mapping: registered
+  - id: points
+    kind: project
+    inputs: [candidates]
+    arm_transform: fixed
+    translation_m: [0.76, 0.44, 0.485]
+  - id: features
+    kind: featurize
+    inputs: [points]
+  # The paper's scale mapping, kept beside the registered one so perception_eval measures both.
+  - id: candidates_scale
+    kind: depth
+    inputs: [detections]
+    mapping: scale
+  - id: points_scale
+    kind: project
+    inputs: [candidates_scale]
+  - id: perception_eval
+    kind: perception_eval
+    inputs: [points, points_scale]
+  - id: overlays
+    kind: overlays
+    inputs: [candidates]
+    every_n_frames: 10
+    max_per_session: 3
+    show_ground_truth: true
   - id: frame_quality
     kind: frame_quality
     inputs: [frames]

@@ -5,6 +5,8 @@
 //! distortion is not modelled (the Kinect v2 bridge publishes rectified images; the simulator's
 //! cameras are ideal pinholes).
 
+pub mod depth;
+
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
 /// Pinhole intrinsics from a CameraInfo (or a calibration file).
@@ -143,11 +145,16 @@ mod tests {
         let s = std::f64::consts::FRAC_1_SQRT_2;
         let p = Pose::from_tq([1.0, 2.0, 3.0], [0.0, 0.0, s, s]).unwrap();
         let q = p.apply([1.0, 0.0, 0.0]);
-        assert!((q[0] - 1.0).abs() < 1e-12 && (q[1] - 3.0).abs() < 1e-12 && (q[2] - 3.0).abs() < 1e-12);
+        assert!(
+            (q[0] - 1.0).abs() < 1e-12 && (q[1] - 3.0).abs() < 1e-12 && (q[2] - 3.0).abs() < 1e-12
+        );
         let back = p.inverse().apply(q);
         assert!((back[0] - 1.0).abs() < 1e-12 && back[1].abs() < 1e-12 && back[2].abs() < 1e-12);
         assert!(Pose::from_tq([0.0; 3], [0.0; 4]).is_none());
         assert!(Pose::from_tq([f64::NAN, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]).is_none());
-        assert_eq!(Pose::from_translation([0.76, 0.44, 0.485]).apply([0.0; 3]), [0.76, 0.44, 0.485]);
+        assert_eq!(
+            Pose::from_translation([0.76, 0.44, 0.485]).apply([0.0; 3]),
+            [0.76, 0.44, 0.485]
+        );
     }
 }

@@ -779,7 +779,9 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
     // stages write.
     let mut compute: Vec<&Node> = Vec::new();
     for n in &group {
-        let needed = stale.iter().any(|s| s.id == n.id || depends_on(&group, s, &n.id));
+        let needed = stale
+            .iter()
+            .any(|s| s.id == n.id || depends_on(&group, s, &n.id));
         if needed {
             compute.push(n);
         }
@@ -787,7 +789,7 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
     struct Running<'n> {
         ctx: crate::stages::StageContext,
         node: &'n Node,
-        cfg: &'n dyn crate::stages::FrameStage,
+        cfg: Box<dyn crate::stages::FrameStage>,
         writer: Option<TableWriter>,
         /// Positions in `running` of this stage's frame-stage inputs, in `inputs` order.
         upstream: Vec<usize>,
@@ -795,10 +797,11 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
     let mut running: Vec<Running<'_>> = Vec::new();
     let mut needs = Needs::default();
     for n in &compute {
-        let Some(cfg) = (match &n.config {
-            NodeConfig::Stage(s) => s.frame_stage(),
+        let built = match &n.config {
+            NodeConfig::Stage(s) => s.build_frame_stage().map_err(|e| node_err(n, e))?,
             NodeConfig::Source(_) => None,
-        }) else {
+        };
+        let Some(cfg) = built else {
             return Err(node_err(n, "is not a frame stage"));
         };
         let decl = n

@@ -162,9 +162,24 @@ pub fn session_fields() -> Vec<Field> {
     v.push(Field::new("depth_width", DataType::UInt32, true));
     v.push(Field::new("depth_height", DataType::UInt32, true));
     for n in [
-        "depth_fx", "depth_fy", "depth_cx", "depth_cy", "tf_tx", "tf_ty", "tf_tz", "tf_qx",
-        "tf_qy", "tf_qz", "tf_qw", "depth_tf_tx", "depth_tf_ty", "depth_tf_tz", "depth_tf_qx",
-        "depth_tf_qy", "depth_tf_qz", "depth_tf_qw",
+        "depth_fx",
+        "depth_fy",
+        "depth_cx",
+        "depth_cy",
+        "tf_tx",
+        "tf_ty",
+        "tf_tz",
+        "tf_qx",
+        "tf_qy",
+        "tf_qz",
+        "tf_qw",
+        "depth_tf_tx",
+        "depth_tf_ty",
+        "depth_tf_tz",
+        "depth_tf_qx",
+        "depth_tf_qy",
+        "depth_tf_qz",
+        "depth_tf_qw",
     ] {
         v.push(f(n));
     }

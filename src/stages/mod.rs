@@ -5,10 +5,17 @@
 //! it. A kind's config is a serde struct validated without data; its output schema is declared from
 //! its input schemas, so `reachflow validate` can check a whole pipeline before reading a byte.
 
+pub mod cols;
+pub mod depth;
+pub mod detect;
+pub mod featurize;
 pub mod frame_quality;
 pub mod gt_apples;
 pub mod mcap;
+pub mod overlays;
+pub mod perception_eval;
 pub mod previews;
+pub mod project;
 pub mod sql;
 
 use std::sync::Arc;
@@ -57,7 +64,18 @@ pub struct KindDoc {
 /// The source kinds, in the order `reachflow stages` lists them.
 pub const SOURCE_KINDS: &[&str] = &["mcap", "folders"];
 /// The stage kinds (frame and table stages).
-pub const STAGE_KINDS: &[&str] = &["frame_quality", "gt_apples", "previews", "sql"];
+pub const STAGE_KINDS: &[&str] = &[
+    "detect",
+    "depth",
+    "project",
+    "featurize",
+    "perception_eval",
+    "overlays",
+    "frame_quality",
+    "gt_apples",
+    "previews",
+    "sql",
+];
 /// The experiment kinds. None exist in this version; the section is accepted empty.
 pub const EXPERIMENT_KINDS: &[&str] = &[];
 
@@ -75,6 +93,42 @@ pub fn kinds() -> Vec<KindDoc> {
             role: Role::Source,
             summary: mcap::FOLDERS_SUMMARY,
             schema: schema_of::<mcap::FoldersSourceConfig>(),
+        },
+        KindDoc {
+            name: "detect",
+            role: Role::Frame,
+            summary: detect::SUMMARY,
+            schema: schema_of::<detect::DetectConfig>(),
+        },
+        KindDoc {
+            name: "depth",
+            role: Role::Frame,
+            summary: depth::SUMMARY,
+            schema: schema_of::<depth::DepthConfig>(),
+        },
+        KindDoc {
+            name: "project",
+            role: Role::Frame,
+            summary: project::SUMMARY,
+            schema: schema_of::<project::ProjectConfig>(),
+        },
+        KindDoc {
+            name: "featurize",
+            role: Role::Frame,
+            summary: featurize::SUMMARY,
+            schema: schema_of::<featurize::FeaturizeConfig>(),
+        },
+        KindDoc {
+            name: "perception_eval",
+            role: Role::Frame,
+            summary: perception_eval::SUMMARY,
+            schema: schema_of::<perception_eval::PerceptionEvalConfig>(),
+        },
+        KindDoc {
+            name: "overlays",
+            role: Role::Frame,
+            summary: overlays::SUMMARY,
+            schema: schema_of::<overlays::OverlaysConfig>(),
         },
         KindDoc {
             name: "frame_quality",
@@ -236,6 +290,18 @@ pub struct InputTable {
 /// A parsed stage config.
 #[derive(Debug, Clone)]
 pub enum StageConfig {
+    /// Apple detection.
+    Detect(detect::DetectConfig),
+    /// Depth at each detection.
+    Depth(depth::DepthConfig),
+    /// 3-D points in camera and arm frame.
+    Project(project::ProjectConfig),
+    /// The 9 features.
+    Featurize(featurize::FeaturizeConfig),
+    /// Perception against ground truth.
+    PerceptionEval(perception_eval::PerceptionEvalConfig),
+    /// Boxes drawn on sampled frames.
+    Overlays(overlays::OverlaysConfig),
     /// Per-frame image statistics.
     FrameQuality(frame_quality::FrameQualityConfig),
     /// The simulator's ground truth.
@@ -250,6 +316,12 @@ impl StageConfig {
     /// Build from the kind-specific fields (already schema-checked).
     pub fn parse(kind: &str, fields: Value) -> Result<Self, String> {
         let r = match kind {
+            "detect" => serde_json::from_value(fields).map(StageConfig::Detect),
+            "depth" => serde_json::from_value(fields).map(StageConfig::Depth),
+            "project" => serde_json::from_value(fields).map(StageConfig::Project),
+            "featurize" => serde_json::from_value(fields).map(StageConfig::Featurize),
+            "perception_eval" => serde_json::from_value(fields).map(StageConfig::PerceptionEval),
+            "overlays" => serde_json::from_value(fields).map(StageConfig::Overlays),
             "frame_quality" => serde_json::from_value(fields).map(StageConfig::FrameQuality),
             "gt_apples" => serde_json::from_value(fields).map(StageConfig::GtApples),
             "previews" => serde_json::from_value(fields).map(StageConfig::Previews),
@@ -262,16 +334,20 @@ impl StageConfig {
     /// How the runner drives this stage.
     pub fn role(&self) -> Role {
         match self {
-            StageConfig::FrameQuality(_) | StageConfig::GtApples(_) | StageConfig::Previews(_) => {
-                Role::Frame
-            }
             StageConfig::Sql(_) => Role::Table,
+            _ => Role::Frame,
         }
     }
 
     /// The canonical config (defaults filled in), hashed for caching.
     pub fn canonical(&self) -> Value {
         let v = match self {
+            StageConfig::Detect(c) => serde_json::to_value(c),
+            StageConfig::Depth(c) => serde_json::to_value(c),
+            StageConfig::Project(c) => serde_json::to_value(c),
+            StageConfig::Featurize(c) => serde_json::to_value(c),
+            StageConfig::PerceptionEval(c) => serde_json::to_value(c),
+            StageConfig::Overlays(c) => serde_json::to_value(c),
             StageConfig::FrameQuality(c) => serde_json::to_value(c),
             StageConfig::GtApples(c) => serde_json::to_value(c),
             StageConfig::Previews(c) => serde_json::to_value(c),
@@ -287,6 +363,12 @@ impl StageConfig {
         inputs: &[InputTable],
     ) -> Result<Vec<TableDecl>, SchemaProblem> {
         match self {
+            StageConfig::Detect(c) => c.outputs(id, inputs),
+            StageConfig::Depth(c) => c.outputs(id, inputs),
+            StageConfig::Project(c) => c.outputs(id, inputs),
+            StageConfig::Featurize(c) => c.outputs(id, inputs),
+            StageConfig::PerceptionEval(c) => c.outputs(id, inputs),
+            StageConfig::Overlays(c) => c.outputs(id, inputs),
             StageConfig::FrameQuality(c) => c.outputs(id, inputs),
             StageConfig::GtApples(c) => c.outputs(id, inputs),
             StageConfig::Previews(c) => c.outputs(id, inputs),
@@ -296,7 +378,7 @@ impl StageConfig {
 }
 
 /// The runtime of a frame stage: what it needs decoded, and rows for a partition of frames.
-pub trait FrameStage: Sync {
+pub trait FrameStage: Send + Sync {
     /// The images (and ground truth) this stage reads.
     fn needs(&self) -> crate::io::frame::Needs;
     /// Rows for the partition's frames (all of one session, in frame order), with the
@@ -333,14 +415,20 @@ pub struct StageContext {
 }
 
 impl StageConfig {
-    /// The frame-stage runtime, for frame stages.
-    pub fn frame_stage(&self) -> Option<&dyn FrameStage> {
-        match self {
-            StageConfig::FrameQuality(c) => Some(c),
-            StageConfig::GtApples(c) => Some(c),
-            StageConfig::Previews(c) => Some(c),
-            StageConfig::Sql(_) => None,
-        }
+    /// Build the runtime of a frame stage (loads models; `None` for table stages).
+    pub fn build_frame_stage(&self) -> Result<Option<Box<dyn FrameStage>>, String> {
+        Ok(Some(match self {
+            StageConfig::Detect(c) => Box::new(c.build()?),
+            StageConfig::Depth(c) => Box::new(c.clone()),
+            StageConfig::Project(c) => Box::new(c.clone()),
+            StageConfig::Featurize(c) => Box::new(c.clone()),
+            StageConfig::PerceptionEval(c) => Box::new(c.clone()),
+            StageConfig::Overlays(c) => Box::new(c.clone()),
+            StageConfig::FrameQuality(c) => Box::new(c.clone()),
+            StageConfig::GtApples(c) => Box::new(c.clone()),
+            StageConfig::Previews(c) => Box::new(c.clone()),
+            StageConfig::Sql(_) => return Ok(None),
+        }))
     }
 }
 

@@ -114,7 +114,7 @@ fn depth_colour(d: &DepthImage, lo: f32, hi: f32) -> RgbImage {
     }
 }
 
-fn write_png(path: &Path, img: &RgbImage) -> Result<(), String> {
+pub(crate) fn write_png(path: &Path, img: &RgbImage) -> Result<(), String> {
     let f = std::fs::File::create(path)
         .map_err(|e| format!("cannot create {}: {e}", path.display()))?;
     let mut enc = png::Encoder::new(std::io::BufWriter::new(f), img.width, img.height);

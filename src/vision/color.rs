@@ -1,18 +1,25 @@
 //! The `color` detector: apples from colour and shape, no model needed.
 //!
 //! 1. **Downsample and classify** in one pass: each `factor × factor` block of the colour image
-//!    is averaged and called apple-coloured when it is red or pink (`r − g ≥ red_min`, and `g − b
-//!    ≤ pink_max` so that brown wood stays out), strongly red (`r − g ≥ strong_red_min`), or
+//!    is averaged and called apple-coloured when it is red or pink (`r − g ≥ red_min +
+//!    brown_slope·max(0, g − b)` and `g − b ≤ pink_max`, so that brown wood stays out), strongly red (`r − g ≥ strong_red_min`), or
 //!    blush yellow (`r − g ≥ yellow_red_min`, `r − b ≥ yellow_blue_min`, `r ≥ yellow_r_min`).
-//! 2. **Close** the mask (3×3 dilation then erosion) to fill highlights and leaf-edge nicks.
+//! 2. **Close** the mask (3×3 dilation then erosion) to fill highlights and leaf-edge nicks, then
+//!    **cut** it where the red channel has a strong edge (`edge_max`): the rim of a front apple
+//!    over one behind it.
 //! 3. **Connected components** (8-connected); components smaller than `min_area_px` go.
 //! 4. **Split touching apples**: a chamfer distance transform of each component; its local maxima
 //!    are apple centres with the inscribed radius as their value. Peaks are taken largest first;
 //!    a peak joins an earlier one unless the distance transform dips along the segment between
 //!    them below `neck_ratio` of the smaller radius (a neck between two discs).
-//! 5. **Boxes**: each pixel goes to the peak with the smallest distance / radius; the box is the
-//!    extent of its pixels in colour pixels. The confidence is the product of how much of the
-//!    box's inscribed ellipse the pixels fill, the box's aspect, and size against `full_radius_px`.
+//! 6. **Merge pieces** of one apple (parted by a leaf): touching boxes whose union is about
+//!    square and at most `merge_area_ratio` times the larger one.
+//!
+//! 5. **Boxes**: a marker-controlled watershed on the distance transform gives each peak its
+//!    pixels; the box is their extent in colour pixels. The confidence is the product of the
+//!    square roots of how much of the box's inscribed ellipse the pixels fill, of the box's
+//!    aspect and of the region's redness (mean r − g against `full_red`), times the size
+//!    against `full_radius_px`.
 //!
 //! Everything runs at reduced resolution in flat `Vec`s without per-pixel allocation; a 1080p
 //! frame at `factor` 2 takes a few milliseconds of one core.
@@ -29,6 +36,9 @@ pub struct ColorParams {
     pub red_min: i32,
     /// Red/pink pixels: maximum `g − b` (brown wood has `g` well above `b`).
     pub pink_max: i32,
+    /// Red/pink pixels need `r − g ≥ red_min + brown_slope·max(0, g − b)`: the browner, the
+    /// redder a pixel must be.
+    pub brown_slope: i32,
     /// Strongly red pixels: minimum `r − g`, whatever `b` is.
     pub strong_red_min: i32,
     /// Yellow blush: minimum `r − g`.
@@ -43,9 +53,18 @@ pub struct ColorParams {
     pub min_radius_px: f32,
     /// Radius from which the size factor of the confidence is 1, reduced pixels.
     pub full_radius_px: f32,
+    /// Mean `r − g` of a region from which colour no longer lowers the confidence (wood is
+    /// barely redder than `red_min`; apples are much redder).
+    pub full_red: f32,
     /// Two peaks are two apples when the distance transform between them dips below this share
     /// of the smaller radius.
     pub neck_ratio: f32,
+    /// Mask pixels where the red channel's Sobel gradient (per pixel, 0–255 units) reaches this
+    /// are cut, to separate overlapping apples at their rims; 0 turns it off.
+    pub edge_max: f32,
+    /// Touching boxes whose union is at most this many times the larger box (and about square)
+    /// are pieces of one apple and merge; 0 turns merging off.
+    pub merge_area_ratio: f32,
     /// Detections below this confidence are dropped.
     pub min_confidence: f32,
 }
@@ -56,6 +75,7 @@ impl Default for ColorParams {
             factor: 2,
             red_min: 18,
             pink_max: 8,
+            brown_slope: 2,
             strong_red_min: 60,
             yellow_red_min: 15,
             yellow_blue_min: 90,
@@ -63,7 +83,10 @@ impl Default for ColorParams {
             min_area_px: 12,
             min_radius_px: 1.5,
             full_radius_px: 5.0,
-            neck_ratio: 0.75,
+            full_red: 45.0,
+            neck_ratio: 0.6,
+            edge_max: 0.0,
+            merge_area_ratio: 1.6,
             min_confidence: 0.5,
         }
     }
@@ -73,6 +96,7 @@ impl Default for ColorParams {
 #[derive(Debug, Default)]
 pub struct Scratch {
     mask: Vec<u8>,
+    red: Vec<u8>,
     tmp: Vec<u8>,
     labels: Vec<u32>,
     parent: Vec<u32>,
@@ -100,9 +124,18 @@ pub fn detect(img: &RgbImage, p: &ColorParams, s: &mut Scratch) -> Vec<Detection
     if w < 3 || h < 3 || img.data.len() < (img.width as usize * img.height as usize * 3) {
         return Vec::new();
     }
-    classify(img, p, f, w, h, &mut s.mask);
+    classify(img, p, f, w, h, &mut s.mask, &mut s.red);
     close(&mut s.mask, &mut s.tmp, w as usize, h as usize);
-    let comps = components(&s.mask, w as usize, h as usize, &mut s.labels, &mut s.parent);
+    if p.edge_max > 0.0 {
+        cut_edges(&mut s.mask, &s.red, w as usize, h as usize, p.edge_max);
+    }
+    let comps = components(
+        &s.mask,
+        w as usize,
+        h as usize,
+        &mut s.labels,
+        &mut s.parent,
+    );
     let mut out = Vec::new();
     for (label, c) in comps.iter().enumerate() {
         if c.area < p.min_area_px {
@@ -110,14 +143,72 @@ pub fn detect(img: &RgbImage, p: &ColorParams, s: &mut Scratch) -> Vec<Detection
         }
         split(c, label as u32 + 1, w as usize, p, f, s, &mut out);
     }
+    if p.merge_area_ratio > 0.0 {
+        merge_fragments(&mut out, p, f as f32);
+    }
+    out.retain(|d| d.confidence >= p.min_confidence);
     out
 }
 
-fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, mask: &mut Vec<u8>) {
+/// Merge pieces of one apple (parted by a leaf, or split at a highlight): two boxes that touch
+/// or overlap are merged when their union is apple-shaped (aspect ≥ 0.7) and at most
+/// `merge_area_ratio` times the larger box. Repeats until nothing merges; the merged box keeps
+/// the higher confidence.
+fn merge_fragments(dets: &mut Vec<Detection>, p: &ColorParams, f: f32) {
+    let gap = 2.0 * f;
+    loop {
+        let mut best: Option<(usize, usize, f32)> = None;
+        for i in 0..dets.len() {
+            for j in i + 1..dets.len() {
+                let (a, b) = (dets[i], dets[j]);
+                let touching = a.x0 <= b.x1 + gap
+                    && b.x0 <= a.x1 + gap
+                    && a.y0 <= b.y1 + gap
+                    && b.y0 <= a.y1 + gap;
+                if !touching {
+                    continue;
+                }
+                let u = [
+                    a.x0.min(b.x0),
+                    a.y0.min(b.y0),
+                    a.x1.max(b.x1),
+                    a.y1.max(b.y1),
+                ];
+                let (uw, uh) = (u[2] - u[0], u[3] - u[1]);
+                let ratio = uw * uh / a.area().max(b.area()).max(1.0);
+                let aspect = uw.min(uh) / uw.max(uh).max(1.0);
+                if aspect >= 0.7 && ratio <= p.merge_area_ratio && best.is_none_or(|x| ratio < x.2)
+                {
+                    best = Some((i, j, ratio));
+                }
+            }
+        }
+        let Some((i, j, _)) = best else { break };
+        let b = dets.swap_remove(j);
+        let a = &mut dets[i];
+        a.x0 = a.x0.min(b.x0);
+        a.y0 = a.y0.min(b.y0);
+        a.x1 = a.x1.max(b.x1);
+        a.y1 = a.y1.max(b.y1);
+        a.confidence = a.confidence.max(b.confidence);
+    }
+}
+
+fn classify(
+    img: &RgbImage,
+    p: &ColorParams,
+    f: u32,
+    w: u32,
+    h: u32,
+    mask: &mut Vec<u8>,
+    red: &mut Vec<u8>,
+) {
     let (w, h, f) = (w as usize, h as usize, f as usize);
     let stride = img.width as usize * 3;
     mask.clear();
     mask.resize(w * h, 0);
+    red.clear();
+    red.resize(w * h, 0);
     let n = (f * f) as i32;
     for y in 0..h {
         let row = &mut mask[y * w..(y + 1) * w];
@@ -133,10 +224,38 @@ fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, mask: &mut 
             }
             let (r, g, b) = (r / n, g / n, b / n);
             let rg = r - g;
-            let apple = (rg >= p.red_min && g - b <= p.pink_max)
+            red[y * w + x] = rg.clamp(0, 255) as u8;
+            let apple = (rg >= p.red_min + p.brown_slope * (g - b).max(0) && g - b <= p.pink_max)
                 || rg >= p.strong_red_min
                 || (rg >= p.yellow_red_min && r - b >= p.yellow_blue_min && r >= p.yellow_r_min);
             *m = apple as u8;
+        }
+    }
+}
+
+/// Remove mask pixels on strong edges of the redness (r − g) channel (Sobel magnitude / 8 ≥ `edge_max`):
+/// the rim of a front apple against one behind it, which colour alone cannot separate.
+fn cut_edges(mask: &mut [u8], red: &[u8], w: usize, h: usize, edge_max: f32) {
+    let t = (edge_max * 8.0) as i32;
+    let t2 = t * t;
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w - 1 {
+            let i = y * w + x;
+            if mask[i] == 0 {
+                continue;
+            }
+            let v = |dx: isize, dy: isize| red[(i as isize + dy * w as isize + dx) as usize] as i32;
+            let gx = v(1, -1) + 2 * v(1, 0) + v(1, 1) - v(-1, -1) - 2 * v(-1, 0) - v(-1, 1);
+            let gy = v(-1, 1) + 2 * v(0, 1) + v(1, 1) - v(-1, -1) - 2 * v(0, -1) - v(1, -1);
+            if gx * gx + gy * gy >= t2 {
+                // Marked 2 so that later pixels still see the original neighbourhood.
+                mask[i] = 2;
+            }
+        }
+    }
+    for m in mask.iter_mut() {
+        if *m == 2 {
+            *m = 0;
         }
     }
 }
@@ -165,7 +284,11 @@ fn morph(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate: bool) {
     for y in 0..h {
         for x in 0..w {
             let u = if y > 0 { tmp[(y - 1) * w + x] } else { edge };
-            let d = if y + 1 < h { tmp[(y + 1) * w + x] } else { edge };
+            let d = if y + 1 < h {
+                tmp[(y + 1) * w + x]
+            } else {
+                edge
+            };
             mask[y * w + x] = op(op(u, tmp[y * w + x]), d);
         }
     }
@@ -389,46 +512,63 @@ fn split(
             kept.push(pk);
         }
     }
-    // Assign pixels to the peak with the smallest distance / radius.
-    let mut ext: Vec<(usize, usize, usize, usize, u32)> =
-        kept.iter().map(|_| (usize::MAX, usize::MAX, 0, 0, 0)).collect();
-    for by in 1..bh - 1 {
-        for bx in 1..bw - 1 {
-            if dist[by * bw + bx] == 0 {
-                continue;
+    // Marker-controlled watershed on the distance transform: flood from the kept peaks, highest
+    // distance first, so regions meet at the necks between apples.
+    let mut owner: Vec<u32> = vec![u32::MAX; bw * bh];
+    let mut heap = std::collections::BinaryHeap::new();
+    for (j, k) in kept.iter().enumerate() {
+        let i = k.y * bw + k.x;
+        owner[i] = j as u32;
+        heap.push((dist[i], std::cmp::Reverse(i)));
+    }
+    let mut ext: Vec<(usize, usize, usize, usize, u32)> = kept
+        .iter()
+        .map(|_| (usize::MAX, usize::MAX, 0, 0, 0))
+        .collect();
+    let mut redness = vec![0u64; kept.len()];
+    while let Some((_, std::cmp::Reverse(i))) = heap.pop() {
+        let (bx, by) = (i % bw, i / bw);
+        let j = owner[i];
+        let gi = (c.y0 as usize + by - 1) * w + c.x0 as usize + bx - 1;
+        redness[j as usize] += s.red[gi] as u64;
+        let e = &mut ext[j as usize];
+        e.0 = e.0.min(bx);
+        e.1 = e.1.min(by);
+        e.2 = e.2.max(bx);
+        e.3 = e.3.max(by);
+        e.4 += 1;
+        for q in [
+            i - bw - 1,
+            i - bw,
+            i - bw + 1,
+            i - 1,
+            i + 1,
+            i + bw - 1,
+            i + bw,
+            i + bw + 1,
+        ] {
+            if dist[q] != 0 && owner[q] == u32::MAX {
+                owner[q] = j;
+                heap.push((dist[q], std::cmp::Reverse(q)));
             }
-            let mut best = (f32::MAX, 0usize);
-            for (j, k) in kept.iter().enumerate() {
-                let (dx, dy) = (bx as f32 - k.x as f32, by as f32 - k.y as f32);
-                let q = (dx * dx + dy * dy).sqrt() / k.r.max(0.5);
-                if q < best.0 {
-                    best = (q, j);
-                }
-            }
-            // Pixels far outside every peak's disc are strays (a stalk, a wood patch).
-            if best.0 > 2.0 {
-                continue;
-            }
-            let e = &mut ext[best.1];
-            e.0 = e.0.min(bx);
-            e.1 = e.1.min(by);
-            e.2 = e.2.max(bx);
-            e.3 = e.3.max(by);
-            e.4 += 1;
         }
     }
     let fs = f as f32;
-    for (k, e) in kept.iter().zip(&ext) {
+    for ((k, e), red) in kept.iter().zip(&ext).zip(&redness) {
         if e.4 == 0 {
             continue;
         }
+        let mean_rg = *red as f32 / e.4 as f32;
+        let colour = ((mean_rg - p.red_min as f32) / (p.full_red - p.red_min as f32).max(1.0))
+            .clamp(0.0, 1.0);
         let (bw_px, bh_px) = ((e.2 - e.0 + 1) as f32, (e.3 - e.1 + 1) as f32);
         let ellipse = std::f32::consts::FRAC_PI_4 * bw_px * bh_px;
         let fill = (e.4 as f32 / ellipse).min(1.0);
         let aspect = bw_px.min(bh_px) / bw_px.max(bh_px);
         let size = (k.r / p.full_radius_px).min(1.0);
-        let confidence = (fill.sqrt() * aspect.sqrt() * size).clamp(0.0, 1.0);
-        if confidence < p.min_confidence {
+        let confidence = (fill.sqrt() * aspect.sqrt() * size * colour.sqrt()).clamp(0.0, 1.0);
+        // Weak pieces may still merge into an apple; the threshold applies after merging.
+        if confidence < p.min_confidence * 0.5 {
             continue;
         }
         let gx0 = (c.x0 as usize + e.0 - 1) as f32;
@@ -491,7 +631,11 @@ mod tests {
         let d = run(&scene(
             400,
             300,
-            &[(150.0, 150.0, 40.0), (230.0, 150.0, 40.0), (300.0, 230.0, 30.0)],
+            &[
+                (150.0, 150.0, 40.0),
+                (230.0, 150.0, 40.0),
+                (300.0, 230.0, 30.0),
+            ],
         ));
         assert_eq!(d.len(), 3, "{d:?}");
         let mut xs: Vec<f32> = d.iter().map(|b| b.centre().0).collect();

@@ -6,5 +6,6 @@
 
 pub mod boxes;
 pub mod color;
+pub mod onnx;
 
 pub use boxes::{Detection, iou, nms};

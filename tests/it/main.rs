@@ -4,6 +4,7 @@ mod common;
 mod config;
 mod folders;
 mod mcap;
+mod perception;
 mod runner;
 mod sim;
 mod sql;

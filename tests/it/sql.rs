@@ -14,7 +14,7 @@ fn small_run() -> (tempfile::TempDir, std::path::PathBuf) {
     let p = pipeline(
         dir.path(),
         "",
-        "stages:\n  - id: frame_quality\n    kind: frame_quality\n    inputs: [frames]\n  - id: gt_apples\n    kind: gt_apples\n    inputs: [frames]\n",
+        "stages:\n  - id: frame_quality\n    kind: frame_quality\n    inputs: [frames]\n  - id: gt_apples\n    kind: gt_apples\n    inputs: [frames]\n  - id: detections\n    kind: detect\n    inputs: [frames]\n  - id: candidates\n    kind: depth\n    inputs: [detections]\n  - id: points\n    kind: project\n    inputs: [candidates]\n  - id: perception_eval\n    kind: perception_eval\n    inputs: [points]\n",
     );
     let out = cli(
         dir.path(),

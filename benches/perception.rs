@@ -1,0 +1,60 @@
+//! Perception replay: a 120-frame orchard bag (1080p JPEG colour + 512×424 16UC1 depth) through
+//! `detect` (colour detector) → `depth` (registered) → `project` → `featurize`, JPEG and depth
+//! decoding, MCAP reading and Parquet writing included — the whole `reachflow run` of those
+//! stages. Budget (issue: perception stages): ≥ 100 frames/s on the 2-core machine.
+//!
+//! `cargo bench --bench perception`. The bag is recorded once into target/bench-data/.
+
+use std::path::PathBuf;
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use reachflow::runner::{self, ProgressMode, RunOptions};
+use reachflow::sim::{SessionSpec, write_session};
+
+const FRAMES: u32 = 120;
+
+fn bag_dir() -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/bench-data/perception");
+    std::fs::create_dir_all(&dir).expect("bench data dir");
+    let path = dir.join("orchard-120.mcap");
+    if !path.exists() {
+        eprintln!("recording {} ...", path.display());
+        let spec = SessionSpec::kinect("orchard-120", FRAMES, 2026);
+        let tmp = dir.join("orchard-120.mcap.tmp");
+        write_session(&tmp, &spec, &|_| {}).expect("record bench bag");
+        std::fs::rename(&tmp, &path).expect("rename");
+    }
+    dir
+}
+
+fn perception(c: &mut Criterion) {
+    let bags = bag_dir();
+    let out = tempfile::tempdir().expect("out dir");
+    let file = out.path().join("perception.yaml");
+    let text = format!(
+        "name: bench\nrun_dir: {run}\nsources:\n  - id: frames\n    kind: mcap\n    paths: [\"{bags}/*.mcap\"]\n\
+stages:\n  - id: detections\n    kind: detect\n    inputs: [frames]\n  - id: candidates\n    kind: depth\n    inputs: [detections]\n\
+  - id: points\n    kind: project\n    inputs: [candidates]\n  - id: features\n    kind: featurize\n    inputs: [points]\n",
+        run = out.path().join("run").display(),
+        bags = bags.display()
+    );
+    std::fs::write(&file, text).expect("pipeline");
+    let p = reachflow::config::load(&file).expect("pipeline loads");
+    let opts = RunOptions {
+        force: true,
+        progress: ProgressMode::Quiet,
+    };
+    let mut g = c.benchmark_group("perception");
+    g.throughput(Throughput::Elements(u64::from(FRAMES)));
+    g.sample_size(10);
+    g.bench_function("detect_depth_project_featurize_120", |b| {
+        b.iter(|| {
+            let s = runner::run(&p, opts).expect("run");
+            assert_eq!(s.outcomes.len(), 5);
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, perception);
+criterion_main!(benches);

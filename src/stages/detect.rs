@@ -1,0 +1,506 @@
+//! `kind: detect` — apples in each colour frame (a frame stage).
+//!
+//! Two detectors: `color` (the default, [`crate::vision::color`]: colour segmentation at reduced
+//! resolution, touching apples split by distance-transform peaks) and `onnx`
+//! ([`crate::vision::onnx`]: a YOLOv8/YOLO11-format model run with tract). One row per detection
+//! with `confidence ≥ min_confidence`: the box in colour pixels (pixel-edge coordinates: a box over
+//! pixels 10..=19 has x0 = 10, x1 = 20), the confidence, the class and the detector. `det`
+//! numbers the detections of a frame from 0, highest confidence first.
+
+use std::cell::RefCell;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use datafusion::arrow::array::{ArrayRef, RecordBatch, StringArray};
+use datafusion::arrow::datatypes::{DataType, Field, SchemaRef};
+use rayon::prelude::*;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use super::cols::{f64s, strs, u32s};
+use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, TableDecl};
+use crate::io::frame::Needs;
+use crate::vision::Detection;
+use crate::vision::color::{self, ColorParams};
+
+/// One line for `reachflow stages`.
+pub const SUMMARY: &str = "Detects apples in each colour frame: `detector: color` (default; \
+colour segmentation, touching apples split) or `detector: onnx` (a YOLOv8/YOLO11 ONNX model, \
+e.g. COCO class 47 \"apple\"). Output: one row per detection with the box (x0, y0, x1, y1 in \
+colour pixels), confidence, class and detector.";
+
+/// Which detector runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum DetectorKind {
+    /// Colour and shape; no model needed.
+    #[default]
+    Color,
+    /// A YOLOv8/YOLO11-format ONNX model (`model:`).
+    Onnx,
+}
+
+/// Config of a `detect` stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct DetectConfig {
+    /// Which detector: `color` (default) or `onnx`.
+    #[serde(default)]
+    pub detector: DetectorKind,
+    /// Detections below this confidence are dropped (paper: 0.5).
+    #[serde(default = "default_min_confidence")]
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub min_confidence: f64,
+    /// The colour detector's thresholds.
+    #[serde(default)]
+    pub color: ColorDetectorConfig,
+    /// `onnx`: path of the model file (relative to the working directory).
+    #[serde(default)]
+    pub model: Option<String>,
+    /// `onnx`: class indices to keep (COCO: 47 = apple). Empty keeps every class; a one-class
+    /// model needs `[0]` or `[]`.
+    #[serde(default = "default_classes")]
+    pub classes: Vec<u32>,
+    /// `onnx`: IoU above which a box of the same class is suppressed.
+    #[serde(default = "default_nms_iou")]
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub nms_iou: f64,
+    /// At most this many detections per frame (highest confidence first).
+    #[serde(default = "default_max_detections")]
+    #[schemars(range(min = 1))]
+    pub max_detections: u32,
+}
+
+/// The colour detector's thresholds (see `reachflow stages detect` and `vision::color`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ColorDetectorConfig {
+    /// Block size of the downsampling before segmentation (2: 1080p is segmented at 960×540).
+    #[serde(default = "d_factor")]
+    #[schemars(range(min = 1, max = 8))]
+    pub downsample: u32,
+    /// Red/pink pixels: minimum r − g (0–255 units).
+    #[serde(default = "d_red_min")]
+    pub red_min: i32,
+    /// Red/pink pixels: maximum g − b (keeps brown wood out).
+    #[serde(default = "d_pink_max")]
+    pub pink_max: i32,
+    /// Red/pink pixels need r − g ≥ red_min + brown_slope·max(0, g − b).
+    #[serde(default = "d_brown_slope")]
+    pub brown_slope: i32,
+    /// Strongly red pixels: minimum r − g, whatever b is.
+    #[serde(default = "d_strong_red_min")]
+    pub strong_red_min: i32,
+    /// Yellow blush: minimum r − g.
+    #[serde(default = "d_yellow_red_min")]
+    pub yellow_red_min: i32,
+    /// Yellow blush: minimum r − b.
+    #[serde(default = "d_yellow_blue_min")]
+    pub yellow_blue_min: i32,
+    /// Yellow blush: minimum r.
+    #[serde(default = "d_yellow_r_min")]
+    pub yellow_r_min: i32,
+    /// Smallest apple-coloured region kept, in downsampled pixels.
+    #[serde(default = "d_min_area_px")]
+    pub min_area_px: u32,
+    /// Smallest inscribed radius of an apple, in downsampled pixels.
+    #[serde(default = "d_min_radius_px")]
+    pub min_radius_px: f64,
+    /// Inscribed radius from which size no longer lowers the confidence, downsampled pixels.
+    #[serde(default = "d_full_radius_px")]
+    pub full_radius_px: f64,
+    /// Mean r − g of a region from which redness no longer lowers the confidence.
+    #[serde(default = "d_full_red")]
+    pub full_red: f64,
+    /// Two distance-transform peaks are two apples when the transform between them dips below
+    /// this share of the smaller radius.
+    #[serde(default = "d_neck_ratio")]
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub neck_ratio: f64,
+    /// Cut the mask where the red channel's gradient reaches this (0–255 per pixel), to part
+    /// overlapping apples at their rims; 0 turns it off.
+    #[serde(default = "d_edge_max")]
+    #[schemars(range(min = 0.0))]
+    pub edge_max: f64,
+    /// Touching boxes whose union is about square and at most this many times the larger box
+    /// are pieces of one apple and merge; 0 turns merging off.
+    #[serde(default = "d_merge_area_ratio")]
+    #[schemars(range(min = 0.0))]
+    pub merge_area_ratio: f64,
+}
+
+fn default_min_confidence() -> f64 {
+    0.5
+}
+fn default_classes() -> Vec<u32> {
+    vec![47]
+}
+fn default_nms_iou() -> f64 {
+    0.45
+}
+fn default_max_detections() -> u32 {
+    300
+}
+fn d_factor() -> u32 {
+    ColorParams::default().factor
+}
+fn d_red_min() -> i32 {
+    ColorParams::default().red_min
+}
+fn d_pink_max() -> i32 {
+    ColorParams::default().pink_max
+}
+fn d_brown_slope() -> i32 {
+    ColorParams::default().brown_slope
+}
+fn d_strong_red_min() -> i32 {
+    ColorParams::default().strong_red_min
+}
+fn d_yellow_red_min() -> i32 {
+    ColorParams::default().yellow_red_min
+}
+fn d_yellow_blue_min() -> i32 {
+    ColorParams::default().yellow_blue_min
+}
+fn d_yellow_r_min() -> i32 {
+    ColorParams::default().yellow_r_min
+}
+fn d_min_area_px() -> u32 {
+    ColorParams::default().min_area_px
+}
+fn d_min_radius_px() -> f64 {
+    ColorParams::default().min_radius_px as f64
+}
+fn d_full_radius_px() -> f64 {
+    ColorParams::default().full_radius_px as f64
+}
+fn d_merge_area_ratio() -> f64 {
+    ColorParams::default().merge_area_ratio as f64
+}
+fn d_full_red() -> f64 {
+    ColorParams::default().full_red as f64
+}
+fn d_edge_max() -> f64 {
+    ColorParams::default().edge_max as f64
+}
+fn d_neck_ratio() -> f64 {
+    ColorParams::default().neck_ratio as f64
+}
+
+impl Default for ColorDetectorConfig {
+    fn default() -> Self {
+        let p = ColorParams::default();
+        ColorDetectorConfig {
+            downsample: p.factor,
+            red_min: p.red_min,
+            pink_max: p.pink_max,
+            brown_slope: p.brown_slope,
+            strong_red_min: p.strong_red_min,
+            yellow_red_min: p.yellow_red_min,
+            yellow_blue_min: p.yellow_blue_min,
+            yellow_r_min: p.yellow_r_min,
+            min_area_px: p.min_area_px,
+            min_radius_px: p.min_radius_px as f64,
+            full_radius_px: p.full_radius_px as f64,
+            full_red: p.full_red as f64,
+            neck_ratio: p.neck_ratio as f64,
+            edge_max: p.edge_max as f64,
+            merge_area_ratio: p.merge_area_ratio as f64,
+        }
+    }
+}
+
+/// The detections table's columns (besides `session`).
+pub fn fields() -> Vec<Field> {
+    let f = |n: &str| Field::new(n, DataType::Float64, false);
+    vec![
+        Field::new("frame", DataType::UInt32, false),
+        Field::new("det", DataType::UInt32, false),
+        f("x0"),
+        f("y0"),
+        f("x1"),
+        f("y1"),
+        f("confidence"),
+        Field::new("class_id", DataType::UInt32, false),
+        Field::new("class", DataType::Utf8, false),
+        Field::new("detector", DataType::Utf8, false),
+    ]
+}
+
+impl DetectConfig {
+    /// One input, a frames table.
+    pub fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        super::frames_input(inputs)?;
+        if self.detector == DetectorKind::Onnx {
+            let Some(model) = &self.model else {
+                return Err(SchemaProblem {
+                    field: Some("model"),
+                    message: "`detector: onnx` needs `model:`, the path of a YOLOv8/YOLO11 \
+                              .onnx file"
+                        .into(),
+                });
+            };
+            if !std::path::Path::new(model).is_file() {
+                return Err(SchemaProblem {
+                    field: Some("model"),
+                    message: format!(
+                        "model file `{model}` does not exist (paths are relative to the \
+                         working directory)"
+                    ),
+                });
+            }
+        }
+        Ok(vec![TableDecl::by_session(id, fields())])
+    }
+
+    fn color_params(&self) -> ColorParams {
+        let c = &self.color;
+        ColorParams {
+            factor: c.downsample.max(1),
+            red_min: c.red_min,
+            pink_max: c.pink_max,
+            brown_slope: c.brown_slope,
+            strong_red_min: c.strong_red_min,
+            yellow_red_min: c.yellow_red_min,
+            yellow_blue_min: c.yellow_blue_min,
+            yellow_r_min: c.yellow_r_min,
+            min_area_px: c.min_area_px,
+            min_radius_px: c.min_radius_px as f32,
+            full_radius_px: c.full_radius_px as f32,
+            full_red: c.full_red as f32,
+            neck_ratio: c.neck_ratio as f32,
+            edge_max: c.edge_max as f32,
+            merge_area_ratio: c.merge_area_ratio as f32,
+            min_confidence: self.min_confidence as f32,
+        }
+    }
+
+    /// The runtime stage (loads the model for `onnx`).
+    pub fn build(&self) -> Result<DetectStage, String> {
+        let detector = match self.detector {
+            DetectorKind::Color => Detector::Color(self.color_params()),
+            DetectorKind::Onnx => {
+                let path = PathBuf::from(self.model.clone().unwrap_or_default());
+                let model =
+                    crate::vision::onnx::YoloModel::load(&path).map_err(|e| e.to_string())?;
+                let opts = crate::vision::onnx::YoloOptions {
+                    classes: self.classes.clone(),
+                    min_confidence: self.min_confidence as f32,
+                    nms_iou: self.nms_iou as f32,
+                    max_detections: self.max_detections as usize,
+                };
+                let names = class_names(model.classes());
+                Detector::Onnx {
+                    model: Arc::new(model),
+                    opts,
+                    names,
+                }
+            }
+        };
+        Ok(DetectStage {
+            detector,
+            max_detections: self.max_detections as usize,
+        })
+    }
+}
+
+/// Class names for a model with `n` classes: COCO's for 80, "apple" for one.
+fn class_names(n: usize) -> Vec<String> {
+    match n {
+        1 => vec!["apple".into()],
+        80 => COCO.iter().map(|s| s.to_string()).collect(),
+        _ => (0..n).map(|i| format!("class_{i}")).collect(),
+    }
+}
+
+/// The 80 COCO class names in YOLO order (47 = apple).
+const COCO: [&str; 80] = [
+    "person",
+    "bicycle",
+    "car",
+    "motorcycle",
+    "airplane",
+    "bus",
+    "train",
+    "truck",
+    "boat",
+    "traffic light",
+    "fire hydrant",
+    "stop sign",
+    "parking meter",
+    "bench",
+    "bird",
+    "cat",
+    "dog",
+    "horse",
+    "sheep",
+    "cow",
+    "elephant",
+    "bear",
+    "zebra",
+    "giraffe",
+    "backpack",
+    "umbrella",
+    "handbag",
+    "tie",
+    "suitcase",
+    "frisbee",
+    "skis",
+    "snowboard",
+    "sports ball",
+    "kite",
+    "baseball bat",
+    "baseball glove",
+    "skateboard",
+    "surfboard",
+    "tennis racket",
+    "bottle",
+    "wine glass",
+    "cup",
+    "fork",
+    "knife",
+    "spoon",
+    "bowl",
+    "banana",
+    "apple",
+    "sandwich",
+    "orange",
+    "broccoli",
+    "carrot",
+    "hot dog",
+    "pizza",
+    "donut",
+    "cake",
+    "chair",
+    "couch",
+    "potted plant",
+    "bed",
+    "dining table",
+    "toilet",
+    "tv",
+    "laptop",
+    "mouse",
+    "remote",
+    "keyboard",
+    "cell phone",
+    "microwave",
+    "oven",
+    "toaster",
+    "sink",
+    "refrigerator",
+    "book",
+    "clock",
+    "vase",
+    "scissors",
+    "teddy bear",
+    "hair drier",
+    "toothbrush",
+];
+
+enum Detector {
+    Color(ColorParams),
+    Onnx {
+        model: Arc<crate::vision::onnx::YoloModel>,
+        opts: crate::vision::onnx::YoloOptions,
+        names: Vec<String>,
+    },
+}
+
+/// The running `detect` stage.
+pub struct DetectStage {
+    detector: Detector,
+    max_detections: usize,
+}
+
+thread_local! {
+    static SCRATCH: RefCell<color::Scratch> = RefCell::new(color::Scratch::default());
+}
+
+struct Row {
+    frame: u32,
+    det: u32,
+    d: Detection,
+}
+
+impl FrameStage for DetectStage {
+    fn needs(&self) -> Needs {
+        Needs {
+            rgb: true,
+            depth: false,
+            gt: false,
+        }
+    }
+
+    fn run(
+        &self,
+        part: &Partition<'_>,
+        schema: &SchemaRef,
+        _ctx: &StageContext,
+    ) -> Result<RecordBatch, String> {
+        let per_frame: Vec<Result<Vec<Detection>, String>> = part
+            .frames
+            .par_iter()
+            .map(|f| {
+                let Some(img) = &f.rgb else {
+                    return Ok(Vec::new());
+                };
+                let mut dets = match &self.detector {
+                    Detector::Color(p) => {
+                        SCRATCH.with(|s| color::detect(img, p, &mut s.borrow_mut()))
+                    }
+                    Detector::Onnx { model, opts, .. } => model
+                        .detect(img, opts)
+                        .map_err(|e| format!("frame {}: {e}", f.frame))?,
+                };
+                dets.sort_by(|a, b| {
+                    b.confidence
+                        .total_cmp(&a.confidence)
+                        .then(a.x0.total_cmp(&b.x0))
+                        .then(a.y0.total_cmp(&b.y0))
+                });
+                dets.truncate(self.max_detections);
+                Ok(dets)
+            })
+            .collect();
+        let mut rows = Vec::new();
+        for (f, dets) in part.frames.iter().zip(per_frame) {
+            for (k, d) in dets?.into_iter().enumerate() {
+                rows.push(Row {
+                    frame: f.frame,
+                    det: k as u32,
+                    d,
+                });
+            }
+        }
+        let (detector, names): (&str, &[String]) = match &self.detector {
+            Detector::Color(_) => ("color", &[]),
+            Detector::Onnx { names, .. } => ("onnx", names),
+        };
+        let class_of = |r: &Row| -> String {
+            match names.get(r.d.class_id as usize) {
+                Some(n) => n.clone(),
+                None if names.is_empty() => "apple".into(),
+                None => format!("class_{}", r.d.class_id),
+            }
+        };
+        let classes: Vec<String> = rows.iter().map(class_of).collect();
+        let cols: Vec<ArrayRef> = vec![
+            u32s(&rows, |r| r.frame),
+            u32s(&rows, |r| r.det),
+            f64s(&rows, |r| r.d.x0 as f64),
+            f64s(&rows, |r| r.d.y0 as f64),
+            f64s(&rows, |r| r.d.x1 as f64),
+            f64s(&rows, |r| r.d.y1 as f64),
+            f64s(&rows, |r| r.d.confidence as f64),
+            u32s(&rows, |r| r.d.class_id),
+            Arc::new(StringArray::from_iter_values(classes.iter())),
+            strs(&rows, |_| detector),
+            strs(&rows, |_| part.session),
+        ];
+        RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
