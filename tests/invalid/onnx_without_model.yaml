@@ -1,5 +1,5 @@
 # expect-error: :9:5: stages[0].model: `detector: onnx` needs `model:`
-# expect-error: stages[1].inputs: input `frames` has no column `x0`
+# expect-error: :15:13: stages[1].inputs: input `frames` has no column `det` (UInt32)
 name: onnx_without_model
 sources:
   - id: frames
