@@ -16,7 +16,7 @@ pub struct GtFrame {
     pub frame: u32,
     /// The colour frame's header stamp, ns.
     pub stamp_ns: i64,
-    /// Every apple whose centre projects into the colour image.
+    /// Every apple whose centre projects into the colour image or of which a pixel is visible.
     pub apples: Vec<GtApple>,
 }
 

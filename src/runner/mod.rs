@@ -459,7 +459,8 @@ fn source_files(
     let mut files = glob_files(n, &c.paths)?;
     if let Some(g) = &c.generate {
         let marker = Path::new(&g.out_dir).join(GENERATED_MARKER);
-        let wanted = serde_json::to_string(g).unwrap_or_default();
+        let wanted = serde_json::json!({"generate": g, "simulator": crate::sim::SIMULATOR_VERSION})
+            .to_string();
         let done = std::fs::read_to_string(&marker).is_ok_and(|m| m == wanted);
         if !done || files.is_empty() {
             if !files.is_empty() {

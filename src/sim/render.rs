@@ -20,8 +20,8 @@
 //!   pixels (6 % of the pixels next to a > 5 cm discontinuity take a value between foreground
 //!   and background); dropouts with probability 0.5 % (overcast) … 6 % (full sun), scaled up on
 //!   bright sunlit surfaces and raised steeply at grazing angles.
-//! * **Ground truth**: every apple whose centre lies in front of the colour camera and projects
-//!   into the colour image, with its visible fraction (visible / full silhouette pixels in the
+//! * **Ground truth**: every apple in front of the colour camera whose centre projects into the
+//!   colour image or of which any pixel is visible (apples cut by the image edge count), with its visible fraction (visible / full silhouette pixels in the
 //!   colour image), the full silhouette's tight analytic box and the visible pixels' box.
 //!   Pixel coordinates follow the pinhole model (pixel centres at integers); boxes are clipped
 //!   to `[0, W−1] × [0, H−1]`.
@@ -1040,7 +1040,8 @@ impl Renderer {
             let ap = &scene.apples[r.idx as usize];
             let c = sub(ap.centre, cam.pos);
             let Some(uv) = k.project(c) else { continue };
-            if !k.contains(uv) {
+            // Apples cut by the image edge are in the truth when any of their pixels shows.
+            if !k.contains(uv) && self.vis[ri + 1][0] == 0 {
                 continue;
             }
             // Tangent lines from the optical centre in the xz and yz planes.

@@ -109,6 +109,15 @@ pub struct ColorDetectorConfig {
     /// Inscribed radius from which size no longer lowers the confidence, downsampled pixels.
     #[serde(default = "d_full_radius_px")]
     pub full_radius_px: f64,
+    /// Overlapping apples: an uncovered part whose inscribed radius reaches this share of the
+    /// component's largest is one more apple; 0 turns it off.
+    #[serde(default = "d_split_ratio")]
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub split_ratio: f64,
+    /// Peaks cover their disc of this many radii when looking for uncovered parts.
+    #[serde(default = "d_cover_scale")]
+    #[schemars(range(min = 0.5, max = 3.0))]
+    pub cover_scale: f64,
     /// Mean r − g of a region from which redness no longer lowers the confidence.
     #[serde(default = "d_full_red")]
     pub full_red: f64,
@@ -127,6 +136,10 @@ pub struct ColorDetectorConfig {
     #[serde(default = "d_merge_area_ratio")]
     #[schemars(range(min = 0.0))]
     pub merge_area_ratio: f64,
+    /// …and whose union's longer side is at most this many times the larger box's longer side.
+    #[serde(default = "d_merge_side_ratio")]
+    #[schemars(range(min = 1.0))]
+    pub merge_side_ratio: f64,
 }
 
 fn default_min_confidence() -> f64 {
@@ -174,8 +187,17 @@ fn d_min_radius_px() -> f64 {
 fn d_full_radius_px() -> f64 {
     ColorParams::default().full_radius_px as f64
 }
+fn d_merge_side_ratio() -> f64 {
+    ColorParams::default().merge_side_ratio as f64
+}
 fn d_merge_area_ratio() -> f64 {
     ColorParams::default().merge_area_ratio as f64
+}
+fn d_split_ratio() -> f64 {
+    ColorParams::default().split_ratio as f64
+}
+fn d_cover_scale() -> f64 {
+    ColorParams::default().cover_scale as f64
 }
 fn d_full_red() -> f64 {
     ColorParams::default().full_red as f64
@@ -203,9 +225,12 @@ impl Default for ColorDetectorConfig {
             min_radius_px: p.min_radius_px as f64,
             full_radius_px: p.full_radius_px as f64,
             full_red: p.full_red as f64,
+            split_ratio: p.split_ratio as f64,
+            cover_scale: p.cover_scale as f64,
             neck_ratio: p.neck_ratio as f64,
             edge_max: p.edge_max as f64,
             merge_area_ratio: p.merge_area_ratio as f64,
+            merge_side_ratio: p.merge_side_ratio as f64,
         }
     }
 }
@@ -272,9 +297,12 @@ impl DetectConfig {
             min_radius_px: c.min_radius_px as f32,
             full_radius_px: c.full_radius_px as f32,
             full_red: c.full_red as f32,
+            split_ratio: c.split_ratio as f32,
+            cover_scale: c.cover_scale as f32,
             neck_ratio: c.neck_ratio as f32,
             edge_max: c.edge_max as f32,
             merge_area_ratio: c.merge_area_ratio as f32,
+            merge_side_ratio: c.merge_side_ratio as f32,
             min_confidence: self.min_confidence as f32,
         }
     }
@@ -293,6 +321,7 @@ impl DetectConfig {
                     nms_iou: self.nms_iou as f32,
                     max_detections: self.max_detections as usize,
                 };
+                model.check_options(&opts).map_err(|e| e.to_string())?;
                 let names = class_names(model.classes());
                 Detector::Onnx {
                     model: Arc::new(model),

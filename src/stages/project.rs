@@ -179,7 +179,7 @@ impl FrameStage for ProjectConfig {
         let v = col::<Float64Array>(cands, "v")?;
         let z = col::<Float64Array>(cands, "z_m")?;
         let status = col::<StringArray>(cands, "status")?;
-        let mut out: Vec<Vec<Option<f64>>> = vec![Vec::with_capacity(n); 6];
+        let mut out: Vec<Vec<Option<f64>>> = (0..6).map(|_| Vec::with_capacity(n)).collect();
         for i in 0..n {
             let p = match (k, opt_f64(z, i)) {
                 (Some(k), Some(z)) if !status.is_null(i) && status.value(i) == "ok" => {

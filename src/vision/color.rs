@@ -11,15 +11,16 @@
 //! 4. **Split touching apples**: a chamfer distance transform of each component; its local maxima
 //!    are apple centres with the inscribed radius as their value. Peaks are taken largest first;
 //!    a peak joins an earlier one unless the distance transform dips along the segment between
-//!    them below `neck_ratio` of the smaller radius (a neck between two discs).
-//! 6. **Merge pieces** of one apple (parted by a leaf): touching boxes whose union is about
-//!    square and at most `merge_area_ratio` times the larger one.
-//!
+//!    them below `neck_ratio` of the smaller radius (a neck between two discs). Apples that
+//!    overlap without a neck: the discs of the peaks (× `cover_scale`) cover the component; an
+//!    uncovered part whose inscribed radius is still `split_ratio` of the largest is one more.
 //! 5. **Boxes**: a marker-controlled watershed on the distance transform gives each peak its
 //!    pixels; the box is their extent in colour pixels. The confidence is the product of the
 //!    square roots of how much of the box's inscribed ellipse the pixels fill, of the box's
 //!    aspect and of the region's redness (mean r − g against `full_red`), times the size
 //!    against `full_radius_px`.
+//! 6. **Merge pieces** of one apple (parted by a leaf): touching boxes whose union is about
+//!    square and at most `merge_area_ratio` times the larger one merge; then `min_confidence`.
 //!
 //! Everything runs at reduced resolution in flat `Vec`s without per-pixel allocation; a 1080p
 //! frame at `factor` 2 takes a few milliseconds of one core.
@@ -53,6 +54,11 @@ pub struct ColorParams {
     pub min_radius_px: f32,
     /// Radius from which the size factor of the confidence is 1, reduced pixels.
     pub full_radius_px: f32,
+    /// Overlapping apples: an uncovered part whose inscribed radius reaches this share of the
+    /// component's largest is one more apple; 0 turns it off.
+    pub split_ratio: f32,
+    /// Peaks cover their disc of this many radii when looking for uncovered parts.
+    pub cover_scale: f32,
     /// Mean `r − g` of a region from which colour no longer lowers the confidence (wood is
     /// barely redder than `red_min`; apples are much redder).
     pub full_red: f32,
@@ -65,6 +71,9 @@ pub struct ColorParams {
     /// Touching boxes whose union is at most this many times the larger box (and about square)
     /// are pieces of one apple and merge; 0 turns merging off.
     pub merge_area_ratio: f32,
+    /// …and whose union's longer side is at most this many times the longer side of the
+    /// larger box (two whole apples side by side or diagonal never merge).
+    pub merge_side_ratio: f32,
     /// Detections below this confidence are dropped.
     pub min_confidence: f32,
 }
@@ -77,16 +86,19 @@ impl Default for ColorParams {
             pink_max: 8,
             brown_slope: 2,
             strong_red_min: 60,
-            yellow_red_min: 15,
-            yellow_blue_min: 90,
-            yellow_r_min: 150,
+            yellow_red_min: 5,
+            yellow_blue_min: 70,
+            yellow_r_min: 120,
             min_area_px: 12,
             min_radius_px: 1.5,
             full_radius_px: 5.0,
             full_red: 45.0,
+            split_ratio: 0.0,
+            cover_scale: 1.1,
             neck_ratio: 0.6,
             edge_max: 0.0,
             merge_area_ratio: 1.6,
+            merge_side_ratio: 1.25,
             min_confidence: 0.5,
         }
     }
@@ -395,6 +407,50 @@ struct Peak {
     r: f32,
 }
 
+/// Apples that overlap without a neck between them: cover the component with the discs of the
+/// peaks found so far (radius `cover_scale`·r); while an uncovered part still holds a pixel whose
+/// distance transform reaches `split_ratio` of the largest radius, that pixel is one more apple.
+fn cover_split(kept: &mut Vec<Peak>, dist: &[u16], bw: usize, bh: usize, p: &ColorParams, min_d: u16) {
+    let Some(r_max) = kept.iter().map(|k| k.r).reduce(f32::max) else {
+        return;
+    };
+    let need = ((p.split_ratio * r_max * D1 as f32) as u16).max(min_d).max(1);
+    let mut covered = vec![false; bw * bh];
+    let cover = |covered: &mut [bool], k: &Peak| {
+        let rc = k.r * p.cover_scale;
+        let (x0, x1) = ((k.x as f32 - rc).floor().max(0.0) as usize, ((k.x as f32 + rc).ceil() as usize).min(bw - 1));
+        let (y0, y1) = ((k.y as f32 - rc).floor().max(0.0) as usize, ((k.y as f32 + rc).ceil() as usize).min(bh - 1));
+        for y in y0..=y1 {
+            for x in x0..=x1 {
+                let (dx, dy) = (x as f32 - k.x as f32, y as f32 - k.y as f32);
+                if dx * dx + dy * dy <= rc * rc {
+                    covered[y * bw + x] = true;
+                }
+            }
+        }
+    };
+    for k in kept.iter() {
+        cover(&mut covered, k);
+    }
+    // A handful of apples per component at most; each round is one scan of the box.
+    for _ in 0..16 {
+        let mut best: Option<(u16, usize)> = None;
+        for (i, &d) in dist.iter().enumerate() {
+            if d >= need && !covered[i] && best.is_none_or(|(bd, _)| d > bd) {
+                best = Some((d, i));
+            }
+        }
+        let Some((d, i)) = best else { break };
+        let k = Peak {
+            x: i % bw,
+            y: i / bw,
+            r: d as f32 / D1 as f32,
+        };
+        cover(&mut covered, &k);
+        kept.push(k);
+    }
+}
+
 fn split(
     c: &Comp,
     label: u32,
@@ -511,6 +567,9 @@ fn split(
         if separate {
             kept.push(pk);
         }
+    }
+    if p.split_ratio > 0.0 {
+        cover_split(&mut kept, dist, bw, bh, p, min_d);
     }
     // Marker-controlled watershed on the distance transform: flood from the kept peaks, highest
     // distance first, so regions meet at the necks between apples.

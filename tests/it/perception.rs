@@ -172,3 +172,34 @@ fn bags_without_ground_truth_give_no_evaluation_rows() {
     );
     assert_eq!(value(&n), "0", "{n}");
 }
+
+#[test]
+fn onnx_detector_runs_in_a_pipeline_and_bad_options_fail_once() {
+    let d = tmp();
+    std::fs::create_dir_all(d.path().join("bags")).unwrap();
+    let mut spec = SessionSpec::kinect("onnx", 2, 5);
+    spec.rgb_size = (320, 180);
+    spec.depth_size = (128, 106);
+    spec.scene = reachflow::sim::SceneKind::Pattern;
+    write_session(&d.path().join("bags/onnx.mcap"), &spec, &|_| {}).unwrap();
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/onnx/coco80.onnx");
+    let stages = format!(
+        "stages:\n  - id: detections\n    kind: detect\n    inputs: [frames]\n    detector: onnx\n    model: \"{model}\"\n    classes: [47]\n    min_confidence: 0.3\n"
+    );
+    let p = pipeline(d.path(), "", &stages);
+    let o = cli(d.path(), &["run", &p.display().to_string(), "--progress", "quiet"]);
+    assert_eq!(o.code, 0, "{}", o.stderr);
+    let rows = sql_csv(
+        &d.path().join("run"),
+        "SELECT count(*) > 0, min(class) = 'apple' AND max(class) = 'apple', \
+         min(detector) = 'onnx', min(class_id) = 47 FROM detections",
+    );
+    assert_eq!(rows.lines().nth(1), Some("true,true,true,true"), "{rows}");
+
+    // A class the model does not have is one clear error before any frame is read.
+    let stages = stages.replace("classes: [47]", "classes: [80]");
+    let p = pipeline(d.path(), "", &stages);
+    let o = cli(d.path(), &["run", &p.display().to_string(), "--progress", "quiet"]);
+    assert_eq!(o.code, 1, "{}", o.stderr);
+    assert!(o.stderr.contains("coco80.onnx") && o.stderr.contains("80"), "{}", o.stderr);
+}
