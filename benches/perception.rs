@@ -31,10 +31,24 @@ fn perception(c: &mut Criterion) {
     let bags = bag_dir();
     let out = tempfile::tempdir().expect("out dir");
     let file = out.path().join("perception.yaml");
+    let stages = [
+        "stages:",
+        "  - id: detections",
+        "    kind: detect",
+        "    inputs: [frames]",
+        "  - id: candidates",
+        "    kind: depth",
+        "    inputs: [detections]",
+        "  - id: points",
+        "    kind: project",
+        "    inputs: [candidates]",
+        "  - id: features",
+        "    kind: featurize",
+        "    inputs: [points]",
+    ]
+    .join("\n");
     let text = format!(
-        "name: bench\nrun_dir: {run}\nsources:\n  - id: frames\n    kind: mcap\n    paths: [\"{bags}/*.mcap\"]\n\
-stages:\n  - id: detections\n    kind: detect\n    inputs: [frames]\n  - id: candidates\n    kind: depth\n    inputs: [detections]\n\
-  - id: points\n    kind: project\n    inputs: [candidates]\n  - id: features\n    kind: featurize\n    inputs: [points]\n",
+        "name: bench\nrun_dir: {run}\nsources:\n  - id: frames\n    kind: mcap\n    paths: [\"{bags}/*.mcap\"]\n{stages}\n",
         run = out.path().join("run").display(),
         bags = bags.display()
     );

@@ -11,7 +11,6 @@ pub mod pattern;
 pub mod render;
 pub mod scene;
 
-
 /// Bumped whenever the simulator's output changes for the same seed and config, so that data
 /// recorded by `generate:` with an older simulator is recorded again.
 pub const SIMULATOR_VERSION: u32 = 2;

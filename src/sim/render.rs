@@ -1265,7 +1265,7 @@ mod tests {
     }
 
     #[test]
-    fn boxes_inside_image_and_contain_centre() {
+    fn boxes_inside_image_and_contain_centre_or_show_at_the_edge() {
         let k = COLOR_INTRINSICS;
         for session in 0..3 {
             let s = scene(session);
@@ -1277,10 +1277,24 @@ mod tests {
                     let [x0, y0, x1, y1] = a.bbox;
                     assert!(0.0 <= x0 && x0 <= x1 && x1 <= 1919.0, "{a:?}");
                     assert!(0.0 <= y0 && y0 <= y1 && y1 <= 1079.0, "{a:?}");
-                    assert!(
-                        x0 <= uv[0] && uv[0] <= x1 && y0 <= uv[1] && uv[1] <= y1,
-                        "{a:?}"
-                    );
+                    let centre_in =
+                        (0.0..=1919.0).contains(&uv[0]) && (0.0..=1079.0).contains(&uv[1]);
+                    if centre_in {
+                        assert!(
+                            x0 <= uv[0] && uv[0] <= x1 && y0 <= uv[1] && uv[1] <= y1,
+                            "{a:?}"
+                        );
+                    } else {
+                        // Cut by the image edge: in the truth because some of it shows.
+                        assert!(
+                            a.visible_bbox.is_some() && a.visible_fraction > 0.0,
+                            "{a:?}"
+                        );
+                        assert!(
+                            x0 == 0.0 || y0 == 0.0 || x1 == 1919.0 || y1 == 1079.0,
+                            "{a:?}"
+                        );
+                    }
                     assert!((0.0..=1.0).contains(&a.visible_fraction));
                     match a.visible_bbox {
                         Some([vx0, vy0, vx1, vy1]) => {

@@ -410,16 +410,31 @@ struct Peak {
 /// Apples that overlap without a neck between them: cover the component with the discs of the
 /// peaks found so far (radius `cover_scale`·r); while an uncovered part still holds a pixel whose
 /// distance transform reaches `split_ratio` of the largest radius, that pixel is one more apple.
-fn cover_split(kept: &mut Vec<Peak>, dist: &[u16], bw: usize, bh: usize, p: &ColorParams, min_d: u16) {
+fn cover_split(
+    kept: &mut Vec<Peak>,
+    dist: &[u16],
+    bw: usize,
+    bh: usize,
+    p: &ColorParams,
+    min_d: u16,
+) {
     let Some(r_max) = kept.iter().map(|k| k.r).reduce(f32::max) else {
         return;
     };
-    let need = ((p.split_ratio * r_max * D1 as f32) as u16).max(min_d).max(1);
+    let need = ((p.split_ratio * r_max * D1 as f32) as u16)
+        .max(min_d)
+        .max(1);
     let mut covered = vec![false; bw * bh];
     let cover = |covered: &mut [bool], k: &Peak| {
         let rc = k.r * p.cover_scale;
-        let (x0, x1) = ((k.x as f32 - rc).floor().max(0.0) as usize, ((k.x as f32 + rc).ceil() as usize).min(bw - 1));
-        let (y0, y1) = ((k.y as f32 - rc).floor().max(0.0) as usize, ((k.y as f32 + rc).ceil() as usize).min(bh - 1));
+        let (x0, x1) = (
+            (k.x as f32 - rc).floor().max(0.0) as usize,
+            ((k.x as f32 + rc).ceil() as usize).min(bw - 1),
+        );
+        let (y0, y1) = (
+            (k.y as f32 - rc).floor().max(0.0) as usize,
+            ((k.y as f32 + rc).ceil() as usize).min(bh - 1),
+        );
         for y in y0..=y1 {
             for x in x0..=x1 {
                 let (dx, dy) = (x as f32 - k.x as f32, y as f32 - k.y as f32);

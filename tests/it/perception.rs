@@ -182,12 +182,18 @@ fn onnx_detector_runs_in_a_pipeline_and_bad_options_fail_once() {
     spec.depth_size = (128, 106);
     spec.scene = reachflow::sim::SceneKind::Pattern;
     write_session(&d.path().join("bags/onnx.mcap"), &spec, &|_| {}).unwrap();
-    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/onnx/coco80.onnx");
+    let model = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/onnx/coco80.onnx"
+    );
     let stages = format!(
         "stages:\n  - id: detections\n    kind: detect\n    inputs: [frames]\n    detector: onnx\n    model: \"{model}\"\n    classes: [47]\n    min_confidence: 0.3\n"
     );
     let p = pipeline(d.path(), "", &stages);
-    let o = cli(d.path(), &["run", &p.display().to_string(), "--progress", "quiet"]);
+    let o = cli(
+        d.path(),
+        &["run", &p.display().to_string(), "--progress", "quiet"],
+    );
     assert_eq!(o.code, 0, "{}", o.stderr);
     let rows = sql_csv(
         &d.path().join("run"),
@@ -199,7 +205,14 @@ fn onnx_detector_runs_in_a_pipeline_and_bad_options_fail_once() {
     // A class the model does not have is one clear error before any frame is read.
     let stages = stages.replace("classes: [47]", "classes: [80]");
     let p = pipeline(d.path(), "", &stages);
-    let o = cli(d.path(), &["run", &p.display().to_string(), "--progress", "quiet"]);
+    let o = cli(
+        d.path(),
+        &["run", &p.display().to_string(), "--progress", "quiet"],
+    );
     assert_eq!(o.code, 1, "{}", o.stderr);
-    assert!(o.stderr.contains("coco80.onnx") && o.stderr.contains("80"), "{}", o.stderr);
+    assert!(
+        o.stderr.contains("coco80.onnx") && o.stderr.contains("80"),
+        "{}",
+        o.stderr
+    );
 }

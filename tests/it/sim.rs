@@ -90,14 +90,27 @@ fn ground_truth_boxes_centres_depth_and_occlusion_are_consistent() {
         &["run", p.to_str().unwrap(), "--progress", "quiet"],
     );
     assert_eq!(o.code, 0, "{o:?}");
-    // Every box lies in the image and holds the projection of its apple's centre.
+    // Every box lies in the image and holds the projection of its apple's centre — unless the
+    // centre is outside the image: such apples are in the truth because part of them shows.
     let bad = sql_csv(
         &run,
-        "SELECT count(*) AS bad FROM gt WHERE x0 < 0 OR y0 < 0 OR x1 > 1919 OR y1 > 1079 OR x0 > x1 OR y0 > y1 \
-         OR 1081.37 * x_m / z_m + 959.5 < x0 - 0.5 OR 1081.37 * x_m / z_m + 959.5 > x1 + 0.5 \
-         OR 1081.37 * y_m / z_m + 539.5 < y0 - 0.5 OR 1081.37 * y_m / z_m + 539.5 > y1 + 0.5",
+        "SELECT count(*) AS bad FROM (SELECT *, 1081.37 * x_m / z_m + 959.5 AS u, 1081.37 * y_m / z_m + 539.5 AS v FROM gt) \
+         WHERE x0 < 0 OR y0 < 0 OR x1 > 1919 OR y1 > 1079 OR x0 > x1 OR y0 > y1 \
+         OR (u >= 0 AND u <= 1919 AND v >= 0 AND v <= 1079 \
+             AND (u < x0 - 0.5 OR u > x1 + 0.5 OR v < y0 - 0.5 OR v > y1 + 0.5)) \
+         OR ((u < 0 OR u > 1919 OR v < 0 OR v > 1079) AND (vis_x0 IS NULL OR visible_fraction = 0))",
     );
     assert_eq!(bad, "bad\n0\n");
+    let edge = sql_csv(
+        &run,
+        "SELECT count(*) > 0 AS some FROM gt WHERE 1081.37 * x_m / z_m + 959.5 < 0 \
+         OR 1081.37 * x_m / z_m + 959.5 > 1919 OR 1081.37 * y_m / z_m + 539.5 < 0 \
+         OR 1081.37 * y_m / z_m + 539.5 > 1079",
+    );
+    assert_eq!(
+        edge, "some\ntrue\n",
+        "apples cut by the image edge are in the truth"
+    );
     // Apples are 35–45 mm, the front row is 0.7–1.7 m away, the next row 3–4.2 m.
     let ranges = sql_csv(
         &run,
