@@ -100,6 +100,9 @@ pub struct ColorDetectorConfig {
     /// Yellow blush: minimum r.
     #[serde(default = "d_yellow_r_min")]
     pub yellow_r_min: i32,
+    /// Close the mask (3×3 dilation, then erosion) to fill highlights before labelling.
+    #[serde(default = "d_close")]
+    pub close: bool,
     /// Smallest apple-coloured region kept, in downsampled pixels.
     #[serde(default = "d_min_area_px")]
     pub min_area_px: u32,
@@ -178,6 +181,9 @@ fn d_yellow_blue_min() -> i32 {
 fn d_yellow_r_min() -> i32 {
     ColorParams::default().yellow_r_min
 }
+fn d_close() -> bool {
+    ColorParams::default().close
+}
 fn d_min_area_px() -> u32 {
     ColorParams::default().min_area_px
 }
@@ -221,6 +227,7 @@ impl Default for ColorDetectorConfig {
             yellow_red_min: p.yellow_red_min,
             yellow_blue_min: p.yellow_blue_min,
             yellow_r_min: p.yellow_r_min,
+            close: p.close,
             min_area_px: p.min_area_px,
             min_radius_px: p.min_radius_px as f64,
             full_radius_px: p.full_radius_px as f64,
@@ -293,6 +300,7 @@ impl DetectConfig {
             yellow_red_min: c.yellow_red_min,
             yellow_blue_min: c.yellow_blue_min,
             yellow_r_min: c.yellow_r_min,
+            close: c.close,
             min_area_px: c.min_area_px,
             min_radius_px: c.min_radius_px as f32,
             full_radius_px: c.full_radius_px as f32,

@@ -4,9 +4,9 @@
 //!    is averaged and called apple-coloured when it is red or pink (`r − g ≥ red_min +
 //!    brown_slope·max(0, g − b)` and `g − b ≤ pink_max`, so that brown wood stays out), strongly red (`r − g ≥ strong_red_min`), or
 //!    blush yellow (`r − g ≥ yellow_red_min`, `r − b ≥ yellow_blue_min`, `r ≥ yellow_r_min`).
-//! 2. **Close** the mask (3×3 dilation then erosion) to fill highlights and leaf-edge nicks, then
-//!    **cut** it where the red channel has a strong edge (`edge_max`): the rim of a front apple
-//!    over one behind it.
+//! 2. **Close** the mask (`close`, 3×3 dilation then erosion) to fill highlights and leaf-edge
+//!    nicks, and optionally **cut** it where redness has a strong edge (`edge_max`, off by
+//!    default: it fragments shaded apples).
 //! 3. **Connected components** (8-connected); components smaller than `min_area_px` go.
 //! 4. **Split touching apples**: a chamfer distance transform of each component; its local maxima
 //!    are apple centres with the inscribed radius as their value. Peaks are taken largest first;
@@ -48,6 +48,8 @@ pub struct ColorParams {
     pub yellow_blue_min: i32,
     /// Yellow blush: minimum `r`.
     pub yellow_r_min: i32,
+    /// Close the mask (3×3) before labelling.
+    pub close: bool,
     /// Smallest component kept, in reduced pixels.
     pub min_area_px: u32,
     /// Smallest peak radius (inscribed radius) that makes an apple, reduced pixels.
@@ -89,6 +91,7 @@ impl Default for ColorParams {
             yellow_red_min: 5,
             yellow_blue_min: 70,
             yellow_r_min: 120,
+            close: true,
             min_area_px: 12,
             min_radius_px: 1.5,
             full_radius_px: 5.0,
@@ -137,7 +140,9 @@ pub fn detect(img: &RgbImage, p: &ColorParams, s: &mut Scratch) -> Vec<Detection
         return Vec::new();
     }
     classify(img, p, f, w, h, &mut s.mask, &mut s.red);
-    close(&mut s.mask, &mut s.tmp, w as usize, h as usize);
+    if p.close {
+        close(&mut s.mask, &mut s.tmp, w as usize, h as usize);
+    }
     if p.edge_max > 0.0 {
         cut_edges(&mut s.mask, &s.red, w as usize, h as usize, p.edge_max);
     }
