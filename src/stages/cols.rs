@@ -65,6 +65,16 @@ pub fn col<'b, A: Array + 'static>(batch: &'b RecordBatch, name: &str) -> Result
     })
 }
 
+/// The box columns `x0, y0, x1, y1` of `batch`.
+pub fn box_columns(batch: &RecordBatch) -> Result<[&Float64Array; 4], String> {
+    Ok([
+        col::<Float64Array>(batch, "x0")?,
+        col::<Float64Array>(batch, "y0")?,
+        col::<Float64Array>(batch, "x1")?,
+        col::<Float64Array>(batch, "y1")?,
+    ])
+}
+
 /// A nullable `Float64` value as an `Option`.
 pub fn opt_f64(a: &Float64Array, i: usize) -> Option<f64> {
     (!a.is_null(i)).then(|| a.value(i))

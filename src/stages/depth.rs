@@ -247,10 +247,7 @@ impl FrameStage for DepthConfig {
         let p = self.params();
         let frame = col::<UInt32Array>(dets, "frame")?;
         let det = col::<UInt32Array>(dets, "det")?;
-        let bx: Vec<&Float64Array> = ["x0", "y0", "x1", "y1"]
-            .iter()
-            .map(|n| col::<Float64Array>(dets, n))
-            .collect::<Result<_, _>>()?;
+        let bx = super::cols::box_columns(dets)?;
         let conf = col::<Float64Array>(dets, "confidence")?;
         let class = col::<StringArray>(dets, "class")?;
         let mut rows = Vec::with_capacity(dets.num_rows());

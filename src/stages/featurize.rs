@@ -139,10 +139,7 @@ impl FrameStage for FeaturizeConfig {
         let det = col::<UInt32Array>(pts, "det")?;
         let id = col::<UInt64Array>(pts, "candidate_id")?;
         let conf = col::<Float64Array>(pts, "confidence")?;
-        let b: Vec<&Float64Array> = ["x0", "y0", "x1", "y1"]
-            .iter()
-            .map(|n| col::<Float64Array>(pts, n))
-            .collect::<Result<_, _>>()?;
+        let b = super::cols::box_columns(pts)?;
         let sigma = col::<Float64Array>(pts, "sigma_z_m2")?;
         let dl = col::<Float64Array>(pts, "d_local")?;
         let status = col::<StringArray>(pts, "status")?;

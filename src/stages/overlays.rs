@@ -178,10 +178,7 @@ impl FrameStage for OverlaysConfig {
             return Err("needs the rows of its input".into());
         };
         let frame = col::<UInt32Array>(input, "frame")?;
-        let b: Vec<&Float64Array> = ["x0", "y0", "x1", "y1"]
-            .iter()
-            .map(|n| col::<Float64Array>(input, n))
-            .collect::<Result<_, _>>()?;
+        let b = super::cols::box_columns(input)?;
         let conf = col::<Float64Array>(input, "confidence")?;
         let status = col::<StringArray>(input, "status").ok();
         let picked: Vec<&Frame> = part

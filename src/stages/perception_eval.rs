@@ -245,10 +245,7 @@ fn eval_table(
     let frame = col::<UInt32Array>(pts, "frame")?;
     let det = col::<UInt32Array>(pts, "det")?;
     let cid = col::<UInt64Array>(pts, "candidate_id")?;
-    let b: Vec<&Float64Array> = ["x0", "y0", "x1", "y1"]
-        .iter()
-        .map(|n| col::<Float64Array>(pts, n))
-        .collect::<Result<_, _>>()?;
+    let b = super::cols::box_columns(pts)?;
     let conf = col::<Float64Array>(pts, "confidence")?;
     let mapping = col::<StringArray>(pts, "mapping")?;
     let status = col::<StringArray>(pts, "status")?;
