@@ -117,6 +117,11 @@ pub struct ColorDetectorConfig {
     #[serde(default = "d_split_ratio")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub split_ratio: f64,
+    /// Apple centres and necks are looked for among pixels at least this share of the region's
+    /// median brightness (the dark rims between touching apples drop out); 0 uses every pixel.
+    #[serde(default = "d_core_luma_ratio")]
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub core_luma_ratio: f64,
     /// Peaks cover their disc of this many radii when looking for uncovered parts.
     #[serde(default = "d_cover_scale")]
     #[schemars(range(min = 0.5, max = 3.0))]
@@ -202,6 +207,9 @@ fn d_merge_area_ratio() -> f64 {
 fn d_split_ratio() -> f64 {
     ColorParams::default().split_ratio as f64
 }
+fn d_core_luma_ratio() -> f64 {
+    ColorParams::default().core_luma_ratio as f64
+}
 fn d_cover_scale() -> f64 {
     ColorParams::default().cover_scale as f64
 }
@@ -233,6 +241,7 @@ impl Default for ColorDetectorConfig {
             full_radius_px: p.full_radius_px as f64,
             full_red: p.full_red as f64,
             split_ratio: p.split_ratio as f64,
+            core_luma_ratio: p.core_luma_ratio as f64,
             cover_scale: p.cover_scale as f64,
             neck_ratio: p.neck_ratio as f64,
             edge_max: p.edge_max as f64,
@@ -306,6 +315,7 @@ impl DetectConfig {
             full_radius_px: c.full_radius_px as f32,
             full_red: c.full_red as f32,
             split_ratio: c.split_ratio as f32,
+            core_luma_ratio: c.core_luma_ratio as f32,
             cover_scale: c.cover_scale as f32,
             neck_ratio: c.neck_ratio as f32,
             edge_max: c.edge_max as f32,

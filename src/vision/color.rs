@@ -8,7 +8,9 @@
 //!    nicks, and optionally **cut** it where redness has a strong edge (`edge_max`, off by
 //!    default: it fragments shaded apples).
 //! 3. **Connected components** (8-connected); components smaller than `min_area_px` go.
-//! 4. **Split touching apples**: a chamfer distance transform of each component; its local maxima
+//! 4. **Split touching apples**: a chamfer distance transform of each component's bright core
+//!    (pixels at least `core_luma_ratio` of the component's median brightness: the shaded rims
+//!    between touching apples drop out); its local maxima
 //!    are apple centres with the inscribed radius as their value. Peaks are taken largest first;
 //!    a peak joins an earlier one unless the distance transform dips along the segment between
 //!    them below `neck_ratio` of the smaller radius (a neck between two discs). Apples that
@@ -59,6 +61,9 @@ pub struct ColorParams {
     /// Overlapping apples: an uncovered part whose inscribed radius reaches this share of the
     /// component's largest is one more apple; 0 turns it off.
     pub split_ratio: f32,
+    /// Peaks and necks are looked for among pixels at least this share of the component's
+    /// median brightness (the dark rims between touching apples drop out); 0 uses every pixel.
+    pub core_luma_ratio: f32,
     /// Peaks cover their disc of this many radii when looking for uncovered parts.
     pub cover_scale: f32,
     /// Mean `r − g` of a region from which colour no longer lowers the confidence (wood is
@@ -97,6 +102,7 @@ impl Default for ColorParams {
             full_radius_px: 5.0,
             full_red: 45.0,
             split_ratio: 0.0,
+            core_luma_ratio: 0.6,
             cover_scale: 1.1,
             neck_ratio: 0.6,
             edge_max: 0.0,
@@ -112,6 +118,8 @@ impl Default for ColorParams {
 pub struct Scratch {
     mask: Vec<u8>,
     red: Vec<u8>,
+    luma: Vec<u8>,
+    member: Vec<bool>,
     tmp: Vec<u8>,
     labels: Vec<u32>,
     parent: Vec<u32>,
@@ -139,7 +147,7 @@ pub fn detect(img: &RgbImage, p: &ColorParams, s: &mut Scratch) -> Vec<Detection
     if w < 3 || h < 3 || img.data.len() < (img.width as usize * img.height as usize * 3) {
         return Vec::new();
     }
-    classify(img, p, f, w, h, &mut s.mask, &mut s.red);
+    classify(img, p, f, w, h, &mut s.mask, &mut s.red, &mut s.luma);
     if p.close {
         close(&mut s.mask, &mut s.tmp, w as usize, h as usize);
     }
@@ -219,6 +227,7 @@ fn classify(
     h: u32,
     mask: &mut Vec<u8>,
     red: &mut Vec<u8>,
+    luma: &mut Vec<u8>,
 ) {
     let (w, h, f) = (w as usize, h as usize, f as usize);
     let stride = img.width as usize * 3;
@@ -226,6 +235,8 @@ fn classify(
     mask.resize(w * h, 0);
     red.clear();
     red.resize(w * h, 0);
+    luma.clear();
+    luma.resize(w * h, 0);
     let n = (f * f) as i32;
     for y in 0..h {
         let row = &mut mask[y * w..(y + 1) * w];
@@ -242,6 +253,7 @@ fn classify(
             let (r, g, b) = (r / n, g / n, b / n);
             let rg = r - g;
             red[y * w + x] = rg.clamp(0, 255) as u8;
+            luma[y * w + x] = ((r + g + b) / 3).clamp(0, 255) as u8;
             let apple = (rg >= p.red_min + p.brown_slope * (g - b).max(0) && g - b <= p.pink_max)
                 || rg >= p.strong_red_min
                 || (rg >= p.yellow_red_min && r - b >= p.yellow_blue_min && r >= p.yellow_r_min);
@@ -494,9 +506,49 @@ fn split(
         let gy = c.y0 as usize + by - 1;
         s.labels[gy * w + gx] == label
     };
+    let member = &mut s.member;
+    member.clear();
+    member.resize(bw * bh, false);
+    let mut hist = [0u32; 256];
     for by in 0..bh {
         for bx in 0..bw {
-            dist[by * bw + bx] = if inside(bx, by) { u16::MAX / 2 } else { 0 };
+            if inside(bx, by) {
+                member[by * bw + bx] = true;
+                let gi = (c.y0 as usize + by - 1) * w + c.x0 as usize + bx - 1;
+                hist[s.luma[gi] as usize] += 1;
+            }
+        }
+    }
+    // The bright core: the rims of touching apples are darker than their lit faces, so peaks
+    // and necks are looked for in pixels at least `core_luma_ratio` of the component's median
+    // brightness (all pixels when that leaves too little).
+    let mut median = 0usize;
+    let mut acc = 0u32;
+    for (v, &n) in hist.iter().enumerate() {
+        acc += n;
+        if acc * 2 >= c.area {
+            median = v;
+            break;
+        }
+    }
+    let cut = (p.core_luma_ratio * median as f32) as u8;
+    let mut core_n = 0u32;
+    for by in 0..bh {
+        for bx in 0..bw {
+            let i = by * bw + bx;
+            let gi = if member[i] {
+                (c.y0 as usize + by - 1) * w + c.x0 as usize + bx - 1
+            } else {
+                0
+            };
+            let core = member[i] && s.luma[gi] >= cut;
+            core_n += core as u32;
+            dist[i] = if core { u16::MAX / 2 } else { 0 };
+        }
+    }
+    if core_n * 4 < c.area {
+        for (d, &m) in dist.iter_mut().zip(member.iter()) {
+            *d = if m { u16::MAX / 2 } else { 0 };
         }
     }
     // Forward and backward chamfer passes.
