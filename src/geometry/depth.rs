@@ -225,6 +225,8 @@ pub fn sample(
         for _ in 0..8 {
             let p_rgb = rgb.back_project(u, v, z);
             let Some((pu, pv)) = depth.project(depth_from_rgb.apply(p_rgb)) else {
+                // Behind the depth camera: no pixel (reported as boundary).
+                (du, dv) = (f64::NAN, f64::NAN);
                 break;
             };
             (du, dv) = (pu, pv);

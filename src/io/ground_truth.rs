@@ -41,5 +41,38 @@ pub struct GtApple {
 
 /// Parse one `/sim/apples` message.
 pub fn parse(data: &[u8]) -> Result<GtFrame, String> {
-    serde_json::from_slice(data).map_err(|e| format!("ground truth message does not parse: {e}"))
+    let f: GtFrame = serde_json::from_slice(data)
+        .map_err(|e| format!("ground truth message does not parse: {e}"))?;
+    for a in &f.apples {
+        let boxes = std::iter::once(a.bbox).chain(a.visible_bbox);
+        let finite = a.centre.iter().all(|v| v.is_finite())
+            && a.radius.is_finite()
+            && a.visible_fraction.is_finite();
+        let ordered = boxes
+            .into_iter()
+            .all(|b| b.iter().all(|v| v.is_finite()) && b[0] <= b[2] && b[1] <= b[3]);
+        if !finite || !ordered {
+            return Err(format!(
+                "ground truth of frame {}: apple {} has a non-finite value or an inverted box",
+                f.frame, a.id
+            ));
+        }
+    }
+    Ok(f)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn corrupt_boxes_are_errors_naming_the_frame() {
+        let ok = br#"{"frame":3,"stamp_ns":1,"apples":[{"id":7,"centre":[0,0,1],"radius":0.04,"visible_fraction":1,"bbox":[1,1,2,2],"visible_bbox":null,"next_row":false}]}"#;
+        assert!(parse(ok).is_ok());
+        let bad = String::from_utf8_lossy(ok).replace("[1,1,2,2]", "[5,1,2,2]");
+        let e = parse(bad.as_bytes()).unwrap_err();
+        assert!(e.contains("frame 3") && e.contains("apple 7"), "{e}");
+        let huge = String::from_utf8_lossy(ok).replace("[1,1,2,2]", "[1,1,1e400,2]");
+        assert!(parse(huge.as_bytes()).is_err());
+    }
 }

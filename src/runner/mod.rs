@@ -794,6 +794,8 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
         writer: Option<TableWriter>,
         /// Positions in `running` of this stage's frame-stage inputs, in `inputs` order.
         upstream: Vec<usize>,
+        /// Their ids.
+        upstream_ids: Vec<String>,
     }
     let mut running: Vec<Running<'_>> = Vec::new();
     let mut needs = Needs::default();
@@ -819,11 +821,26 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
         } else {
             None
         };
-        let upstream = n
-            .upstream
-            .iter()
-            .filter_map(|u| running.iter().position(|r| &r.node.id == u))
-            .collect();
+        let mut upstream = Vec::new();
+        let mut upstream_ids = Vec::new();
+        for u in &n.upstream {
+            match running.iter().position(|r| &r.node.id == u) {
+                Some(i) => {
+                    upstream.push(i);
+                    upstream_ids.push(u.clone());
+                }
+                None if cx.p.node(u).is_some_and(|m| m.role == Role::Frame) => {
+                    return Err(node_err(
+                        n,
+                        format!(
+                            "input `{u}` reads another source; a frame stage's inputs must all \
+                             come from one source"
+                        ),
+                    ));
+                }
+                None => {}
+            }
+        }
         needs = needs.union(cfg.needs());
         running.push(Running {
             ctx: crate::stages::StageContext {
@@ -834,6 +851,7 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
             cfg,
             writer,
             upstream,
+            upstream_ids,
         });
     }
     let total: u64 = indexes.iter().map(|i| i.frames.len() as u64).sum();
@@ -904,6 +922,7 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
                         session: &session,
                         frames: &frames,
                         upstream: &upstream,
+                        upstream_ids: &r.upstream_ids,
                         calib: &calib,
                     };
                     let batch = r

@@ -81,24 +81,31 @@ pub struct ColorDetectorConfig {
     pub downsample: u32,
     /// Red/pink pixels: minimum r − g (0–255 units).
     #[serde(default = "d_red_min")]
+    #[schemars(range(min = -255, max = 255))]
     pub red_min: i32,
     /// Red/pink pixels: maximum g − b (keeps brown wood out).
     #[serde(default = "d_pink_max")]
+    #[schemars(range(min = -255, max = 255))]
     pub pink_max: i32,
     /// Red/pink pixels need r − g ≥ red_min + brown_slope·max(0, g − b).
     #[serde(default = "d_brown_slope")]
+    #[schemars(range(min = 0, max = 64))]
     pub brown_slope: i32,
     /// Strongly red pixels: minimum r − g, whatever b is.
     #[serde(default = "d_strong_red_min")]
+    #[schemars(range(min = -255, max = 255))]
     pub strong_red_min: i32,
     /// Yellow blush: minimum r − g.
     #[serde(default = "d_yellow_red_min")]
+    #[schemars(range(min = -255, max = 255))]
     pub yellow_red_min: i32,
     /// Yellow blush: minimum r − b.
     #[serde(default = "d_yellow_blue_min")]
+    #[schemars(range(min = -255, max = 255))]
     pub yellow_blue_min: i32,
     /// Yellow blush: minimum r.
     #[serde(default = "d_yellow_r_min")]
+    #[schemars(range(min = -255, max = 255))]
     pub yellow_r_min: i32,
     /// Close the mask (3×3 dilation, then erosion) to fill highlights before labelling.
     #[serde(default = "d_close")]
@@ -137,7 +144,7 @@ pub struct ColorDetectorConfig {
     /// Cut the mask where the red channel's gradient reaches this (0–255 per pixel), to part
     /// overlapping apples at their rims; 0 turns it off.
     #[serde(default = "d_edge_max")]
-    #[schemars(range(min = 0.0))]
+    #[schemars(range(min = 0.0, max = 255.0))]
     pub edge_max: f64,
     /// Touching boxes whose union is about square and at most this many times the larger box
     /// are pieces of one apple and merge; 0 turns merging off.

@@ -401,6 +401,8 @@ pub struct Partition<'a> {
     /// The rows the stage's frame-stage inputs produced for these frames, in the order of the
     /// stage's `inputs` (source tables are not listed: their frames are `frames`).
     pub upstream: &'a [&'a datafusion::arrow::array::RecordBatch],
+    /// The ids of the tables in `upstream`, in the same order.
+    pub upstream_ids: &'a [String],
     /// The session's camera calibration.
     pub calib: &'a crate::geometry::SessionCalib,
 }

@@ -106,7 +106,18 @@ fn put(img: &mut RgbImage, x: i64, y: i64, c: [u8; 3]) {
 }
 
 fn rect(img: &mut RgbImage, b: [f64; 4], c: [u8; 3], thick: i64) {
-    let (x0, y0, x1, y1) = (b[0] as i64, b[1] as i64, b[2] as i64 - 1, b[3] as i64 - 1);
+    if !b.iter().all(|v| v.is_finite()) {
+        return;
+    }
+    // Clamp first: a corrupt box must not become a loop over 2⁶³ pixels.
+    let cx = |v: f64| v.clamp(-(thick as f64) - 1.0, img.width as f64 + thick as f64 + 1.0) as i64;
+    let cy = |v: f64| {
+        v.clamp(
+            -(thick as f64) - 1.0,
+            img.height as f64 + thick as f64 + 1.0,
+        ) as i64
+    };
+    let (x0, y0, x1, y1) = (cx(b[0]), cy(b[1]), cx(b[2]) - 1, cy(b[3]) - 1);
     for t in 0..thick {
         for x in x0..=x1 {
             put(img, x, y0 + t, c);
@@ -122,6 +133,10 @@ fn rect(img: &mut RgbImage, b: [f64; 4], c: [u8; 3], thick: i64) {
 /// Draw `text` (digits and '.') with its top-left at (x, y), each glyph pixel `scale` wide, on a
 /// dark backing so it reads on any background.
 fn text(img: &mut RgbImage, x: i64, y: i64, s: &str, c: [u8; 3], scale: i64) {
+    let (x, y) = (
+        x.clamp(-1000, img.width as i64 + 1000),
+        y.clamp(-1000, img.height as i64 + 1000),
+    );
     let w = s.len() as i64 * 4 * scale;
     for yy in y - scale..y + 6 * scale {
         for xx in x - scale..x + w {
@@ -274,5 +289,9 @@ mod tests {
         assert_eq!(px(&img, 50, 5), [255, 0, 0]);
         text(&mut img, 98, 58, "1.00", [255, 0, 0], 3);
         rect(&mut img, [-5.0, -5.0, 500.0, 500.0], [1, 2, 3], 2);
+        // Corrupt boxes (a damaged ground-truth message) draw nothing or a clipped frame, fast.
+        rect(&mut img, [0.0, 0.0, 1e30, 10.0], [1, 2, 3], 2);
+        rect(&mut img, [-1e30, f64::NAN, 5.0, 5.0], [1, 2, 3], 2);
+        text(&mut img, i64::MAX, i64::MIN, "0.5", [1, 2, 3], 2);
     }
 }

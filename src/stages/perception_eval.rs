@@ -209,8 +209,9 @@ impl FrameStage for PerceptionEvalConfig {
         _ctx: &StageContext,
     ) -> Result<RecordBatch, String> {
         let mut rows: Vec<Row> = Vec::new();
-        for pts in part.upstream {
-            eval_table(self, part, pts, &mut rows)?;
+        for (k, pts) in part.upstream.iter().enumerate() {
+            let id = part.upstream_ids.get(k).map(String::as_str).unwrap_or("");
+            eval_table(self, part, pts, id, &mut rows)?;
         }
         let cols: Vec<ArrayRef> = vec![
             u32s(&rows, |r| r.frame),
@@ -240,8 +241,16 @@ fn eval_table(
     cfg: &PerceptionEvalConfig,
     part: &Partition<'_>,
     pts: &RecordBatch,
+    input_id: &str,
     rows: &mut Vec<Row>,
 ) -> Result<(), String> {
+    // The mapping of missed apples in a partition without any detection: the input's own name
+    // (every row of a points table carries one mapping).
+    let fallback = if pts.num_rows() > 0 {
+        col::<StringArray>(pts, "mapping")?.value(0).to_string()
+    } else {
+        input_id.to_string()
+    };
     let frame = col::<UInt32Array>(pts, "frame")?;
     let det = col::<UInt32Array>(pts, "det")?;
     let cid = col::<UInt64Array>(pts, "candidate_id")?;
@@ -292,16 +301,7 @@ fn eval_table(
             det_match[i] = Some((j, v));
             apple_matched[j] = true;
         }
-        let map_name = idx
-            .first()
-            .map(|&i| mapping.value(i).to_string())
-            .unwrap_or_else(|| {
-                if pts.num_rows() > 0 {
-                    mapping.value(0).to_string()
-                } else {
-                    String::new()
-                }
-            });
+        let map_name = fallback.clone();
         for (k, &i) in idx.iter().enumerate() {
             let point =
                 (!pc[0].is_null(i)).then(|| [pc[0].value(i), pc[1].value(i), pc[2].value(i)]);

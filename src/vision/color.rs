@@ -9,7 +9,7 @@
 //!    default: it fragments shaded apples).
 //! 3. **Connected components** (8-connected); components smaller than `min_area_px` go.
 //! 4. **Split touching apples**: a chamfer distance transform of each component's bright core
-//!    (pixels at least `core_luma_ratio` of the component's median brightness: the shaded rims
+//!    (pixels at least `core_luma_ratio` (0.8) of the component's median brightness: the shaded rims
 //!    between touching apples drop out); its local maxima
 //!    are apple centres with the inscribed radius as their value. Peaks are taken largest first;
 //!    a peak joins an earlier one unless the distance transform dips along the segment between
@@ -102,7 +102,7 @@ impl Default for ColorParams {
             full_radius_px: 5.0,
             full_red: 45.0,
             split_ratio: 0.0,
-            core_luma_ratio: 0.6,
+            core_luma_ratio: 0.8,
             cover_scale: 1.1,
             neck_ratio: 0.6,
             edge_max: 0.0,
@@ -147,7 +147,7 @@ pub fn detect(img: &RgbImage, p: &ColorParams, s: &mut Scratch) -> Vec<Detection
     if w < 3 || h < 3 || img.data.len() < (img.width as usize * img.height as usize * 3) {
         return Vec::new();
     }
-    classify(img, p, f, w, h, &mut s.mask, &mut s.red, &mut s.luma);
+    classify(img, p, f, w, h, s);
     if p.close {
         close(&mut s.mask, &mut s.tmp, w as usize, h as usize);
     }
@@ -202,7 +202,12 @@ fn merge_fragments(dets: &mut Vec<Detection>, p: &ColorParams, f: f32) {
                 let (uw, uh) = (u[2] - u[0], u[3] - u[1]);
                 let ratio = uw * uh / a.area().max(b.area()).max(1.0);
                 let aspect = uw.min(uh) / uw.max(uh).max(1.0);
-                if aspect >= 0.7 && ratio <= p.merge_area_ratio && best.is_none_or(|x| ratio < x.2)
+                let side = |d: &Detection| (d.x1 - d.x0).max(d.y1 - d.y0);
+                let grows = uw.max(uh) / side(&a).max(side(&b)).max(1.0);
+                if aspect >= 0.7
+                    && ratio <= p.merge_area_ratio
+                    && grows <= p.merge_side_ratio
+                    && best.is_none_or(|x| ratio < x.2)
                 {
                     best = Some((i, j, ratio));
                 }
@@ -219,16 +224,10 @@ fn merge_fragments(dets: &mut Vec<Detection>, p: &ColorParams, f: f32) {
     }
 }
 
-fn classify(
-    img: &RgbImage,
-    p: &ColorParams,
-    f: u32,
-    w: u32,
-    h: u32,
-    mask: &mut Vec<u8>,
-    red: &mut Vec<u8>,
-    luma: &mut Vec<u8>,
-) {
+fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scratch) {
+    let Scratch {
+        mask, red, luma, ..
+    } = s;
     let (w, h, f) = (w as usize, h as usize, f as usize);
     let stride = img.width as usize * 3;
     mask.clear();
@@ -254,7 +253,10 @@ fn classify(
             let rg = r - g;
             red[y * w + x] = rg.clamp(0, 255) as u8;
             luma[y * w + x] = ((r + g + b) / 3).clamp(0, 255) as u8;
-            let apple = (rg >= p.red_min + p.brown_slope * (g - b).max(0) && g - b <= p.pink_max)
+            let apple = (rg
+                >= p.red_min
+                    .saturating_add(p.brown_slope.saturating_mul((g - b).max(0)))
+                && g - b <= p.pink_max)
                 || rg >= p.strong_red_min
                 || (rg >= p.yellow_red_min && r - b >= p.yellow_blue_min && r >= p.yellow_r_min);
             *m = apple as u8;
@@ -265,7 +267,7 @@ fn classify(
 /// Remove mask pixels on strong edges of the redness (r − g) channel (Sobel magnitude / 8 ≥ `edge_max`):
 /// the rim of a front apple against one behind it, which colour alone cannot separate.
 fn cut_edges(mask: &mut [u8], red: &[u8], w: usize, h: usize, edge_max: f32) {
-    let t = (edge_max * 8.0) as i32;
+    let t = (edge_max.clamp(0.0, 1e6) * 8.0) as i64;
     let t2 = t * t;
     for y in 1..h.saturating_sub(1) {
         for x in 1..w - 1 {
@@ -276,7 +278,7 @@ fn cut_edges(mask: &mut [u8], red: &[u8], w: usize, h: usize, edge_max: f32) {
             let v = |dx: isize, dy: isize| red[(i as isize + dy * w as isize + dx) as usize] as i32;
             let gx = v(1, -1) + 2 * v(1, 0) + v(1, 1) - v(-1, -1) - 2 * v(-1, 0) - v(-1, 1);
             let gy = v(-1, 1) + 2 * v(0, 1) + v(1, 1) - v(-1, -1) - 2 * v(0, -1) - v(1, -1);
-            if gx * gx + gy * gy >= t2 {
+            if (gx as i64) * (gx as i64) + (gy as i64) * (gy as i64) >= t2 {
                 // Marked 2 so that later pixels still see the original neighbourhood.
                 mask[i] = 2;
             }
@@ -678,7 +680,7 @@ fn split(
             i + bw,
             i + bw + 1,
         ] {
-            if dist[q] != 0 && owner[q] == u32::MAX {
+            if member[q] && owner[q] == u32::MAX {
                 owner[q] = j;
                 heap.push((dist[q], std::cmp::Reverse(q)));
             }
