@@ -210,6 +210,11 @@ impl FrameStage for DepthConfig {
         let [dets] = part.upstream else {
             return Err("needs the rows of its detections input".into());
         };
+        if dets.num_rows() == 0 {
+            // Nothing detected: no calibration is needed (a session without CameraInfo only
+            // fails once it has something to measure).
+            return Ok(RecordBatch::new_empty(schema.clone()));
+        }
         let mapping = match self.mapping {
             MappingKind::Scale => Mapping::Scale,
             MappingKind::Registered => {
