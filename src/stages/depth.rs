@@ -7,8 +7,6 @@
 //! `status` says `ok`, `boundary`, `no_depth` or `out_of_range`. Each row gets its stable
 //! `candidate_id`.
 
-use std::sync::Arc;
-
 use datafusion::arrow::array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array};
 use datafusion::arrow::datatypes::{DataType, Field, SchemaRef};
 use schemars::JsonSchema;
@@ -207,9 +205,7 @@ impl FrameStage for DepthConfig {
         schema: &SchemaRef,
         _ctx: &StageContext,
     ) -> Result<RecordBatch, String> {
-        let [dets] = part.upstream else {
-            return Err("needs the rows of its detections input".into());
-        };
+        let dets = part.only_input("detections")?;
         if dets.num_rows() == 0 {
             // Nothing detected: no calibration is needed (a session without CameraInfo only
             // fails once it has something to measure).
@@ -319,9 +315,7 @@ impl FrameStage for DepthConfig {
             f64_opt(&rows, |r| r.s.sigma_z_m2),
             f64_opt(&rows, |r| r.s.d_local),
             strs(&rows, |r| r.s.status.name()),
-            Arc::new(StringArray::from_iter_values(
-                rows.iter().map(|_| part.session),
-            )),
+            strs(&rows, |_| part.session),
         ];
         RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
     }

@@ -122,9 +122,7 @@ impl FrameStage for FeaturizeConfig {
         schema: &SchemaRef,
         _ctx: &StageContext,
     ) -> Result<RecordBatch, String> {
-        let [pts] = part.upstream else {
-            return Err("needs the rows of its points input".into());
-        };
+        let pts = part.only_input("points")?;
         let image_area = match part.calib.rgb {
             Some(k) => k.width as f64 * k.height as f64,
             None if pts.num_rows() == 0 => 1.0,

@@ -407,6 +407,19 @@ pub struct Partition<'a> {
     pub calib: &'a crate::geometry::SessionCalib,
 }
 
+impl<'a> Partition<'a> {
+    /// The rows of the stage's one frame-stage input (`what` names it in the error).
+    pub fn only_input(
+        &self,
+        what: &str,
+    ) -> Result<&'a datafusion::arrow::array::RecordBatch, String> {
+        match self.upstream {
+            [one] => Ok(*one),
+            _ => Err(format!("needs the rows of its {what} input")),
+        }
+    }
+}
+
 /// Where a running stage is: for stages that write files beside their table.
 #[derive(Debug, Clone)]
 pub struct StageContext {

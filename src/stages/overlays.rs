@@ -6,8 +6,6 @@
 //! status), orange otherwise; with `show_ground_truth`, the simulator's visible apple boxes in
 //! thin white. The table lists the files written.
 
-use std::sync::Arc;
-
 use datafusion::arrow::array::{
     Array, ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array,
 };
@@ -189,9 +187,7 @@ impl FrameStage for OverlaysConfig {
         schema: &SchemaRef,
         ctx: &StageContext,
     ) -> Result<RecordBatch, String> {
-        let [input] = part.upstream else {
-            return Err("needs the rows of its input".into());
-        };
+        let input = part.only_input("boxes")?;
         let frame = col::<UInt32Array>(input, "frame")?;
         let b = super::cols::box_columns(input)?;
         let conf = col::<Float64Array>(input, "confidence")?;
@@ -257,9 +253,7 @@ impl FrameStage for OverlaysConfig {
             u32s(&rows, |r| r.frame),
             u32s(&rows, |r| r.boxes),
             strs(&rows, |r| r.png.as_str()),
-            Arc::new(StringArray::from_iter_values(
-                rows.iter().map(|_| part.session),
-            )),
+            strs(&rows, |_| part.session),
         ];
         RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
     }

@@ -153,9 +153,7 @@ impl FrameStage for ProjectConfig {
         schema: &SchemaRef,
         _ctx: &StageContext,
     ) -> Result<RecordBatch, String> {
-        let [cands] = part.upstream else {
-            return Err("needs the rows of its candidates input".into());
-        };
+        let cands = part.only_input("candidates")?;
         let arm_from_cam = match self.arm_transform {
             ArmTransform::Fixed => Pose::from_tq(self.translation_m, self.rotation_xyzw)
                 .ok_or("the rotation must be a non-zero quaternion")?,
