@@ -31,6 +31,14 @@ stages:
   - id: features
     kind: featurize
     inputs: [points]
+  # The IK oracle's verdict on every accepted candidate, and the arm's workspace with them.
+  - id: labels
+    kind: label
+    inputs: [points]
+    oracle: analytic
+  - id: envelope
+    kind: envelope
+    inputs: [labels]
   # The paper's scale mapping, kept beside the registered one so perception_eval measures both.
   - id: candidates_scale
     kind: depth

@@ -6,10 +6,12 @@
 //! the run directory with a manifest; [`sql`] queries those tables with DataFusion; [`sim`]
 //! records built-in sessions; [`cli`] is the command line.
 
+pub mod arm;
 pub mod cli;
 pub mod config;
 pub mod geometry;
 pub mod io;
+pub mod report;
 pub mod runner;
 pub mod sim;
 pub mod sql;

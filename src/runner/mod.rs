@@ -282,7 +282,12 @@ pub fn run(p: &Pipeline, opts: RunOptions) -> Result<RunSummary, RunError> {
         match &n.config {
             NodeConfig::Source(SourceConfig::Mcap(c)) => run_source(&mut cx, n, c)?,
             NodeConfig::Source(SourceConfig::Folders(c)) => run_folders(&mut cx, n, c)?,
-            NodeConfig::Stage(StageConfig::Sql(c)) => run_sql(&mut cx, n, &c.query)?,
+            NodeConfig::Stage(StageConfig::Sql(c)) => {
+                run_table(&mut cx, n, TableJob::Sql(&c.query))?
+            }
+            NodeConfig::Stage(StageConfig::Envelope(c)) => {
+                run_table(&mut cx, n, TableJob::Envelope(c))?
+            }
             NodeConfig::Stage(_) => {
                 let group = frame_group(&mut cx, n);
                 done.extend(group.iter().map(|m| m.id.clone()));
@@ -994,7 +999,15 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
     Ok(())
 }
 
-fn run_sql(cx: &mut Ctx<'_>, n: &Node, query: &str) -> Result<(), RunError> {
+/// What a table stage computes from its registered inputs.
+enum TableJob<'a> {
+    /// One query.
+    Sql(&'a str),
+    /// The workspace envelope with the input's labelled candidates.
+    Envelope(&'a crate::stages::envelope::EnvelopeConfig),
+}
+
+fn run_table(cx: &mut Ctx<'_>, n: &Node, job: TableJob<'_>) -> Result<(), RunError> {
     let start = Instant::now();
     let inputs: BTreeMap<String, String> = n
         .upstream
@@ -1028,12 +1041,31 @@ fn run_sql(cx: &mut Ctx<'_>, n: &Node, query: &str) -> Result<(), RunError> {
         .block_on(async {
             let ctx = datafusion::prelude::SessionContext::new();
             for (name, t) in &tables {
-                crate::sql::register(&ctx, &run_dir, name, t).await?;
+                crate::sql::register(&ctx, &run_dir, name, t)
+                    .await
+                    .map_err(|e| e.to_string())?;
             }
-            crate::sql::collect(&ctx, query).await
+            match job {
+                TableJob::Sql(query) => crate::sql::collect(&ctx, query)
+                    .await
+                    .map(|r| r.1)
+                    .map_err(|e| format!("query failed: {e}")),
+                TableJob::Envelope(c) => {
+                    let rows = match n.inputs.first() {
+                        Some(t) => {
+                            crate::sql::collect(&ctx, &c.input_query(t))
+                                .await
+                                .map_err(|e| format!("reading `{t}` failed: {e}"))?
+                                .1
+                        }
+                        None => Vec::new(),
+                    };
+                    let dir = run_dir.join("_envelope").join(&n.id);
+                    c.run(&rows, &decl.schema, &dir).map(|b| vec![b])
+                }
+            }
         })
-        .map_err(|e| node_err(n, format!("query failed: {e}")))?
-        .1;
+        .map_err(|e| node_err(n, e))?;
     let mut fixed = Vec::with_capacity(batches.len());
     for b in batches {
         // Columns by name: the declared order puts a partition column last.

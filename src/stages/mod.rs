@@ -8,9 +8,11 @@
 pub mod cols;
 pub mod depth;
 pub mod detect;
+pub mod envelope;
 pub mod featurize;
 pub mod frame_quality;
 pub mod gt_apples;
+pub mod label;
 pub mod mcap;
 pub mod overlays;
 pub mod perception_eval;
@@ -69,6 +71,8 @@ pub const STAGE_KINDS: &[&str] = &[
     "depth",
     "project",
     "featurize",
+    "label",
+    "envelope",
     "perception_eval",
     "overlays",
     "frame_quality",
@@ -117,6 +121,18 @@ pub fn kinds() -> Vec<KindDoc> {
             role: Role::Frame,
             summary: featurize::SUMMARY,
             schema: schema_of::<featurize::FeaturizeConfig>(),
+        },
+        KindDoc {
+            name: "label",
+            role: Role::Frame,
+            summary: label::SUMMARY,
+            schema: schema_of::<label::LabelConfig>(),
+        },
+        KindDoc {
+            name: "envelope",
+            role: Role::Table,
+            summary: envelope::SUMMARY,
+            schema: schema_of::<envelope::EnvelopeConfig>(),
         },
         KindDoc {
             name: "perception_eval",
@@ -298,6 +314,10 @@ pub enum StageConfig {
     Project(project::ProjectConfig),
     /// The 9 features.
     Featurize(featurize::FeaturizeConfig),
+    /// The IK oracle's labels.
+    Label(label::LabelConfig),
+    /// The workspace envelope and its figures.
+    Envelope(envelope::EnvelopeConfig),
     /// Perception against ground truth.
     PerceptionEval(perception_eval::PerceptionEvalConfig),
     /// Boxes drawn on sampled frames.
@@ -320,6 +340,8 @@ impl StageConfig {
             "depth" => serde_json::from_value(fields).map(StageConfig::Depth),
             "project" => serde_json::from_value(fields).map(StageConfig::Project),
             "featurize" => serde_json::from_value(fields).map(StageConfig::Featurize),
+            "label" => serde_json::from_value(fields).map(StageConfig::Label),
+            "envelope" => serde_json::from_value(fields).map(StageConfig::Envelope),
             "perception_eval" => serde_json::from_value(fields).map(StageConfig::PerceptionEval),
             "overlays" => serde_json::from_value(fields).map(StageConfig::Overlays),
             "frame_quality" => serde_json::from_value(fields).map(StageConfig::FrameQuality),
@@ -334,14 +356,30 @@ impl StageConfig {
     /// How the runner drives this stage.
     pub fn role(&self) -> Role {
         match self {
-            StageConfig::Sql(_) => Role::Table,
+            StageConfig::Sql(_) | StageConfig::Envelope(_) => Role::Table,
             _ => Role::Frame,
         }
     }
 
-    /// The canonical config (defaults filled in), hashed for caching.
+    /// The canonical config (defaults filled in), hashed for caching. Stages that read an arm
+    /// add the URDF's content hash, so editing the arm re-runs them.
     pub fn canonical(&self) -> Value {
+        let with_urdf = |v: Result<Value, serde_json::Error>, hash: String| {
+            v.map(|mut v| {
+                if let Value::Object(o) = &mut v {
+                    o.insert("urdf_blake3".into(), Value::String(hash));
+                }
+                v
+            })
+        };
         let v = match self {
+            StageConfig::Label(c) => with_urdf(serde_json::to_value(c), c.urdf_hash()),
+            StageConfig::Envelope(c) => {
+                let h = std::fs::read(&c.urdf)
+                    .map(|b| blake3::hash(&b).to_hex().to_string())
+                    .unwrap_or_default();
+                with_urdf(serde_json::to_value(c), h)
+            }
             StageConfig::Detect(c) => serde_json::to_value(c),
             StageConfig::Depth(c) => serde_json::to_value(c),
             StageConfig::Project(c) => serde_json::to_value(c),
@@ -367,6 +405,8 @@ impl StageConfig {
             StageConfig::Depth(c) => c.outputs(id, inputs),
             StageConfig::Project(c) => c.outputs(id, inputs),
             StageConfig::Featurize(c) => c.outputs(id, inputs),
+            StageConfig::Label(c) => c.outputs(id, inputs),
+            StageConfig::Envelope(c) => c.outputs(id, inputs),
             StageConfig::PerceptionEval(c) => c.outputs(id, inputs),
             StageConfig::Overlays(c) => c.outputs(id, inputs),
             StageConfig::FrameQuality(c) => c.outputs(id, inputs),
@@ -437,12 +477,13 @@ impl StageConfig {
             StageConfig::Depth(c) => Box::new(c.clone()),
             StageConfig::Project(c) => Box::new(c.clone()),
             StageConfig::Featurize(c) => Box::new(c.clone()),
+            StageConfig::Label(c) => Box::new(c.build()?),
             StageConfig::PerceptionEval(c) => Box::new(c.clone()),
             StageConfig::Overlays(c) => Box::new(c.clone()),
             StageConfig::FrameQuality(c) => Box::new(c.clone()),
             StageConfig::GtApples(c) => Box::new(c.clone()),
             StageConfig::Previews(c) => Box::new(c.clone()),
-            StageConfig::Sql(_) => return Ok(None),
+            StageConfig::Sql(_) | StageConfig::Envelope(_) => return Ok(None),
         }))
     }
 }

@@ -1,0 +1,459 @@
+//! `kind: label` — the IK oracle's verdict on every accepted candidate (DESIGN.md §5).
+//!
+//! A frame stage over a project stage's points: for each candidate with `status = ok` the
+//! oracle (`analytic` or `numeric`, see [`crate::arm`]) looks for a q that puts the gripper tip on
+//! p_arm with the gripper horizontal; if one exists, the approach corridor is checked against the
+//! frame's other candidates and the frame's depth points (moved into the arm frame with the depth
+//! intrinsics, the colour ← depth transform of /tf_static and this stage's arm transform, which
+//! must be the one the points were projected with — checked on every row). One row per accepted
+//! candidate: `reachable`, `reason`, q1..q5 (d1, d2 in metres; θ3, θ4, θ5 in radians; null when
+//! no q exists), the corridor counts, `oracle` and `oracle_ns` (the wall time of the IK call
+//! alone; the numeric oracle's reason diagnosis is not timed).
+
+use std::path::Path;
+use std::time::Instant;
+
+use datafusion::arrow::array::{ArrayRef, Float64Array, RecordBatch, UInt32Array, UInt64Array};
+use datafusion::arrow::datatypes::{DataType, Field, SchemaRef};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use super::cols::{bools, col, f64_opt, f64s, opt_f64, strs, u32s, u64s};
+use super::project::ArmTransform;
+use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, TableDecl};
+use crate::arm::analytic::Pprrr;
+use crate::arm::corridor::{CorridorConfig, ObstacleGrid, fruit_in_corridor};
+use crate::arm::numeric::{Dls, NumericConfig};
+use crate::arm::{Chain, Oracle, Reason};
+use crate::geometry::Pose;
+use crate::io::frame::Needs;
+
+/// One line for `reachflow stages`.
+pub const SUMMARY: &str = "Labels each accepted candidate of a project stage's points with the \
+IK oracle (`analytic`: exact, for the PPRRR horizontal-gripper family; `numeric`: damped least \
+squares from several seeds, any URDF chain) and the approach-corridor check against the frame's \
+other candidates and depth points: reachable, reason (reachable | x_travel | out_of_reach | \
+joint_limit | blocked_fruit | blocked_canopy), q1..q5, corridor counts, oracle and oracle_ns.";
+
+/// Which IK oracle labels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum OracleKind {
+    /// Closed form plus an exact 1-D solve over d2 (PPRRR family only; microseconds).
+    #[default]
+    Analytic,
+    /// Damped least squares with joint limits from several seeds (any chain).
+    Numeric,
+}
+
+/// The reference arm.
+pub const DEFAULT_URDF: &str = "data/arms/orchard_pprrr.urdf";
+
+/// Config of a `label` stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LabelConfig {
+    /// `analytic` (default) or `numeric`.
+    #[serde(default)]
+    pub oracle: OracleKind,
+    /// The arm's URDF, relative to the working directory. Its content is part of the cache key.
+    #[serde(default = "default_urdf")]
+    pub urdf: String,
+    /// Settings of the numeric oracle.
+    #[serde(default)]
+    pub numeric: NumericConfig,
+    /// The approach corridor's margins.
+    #[serde(default)]
+    pub corridor: CorridorConfig,
+    /// Use every n-th depth pixel (in both directions) as a corridor obstacle point.
+    #[serde(default = "one")]
+    #[schemars(range(min = 1, max = 16))]
+    pub depth_stride_px: u32,
+    /// Where the arm ← colour camera transform comes from; must match the project stage's.
+    #[serde(default)]
+    pub arm_transform: ArmTransform,
+    /// t of p_arm = R·p_cam + t, metres (paper: [0.76, 0.44, 0.485]).
+    #[serde(default = "paper_t")]
+    pub translation_m: [f64; 3],
+    /// R of p_arm = R·p_cam + t as a quaternion x, y, z, w (paper: identity).
+    #[serde(default = "identity_q")]
+    pub rotation_xyzw: [f64; 4],
+}
+
+fn default_urdf() -> String {
+    DEFAULT_URDF.to_string()
+}
+fn one() -> u32 {
+    1
+}
+fn paper_t() -> [f64; 3] {
+    [0.76, 0.44, 0.485]
+}
+fn identity_q() -> [f64; 4] {
+    [0.0, 0.0, 0.0, 1.0]
+}
+
+const INPUT_COLUMNS: [(&str, DataType); 9] = [
+    ("frame", DataType::UInt32),
+    ("det", DataType::UInt32),
+    ("candidate_id", DataType::UInt64),
+    ("p_cam_x", DataType::Float64),
+    ("p_cam_y", DataType::Float64),
+    ("p_cam_z", DataType::Float64),
+    ("p_arm_x", DataType::Float64),
+    ("p_arm_y", DataType::Float64),
+    ("p_arm_z", DataType::Float64),
+];
+
+/// The labels table's columns (besides `session`).
+pub fn fields() -> Vec<Field> {
+    let f = |n: &str, t: DataType, null: bool| Field::new(n, t, null);
+    vec![
+        f("frame", DataType::UInt32, false),
+        f("det", DataType::UInt32, false),
+        f("candidate_id", DataType::UInt64, false),
+        f("p_arm_x", DataType::Float64, false),
+        f("p_arm_y", DataType::Float64, false),
+        f("p_arm_z", DataType::Float64, false),
+        f("reachable", DataType::Boolean, false),
+        f("reason", DataType::Utf8, false),
+        f("q1", DataType::Float64, true),
+        f("q2", DataType::Float64, true),
+        f("q3", DataType::Float64, true),
+        f("q4", DataType::Float64, true),
+        f("q5", DataType::Float64, true),
+        f("blocking_fruit", DataType::UInt32, false),
+        f("blocking_points", DataType::UInt32, false),
+        f("oracle", DataType::Utf8, false),
+        f("oracle_ns", DataType::UInt64, false),
+    ]
+}
+
+/// The oracle a label stage runs.
+#[derive(Debug)]
+pub enum LabelOracle {
+    /// The exact one.
+    Analytic(Pprrr),
+    /// Damped least squares.
+    Numeric(Dls),
+}
+
+impl LabelOracle {
+    /// Load the URDF and build the oracle, or say what is wrong with it.
+    pub fn load(urdf: &str, kind: OracleKind, numeric: &NumericConfig) -> Result<Self, String> {
+        let chain = Chain::from_urdf_file(Path::new(urdf)).map_err(|e| e.to_string())?;
+        if chain.dof() != 5 {
+            return Err(format!(
+                "{urdf}: the labels table stores five joints (q1..q5); `{}` has {}",
+                chain.name,
+                chain.dof()
+            ));
+        }
+        Ok(match kind {
+            OracleKind::Analytic => {
+                LabelOracle::Analytic(Pprrr::new(chain).map_err(|e| format!("{urdf}: {e}"))?)
+            }
+            OracleKind::Numeric => LabelOracle::Numeric(Dls::new(chain, numeric)),
+        })
+    }
+
+    /// The oracle as the trait.
+    pub fn oracle(&self) -> &dyn Oracle {
+        match self {
+            LabelOracle::Analytic(a) => a,
+            LabelOracle::Numeric(n) => n,
+        }
+    }
+
+    /// The kinematic verdict and the time of the IK call alone.
+    pub fn solve_timed(&self, target: [f64; 3]) -> (Result<Vec<f64>, Reason>, u64) {
+        let t0 = Instant::now();
+        let r = self.oracle().solve(target);
+        let ns = t0.elapsed().as_nanos() as u64;
+        let r = match (self, r) {
+            (LabelOracle::Numeric(n), Err(_)) => Err(n.diagnose(target)),
+            (_, r) => r,
+        };
+        (r, ns)
+    }
+}
+
+impl LabelConfig {
+    /// One input: a project stage's points. The URDF is loaded (and checked for the analytic
+    /// family) here, so `validate` reports a bad arm.
+    pub fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        let input = super::frames_input(inputs)?;
+        super::require_columns(input, &INPUT_COLUMNS)?;
+        if self.arm_transform == ArmTransform::Fixed
+            && Pose::from_tq(self.translation_m, self.rotation_xyzw).is_none()
+        {
+            return Err(SchemaProblem {
+                field: Some("rotation_xyzw"),
+                message: "the rotation must be a non-zero quaternion x, y, z, w".into(),
+            });
+        }
+        if !Path::new(&self.urdf).is_file() {
+            return Err(SchemaProblem {
+                field: Some("urdf"),
+                message: format!(
+                    "URDF file `{}` does not exist (paths are relative to the working \
+                     directory; the reference arm is {DEFAULT_URDF})",
+                    self.urdf
+                ),
+            });
+        }
+        LabelOracle::load(&self.urdf, self.oracle, &self.numeric).map_err(|message| {
+            SchemaProblem {
+                field: Some("urdf"),
+                message,
+            }
+        })?;
+        Ok(vec![TableDecl::by_session(id, fields())])
+    }
+
+    /// The blake3 of the URDF's bytes (empty when unreadable), for the cache key.
+    pub fn urdf_hash(&self) -> String {
+        std::fs::read(&self.urdf)
+            .map(|b| blake3::hash(&b).to_hex().to_string())
+            .unwrap_or_default()
+    }
+
+    /// The runtime stage (loads the arm).
+    pub fn build(&self) -> Result<LabelStage, String> {
+        Ok(LabelStage {
+            cfg: self.clone(),
+            oracle: LabelOracle::load(&self.urdf, self.oracle, &self.numeric)?,
+        })
+    }
+}
+
+/// A label stage ready to run.
+#[derive(Debug)]
+pub struct LabelStage {
+    cfg: LabelConfig,
+    oracle: LabelOracle,
+}
+
+struct Row {
+    frame: u32,
+    det: u32,
+    id: u64,
+    p: [f64; 3],
+    reason: Reason,
+    q: Option<Vec<f64>>,
+    fruit: u32,
+    points: u32,
+    ns: u64,
+}
+
+/// The label of one target given its frame's obstacles: kinematics, then the corridor.
+pub fn label_one(
+    oracle: &LabelOracle,
+    corridor: &CorridorConfig,
+    grid: &ObstacleGrid,
+    targets: &[[f64; 3]],
+    me: usize,
+) -> (Reason, Option<Vec<f64>>, u32, u32, u64) {
+    let t = targets[me];
+    let (kin, ns) = oracle.solve_timed(t);
+    let fruit = fruit_in_corridor(t, targets, me, corridor);
+    let points = grid.count_in_corridor(t, corridor);
+    match kin {
+        Err(r) => (r, None, fruit, points, ns),
+        Ok(q) => {
+            let reason = if fruit > 0 {
+                Reason::BlockedFruit
+            } else if points > corridor.max_blocking_points {
+                Reason::BlockedCanopy
+            } else {
+                Reason::Reachable
+            };
+            (reason, Some(q), fruit, points, ns)
+        }
+    }
+}
+
+impl LabelStage {
+    fn arm_from_rgb(&self, part: &Partition<'_>) -> Result<Pose, String> {
+        match self.cfg.arm_transform {
+            ArmTransform::Fixed => Pose::from_tq(self.cfg.translation_m, self.cfg.rotation_xyzw)
+                .ok_or_else(|| "the rotation must be a non-zero quaternion".to_string()),
+            ArmTransform::TfStatic => part.calib.arm_from_rgb.ok_or_else(|| {
+                format!(
+                    "session `{}` has no arm_base ← colour transform on /tf_static; use \
+                     `arm_transform: fixed` with `translation_m`",
+                    part.session
+                )
+            }),
+        }
+    }
+
+    /// The frame's depth points in the arm frame that could lie in some target's corridor.
+    fn obstacles(
+        &self,
+        depth: &crate::io::image::DepthImage,
+        arm_from_depth: &Pose,
+        k: &crate::geometry::Intrinsics,
+        targets: &[[f64; 3]],
+    ) -> ObstacleGrid {
+        let c = &self.cfg.corridor;
+        let (mut x0, mut x1, mut y0, mut y1, mut z0, mut z1) =
+            (f64::MAX, f64::MIN, f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for t in targets {
+            x0 = x0.min(t[0] - c.radius_m);
+            x1 = x1.max(t[0] + c.radius_m);
+            y0 = y0.min(t[1] - c.radius_m);
+            y1 = y1.max(t[1] + c.radius_m);
+            z0 = z0.min(t[2] - c.length_m);
+            z1 = z1.max(t[2]);
+        }
+        let stride = self.cfg.depth_stride_px.max(1) as usize;
+        let (w, h) = (depth.width as usize, depth.height as usize);
+        let mut pts = Vec::new();
+        for v in (0..h).step_by(stride) {
+            for u in (0..w).step_by(stride) {
+                let z = depth.m[v * w + u] as f64;
+                if !(z.is_finite() && z > 0.0) {
+                    continue;
+                }
+                let p = arm_from_depth.apply(k.back_project(u as f64, v as f64, z));
+                if p[0] >= x0 && p[0] <= x1 && p[1] >= y0 && p[1] <= y1 && p[2] >= z0 && p[2] <= z1
+                {
+                    pts.push([p[0] as f32, p[1] as f32, p[2] as f32]);
+                }
+            }
+        }
+        ObstacleGrid::build(&pts, c.radius_m)
+    }
+}
+
+impl FrameStage for LabelStage {
+    fn needs(&self) -> Needs {
+        Needs {
+            depth: true,
+            ..Needs::default()
+        }
+    }
+
+    fn run(
+        &self,
+        part: &Partition<'_>,
+        schema: &SchemaRef,
+        _ctx: &StageContext,
+    ) -> Result<RecordBatch, String> {
+        let pts = part.only_input("points")?;
+        let frame = col::<UInt32Array>(pts, "frame")?;
+        let det = col::<UInt32Array>(pts, "det")?;
+        let id = col::<UInt64Array>(pts, "candidate_id")?;
+        let pc: Vec<&Float64Array> = ["p_cam_x", "p_cam_y", "p_cam_z"]
+            .iter()
+            .map(|n| col::<Float64Array>(pts, n))
+            .collect::<Result<_, _>>()?;
+        let pa: Vec<&Float64Array> = ["p_arm_x", "p_arm_y", "p_arm_z"]
+            .iter()
+            .map(|n| col::<Float64Array>(pts, n))
+            .collect::<Result<_, _>>()?;
+        // Accepted candidates, grouped by frame (rows come in frame order).
+        let mut by_frame: Vec<(u32, Vec<(usize, [f64; 3])>)> = Vec::new();
+        let mut arm_from_rgb = None;
+        for i in 0..pts.num_rows() {
+            let (Some(x), Some(y), Some(z)) =
+                (opt_f64(pa[0], i), opt_f64(pa[1], i), opt_f64(pa[2], i))
+            else {
+                continue;
+            };
+            let cam = [opt_f64(pc[0], i), opt_f64(pc[1], i), opt_f64(pc[2], i)];
+            let [Some(cx), Some(cy), Some(cz)] = cam else {
+                continue;
+            };
+            let t = *arm_from_rgb.get_or_insert(self.arm_from_rgb(part)?);
+            let want = t.apply([cx, cy, cz]);
+            if (0..3).any(|k| (want[k] - [x, y, z][k]).abs() > 1e-6) {
+                return Err(format!(
+                    "session `{}` frame {}: the points' p_arm is not this stage's arm transform \
+                     of p_cam ({:?} vs {:?}); give `label` the same arm_transform / \
+                     translation_m / rotation_xyzw as the project stage",
+                    part.session,
+                    frame.value(i),
+                    [x, y, z],
+                    want
+                ));
+            }
+            match by_frame.last_mut() {
+                Some((f, v)) if *f == frame.value(i) => v.push((i, [x, y, z])),
+                _ => by_frame.push((frame.value(i), vec![(i, [x, y, z])])),
+            }
+        }
+        let mut rows = Vec::new();
+        if !by_frame.is_empty() {
+            let arm_from_rgb = arm_from_rgb.ok_or("no arm transform")?;
+            let (Some(k), Some(rgb_from_depth)) = (part.calib.depth, part.calib.rgb_from_depth)
+            else {
+                return Err(format!(
+                    "session `{}` has no depth CameraInfo or no colour ← depth transform on \
+                     /tf_static; the corridor check needs the depth points in the arm frame",
+                    part.session
+                ));
+            };
+            let arm_from_depth = Pose(arm_from_rgb.0 * rgb_from_depth.0);
+            for (f, cands) in &by_frame {
+                let frame_img = part
+                    .frames
+                    .iter()
+                    .find(|x| x.frame == *f)
+                    .and_then(|x| x.depth.as_ref());
+                let targets: Vec<[f64; 3]> = cands.iter().map(|(_, p)| *p).collect();
+                let grid = match frame_img {
+                    Some(d) => self.obstacles(d, &arm_from_depth, &k, &targets),
+                    None => {
+                        return Err(format!(
+                            "session `{}` frame {f}: no depth image to check the corridor",
+                            part.session
+                        ));
+                    }
+                };
+                for (me, (i, p)) in cands.iter().enumerate() {
+                    let (reason, q, fruit, points, ns) =
+                        label_one(&self.oracle, &self.cfg.corridor, &grid, &targets, me);
+                    rows.push(Row {
+                        frame: *f,
+                        det: det.value(*i),
+                        id: id.value(*i),
+                        p: *p,
+                        reason,
+                        q,
+                        fruit,
+                        points,
+                        ns,
+                    });
+                }
+            }
+        }
+        let name = self.oracle.oracle().name();
+        let mut cols: Vec<ArrayRef> = vec![
+            u32s(&rows, |r| r.frame),
+            u32s(&rows, |r| r.det),
+            u64s(&rows, |r| r.id),
+            f64s(&rows, |r| r.p[0]),
+            f64s(&rows, |r| r.p[1]),
+            f64s(&rows, |r| r.p[2]),
+            bools(&rows, |r| r.reason == Reason::Reachable),
+            strs(&rows, |r| r.reason.as_str()),
+        ];
+        for k in 0..5 {
+            cols.push(f64_opt(&rows, |r| {
+                r.q.as_ref().and_then(|q| q.get(k).copied())
+            }));
+        }
+        cols.push(u32s(&rows, |r| r.fruit));
+        cols.push(u32s(&rows, |r| r.points));
+        cols.push(strs(&rows, |_| name));
+        cols.push(u64s(&rows, |r| r.ns));
+        cols.push(strs(&rows, |_| part.session));
+        RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
