@@ -8,14 +8,17 @@
 //!   camera has the same orientation and its optical centre at colour + [`DEPTH_OFFSET_M`].
 //! * **Cameras.** Ideal pinholes with the Kinect v2 intrinsics [`COLOR_INTRINSICS`] and
 //!   [`DEPTH_INTRINSICS`] (pixel centres at integer coordinates, no distortion).
-//! * **Front row.** A fruiting wall whose plane lies at z = 0.9–1.4 m (drawn per session),
+//! * **Front row.** A fruiting wall whose plane lies at z = 0.85–1.2 m (drawn per session),
 //!   leaning slightly (z changes with y) and undulating along x. Tall spindle trees every
 //!   0.8–1.0 m: a trunk (vertical cylinder, r 4–6 cm, from the ground up) continued by a thinner
 //!   leader, roughly horizontal branches (r 1–2 cm, tips ±0.2 m in z about the wall), leaves as
 //!   oriented elliptic discs (5–10 cm long, normals biased toward the camera, dark to light
-//!   green, a few yellowish) clustered along branches and the leader, and apples as spheres
-//!   (r 35–45 mm, red to blush-yellow with a per-apple blush) hanging in clusters of 1–5 below
-//!   the branches. Trellis posts (r 5 cm) every 8–10 m carry 2–3 horizontal wires (r 2 mm).
+//!   green, a few yellowish) clustered along branches and the leader (a little behind them) and
+//!   scattered through the canopy (mostly behind the fruiting face), and apples as spheres
+//!   (r 35–45 mm, red to blush-yellow with a per-apple blush) hanging below the branches as a
+//!   thinned crop: singles, a touching pair one time in eight, 12 cm between clusters. The wall
+//!   distance, leaf placement and thinning were tuned (simulator v3) so that 55–70 % of accepted
+//!   candidates are reachable for the reference arm (DESIGN.md §5: tune the scene, not the arm). Trellis posts (r 5 cm) every 8–10 m carry 2–3 horizontal wires (r 2 mm).
 //! * **Next row.** A second wall at z = 3.3–3.7 m with its own trees, leaves and apples (coarser
 //!   leaves: it is only ever seen small). Its apples are real apples of the ground truth.
 //! * **Ground and sky.** The ground is the plane y = 1.0–1.2 m (grass/soil texture); the sky is
@@ -546,7 +549,8 @@ impl Builder<'_> {
                 [
                     d.normal() * spread,
                     d.normal() * spread * 0.8,
-                    d.normal() * spread,
+                    // Leaves sit a little behind what they grow around (toward the wall).
+                    d.normal() * spread + 0.05,
                 ],
             );
             self.leaf(spec, d, c);
@@ -682,11 +686,12 @@ impl Builder<'_> {
             y -= 0.07;
         }
         // Fill leaves scattered through the canopy volume of this tree.
-        let fill = (density * 70.0 * spec.spacing) as usize;
+        let fill = (density * 35.0 * spec.spacing) as usize;
         for _ in 0..fill {
             let yy = d.range(top, first + 0.05);
             let xx = x + d.range(-0.55, 0.55) * spec.spacing;
-            let zz = spec.wall_z(xx, yy) + d.range(-0.2, 0.2);
+            // Mostly inside and behind the fruiting face, so most fruit can be approached.
+            let zz = spec.wall_z(xx, yy) + 0.12 + d.range(-0.15, 0.15);
             self.leaf(spec, &mut d, [xx, yy, zz]);
         }
         // Apple clusters hanging below branches.
@@ -710,7 +715,8 @@ impl Builder<'_> {
                 }
                 pick -= l;
             }
-            let size = [1usize, 1, 2, 2, 3, 3, 4, 5][(d.unit() * 8.0) as usize % 8];
+            // Thinned fruit: singles, and a pair one time in eight.
+            let size = if d.unit() < 0.125 { 2 } else { 1 };
             let t = d.range(0.2, 0.95);
             let on = add(br.0, scale(sub(br.1, br.0), t));
             let r0 = d.range(0.035, 0.045);
@@ -733,9 +739,11 @@ impl Builder<'_> {
                         let dir = normalize([d.normal(), d.normal() * 0.8 + 0.3, d.normal() * 0.7]);
                         add(prev, scale(dir, prev_r + r + 0.002))
                     };
+                    // A new cluster keeps 12 cm from other fruit; a pair touches.
+                    let gap = if m == 0 { 0.12 } else { 0.001 };
                     let free = placed
                         .iter()
-                        .all(|(q, rq)| norm(sub(c, *q)) >= r + rq + 0.001);
+                        .all(|(q, rq)| norm(sub(c, *q)) >= r + rq + gap);
                     let in_canopy = c[1] > spec.top_y
                         && c[1] < ground - 0.35
                         && (c[2] - spec.wall_z(c[0], c[1])).abs() <= 0.2;
@@ -777,7 +785,7 @@ impl Builder<'_> {
             }
             // A few leaves around each cluster.
             let nl = (density * d.range(2.0, 5.0)).round() as usize;
-            self.leaves_around(spec, &mut d, add(prev, [0.0, -0.03, -0.02]), nl, 0.06);
+            self.leaves_around(spec, &mut d, add(prev, [0.0, -0.03, 0.04]), nl, 0.06);
         }
     }
 
@@ -864,7 +872,7 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         ambient: 0.3 + 0.35 * (1.0 - strength),
         exposure_ev: d.range(-0.3, 0.3),
     };
-    let wall_z = d.range(0.9, 1.4);
+    let wall_z = d.range(0.85, 1.2);
     let next_z = d.range(3.3, 3.7);
     let ground_y = d.range(1.0, 1.2);
     let front = RowSpec {
@@ -877,7 +885,7 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         spacing: d.range(0.8, 1.0),
         top_y: d.range(-1.0, -0.85),
         leaf_scale: 1.0,
-        leaf_density: d.range(1.7, 2.3),
+        leaf_density: d.range(0.8, 1.1),
         apples_per_tree: d.range(12.0, 18.0),
         next_row: false,
     };

@@ -291,44 +291,45 @@ impl LabelStage {
             }),
         }
     }
+}
 
-    /// The frame's depth points in the arm frame that could lie in some target's corridor.
-    fn obstacles(
-        &self,
-        depth: &crate::io::image::DepthImage,
-        arm_from_depth: &Pose,
-        k: &crate::geometry::Intrinsics,
-        targets: &[[f64; 3]],
-    ) -> ObstacleGrid {
-        let c = &self.cfg.corridor;
-        let (mut x0, mut x1, mut y0, mut y1, mut z0, mut z1) =
-            (f64::MAX, f64::MIN, f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-        for t in targets {
-            x0 = x0.min(t[0] - c.radius_m);
-            x1 = x1.max(t[0] + c.radius_m);
-            y0 = y0.min(t[1] - c.radius_m);
-            y1 = y1.max(t[1] + c.radius_m);
-            z0 = z0.min(t[2] - c.length_m);
-            z1 = z1.max(t[2]);
-        }
-        let stride = self.cfg.depth_stride_px.max(1) as usize;
-        let (w, h) = (depth.width as usize, depth.height as usize);
-        let mut pts = Vec::new();
-        for v in (0..h).step_by(stride) {
-            for u in (0..w).step_by(stride) {
-                let z = depth.m[v * w + u] as f64;
-                if !(z.is_finite() && z > 0.0) {
-                    continue;
-                }
-                let p = arm_from_depth.apply(k.back_project(u as f64, v as f64, z));
-                if p[0] >= x0 && p[0] <= x1 && p[1] >= y0 && p[1] <= y1 && p[2] >= z0 && p[2] <= z1
-                {
-                    pts.push([p[0] as f32, p[1] as f32, p[2] as f32]);
-                }
+/// The frame's depth points in the arm frame that could lie in some target's corridor, indexed:
+/// every `stride`-th valid depth pixel, back-projected with the depth intrinsics `k` and moved by
+/// `arm_from_depth`, kept when inside the box spanned by the targets' corridors.
+pub fn obstacle_grid(
+    depth: &crate::io::image::DepthImage,
+    arm_from_depth: &Pose,
+    k: &crate::geometry::Intrinsics,
+    targets: &[[f64; 3]],
+    c: &CorridorConfig,
+    stride: u32,
+) -> ObstacleGrid {
+    let (mut x0, mut x1, mut y0, mut y1, mut z0, mut z1) =
+        (f64::MAX, f64::MIN, f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for t in targets {
+        x0 = x0.min(t[0] - c.radius_m);
+        x1 = x1.max(t[0] + c.radius_m);
+        y0 = y0.min(t[1] - c.radius_m);
+        y1 = y1.max(t[1] + c.radius_m);
+        z0 = z0.min(t[2] - c.length_m);
+        z1 = z1.max(t[2]);
+    }
+    let stride = stride.max(1) as usize;
+    let (w, h) = (depth.width as usize, depth.height as usize);
+    let mut pts = Vec::new();
+    for v in (0..h).step_by(stride) {
+        for u in (0..w).step_by(stride) {
+            let z = depth.m.get(v * w + u).copied().unwrap_or(0.0) as f64;
+            if !(z.is_finite() && z > 0.0) {
+                continue;
+            }
+            let p = arm_from_depth.apply(k.back_project(u as f64, v as f64, z));
+            if p[0] >= x0 && p[0] <= x1 && p[1] >= y0 && p[1] <= y1 && p[2] >= z0 && p[2] <= z1 {
+                pts.push([p[0] as f32, p[1] as f32, p[2] as f32]);
             }
         }
-        ObstacleGrid::build(&pts, c.radius_m)
     }
+    ObstacleGrid::build(&pts, c.radius_m)
 }
 
 impl FrameStage for LabelStage {
@@ -408,7 +409,14 @@ impl FrameStage for LabelStage {
                     .and_then(|x| x.depth.as_ref());
                 let targets: Vec<[f64; 3]> = cands.iter().map(|(_, p)| *p).collect();
                 let grid = match frame_img {
-                    Some(d) => self.obstacles(d, &arm_from_depth, &k, &targets),
+                    Some(d) => obstacle_grid(
+                        d,
+                        &arm_from_depth,
+                        &k,
+                        &targets,
+                        &self.cfg.corridor,
+                        self.cfg.depth_stride_px,
+                    ),
                     None => {
                         return Err(format!(
                             "session `{}` frame {f}: no depth image to check the corridor",
