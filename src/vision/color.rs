@@ -19,8 +19,8 @@
 //! 5. **Boxes**: a marker-controlled watershed on the distance transform gives each peak its
 //!    pixels; the box is their extent in colour pixels. The confidence is the product of the
 //!    square roots of how much of the box's inscribed ellipse the pixels fill, of the box's
-//!    aspect and of the region's redness (mean r − g against `full_red`), times the size
-//!    against `full_radius_px`.
+//!    aspect (none for a box that reaches the image edge: the edge cut the apple) and of the
+//!    region's redness (mean r − g against `full_red`), times the size against `full_radius_px`.
 //! 6. **Merge pieces** of one apple (parted by a leaf): touching boxes whose union is about
 //!    square and at most `merge_area_ratio` times the larger one merge; then `min_confidence`.
 //!
@@ -687,6 +687,7 @@ fn split(
         }
     }
     let fs = f as f32;
+    let h = s.labels.len() / w.max(1);
     for ((k, e), red) in kept.iter().zip(&ext).zip(&redness) {
         if e.4 == 0 {
             continue;
@@ -697,7 +698,17 @@ fn split(
         let (bw_px, bh_px) = ((e.2 - e.0 + 1) as f32, (e.3 - e.1 + 1) as f32);
         let ellipse = std::f32::consts::FRAC_PI_4 * bw_px * bh_px;
         let fill = (e.4 as f32 / ellipse).min(1.0);
-        let aspect = bw_px.min(bh_px) / bw_px.max(bh_px);
+        // An apple cut by the image edge is as wide or tall as the edge lets it be: no aspect
+        // penalty for a box that reaches the edge.
+        let at_edge = c.x0 as usize + e.0 == 1
+            || c.y0 as usize + e.1 == 1
+            || c.x0 as usize + e.2 == w
+            || c.y0 as usize + e.3 == h;
+        let aspect = if at_edge {
+            1.0
+        } else {
+            bw_px.min(bh_px) / bw_px.max(bh_px)
+        };
         let size = (k.r / p.full_radius_px).min(1.0);
         let confidence = (fill.sqrt() * aspect.sqrt() * size * colour.sqrt()).clamp(0.0, 1.0);
         // Weak pieces may still merge into an apple; the threshold applies after merging.
@@ -794,6 +805,32 @@ mod tests {
             }
         }
         assert!(run(&img).is_empty());
+    }
+
+    #[test]
+    fn apple_cut_by_the_image_edge_keeps_its_confidence() {
+        // A disc whose centre lies 10 px inside the top edge: a 80 × 50 sliver box.
+        let d = run(&scene(400, 300, &[(200.0, 10.0, 40.0)]));
+        assert_eq!(d.len(), 1, "{d:?}");
+        let b = d[0];
+        assert!(b.y0 <= 1.0 && (b.y1 - 50.0).abs() <= 3.0, "{b:?}");
+        assert!(b.confidence > 0.7, "{b:?}");
+        // The same sliver inside the image (not at an edge) is not apple-shaped.
+        let mut img = scene(400, 300, &[]);
+        for y in 100..150u32 {
+            for x in 160..240u32 {
+                let (dx, dy) = (x as f32 + 0.5 - 200.0, y as f32 + 0.5 - 110.0);
+                if dx * dx + dy * dy <= 1600.0 {
+                    let i = ((y * 400 + x) * 3) as usize;
+                    img.data[i..i + 3].copy_from_slice(&[180, 40, 50]);
+                }
+            }
+        }
+        let inner = run(&img);
+        assert!(
+            inner.iter().all(|d| d.confidence < b.confidence),
+            "{inner:?}"
+        );
     }
 
     #[test]
