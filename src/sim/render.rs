@@ -1436,7 +1436,8 @@ mod tests {
              partly occluded {occluded}; next-row GT {next}"
         );
         assert!(ok as f64 >= 0.9 * tested as f64, "{ok}/{tested}");
-        assert!((10.0..=25.0).contains(&mean), "{mean}");
+        // Scene v3 (thinned fruit on the fruiting face): about 30–40 a frame.
+        assert!((15.0..=45.0).contains(&mean), "{mean}");
         assert!(occluded > 10);
         assert!(next > 0);
     }

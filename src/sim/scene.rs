@@ -16,10 +16,10 @@
 //!   green, a few yellowish) clustered along branches and the leader (a little behind them) and
 //!   scattered through the canopy (mostly behind the fruiting face), and apples as spheres
 //!   (r 35–45 mm, red to blush-yellow with a per-apple blush) hanging below the branches as a
-//!   thinned crop: singles, a touching pair one time in eight, 12 cm between clusters. The wall
+//!   thinned crop: singles, a touching pair one time in four, 12 cm between clusters. The wall
 //!   distance, leaf placement and thinning were tuned (simulator v3) so that 55–70 % of accepted
 //!   candidates are reachable for the reference arm (DESIGN.md §5: tune the scene, not the arm). Trellis posts (r 5 cm) every 8–10 m carry 2–3 horizontal wires (r 2 mm).
-//! * **Next row.** A second wall at z = 3.3–3.7 m with its own trees, leaves and apples (coarser
+//! * **Next row.** A second wall at z = 4.7–5.2 m (rows 3.5–4.0 m apart; beyond the depth range) with its own trees, leaves and apples (coarser
 //!   leaves: it is only ever seen small). Its apples are real apples of the ground truth.
 //! * **Ground and sky.** The ground is the plane y = 1.0–1.2 m (grass/soil texture); the sky is
 //!   what no ray hits above it.
@@ -686,12 +686,13 @@ impl Builder<'_> {
             y -= 0.07;
         }
         // Fill leaves scattered through the canopy volume of this tree.
-        let fill = (density * 35.0 * spec.spacing) as usize;
+        let fill = (density * 120.0 * spec.spacing) as usize;
         for _ in 0..fill {
             let yy = d.range(top, first + 0.05);
             let xx = x + d.range(-0.55, 0.55) * spec.spacing;
-            // Mostly inside and behind the fruiting face, so most fruit can be approached.
-            let zz = spec.wall_z(xx, yy) + 0.12 + d.range(-0.15, 0.15);
+            // Behind the fruiting face: the fruit stays approachable and the canopy hides most of
+            // the next row, as in a dense fruiting wall.
+            let zz = spec.wall_z(xx, yy) + 0.17 + d.range(-0.09, 0.09);
             self.leaf(spec, &mut d, [xx, yy, zz]);
         }
         // Apple clusters hanging below branches.
@@ -715,8 +716,8 @@ impl Builder<'_> {
                 }
                 pick -= l;
             }
-            // Thinned fruit: singles, and a pair one time in eight.
-            let size = if d.unit() < 0.125 { 2 } else { 1 };
+            // Thinned fruit: singles, and a pair one time in four.
+            let size = if d.unit() < 0.25 { 2 } else { 1 };
             let t = d.range(0.2, 0.95);
             let on = add(br.0, scale(sub(br.1, br.0), t));
             let r0 = d.range(0.035, 0.045);
@@ -873,7 +874,9 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         exposure_ev: d.range(-0.3, 0.3),
     };
     let wall_z = d.range(0.85, 1.2);
-    let next_z = d.range(3.3, 3.7);
+    // Rows 3.5–4.0 m apart: the next row's wall lies beyond the Kinect's 4.5 m depth range (its
+    // apples are seen in colour, without depth).
+    let next_z = d.range(4.7, 5.2);
     let ground_y = d.range(1.0, 1.2);
     let front = RowSpec {
         row: 0,
@@ -885,7 +888,7 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         spacing: d.range(0.8, 1.0),
         top_y: d.range(-1.0, -0.85),
         leaf_scale: 1.0,
-        leaf_density: d.range(0.8, 1.1),
+        leaf_density: d.range(1.0, 1.3),
         apples_per_tree: d.range(12.0, 18.0),
         next_row: false,
     };
@@ -995,8 +998,8 @@ mod tests {
         assert_eq!(a.leaves, b.leaves);
         assert_eq!(a.apples, b.apples);
         assert_eq!(a.cylinders, b.cylinders);
-        assert!((0.9..=1.4).contains(&a.wall_z_m));
-        assert!((3.0..=4.0).contains(&a.next_row_z_m));
+        assert!((0.85..=1.2).contains(&a.wall_z_m));
+        assert!((4.7..=5.2).contains(&a.next_row_z_m));
         let el = a.light.sun_elevation_deg;
         assert!((20.0..=70.0).contains(&el));
         for ap in &a.apples {

@@ -1,5 +1,6 @@
 //! reachflow's integration tests: one binary, helpers in `common`.
 
+mod arm;
 mod common;
 mod config;
 mod folders;

@@ -11,11 +11,11 @@ fn small_run() -> (tempfile::TempDir, std::path::PathBuf) {
     write_bag(&bags, &a);
     write_bag(&bags, &small_spec("south", 3));
     // The tables the shipped queries read (the pattern scene has no ground truth: 0 rows).
-    let p = pipeline(
-        dir.path(),
-        "",
-        "stages:\n  - id: frame_quality\n    kind: frame_quality\n    inputs: [frames]\n  - id: gt_apples\n    kind: gt_apples\n    inputs: [frames]\n  - id: detections\n    kind: detect\n    inputs: [frames]\n  - id: candidates\n    kind: depth\n    inputs: [detections]\n  - id: points\n    kind: project\n    inputs: [candidates]\n  - id: perception_eval\n    kind: perception_eval\n    inputs: [points]\n",
+    let stages = format!(
+        "stages:\n  - id: frame_quality\n    kind: frame_quality\n    inputs: [frames]\n  - id: gt_apples\n    kind: gt_apples\n    inputs: [frames]\n  - id: detections\n    kind: detect\n    inputs: [frames]\n  - id: candidates\n    kind: depth\n    inputs: [detections]\n  - id: points\n    kind: project\n    inputs: [candidates]\n  - id: perception_eval\n    kind: perception_eval\n    inputs: [points]\n  - id: labels\n    kind: label\n    inputs: [points]\n    urdf: {urdf}\n",
+        urdf = concat!(env!("CARGO_MANIFEST_DIR"), "/data/arms/orchard_pprrr.urdf")
     );
+    let p = pipeline(dir.path(), "", &stages);
     let out = cli(
         dir.path(),
         &["run", p.to_str().unwrap(), "--progress", "quiet"],
