@@ -1317,7 +1317,12 @@ mod tests {
             let s = scene(session);
             for f in (0..40).step_by(8) {
                 let fr = render_frame(&s, f);
-                for a in fr.apples.iter().filter(|a| a.visible_fraction >= 0.9) {
+                // The next row is beyond the depth range: front-row apples only.
+                for a in fr
+                    .apples
+                    .iter()
+                    .filter(|a| a.visible_fraction >= 0.9 && !a.next_row)
+                {
                     let c = a.centre_cam;
                     let front = [
                         c[0] - DEPTH_OFFSET_M[0],
@@ -1372,7 +1377,8 @@ mod tests {
                 "session {session}: sun {sun:.2}, invalid depth {:.1} %",
                 share * 100.0
             );
-            assert!((0.01..=0.25).contains(&share), "{share}");
+            // Dropouts plus the gaps where only the next row (beyond 4.5 m) is seen.
+            assert!((0.01..=0.40).contains(&share), "{share}");
         }
         assert!(seen[0] && seen[1]);
     }
@@ -1399,7 +1405,7 @@ mod tests {
                     .filter(|a| a.visible_fraction > 0.0 && a.visible_fraction < 0.7)
                     .count();
                 for a in fr.apples.iter().filter(|a| a.next_row) {
-                    assert!((3.0..=4.2).contains(&a.centre_cam[2]), "{a:?}");
+                    assert!((4.4..=5.5).contains(&a.centre_cam[2]), "{a:?}");
                     next += 1;
                 }
                 // Colour of each visible apple's pixels, from the id buffer.

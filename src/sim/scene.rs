@@ -1005,7 +1005,7 @@ mod tests {
         for ap in &a.apples {
             assert!((0.035..=0.045).contains(&ap.radius));
             if ap.next_row {
-                assert!((3.02..4.18).contains(&ap.centre[2]), "{:?}", ap.centre);
+                assert!((4.48..5.42).contains(&ap.centre[2]), "{:?}", ap.centre);
             } else {
                 assert!((0.6..1.7).contains(&ap.centre[2]), "{:?}", ap.centre);
             }

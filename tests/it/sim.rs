@@ -111,11 +111,12 @@ fn ground_truth_boxes_centres_depth_and_occlusion_are_consistent() {
         edge, "some\ntrue\n",
         "apples cut by the image edge are in the truth"
     );
-    // Apples are 35–45 mm, the front row is 0.7–1.7 m away, the next row 3–4.2 m.
+    // Apples are 35–45 mm, the front row is 0.6–1.7 m away, the next row 4.4–5.5 m.
     let ranges = sql_csv(
         &run,
         "SELECT next_row, min(radius_m) >= 0.035 AND max(radius_m) <= 0.045 AS radius_ok, \
-         min(z_m) > 0.6 AS near_ok, max(z_m) < 4.3 AS far_ok FROM gt GROUP BY next_row ORDER BY next_row",
+         min(z_m) > 0.6 AS near_ok, max(z_m) < CASE WHEN next_row THEN 5.5 ELSE 1.7 END AS far_ok \
+         FROM gt GROUP BY next_row ORDER BY next_row",
     );
     assert_eq!(
         ranges,
