@@ -3,8 +3,8 @@
 //! and unreachable targets apart.
 //!
 //! Workload: 30 rendered orchard frames (the built-in simulator, seed 2026); the targets are the
-//! ground-truth apples' front points in the arm frame (paper t), about 20–40 a frame, the depth
-//! images are the frames' own. Benchmarks:
+//! front-row ground-truth apples at least 25 % visible, as front points in the arm frame (paper
+//! t), the depth images are the frames' own. Benchmarks:
 //! - `analytic/solve`: the IK call alone.
 //! - `analytic+corridor/labels`: IK, fruit check and depth-point corridor query per target, the
 //!   frame's grid built beforehand (the per-label cost).
@@ -47,7 +47,8 @@ fn workload() -> Vec<Work> {
             let targets = fr
                 .apples
                 .iter()
-                .filter(|a| a.visible_fraction > 0.0)
+                // What becomes a candidate: front-row apples at least a quarter visible.
+                .filter(|a| a.visible_fraction >= 0.25 && !a.next_row)
                 .map(|a| {
                     let c = a.centre_cam;
                     [

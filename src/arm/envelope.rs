@@ -172,16 +172,20 @@ where
         grow(i as f64 * c, j as f64 * c);
         grow((i + 1) as f64 * c, (j + 1) as f64 * c);
     }
-    for m in markers {
-        let (h, v) = view.coords(m.p);
-        if h.is_finite() && v.is_finite() {
-            grow(h, v);
-        }
-    }
     if h0 > h1 {
         (h0, h1, v0, v1) = (0.0, 1.0, 0.0, 1.0);
     }
-    let pad = 0.05 * (h1 - h0).max(v1 - v0);
+    // The view is the envelope with a margin: candidates far outside it (the next row, the
+    // ground) would shrink the envelope to a corner; they are counted in the legend instead.
+    let pad = 0.3;
+    let inside = |h: f64, v: f64| {
+        h.is_finite()
+            && v.is_finite()
+            && h >= h0 - pad
+            && h <= h1 + pad
+            && v >= v0 - pad
+            && v <= v1 + pad
+    };
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 22))
         .margin(12)
@@ -218,19 +222,35 @@ where
     ];
     let colours = [REACHABLE, BLOCKED, UNREACHABLE];
     for k in [2usize, 1, 0] {
-        let n = markers.iter().filter(|m| class(m.reason) == k).count();
+        let of_class: Vec<(f64, f64)> = markers
+            .iter()
+            .filter(|m| class(m.reason) == k)
+            .map(|m| view.coords(m.p))
+            .collect();
+        let shown: Vec<(f64, f64)> = of_class
+            .iter()
+            .copied()
+            .filter(|&(h, v)| inside(h, v))
+            .collect();
+        let outside = of_class.len() - shown.len();
         let colour = colours[k];
+        let label = if outside > 0 {
+            format!(
+                "{} ({}, {outside} beyond the view)",
+                names[k],
+                of_class.len()
+            )
+        } else {
+            format!("{} ({})", names[k], of_class.len())
+        };
         chart
             .draw_series(
-                markers
-                    .iter()
-                    .filter(|m| class(m.reason) == k)
-                    .map(|m| view.coords(m.p))
-                    .filter(|(h, v)| h.is_finite() && v.is_finite())
+                shown
+                    .into_iter()
                     .map(|(h, v)| Circle::new((h, v), 2, colour.mix(0.6).filled())),
             )
             .map_err(e)?
-            .label(format!("{} ({n})", names[k]))
+            .label(label)
             .legend(move |(x, y)| Circle::new((x + 6, y), 4, colour.filled()));
     }
     chart

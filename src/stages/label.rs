@@ -316,16 +316,40 @@ pub fn obstacle_grid(
     }
     let stride = stride.max(1) as usize;
     let (w, h) = (depth.width as usize, depth.height as usize);
+    // p_arm = R·(z·(a_u, b_v, 1)) + t = z·(a_u·R₀ + (b_v·R₁ + R₂)) + t with R's columns R₀..R₂,
+    // a_u = (u − cx)/fx, b_v = (v − cy)/fy: one column term per u and one row term per v, so
+    // each pixel costs three multiply–adds (this loop runs over every depth pixel of a frame).
+    let r = arm_from_depth.0.rotation.to_rotation_matrix();
+    let r = r.matrix();
+    let t = arm_from_depth.translation();
+    let col: Vec<[f64; 3]> = (0..w)
+        .map(|u| {
+            let a = (u as f64 - k.cx) / k.fx;
+            [a * r[(0, 0)], a * r[(1, 0)], a * r[(2, 0)]]
+        })
+        .collect();
     let mut pts = Vec::new();
     for v in (0..h).step_by(stride) {
-        for u in (0..w).step_by(stride) {
-            let z = depth.m.get(v * w + u).copied().unwrap_or(0.0) as f64;
+        let b = (v as f64 - k.cy) / k.fy;
+        let row = [
+            b * r[(0, 1)] + r[(0, 2)],
+            b * r[(1, 1)] + r[(1, 2)],
+            b * r[(2, 1)] + r[(2, 2)],
+        ];
+        let line = &depth.m[(v * w).min(depth.m.len())..((v + 1) * w).min(depth.m.len())];
+        for (u, &zf) in line.iter().enumerate().step_by(stride) {
+            let z = zf as f64;
             if !(z.is_finite() && z > 0.0) {
                 continue;
             }
-            let p = arm_from_depth.apply(k.back_project(u as f64, v as f64, z));
-            if p[0] >= x0 && p[0] <= x1 && p[1] >= y0 && p[1] <= y1 && p[2] >= z0 && p[2] <= z1 {
-                pts.push([p[0] as f32, p[1] as f32, p[2] as f32]);
+            let pz = z * (col[u][2] + row[2]) + t[2];
+            if pz < z0 || pz > z1 {
+                continue;
+            }
+            let px = z * (col[u][0] + row[0]) + t[0];
+            let py = z * (col[u][1] + row[1]) + t[1];
+            if px >= x0 && px <= x1 && py >= y0 && py <= y1 {
+                pts.push([px as f32, py as f32, pz as f32]);
             }
         }
     }
@@ -463,5 +487,65 @@ impl FrameStage for LabelStage {
         cols.push(u64s(&rows, |r| r.ns));
         cols.push(strs(&rows, |_| part.session));
         RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Intrinsics;
+    use crate::io::image::DepthImage;
+
+    #[test]
+    fn the_fast_depth_transform_matches_the_pose() {
+        let k = Intrinsics {
+            width: 40,
+            height: 30,
+            fx: 36.0,
+            fy: 35.0,
+            cx: 19.5,
+            cy: 14.5,
+        };
+        let m: Vec<f32> = (0..1200)
+            .map(|i| {
+                if i % 17 == 0 {
+                    0.0
+                } else {
+                    0.9 + (i % 23) as f32 * 0.01
+                }
+            })
+            .collect();
+        let depth = DepthImage {
+            width: 40,
+            height: 30,
+            m,
+        };
+        let pose = Pose::from_tq([0.7, 0.4, 0.5], [0.05, -0.1, 0.02, 1.0]).unwrap();
+        let c = CorridorConfig {
+            exclude_radius_m: 0.0,
+            ..CorridorConfig::default()
+        };
+        let targets = [[0.7, 0.4, 1.6], [1.0, 0.6, 1.7], [0.4, 0.2, 1.55]];
+        let fast = obstacle_grid(&depth, &pose, &k, &targets, &c, 1);
+        let mut pts = Vec::new();
+        for v in 0..30 {
+            for u in 0..40 {
+                let z = depth.m[v * 40 + u] as f64;
+                if z > 0.0 {
+                    let p = pose.apply(k.back_project(u as f64, v as f64, z));
+                    pts.push([p[0] as f32, p[1] as f32, p[2] as f32]);
+                }
+            }
+        }
+        let slow = ObstacleGrid::build(&pts, c.radius_m);
+        assert!(!fast.is_empty());
+        assert!(targets.iter().all(|t| slow.count_in_corridor(*t, &c) > 0));
+        for t in targets {
+            assert_eq!(
+                fast.count_in_corridor(t, &c),
+                slow.count_in_corridor(t, &c),
+                "{t:?}"
+            );
+        }
     }
 }
