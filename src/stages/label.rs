@@ -328,6 +328,25 @@ pub fn obstacle_grid(
             [a * r[(0, 0)], a * r[(1, 0)], a * r[(2, 0)]]
         })
         .collect();
+    // Only points near some target's axis can count: a bitmap of the (x, y) cells of side
+    // `radius_m` around each target (3 × 3), over the targets' box.
+    let cell = c.radius_m.max(1e-3);
+    let (nx, ny) = (
+        (((x1 - x0) / cell) as usize + 1).min(4096),
+        (((y1 - y0) / cell) as usize + 1).min(4096),
+    );
+    let mut near = vec![false; nx * ny];
+    for t in targets {
+        let (cx, cy) = (((t[0] - x0) / cell) as i64, ((t[1] - y0) / cell) as i64);
+        for dy in -1..=1 {
+            for dx in -1..=1 {
+                let (ix, iy) = (cx + dx, cy + dy);
+                if ix >= 0 && iy >= 0 && (ix as usize) < nx && (iy as usize) < ny {
+                    near[iy as usize * nx + ix as usize] = true;
+                }
+            }
+        }
+    }
     let mut pts = Vec::new();
     for v in (0..h).step_by(stride) {
         let b = (v as f64 - k.cy) / k.fy;
@@ -349,7 +368,13 @@ pub fn obstacle_grid(
             let px = z * (col[u][0] + row[0]) + t[0];
             let py = z * (col[u][1] + row[1]) + t[1];
             if px >= x0 && px <= x1 && py >= y0 && py <= y1 {
-                pts.push([px as f32, py as f32, pz as f32]);
+                let (ix, iy) = (
+                    (((px - x0) / cell) as usize).min(nx - 1),
+                    (((py - y0) / cell) as usize).min(ny - 1),
+                );
+                if near[iy * nx + ix] {
+                    pts.push([px as f32, py as f32, pz as f32]);
+                }
             }
         }
     }
