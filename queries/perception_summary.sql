@@ -1,6 +1,7 @@
 -- Detection precision and recall against the simulator's ground truth, and the 3-D error of the
 -- matched candidates, by depth mapping. Recall is for apples at least 50 % visible (the target
--- population) and for every visible apple; precision counts every detection.
+-- population), for those of the front row alone (the next row, 4.7–5.2 m away, shows apples of
+-- 15–20 px), and for every visible apple; precision counts every detection.
 -- Run: reachflow sql --run runs/orchard -f queries/perception_summary.sql
 SELECT mapping,
        sum(CASE WHEN outcome = 'tp' THEN 1 ELSE 0 END) AS tp,
@@ -10,6 +11,9 @@ SELECT mapping,
        round(sum(CASE WHEN outcome = 'tp' AND visible_fraction >= 0.5 THEN 1.0 ELSE 0 END)
              / nullif(sum(CASE WHEN outcome IN ('tp', 'fn') AND visible_fraction >= 0.5 THEN 1 ELSE 0 END), 0), 3)
          AS recall_visible_50,
+       round(sum(CASE WHEN outcome = 'tp' AND visible_fraction >= 0.5 AND NOT next_row THEN 1.0 ELSE 0 END)
+             / nullif(sum(CASE WHEN outcome IN ('tp', 'fn') AND visible_fraction >= 0.5 AND NOT next_row THEN 1 ELSE 0 END), 0), 3)
+         AS recall_front_row_50,
        round(sum(CASE WHEN outcome = 'tp' THEN 1.0 ELSE 0 END)
              / nullif(sum(CASE WHEN outcome IN ('tp', 'fn') AND visible_fraction > 0 THEN 1 ELSE 0 END), 0), 3)
          AS recall_any_visible,

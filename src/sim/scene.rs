@@ -686,7 +686,9 @@ impl Builder<'_> {
             y -= 0.07;
         }
         // Fill leaves scattered through the canopy volume of this tree.
-        let fill = (density * 120.0 * spec.spacing) as usize;
+        // The next row is seen only through gaps, small: fewer fill leaves (render time).
+        let per_m = if spec.next_row { 60.0 } else { 120.0 };
+        let fill = (density * per_m * spec.spacing) as usize;
         for _ in 0..fill {
             let yy = d.range(top, first + 0.05);
             let xx = x + d.range(-0.55, 0.55) * spec.spacing;
@@ -901,8 +903,8 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         lean: d.range(-0.03, 0.03),
         spacing: d.range(0.8, 1.0),
         top_y: d.range(-1.0, -0.85),
-        leaf_scale: 1.7,
-        leaf_density: d.range(1.7, 2.3) / 1.5,
+        leaf_scale: 2.2,
+        leaf_density: d.range(1.7, 2.3) / 2.5,
         apples_per_tree: d.range(14.0, 20.0),
         next_row: true,
     };
