@@ -238,6 +238,9 @@ pub struct LabelStage {
     oracle: LabelOracle,
 }
 
+/// An accepted candidate of a frame: its row in the input and its point in the arm frame.
+type Target = (usize, [f64; 3]);
+
 struct Row {
     frame: u32,
     det: u32,
@@ -408,7 +411,7 @@ impl FrameStage for LabelStage {
             .map(|n| col::<Float64Array>(pts, n))
             .collect::<Result<_, _>>()?;
         // Accepted candidates, grouped by frame (rows come in frame order).
-        let mut by_frame: Vec<(u32, Vec<(usize, [f64; 3])>)> = Vec::new();
+        let mut by_frame: Vec<(u32, Vec<Target>)> = Vec::new();
         let mut arm_from_rgb = None;
         for i in 0..pts.num_rows() {
             let (Some(x), Some(y), Some(z)) =
