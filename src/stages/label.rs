@@ -296,6 +296,68 @@ impl LabelStage {
     }
 }
 
+/// Per target, the inclusive depth-pixel rectangle (u0, u1, v0, v1) its corridor box can
+/// project into; targets whose box is wholly outside the image give none.
+fn corridor_rects(
+    arm_from_depth: &Pose,
+    k: &crate::geometry::Intrinsics,
+    targets: &[[f64; 3]],
+    c: &CorridorConfig,
+    w: usize,
+    h: usize,
+) -> Vec<(usize, usize, usize, usize)> {
+    if w == 0 || h == 0 {
+        return Vec::new();
+    }
+    let depth_from_arm = arm_from_depth.inverse();
+    let mut out = Vec::with_capacity(targets.len());
+    for t in targets {
+        let (mut u0, mut u1, mut v0, mut v1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        let mut whole = false;
+        for corner in 0..8 {
+            let x = t[0]
+                + if corner & 1 == 0 {
+                    -c.radius_m
+                } else {
+                    c.radius_m
+                };
+            let y = t[1]
+                + if corner & 2 == 0 {
+                    -c.radius_m
+                } else {
+                    c.radius_m
+                };
+            let z = t[2] - if corner & 4 == 0 { c.length_m } else { 0.0 };
+            let p = depth_from_arm.apply([x, y, z]);
+            match k.project(p) {
+                Some((u, v)) if p[2] > 1e-3 && u.is_finite() && v.is_finite() => {
+                    u0 = u0.min(u);
+                    u1 = u1.max(u);
+                    v0 = v0.min(v);
+                    v1 = v1.max(v);
+                }
+                _ => whole = true,
+            }
+        }
+        if whole {
+            out.push((0, w - 1, 0, h - 1));
+            continue;
+        }
+        let (wf, hf) = ((w - 1) as f64, (h - 1) as f64);
+        if u1 < -1.0 || v1 < -1.0 || u0 > wf + 1.0 || v0 > hf + 1.0 {
+            continue;
+        }
+        let clamp = |v: f64, hi: f64| v.clamp(0.0, hi) as usize;
+        out.push((
+            clamp((u0 - 1.0).floor(), wf),
+            clamp((u1 + 1.0).ceil(), wf),
+            clamp((v0 - 1.0).floor(), hf),
+            clamp((v1 + 1.0).ceil(), hf),
+        ));
+    }
+    out
+}
+
 /// The frame's depth points in the arm frame that could lie in some target's corridor, indexed:
 /// every `stride`-th valid depth pixel, back-projected with the depth intrinsics `k` and moved by
 /// `arm_from_depth`, kept when inside the box spanned by the targets' corridors.
@@ -350,8 +412,24 @@ pub fn obstacle_grid(
             }
         }
     }
+    // Only pixels that can see some corridor are read: each corridor's bounding box projected
+    // into the depth image (a convex box lies inside the hull of its corners' projections; a
+    // box reaching behind the camera takes the whole image).
+    let rects = corridor_rects(arm_from_depth, k, targets, c, w, h);
+    let mut spans: Vec<(usize, usize)> = Vec::new();
     let mut pts = Vec::new();
     for v in (0..h).step_by(stride) {
+        spans.clear();
+        spans.extend(
+            rects
+                .iter()
+                .filter(|r| r.2 <= v && v <= r.3)
+                .map(|r| (r.0, r.1)),
+        );
+        if spans.is_empty() {
+            continue;
+        }
+        spans.sort_unstable();
         let b = (v as f64 - k.cy) / k.fy;
         let row = [
             b * r[(0, 1)] + r[(0, 2)],
@@ -359,24 +437,31 @@ pub fn obstacle_grid(
             b * r[(2, 1)] + r[(2, 2)],
         ];
         let line = &depth.m[(v * w).min(depth.m.len())..((v + 1) * w).min(depth.m.len())];
-        for (u, &zf) in line.iter().enumerate().step_by(stride) {
-            let z = zf as f64;
-            if !(z.is_finite() && z > 0.0) {
-                continue;
-            }
-            let pz = z * (col[u][2] + row[2]) + t[2];
-            if pz < z0 || pz > z1 {
-                continue;
-            }
-            let px = z * (col[u][0] + row[0]) + t[0];
-            let py = z * (col[u][1] + row[1]) + t[1];
-            if px >= x0 && px <= x1 && py >= y0 && py <= y1 {
-                let (ix, iy) = (
-                    (((px - x0) / cell) as usize).min(nx - 1),
-                    (((py - y0) / cell) as usize).min(ny - 1),
-                );
-                if near[iy * nx + ix] {
-                    pts.push([px as f32, py as f32, pz as f32]);
+        let mut next_u = 0usize; // pixels before this are done (spans overlap)
+        for &(a, bu) in spans.iter() {
+            let start = a.max(next_u).div_ceil(stride) * stride;
+            let end = (bu + 1).min(line.len());
+            next_u = next_u.max(end);
+            for u in (start..end).step_by(stride) {
+                let zf = line[u];
+                let z = zf as f64;
+                if !(z.is_finite() && z > 0.0) {
+                    continue;
+                }
+                let pz = z * (col[u][2] + row[2]) + t[2];
+                if pz < z0 || pz > z1 {
+                    continue;
+                }
+                let px = z * (col[u][0] + row[0]) + t[0];
+                let py = z * (col[u][1] + row[1]) + t[1];
+                if px >= x0 && px <= x1 && py >= y0 && py <= y1 {
+                    let (ix, iy) = (
+                        (((px - x0) / cell) as usize).min(nx - 1),
+                        (((py - y0) / cell) as usize).min(ny - 1),
+                    );
+                    if near[iy * nx + ix] {
+                        pts.push([px as f32, py as f32, pz as f32]);
+                    }
                 }
             }
         }
