@@ -111,7 +111,7 @@ fn bench(c: &mut Criterion) {
             let mut reachable = 0usize;
             for (w, grid) in work.iter().zip(&grids) {
                 for me in 0..w.targets.len() {
-                    let r = label_one(&oracle, &cc, grid, &w.targets, me);
+                    let r = label_one(&oracle, &cc, grid, &w.targets, me, 1);
                     reachable += (r.0 == reachflow::arm::Reason::Reachable) as usize;
                 }
             }
@@ -135,7 +135,7 @@ fn bench(c: &mut Criterion) {
         let grid = obstacle_grid(&w.depth, &arm_from_depth, &k, &w.targets, &cc, 1);
         (0..w.targets.len())
             .filter(|&me| {
-                label_one(&oracle, &cc, &grid, &w.targets, me).0
+                label_one(&oracle, &cc, &grid, &w.targets, me, 1).0
                     == reachflow::arm::Reason::Reachable
             })
             .count()

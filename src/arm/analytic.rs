@@ -39,12 +39,16 @@ fn near(a: f64, b: f64) -> bool {
     (a - b).abs() < 1e-9
 }
 
-/// `v`, or `v ± 2π`, within `[lo, hi]`.
+/// `v + 2πk` for the k that puts it within `[lo, hi]` (any k), or `None`.
 fn fit_angle(v: f64, lo: f64, hi: f64) -> Option<f64> {
     let tau = std::f64::consts::TAU;
-    [v, v - tau, v + tau]
+    if !v.is_finite() {
+        return None;
+    }
+    let a = lo + (v - lo).rem_euclid(tau); // in [lo, lo + 2π)
+    [a - tau, a, a + tau]
         .into_iter()
-        .find(|a| *a >= lo - TOL && *a <= hi + TOL)
+        .find(|x| *x >= lo - TOL && *x <= hi + TOL)
 }
 
 impl Pprrr {

@@ -325,6 +325,29 @@ mod tests {
             agree += ok as usize;
         }
         assert!(agree as f64 >= 0.97 * inside as f64, "{agree}/{inside}");
+        // The other way round: reachable targets fall in a filled cell of every view.
+        let mut st = 3u64;
+        let mut next = || {
+            st = st
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (st >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut checked = 0;
+        while checked < 300 {
+            let t = [-0.1 + 1.7 * next(), -0.8 + 1.6 * next(), 0.4 + 1.6 * next()];
+            if arm.solve(t).is_err() {
+                continue;
+            }
+            checked += 1;
+            for v in &env.views {
+                let (h, vv) = v.coords(t);
+                let cell = ((h / 0.02).floor() as i32, (vv / 0.02).floor() as i32);
+                let near = (-1..=1)
+                    .any(|dx| (-1..=1).any(|dy| v.cells.contains(&(cell.0 + dx, cell.1 + dy))));
+                assert!(near, "{t:?} reachable but outside the {} view", v.name);
+            }
+        }
         // The reach ends at 0.35 + 0.55 + 0.80 + 0.22 = 1.92 m.
         let zmax = side.cells.iter().map(|c| c.0).max().unwrap() as f64 * 0.02;
         assert!((1.88..1.94).contains(&zmax), "{zmax}");

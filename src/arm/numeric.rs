@@ -254,6 +254,7 @@ mod tests {
     use super::super::chain::tests::reference;
     use super::super::tip_error;
     use super::*;
+    use crate::arm::Chain;
 
     /// A deterministic stream of uniform numbers (SplitMix64).
     fn uniform(state: &mut u64) -> f64 {
@@ -299,7 +300,8 @@ mod tests {
                     // envelope's edge it may succeed where the exact answer is no; then a point
                     // within 1 mm of the target must be exactly reachable.
                     let near = (0..27).any(|k| {
-                        let d = [k % 3, (k / 3) % 3, k / 9].map(|i| (i as f64 - 1.0) * 8e-4);
+                        // ±0.55 mm per axis: the cube's corners are 0.95 mm away.
+                        let d = [k % 3, (k / 3) % 3, k / 9].map(|i| (i as f64 - 1.0) * 5.5e-4);
                         analytic
                             .solve([t[0] + d[0], t[1] + d[1], t[2] + d[2]])
                             .is_ok()
@@ -326,6 +328,49 @@ mod tests {
         // Both classes must be well represented for the comparison to mean anything.
         assert!(reach_a > n / 10 && reach_a < 9 * n / 10, "{reach_a}");
         assert!(share >= 0.99, "agreement {share}");
+    }
+
+    #[test]
+    fn numeric_solves_an_arm_of_another_family() {
+        // Five revolute joints (not PPRRR): targets made by forward kinematics from random q
+        // with the gripper levelled are found again, within limits and on target.
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/arms/rrrrr.urdf");
+        let chain = Chain::from_urdf_file(&path).unwrap();
+        assert!(Pprrr::new(chain.clone()).is_err());
+        let numeric = Dls::new(chain.clone(), &NumericConfig::default());
+        let axis_z = |q: &[f64]| crate::arm::chain::position_and_approach(&chain.fk(q)).1[2];
+        let mut s = 5u64;
+        let (mut tried, mut solved, mut draws) = (0, 0, 0);
+        while tried < 40 && draws < 4000 {
+            draws += 1;
+            let mut q: Vec<f64> = chain
+                .joints
+                .iter()
+                .map(|j| j.lower + (j.upper - j.lower) * uniform(&mut s))
+                .collect();
+            // The tool points along +z when the pitch joints cancel (q4 = −(q2 + q3)) and the
+            // two joints about y cancel (q5 = −q1).
+            q[3] = -(q[1] + q[2]);
+            q[4] = -q[0];
+            if !chain.within_limits(&q, 0.0) {
+                continue;
+            }
+            if axis_z(&q) < 1.0 - 1e-9 {
+                continue;
+            }
+            let (p, _) = crate::arm::chain::position_and_approach(&chain.fk(&q));
+            tried += 1;
+            if let Ok(sol) = numeric.solve(p) {
+                let (d, pitch) = tip_error(&chain, &sol, p);
+                assert!(chain.within_limits(&sol, 1e-9), "{sol:?}");
+                assert!(d <= 1e-3 && pitch <= 1e-3, "{p:?}: {d} {pitch}");
+                solved += 1;
+            }
+        }
+        eprintln!("rrrrr: solved {solved}/{tried} horizontal-gripper targets ({draws} draws)");
+        assert!(tried >= 20, "{tried} targets from {draws} draws");
+        assert!(solved as f64 >= 0.9 * tried as f64, "{solved}/{tried}");
     }
 
     #[test]

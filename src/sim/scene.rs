@@ -19,7 +19,7 @@
 //!   thinned crop: singles, a touching pair one time in four, 12 cm between clusters. The wall
 //!   distance, leaf placement and thinning were tuned (simulator v3) so that 55–70 % of accepted
 //!   candidates are reachable for the reference arm (DESIGN.md §5: tune the scene, not the arm). Trellis posts (r 5 cm) every 8–10 m carry 2–3 horizontal wires (r 2 mm).
-//! * **Next row.** A second wall at z = 4.7–5.2 m (rows 3.5–4.0 m apart; beyond the depth range) with its own trees, leaves and apples (coarser
+//! * **Next row.** A second wall at z = 4.7–5.2 m (rows 3.5–4.35 m apart; beyond the depth range) with its own trees, leaves and apples (coarser
 //!   leaves: it is only ever seen small). Its apples are real apples of the ground truth.
 //! * **Ground and sky.** The ground is the plane y = 1.0–1.2 m (grass/soil texture); the sky is
 //!   what no ray hits above it.
@@ -876,7 +876,7 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         exposure_ev: d.range(-0.3, 0.3),
     };
     let wall_z = d.range(0.85, 1.2);
-    // Rows 3.5–4.0 m apart: the next row's wall lies beyond the Kinect's 4.5 m depth range (its
+    // Rows 3.5–4.35 m apart: the next row's wall lies beyond the Kinect's 4.5 m depth range (its
     // apples are seen in colour, without depth).
     let next_z = d.range(4.7, 5.2);
     let ground_y = d.range(1.0, 1.2);

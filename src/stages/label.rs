@@ -65,7 +65,8 @@ pub struct LabelConfig {
     /// The approach corridor's margins.
     #[serde(default)]
     pub corridor: CorridorConfig,
-    /// Use every n-th depth pixel (in both directions) as a corridor obstacle point.
+    /// Use every n-th depth pixel (in both directions) as a corridor obstacle point; each then
+    /// counts as n² points, so `max_blocking_points` keeps its full-resolution meaning.
     #[serde(default = "one")]
     #[schemars(range(min = 1, max = 16))]
     pub depth_stride_px: u32,
@@ -254,17 +255,22 @@ struct Row {
 }
 
 /// The label of one target given its frame's obstacles: kinematics, then the corridor.
+/// `point_weight` is the number of depth pixels each grid point stands for (stride²), so the
+/// blocking count is always in full-resolution depth points.
 pub fn label_one(
     oracle: &LabelOracle,
     corridor: &CorridorConfig,
     grid: &ObstacleGrid,
     targets: &[[f64; 3]],
     me: usize,
+    point_weight: u32,
 ) -> (Reason, Option<Vec<f64>>, u32, u32, u64) {
     let t = targets[me];
     let (kin, ns) = oracle.solve_timed(t);
     let fruit = fruit_in_corridor(t, targets, me, corridor);
-    let points = grid.count_in_corridor(t, corridor);
+    let points = grid
+        .count_in_corridor(t, corridor)
+        .saturating_mul(point_weight.max(1));
     match kin {
         Err(r) => (r, None, fruit, points, ns),
         Ok(q) => {
@@ -369,6 +375,17 @@ pub fn obstacle_grid(
     c: &CorridorConfig,
     stride: u32,
 ) -> ObstacleGrid {
+    // Targets beyond a kilometre (corrupt depth) cannot be near any depth point; leaving them
+    // out keeps the boxes and grids below finite and small.
+    let targets: Vec<[f64; 3]> = targets
+        .iter()
+        .copied()
+        .filter(|t| t.iter().all(|v| v.is_finite() && v.abs() < 1e3))
+        .collect();
+    let targets = &targets[..];
+    if targets.is_empty() {
+        return ObstacleGrid::default();
+    }
     let (mut x0, mut x1, mut y0, mut y1, mut z0, mut z1) =
         (f64::MAX, f64::MIN, f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for t in targets {
@@ -397,8 +414,8 @@ pub fn obstacle_grid(
     // `radius_m` around each target (3 × 3), over the targets' box.
     let cell = c.radius_m.max(1e-3);
     let (nx, ny) = (
-        (((x1 - x0) / cell) as usize + 1).min(4096),
-        (((y1 - y0) / cell) as usize + 1).min(4096),
+        ((x1 - x0) / cell).clamp(0.0, 4095.0) as usize + 1,
+        ((y1 - y0) / cell).clamp(0.0, 4095.0) as usize + 1,
     );
     let mut near = vec![false; nx * ny];
     for t in targets {
@@ -495,8 +512,8 @@ impl FrameStage for LabelStage {
             .iter()
             .map(|n| col::<Float64Array>(pts, n))
             .collect::<Result<_, _>>()?;
-        // Accepted candidates, grouped by frame (rows come in frame order).
-        let mut by_frame: Vec<(u32, Vec<Target>)> = Vec::new();
+        // Accepted candidates, grouped by frame (whatever the row order).
+        let mut by_frame: std::collections::BTreeMap<u32, Vec<Target>> = Default::default();
         let mut arm_from_rgb = None;
         for i in 0..pts.num_rows() {
             let (Some(x), Some(y), Some(z)) =
@@ -508,9 +525,14 @@ impl FrameStage for LabelStage {
             let [Some(cx), Some(cy), Some(cz)] = cam else {
                 continue;
             };
-            let t = *arm_from_rgb.get_or_insert(self.arm_from_rgb(part)?);
+            let t = match arm_from_rgb {
+                Some(t) => t,
+                None => *arm_from_rgb.insert(self.arm_from_rgb(part)?),
+            };
             let want = t.apply([cx, cy, cz]);
-            if (0..3).any(|k| (want[k] - [x, y, z][k]).abs() > 1e-6) {
+            // Written as "not close" so that a NaN is a mismatch too.
+            let close = |d: f64| d.abs() <= 1e-6;
+            if (0..3).any(|k| !close(want[k] - [x, y, z][k])) {
                 return Err(format!(
                     "session `{}` frame {}: the points' p_arm is not this stage's arm transform \
                      of p_cam ({:?} vs {:?}); give `label` the same arm_transform / \
@@ -521,10 +543,10 @@ impl FrameStage for LabelStage {
                     want
                 ));
             }
-            match by_frame.last_mut() {
-                Some((f, v)) if *f == frame.value(i) => v.push((i, [x, y, z])),
-                _ => by_frame.push((frame.value(i), vec![(i, [x, y, z])])),
-            }
+            by_frame
+                .entry(frame.value(i))
+                .or_default()
+                .push((i, [x, y, z]));
         }
         let mut rows = Vec::new();
         if !by_frame.is_empty() {
@@ -538,7 +560,9 @@ impl FrameStage for LabelStage {
                 ));
             };
             let arm_from_depth = Pose(arm_from_rgb.0 * rgb_from_depth.0);
-            for (f, cands) in &by_frame {
+            let stride = self.cfg.depth_stride_px.max(1);
+            let weight = stride.saturating_mul(stride);
+            for (f, cands) in by_frame.iter() {
                 let frame_img = part
                     .frames
                     .iter()
@@ -546,6 +570,13 @@ impl FrameStage for LabelStage {
                     .and_then(|x| x.depth.as_ref());
                 let targets: Vec<[f64; 3]> = cands.iter().map(|(_, p)| *p).collect();
                 let grid = match frame_img {
+                    Some(d) if (d.width, d.height) != (k.width, k.height) => {
+                        return Err(format!(
+                            "session `{}` frame {f}: the depth image is {}×{} but its CameraInfo \
+                             says {}×{}; the corridor's depth points would be misplaced",
+                            part.session, d.width, d.height, k.width, k.height
+                        ));
+                    }
                     Some(d) => obstacle_grid(
                         d,
                         &arm_from_depth,
@@ -562,8 +593,14 @@ impl FrameStage for LabelStage {
                     }
                 };
                 for (me, (i, p)) in cands.iter().enumerate() {
-                    let (reason, q, fruit, points, ns) =
-                        label_one(&self.oracle, &self.cfg.corridor, &grid, &targets, me);
+                    let (reason, q, fruit, points, ns) = label_one(
+                        &self.oracle,
+                        &self.cfg.corridor,
+                        &grid,
+                        &targets,
+                        me,
+                        weight,
+                    );
                     rows.push(Row {
                         frame: *f,
                         det: det.value(*i),
