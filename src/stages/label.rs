@@ -19,7 +19,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::cols::{bools, col, f64_opt, f64s, opt_f64, strs, u32s, u64s};
-use super::project::ArmTransform;
+use super::project::{ArmTransform, identity_q, paper_t};
 use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, TableDecl};
 use crate::arm::analytic::Pprrr;
 use crate::arm::corridor::{CorridorConfig, ObstacleGrid, fruit_in_corridor};
@@ -48,6 +48,13 @@ pub enum OracleKind {
 
 /// The reference arm.
 pub const DEFAULT_URDF: &str = "data/arms/orchard_pprrr.urdf";
+
+/// The blake3 of a URDF file's bytes (empty when unreadable: validation reports that file).
+pub fn urdf_blake3(path: &str) -> String {
+    std::fs::read(path)
+        .map(|b| blake3::hash(&b).to_hex().to_string())
+        .unwrap_or_default()
+}
 
 /// Config of a `label` stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -86,12 +93,6 @@ fn default_urdf() -> String {
 }
 fn one() -> u32 {
     1
-}
-fn paper_t() -> [f64; 3] {
-    [0.76, 0.44, 0.485]
-}
-fn identity_q() -> [f64; 4] {
-    [0.0, 0.0, 0.0, 1.0]
 }
 
 const INPUT_COLUMNS: [(&str, DataType); 9] = [
@@ -189,14 +190,11 @@ impl LabelConfig {
     ) -> Result<Vec<TableDecl>, SchemaProblem> {
         let input = super::frames_input(inputs)?;
         super::require_columns(input, &INPUT_COLUMNS)?;
-        if self.arm_transform == ArmTransform::Fixed
-            && Pose::from_tq(self.translation_m, self.rotation_xyzw).is_none()
-        {
-            return Err(SchemaProblem {
-                field: Some("rotation_xyzw"),
-                message: "the rotation must be a non-zero quaternion x, y, z, w".into(),
-            });
-        }
+        super::project::check_arm_transform(
+            self.arm_transform,
+            self.translation_m,
+            self.rotation_xyzw,
+        )?;
         if !Path::new(&self.urdf).is_file() {
             return Err(SchemaProblem {
                 field: Some("urdf"),
@@ -216,11 +214,9 @@ impl LabelConfig {
         Ok(vec![TableDecl::by_session(id, fields())])
     }
 
-    /// The blake3 of the URDF's bytes (empty when unreadable), for the cache key.
+    /// The blake3 of the URDF's bytes, for the cache key.
     pub fn urdf_hash(&self) -> String {
-        std::fs::read(&self.urdf)
-            .map(|b| blake3::hash(&b).to_hex().to_string())
-            .unwrap_or_default()
+        urdf_blake3(&self.urdf)
     }
 
     /// The runtime stage (loads the arm).
@@ -288,17 +284,12 @@ pub fn label_one(
 
 impl LabelStage {
     fn arm_from_rgb(&self, part: &Partition<'_>) -> Result<Pose, String> {
-        match self.cfg.arm_transform {
-            ArmTransform::Fixed => Pose::from_tq(self.cfg.translation_m, self.cfg.rotation_xyzw)
-                .ok_or_else(|| "the rotation must be a non-zero quaternion".to_string()),
-            ArmTransform::TfStatic => part.calib.arm_from_rgb.ok_or_else(|| {
-                format!(
-                    "session `{}` has no arm_base ← colour transform on /tf_static; use \
-                     `arm_transform: fixed` with `translation_m`",
-                    part.session
-                )
-            }),
-        }
+        super::project::arm_from_rgb(
+            self.cfg.arm_transform,
+            self.cfg.translation_m,
+            self.cfg.rotation_xyzw,
+            part,
+        )
     }
 }
 

@@ -375,10 +375,7 @@ impl StageConfig {
         let v = match self {
             StageConfig::Label(c) => with_urdf(serde_json::to_value(c), c.urdf_hash()),
             StageConfig::Envelope(c) => {
-                let h = std::fs::read(&c.urdf)
-                    .map(|b| blake3::hash(&b).to_hex().to_string())
-                    .unwrap_or_default();
-                with_urdf(serde_json::to_value(c), h)
+                with_urdf(serde_json::to_value(c), label::urdf_blake3(&c.urdf))
             }
             StageConfig::Detect(c) => serde_json::to_value(c),
             StageConfig::Depth(c) => serde_json::to_value(c),

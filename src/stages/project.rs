@@ -51,11 +51,49 @@ pub struct ProjectConfig {
     pub rotation_xyzw: [f64; 4],
 }
 
-fn paper_t() -> [f64; 3] {
+/// The paper's t.
+pub fn paper_t() -> [f64; 3] {
     [0.76, 0.44, 0.485]
 }
-fn identity_q() -> [f64; 4] {
+/// The identity rotation as x, y, z, w.
+pub fn identity_q() -> [f64; 4] {
     [0.0, 0.0, 0.0, 1.0]
+}
+
+/// The config check of an arm transform (for every stage that takes one).
+pub fn check_arm_transform(
+    kind: ArmTransform,
+    t: [f64; 3],
+    q: [f64; 4],
+) -> Result<(), SchemaProblem> {
+    if kind == ArmTransform::Fixed && Pose::from_tq(t, q).is_none() {
+        return Err(SchemaProblem {
+            field: Some("rotation_xyzw"),
+            message: "the rotation must be a non-zero quaternion x, y, z, w".into(),
+        });
+    }
+    Ok(())
+}
+
+/// The arm ← colour camera transform for a partition: from the config or from /tf_static.
+pub fn arm_from_rgb(
+    kind: ArmTransform,
+    t: [f64; 3],
+    q: [f64; 4],
+    part: &Partition<'_>,
+) -> Result<Pose, String> {
+    match kind {
+        ArmTransform::Fixed => {
+            Pose::from_tq(t, q).ok_or_else(|| "the rotation must be a non-zero quaternion".into())
+        }
+        ArmTransform::TfStatic => part.calib.arm_from_rgb.ok_or_else(|| {
+            format!(
+                "session `{}` has no arm_base ← colour transform on /tf_static; use \
+                 `arm_transform: fixed` with `translation_m`",
+                part.session
+            )
+        }),
+    }
 }
 
 impl Default for ProjectConfig {
@@ -123,14 +161,7 @@ impl ProjectConfig {
     ) -> Result<Vec<TableDecl>, SchemaProblem> {
         let input = super::frames_input(inputs)?;
         super::require_columns(input, &CANDIDATE_COLUMNS)?;
-        if self.arm_transform == ArmTransform::Fixed
-            && Pose::from_tq(self.translation_m, self.rotation_xyzw).is_none()
-        {
-            return Err(SchemaProblem {
-                field: Some("rotation_xyzw"),
-                message: "the rotation must be a non-zero quaternion x, y, z, w".into(),
-            });
-        }
+        check_arm_transform(self.arm_transform, self.translation_m, self.rotation_xyzw)?;
         let extra = POINT_COLUMNS
             .iter()
             .map(|n| Field::new(*n, DataType::Float64, true))
@@ -154,17 +185,12 @@ impl FrameStage for ProjectConfig {
         _ctx: &StageContext,
     ) -> Result<RecordBatch, String> {
         let cands = part.only_input("candidates")?;
-        let arm_from_cam = match self.arm_transform {
-            ArmTransform::Fixed => Pose::from_tq(self.translation_m, self.rotation_xyzw)
-                .ok_or("the rotation must be a non-zero quaternion")?,
-            ArmTransform::TfStatic => part.calib.arm_from_rgb.ok_or_else(|| {
-                format!(
-                    "session `{}` has no arm_base ← colour transform on /tf_static; use \
-                     `arm_transform: fixed` with `translation_m`",
-                    part.session
-                )
-            })?,
-        };
+        let arm_from_cam = arm_from_rgb(
+            self.arm_transform,
+            self.translation_m,
+            self.rotation_xyzw,
+            part,
+        )?;
         let n = cands.num_rows();
         let k = part.calib.rgb;
         if k.is_none() && n > 0 {
