@@ -11,6 +11,7 @@ pub mod cli;
 pub mod config;
 pub mod geometry;
 pub mod io;
+pub mod learn;
 pub mod report;
 pub mod runner;
 pub mod sim;
