@@ -403,22 +403,22 @@ impl Forest {
         let n = x.len() / d;
         let mut out = vec![0.0; n * k];
         let scale = 1.0 / self.trees.len() as f64;
-        out.par_chunks_mut(k * 256)
+        // Rows in blocks of 256, and within a block tree by tree, so each tree's nodes stay in
+        // cache while the block's rows walk it.
+        const BLOCK: usize = 256;
+        out.par_chunks_mut(k * BLOCK)
             .enumerate()
             .for_each(|(chunk, o)| {
-                for (r, probs) in o.chunks_mut(k).enumerate() {
-                    let row = &x[(chunk * 256 + r) * d..(chunk * 256 + r + 1) * d];
-                    for t in &self.trees {
+                let rows = o.len() / k;
+                let base = chunk * BLOCK;
+                for t in &self.trees {
+                    for r in 0..rows {
+                        let row = &x[(base + r) * d..(base + r + 1) * d];
                         let mut i = 0usize;
-                        loop {
+                        let nd = loop {
                             let nd = t.nodes[i];
                             if nd.feature == LEAF {
-                                let v =
-                                    &t.values[nd.value as usize * k..(nd.value as usize + 1) * k];
-                                for (p, q) in probs.iter_mut().zip(v) {
-                                    *p += q;
-                                }
-                                break;
+                                break nd;
                             }
                             // NaN goes right (it is not ≤ the threshold).
                             i = if row[nd.feature as usize] <= nd.threshold {
@@ -426,10 +426,14 @@ impl Forest {
                             } else {
                                 nd.right
                             } as usize;
+                        };
+                        let v = &t.values[nd.value as usize * k..(nd.value as usize + 1) * k];
+                        for (p, q) in o[r * k..(r + 1) * k].iter_mut().zip(v) {
+                            *p += q;
                         }
                     }
-                    probs.iter_mut().for_each(|p| *p *= scale);
                 }
+                o.iter_mut().for_each(|p| *p *= scale);
             });
         Ok(out)
     }
