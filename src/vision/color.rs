@@ -237,19 +237,39 @@ fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scr
     luma.clear();
     luma.resize(w * h, 0);
     let n = (f * f) as i32;
+    let shift = (n as u32).is_power_of_two().then(|| n.trailing_zeros());
     for y in 0..h {
         let row = &mut mask[y * w..(y + 1) * w];
+        // The default factor 2 reads its two source rows as 6-byte pairs (no inner loops).
+        let pair = (f == 2).then(|| {
+            (
+                &img.data[2 * y * stride..2 * y * stride + w * 6],
+                &img.data[(2 * y + 1) * stride..(2 * y + 1) * stride + w * 6],
+            )
+        });
         for (x, m) in row.iter_mut().enumerate() {
             let (mut r, mut g, mut b) = (0i32, 0i32, 0i32);
-            for dy in 0..f {
-                let base = (y * f + dy) * stride + x * f * 3;
-                for px in img.data[base..base + f * 3].chunks_exact(3) {
-                    r += px[0] as i32;
-                    g += px[1] as i32;
-                    b += px[2] as i32;
+            if let Some((r0, r1)) = pair {
+                let (a, c) = (&r0[x * 6..x * 6 + 6], &r1[x * 6..x * 6 + 6]);
+                r = a[0] as i32 + a[3] as i32 + c[0] as i32 + c[3] as i32;
+                g = a[1] as i32 + a[4] as i32 + c[1] as i32 + c[4] as i32;
+                b = a[2] as i32 + a[5] as i32 + c[2] as i32 + c[5] as i32;
+            } else {
+                for dy in 0..f {
+                    let base = (y * f + dy) * stride + x * f * 3;
+                    for px in img.data[base..base + f * 3].chunks_exact(3) {
+                        r += px[0] as i32;
+                        g += px[1] as i32;
+                        b += px[2] as i32;
+                    }
                 }
             }
-            let (r, g, b) = (r / n, g / n, b / n);
+            // Sums are non-negative, so a shift equals the division when n is a power of two
+            // (the default factor 2): no integer division in this per-pixel loop.
+            let (r, g, b) = match shift {
+                Some(k) => (r >> k, g >> k, b >> k),
+                None => (r / n, g / n, b / n),
+            };
             let rg = r - g;
             red[y * w + x] = rg.clamp(0, 255) as u8;
             luma[y * w + x] = ((r + g + b) / 3).clamp(0, 255) as u8;
