@@ -1,8 +1,9 @@
 //! The learner's costs (issue: active learning). Target for one round of protocol B (fit on 800
 //! labelled, `predict_proba` on a 24,000 pool, entropy, top 50): ≤ 8 ms on the 2-core machine.
-//! The query strategies are not built yet; this measures the forest's two parts of a round:
+//! The round's three parts, measured apart (the loop itself is not built yet):
 //! - `forest/fit 800`: 100 trees (scikit-learn defaults) on 800 rows × 9 features.
 //! - `forest/predict_proba 24000`: the pool's class probabilities.
+//! - `forest/entropy + top 50 of 24000`: scoring and the seeded pick.
 //!
 //! Data: 9 features shaped like the candidates' (an arm-frame point, its norm and angles, two
 //! noise-like columns), labelled by a reach-like rule with 5 % label noise.
@@ -12,6 +13,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use reachflow::learn::forest::{Dataset, Forest, ForestConfig};
 use reachflow::learn::rng::Rng;
+use reachflow::learn::strategy::{Strategy, select};
 
 fn data(n: usize, seed: u64) -> (Vec<f64>, Vec<u32>) {
     let mut r = Rng::new(seed, 1);
@@ -57,6 +59,13 @@ fn bench(c: &mut Criterion) {
     let f = Forest::fit(set, 2, &cfg).expect("fit");
     g.bench_function("predict_proba 24000", |b| {
         b.iter(|| f.predict_proba(&pool).expect("predict").len())
+    });
+    let proba = f.predict_proba(&pool).expect("predict");
+    g.bench_function("entropy + top 50 of 24000", |b| {
+        b.iter(|| {
+            let s = Strategy::Entropy.scores(&proba, 2);
+            select(&s, 50, &mut Rng::new(1, 0))
+        })
     });
     g.finish();
 }

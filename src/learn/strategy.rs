@@ -1,0 +1,141 @@
+//! Query strategies over a pool's class probabilities (DESIGN.md §7): which candidates to ask the
+//! oracle about next.
+//!
+//! Each strategy scores every pool row (higher = more informative) and [`select`] takes the
+//! `batch` best; ties are broken at random with the run's seed (every row gets a random key from
+//! the seeded stream, and rows sort by score, then key), so equal scores never favour pool order.
+//! For a binary label the three uncertainty scores are monotone in |p − 0.5| and rank the pool
+//! identically (a test checks it). Query-by-committee needs a committee of forests and comes with
+//! the learning loop.
+
+use super::rng::Rng;
+
+/// How the next queries are chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Strategy {
+    /// Uniformly at random.
+    Random,
+    /// Least confident: 1 − max p.
+    Uncertainty,
+    /// Smallest margin between the two most probable classes.
+    Margin,
+    /// Largest entropy −Σ p ln p.
+    Entropy,
+}
+
+impl Strategy {
+    /// The name in tables and pipeline files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Strategy::Random => "random",
+            Strategy::Uncertainty => "uncertainty",
+            Strategy::Margin => "margin",
+            Strategy::Entropy => "entropy",
+        }
+    }
+
+    /// The informativeness of each row of `proba` (`k` classes per row); all zero for `Random`.
+    pub fn scores(self, proba: &[f64], k: usize) -> Vec<f64> {
+        let k = k.max(1);
+        proba
+            .chunks(k)
+            .map(|p| match self {
+                Strategy::Random => 0.0,
+                Strategy::Uncertainty => 1.0 - p.iter().copied().fold(0.0, f64::max),
+                Strategy::Margin => {
+                    let (mut a, mut b) = (0.0f64, 0.0f64);
+                    for &v in p {
+                        if v > a {
+                            b = a;
+                            a = v;
+                        } else if v > b {
+                            b = v;
+                        }
+                    }
+                    -(a - b)
+                }
+                Strategy::Entropy => -p
+                    .iter()
+                    .filter(|&&v| v > 0.0)
+                    .map(|&v| v * v.ln())
+                    .sum::<f64>(),
+            })
+            .collect()
+    }
+}
+
+/// The indices of the `batch` highest `scores`, best first, ties broken by `rng`.
+pub fn select(scores: &[f64], batch: usize, rng: &mut Rng) -> Vec<usize> {
+    let mut keyed: Vec<(f64, u64, usize)> = scores
+        .iter()
+        .enumerate()
+        .map(|(i, &s)| {
+            (
+                if s.is_nan() { f64::NEG_INFINITY } else { s },
+                rng.next_u64(),
+                i,
+            )
+        })
+        .collect();
+    let batch = batch.min(keyed.len());
+    let order =
+        |a: &(f64, u64, usize), b: &(f64, u64, usize)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
+    if batch < keyed.len() && batch > 0 {
+        keyed.select_nth_unstable_by(batch - 1, order);
+        keyed.truncate(batch);
+    }
+    keyed.sort_unstable_by(order);
+    keyed.into_iter().take(batch).map(|x| x.2).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn binary_uncertainty_scores_rank_the_pool_alike() {
+        let mut r = Rng::new(3, 0);
+        let proba: Vec<f64> = (0..500)
+            .flat_map(|_| {
+                let p = r.unit();
+                [1.0 - p, p]
+            })
+            .collect();
+        let rank = |s: Strategy| select(&s.scores(&proba, 2), 500, &mut Rng::new(1, 1));
+        let u = rank(Strategy::Uncertainty);
+        assert_eq!(u, rank(Strategy::Margin));
+        assert_eq!(u, rank(Strategy::Entropy));
+        // The first pick is the row nearest p = 0.5.
+        let nearest = (0..500)
+            .min_by(|&a, &b| {
+                (proba[2 * a + 1] - 0.5)
+                    .abs()
+                    .total_cmp(&(proba[2 * b + 1] - 0.5).abs())
+            })
+            .unwrap();
+        assert_eq!(u[0], nearest);
+    }
+
+    #[test]
+    fn ties_are_broken_by_the_seed_not_by_pool_order() {
+        let flat = vec![0.3; 100];
+        let a = select(&flat, 10, &mut Rng::new(7, 0));
+        assert_eq!(a, select(&flat, 10, &mut Rng::new(7, 0)));
+        assert_ne!(a, select(&flat, 10, &mut Rng::new(8, 0)));
+        assert_ne!(a, (0..10).collect::<Vec<_>>());
+        // Random draws distinct rows; a batch larger than the pool takes the whole pool.
+        let r = select(
+            &Strategy::Random.scores(&[0.5; 40], 2),
+            20,
+            &mut Rng::new(1, 0),
+        );
+        let mut d = r.clone();
+        d.sort_unstable();
+        d.dedup();
+        assert_eq!(d.len(), 20);
+        assert_eq!(select(&[1.0, 2.0], 5, &mut Rng::new(1, 0)), [1, 0]);
+        assert!(select(&[], 3, &mut Rng::new(1, 0)).is_empty());
+        // A NaN score is never preferred.
+        assert_eq!(select(&[f64::NAN, 0.1], 1, &mut Rng::new(1, 0)), [1]);
+    }
+}
