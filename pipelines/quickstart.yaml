@@ -76,4 +76,26 @@ stages:
              max(abs(f.sync_dt_ms)) AS max_sync_dt_ms
       FROM frames f JOIN frame_quality q ON f.session = q.session AND f.frame = q.frame
       GROUP BY f.session
-experiments: []
+# The paper's experiments at quickstart scale (about 1,000 candidates): smaller sets and fewer
+# seeds than orchard.yaml, the same protocols and tables.
+experiments:
+  - id: al
+    kind: active_learning
+    inputs: [features, labels]
+    repetitions: 5
+    labelled: 300
+    heldout: 300
+    protocol_a:
+      initial_sizes: [10, 30, 50]
+      budgets: [50, 100]
+    protocol_b:
+      pool: null
+      batch: 50
+      rounds: 5
+  - id: filter_eval
+    kind: filter_eval
+    inputs: [features, labels]
+    repetitions: 5
+    labelled: 300
+    heldout: 300
+    cost_sample: 100

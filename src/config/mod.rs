@@ -152,7 +152,7 @@ pub fn item_schema(section: &str, kind: &str) -> Option<Value> {
         "kind".into(),
         json!({"const": kind, "description": "The kind of node (see `reachflow stages`)."}),
     );
-    if section == "stages" {
+    if section != "sources" {
         props.insert(
             "inputs".into(),
             json!({"type": "array", "items": {"type": "string"}, "minItems": 1,
@@ -163,7 +163,7 @@ pub fn item_schema(section: &str, kind: &str) -> Option<Value> {
     if let Some(a) = req.as_array_mut() {
         a.insert(0, json!("kind"));
         a.insert(0, json!("id"));
-        if section == "stages" {
+        if section != "sources" {
             a.push(json!("inputs"));
         }
     }
@@ -259,7 +259,7 @@ pub fn parse(path: &Path, text: &str) -> Result<Pipeline, ConfigError> {
                             let kind = v.get("kind").and_then(Value::as_str).unwrap_or("");
                             let tables = match section {
                                 "sources" => stages::source_table_names(kind, id),
-                                _ => vec![id.to_string()],
+                                _ => stages::node_table_names(kind, id),
                             };
                             broken.push(Broken { tables });
                         }
@@ -352,10 +352,7 @@ fn check_item(
         .unwrap_or_default();
     let parsed = match section {
         "sources" => SourceConfig::parse(&kind, Value::Object(fields)).map(NodeConfig::Source),
-        "stages" => StageConfig::parse(&kind, Value::Object(fields)).map(NodeConfig::Stage),
-        _ => Err(format!(
-            "experiment kind `{kind}` is not available in this version"
-        )),
+        _ => StageConfig::parse(&kind, Value::Object(fields)).map(NodeConfig::Stage),
     };
     match parsed {
         Ok(config) => Some(Item {
@@ -439,18 +436,27 @@ fn resolve(
         if let NodeConfig::Stage(_) = it.config
             && ok[n]
         {
-            if let Some(&other) = table_owner.get(&it.id) {
-                diags.push(
-                    pos.value_pos(&id_ptr),
-                    key_path(&id_ptr),
-                    format!(
-                        "stage id `{}` clashes with a table of `{}`; pick another id",
-                        it.id, items[other].id
-                    ),
-                );
-                ok[n] = false;
-            } else {
-                table_owner.insert(it.id.clone(), n);
+            for name in stages::node_table_names(&it.kind, &it.id) {
+                if let Some(&other) = table_owner.get(&name) {
+                    let what = if name == it.id {
+                        String::new()
+                    } else {
+                        format!(" (its table `{name}`)")
+                    };
+                    diags.push(
+                        pos.value_pos(&id_ptr),
+                        key_path(&id_ptr),
+                        format!(
+                            "{} id `{}`{what} clashes with a table of `{}`; pick another id",
+                            it.section.trim_end_matches('s'),
+                            it.id,
+                            items[other].id
+                        ),
+                    );
+                    ok[n] = false;
+                    break;
+                }
+                table_owner.insert(name, n);
             }
         }
         declared.push(outs);

@@ -288,6 +288,15 @@ pub fn run(p: &Pipeline, opts: RunOptions) -> Result<RunSummary, RunError> {
             NodeConfig::Stage(StageConfig::Envelope(c)) => {
                 run_table(&mut cx, n, TableJob::Envelope(c))?
             }
+            NodeConfig::Stage(StageConfig::Filter(c)) => {
+                run_table(&mut cx, n, TableJob::Filter(c))?
+            }
+            NodeConfig::Stage(StageConfig::ActiveLearning(c)) => {
+                run_table(&mut cx, n, TableJob::ActiveLearning(c))?
+            }
+            NodeConfig::Stage(StageConfig::FilterEval(c)) => {
+                run_table(&mut cx, n, TableJob::FilterEval(c))?
+            }
             NodeConfig::Stage(_) => {
                 let group = frame_group(&mut cx, n);
                 done.extend(group.iter().map(|m| m.id.clone()));
@@ -999,12 +1008,40 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
     Ok(())
 }
 
-/// What a table stage computes from its registered inputs.
+/// What a table stage or experiment computes from its registered inputs.
 enum TableJob<'a> {
     /// One query.
     Sql(&'a str),
     /// The workspace envelope with the input's labelled candidates.
     Envelope(&'a crate::stages::envelope::EnvelopeConfig),
+    /// A saved model applied to a featurize table.
+    Filter(&'a crate::stages::filter::FilterConfig),
+    /// The active-learning experiments.
+    ActiveLearning(&'a crate::stages::active_learning::ActiveLearningConfig),
+    /// The IK-filter evaluation.
+    FilterEval(&'a crate::stages::filter_eval::FilterEvalConfig),
+}
+
+/// The joined candidates of a learning experiment's two inputs.
+async fn learn_candidates(
+    ctx: &datafusion::prelude::SessionContext,
+    inputs: &[crate::stages::InputTable],
+    features: &[String],
+) -> Result<crate::stages::learn_input::Candidates, String> {
+    use crate::stages::learn_input::{Candidates, check_inputs, query};
+    let (f, l) = check_inputs(inputs, features).map_err(|p| p.message)?;
+    let rows = crate::sql::collect(ctx, &query(&f, &l, features))
+        .await
+        .map_err(|e| format!("reading `{f}` joined with `{l}` failed: {e}"))?
+        .1;
+    let c = Candidates::from_batches(&rows, features.len())?;
+    if c.dropped > 0 {
+        eprintln!(
+            "note: {} candidates of `{f}` have a missing or non-finite feature and are left out",
+            c.dropped
+        );
+    }
+    Ok(c)
 }
 
 fn run_table(cx: &mut Ctx<'_>, n: &Node, job: TableJob<'_>) -> Result<(), RunError> {
@@ -1020,12 +1057,14 @@ fn run_table(cx: &mut Ctx<'_>, n: &Node, job: TableJob<'_>) -> Result<(), RunErr
         cx.skip(n);
         return Ok(());
     }
-    let decl = n
-        .outputs
+    let decls = n.outputs.clone();
+    let decl = decls
         .first()
         .ok_or_else(|| node_err(n, "declares no table"))?
         .clone();
+    let schemas: Vec<_> = decls.iter().map(|d| d.schema.clone()).collect();
     let run_dir = cx.run_dir().to_path_buf();
+    let progress = cx.opts.progress;
     let tables: Vec<(String, TableRecord)> = n
         .inputs
         .iter()
@@ -1036,8 +1075,22 @@ fn run_table(cx: &mut Ctx<'_>, n: &Node, job: TableJob<'_>) -> Result<(), RunErr
                 .map(|t| (name.clone(), (*t).clone()))
         })
         .collect();
+    let input_tables: Vec<crate::stages::InputTable> = n
+        .inputs
+        .iter()
+        .filter_map(|name| {
+            cx.p.tables()
+                .get(name)
+                .map(|(_, t)| crate::stages::InputTable {
+                    name: name.clone(),
+                    schema: t.schema.clone(),
+                    frame_aligned: t.by_session,
+                })
+        })
+        .collect();
     let rt = crate::sql::runtime().map_err(|e| node_err(n, e.to_string()))?;
-    let batches = rt
+    // One list of batches per declared table, in declaration order.
+    let produced: Vec<Vec<datafusion::arrow::array::RecordBatch>> = rt
         .block_on(async {
             let ctx = datafusion::prelude::SessionContext::new();
             for (name, t) in &tables {
@@ -1045,10 +1098,11 @@ fn run_table(cx: &mut Ctx<'_>, n: &Node, job: TableJob<'_>) -> Result<(), RunErr
                     .await
                     .map_err(|e| e.to_string())?;
             }
+            let first_input = || n.inputs.first().cloned().ok_or("has no input".to_string());
             match job {
                 TableJob::Sql(query) => crate::sql::collect(&ctx, query)
                     .await
-                    .map(|r| r.1)
+                    .map(|r| vec![r.1])
                     .map_err(|e| format!("query failed: {e}")),
                 TableJob::Envelope(c) => {
                     let rows = match n.inputs.first() {
@@ -1061,39 +1115,81 @@ fn run_table(cx: &mut Ctx<'_>, n: &Node, job: TableJob<'_>) -> Result<(), RunErr
                         None => Vec::new(),
                     };
                     let dir = run_dir.join("_envelope").join(&n.id);
-                    c.run(&rows, &decl.schema, &dir).map(|b| vec![b])
+                    c.run(&rows, &decl.schema, &dir).map(|b| vec![vec![b]])
+                }
+                TableJob::Filter(c) => {
+                    let t = first_input()?;
+                    let rows = crate::sql::collect(&ctx, &c.input_query(&t))
+                        .await
+                        .map_err(|e| format!("reading `{t}` failed: {e}"))?
+                        .1;
+                    c.run(&rows, &decl.schema).map(|b| vec![vec![b]])
+                }
+                TableJob::ActiveLearning(c) => {
+                    let data = learn_candidates(&ctx, &input_tables, &c.features).await?;
+                    let loops = c.loop_count() as u64;
+                    let task = Task::new(progress, &n.id, loops, "loops");
+                    let out = c.run(&data, &schemas, &|| task.inc(1))?;
+                    task.finish(&format!("{} candidates", data.len()));
+                    Ok(out.into_iter().map(|b| vec![b]).collect())
+                }
+                TableJob::FilterEval(c) => {
+                    let data = learn_candidates(&ctx, &input_tables, &c.features).await?;
+                    let task = Task::new(progress, &n.id, c.repetitions as u64, "repetitions");
+                    let model = run_dir.join("_models").join(format!("{}.json", n.id));
+                    let out = c.run(&data, &schemas, &model, &|| task.inc(1))?;
+                    task.finish(&format!("model written to {}", model.display()));
+                    Ok(out.into_iter().map(|b| vec![b]).collect())
                 }
             }
         })
         .map_err(|e| node_err(n, e))?;
-    let mut fixed = Vec::with_capacity(batches.len());
-    for b in batches {
-        // Columns by name: the declared order puts a partition column last.
-        let cols = decl
-            .schema
-            .fields()
-            .iter()
-            .map(|f| {
-                b.column_by_name(f.name()).cloned().ok_or_else(|| {
+    if produced.len() != decls.len() {
+        return Err(node_err(
+            n,
+            format!(
+                "produced {} tables but declares {}",
+                produced.len(),
+                decls.len()
+            ),
+        ));
+    }
+    let mut out = BTreeMap::new();
+    for (decl, batches) in decls.iter().zip(produced) {
+        let mut fixed = Vec::with_capacity(batches.len());
+        for b in batches {
+            // Columns by name: the declared order puts a partition column last.
+            let cols = decl
+                .schema
+                .fields()
+                .iter()
+                .map(|f| {
+                    b.column_by_name(f.name()).cloned().ok_or_else(|| {
+                        node_err(
+                            n,
+                            format!(
+                                "result lacks planned column `{}` of `{}`",
+                                f.name(),
+                                decl.name
+                            ),
+                        )
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let b = datafusion::arrow::array::RecordBatch::try_new(decl.schema.clone(), cols)
+                .map_err(|e| {
                     node_err(
                         n,
-                        format!("query result lacks planned column `{}`", f.name()),
+                        format!(
+                            "result does not match the planned schema of `{}`: {e}",
+                            decl.name
+                        ),
                     )
-                })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        let b = datafusion::arrow::array::RecordBatch::try_new(decl.schema.clone(), cols).map_err(
-            |e| {
-                node_err(
-                    n,
-                    format!("query result does not match its planned schema: {e}"),
-                )
-            },
-        )?;
-        fixed.push(b);
+                })?;
+            fixed.push(b);
+        }
+        let rows = write_table(&run_dir, n, decl, fixed.into_iter())?;
+        out.insert(decl.name.clone(), TableRecord::of(decl, rows));
     }
-    let rows = write_table(&run_dir, n, &decl, fixed.into_iter())?;
-    let mut out = BTreeMap::new();
-    out.insert(decl.name.clone(), TableRecord::of(&decl, rows));
     cx.record(n, key, inputs, out, start.elapsed().as_secs_f64(), None)
 }

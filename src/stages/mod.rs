@@ -5,14 +5,18 @@
 //! it. A kind's config is a serde struct validated without data; its output schema is declared from
 //! its input schemas, so `reachflow validate` can check a whole pipeline before reading a byte.
 
+pub mod active_learning;
 pub mod cols;
 pub mod depth;
 pub mod detect;
 pub mod envelope;
 pub mod featurize;
+pub mod filter;
+pub mod filter_eval;
 pub mod frame_quality;
 pub mod gt_apples;
 pub mod label;
+pub mod learn_input;
 pub mod mcap;
 pub mod overlays;
 pub mod perception_eval;
@@ -73,6 +77,7 @@ pub const STAGE_KINDS: &[&str] = &[
     "featurize",
     "label",
     "envelope",
+    "filter",
     "perception_eval",
     "overlays",
     "frame_quality",
@@ -80,8 +85,9 @@ pub const STAGE_KINDS: &[&str] = &[
     "previews",
     "sql",
 ];
-/// The experiment kinds. None exist in this version; the section is accepted empty.
-pub const EXPERIMENT_KINDS: &[&str] = &[];
+/// The experiment kinds (`experiments:`): they run after the stages they read, like table
+/// stages, and may write several tables.
+pub const EXPERIMENT_KINDS: &[&str] = &["active_learning", "filter_eval"];
 
 /// Every kind with its docs and config schema.
 pub fn kinds() -> Vec<KindDoc> {
@@ -135,6 +141,12 @@ pub fn kinds() -> Vec<KindDoc> {
             schema: schema_of::<envelope::EnvelopeConfig>(),
         },
         KindDoc {
+            name: "filter",
+            role: Role::Table,
+            summary: filter::SUMMARY,
+            schema: schema_of::<filter::FilterConfig>(),
+        },
+        KindDoc {
             name: "perception_eval",
             role: Role::Frame,
             summary: perception_eval::SUMMARY,
@@ -169,6 +181,18 @@ pub fn kinds() -> Vec<KindDoc> {
             role: Role::Table,
             summary: sql::SUMMARY,
             schema: schema_of::<sql::SqlConfig>(),
+        },
+        KindDoc {
+            name: "active_learning",
+            role: Role::Experiment,
+            summary: active_learning::SUMMARY,
+            schema: schema_of::<active_learning::ActiveLearningConfig>(),
+        },
+        KindDoc {
+            name: "filter_eval",
+            role: Role::Experiment,
+            summary: filter_eval::SUMMARY,
+            schema: schema_of::<filter_eval::FilterEvalConfig>(),
         },
     ]
 }
@@ -253,6 +277,15 @@ pub fn source_table_names(kind: &str, id: &str) -> Vec<String> {
     }
 }
 
+/// The tables a stage or experiment of `kind` with `id` writes (known from the kind alone).
+pub fn node_table_names(kind: &str, id: &str) -> Vec<String> {
+    match kind {
+        "active_learning" => active_learning::table_names(id),
+        "filter_eval" => filter_eval::table_names(id),
+        _ => vec![id.to_string()],
+    }
+}
+
 /// A parsed source config.
 #[derive(Debug, Clone)]
 pub enum SourceConfig {
@@ -318,6 +351,12 @@ pub enum StageConfig {
     Label(label::LabelConfig),
     /// The workspace envelope and its figures.
     Envelope(envelope::EnvelopeConfig),
+    /// A saved model applied to candidates.
+    Filter(filter::FilterConfig),
+    /// The active-learning experiments.
+    ActiveLearning(active_learning::ActiveLearningConfig),
+    /// The IK-filter evaluation.
+    FilterEval(filter_eval::FilterEvalConfig),
     /// Perception against ground truth.
     PerceptionEval(perception_eval::PerceptionEvalConfig),
     /// Boxes drawn on sampled frames.
@@ -342,6 +381,9 @@ impl StageConfig {
             "featurize" => serde_json::from_value(fields).map(StageConfig::Featurize),
             "label" => serde_json::from_value(fields).map(StageConfig::Label),
             "envelope" => serde_json::from_value(fields).map(StageConfig::Envelope),
+            "filter" => serde_json::from_value(fields).map(StageConfig::Filter),
+            "active_learning" => serde_json::from_value(fields).map(StageConfig::ActiveLearning),
+            "filter_eval" => serde_json::from_value(fields).map(StageConfig::FilterEval),
             "perception_eval" => serde_json::from_value(fields).map(StageConfig::PerceptionEval),
             "overlays" => serde_json::from_value(fields).map(StageConfig::Overlays),
             "frame_quality" => serde_json::from_value(fields).map(StageConfig::FrameQuality),
@@ -356,27 +398,31 @@ impl StageConfig {
     /// How the runner drives this stage.
     pub fn role(&self) -> Role {
         match self {
-            StageConfig::Sql(_) | StageConfig::Envelope(_) => Role::Table,
+            StageConfig::Sql(_) | StageConfig::Envelope(_) | StageConfig::Filter(_) => Role::Table,
+            StageConfig::ActiveLearning(_) | StageConfig::FilterEval(_) => Role::Experiment,
             _ => Role::Frame,
         }
     }
 
     /// The canonical config (defaults filled in), hashed for caching. Stages that read an arm
-    /// add the URDF's content hash, so editing the arm re-runs them.
+    /// add the URDF's content hash, so editing the arm re-runs them; the filter adds its model's.
     pub fn canonical(&self) -> Value {
-        let with_urdf = |v: Result<Value, serde_json::Error>, hash: String| {
+        let with_hash = |v: Result<Value, serde_json::Error>, key: &str, file: &str| {
             v.map(|mut v| {
                 if let Value::Object(o) = &mut v {
-                    o.insert("urdf_blake3".into(), Value::String(hash));
+                    o.insert(key.into(), Value::String(label::urdf_blake3(file)));
                 }
                 v
             })
         };
         let v = match self {
-            StageConfig::Label(c) => with_urdf(serde_json::to_value(c), c.urdf_hash()),
-            StageConfig::Envelope(c) => {
-                with_urdf(serde_json::to_value(c), label::urdf_blake3(&c.urdf))
+            StageConfig::Label(c) => with_hash(serde_json::to_value(c), "urdf_blake3", &c.urdf),
+            StageConfig::Envelope(c) => with_hash(serde_json::to_value(c), "urdf_blake3", &c.urdf),
+            StageConfig::Filter(c) => with_hash(serde_json::to_value(c), "model_blake3", &c.model),
+            StageConfig::FilterEval(c) => {
+                with_hash(serde_json::to_value(c), "urdf_blake3", &c.urdf)
             }
+            StageConfig::ActiveLearning(c) => serde_json::to_value(c),
             StageConfig::Detect(c) => serde_json::to_value(c),
             StageConfig::Depth(c) => serde_json::to_value(c),
             StageConfig::Project(c) => serde_json::to_value(c),
@@ -404,6 +450,9 @@ impl StageConfig {
             StageConfig::Featurize(c) => c.outputs(id, inputs),
             StageConfig::Label(c) => c.outputs(id, inputs),
             StageConfig::Envelope(c) => c.outputs(id, inputs),
+            StageConfig::Filter(c) => c.outputs(id, inputs),
+            StageConfig::ActiveLearning(c) => c.outputs(id, inputs),
+            StageConfig::FilterEval(c) => c.outputs(id, inputs),
             StageConfig::PerceptionEval(c) => c.outputs(id, inputs),
             StageConfig::Overlays(c) => c.outputs(id, inputs),
             StageConfig::FrameQuality(c) => c.outputs(id, inputs),
@@ -480,7 +529,11 @@ impl StageConfig {
             StageConfig::FrameQuality(c) => Box::new(c.clone()),
             StageConfig::GtApples(c) => Box::new(c.clone()),
             StageConfig::Previews(c) => Box::new(c.clone()),
-            StageConfig::Sql(_) | StageConfig::Envelope(_) => return Ok(None),
+            StageConfig::Sql(_)
+            | StageConfig::Envelope(_)
+            | StageConfig::Filter(_)
+            | StageConfig::ActiveLearning(_)
+            | StageConfig::FilterEval(_) => return Ok(None),
         }))
     }
 }

@@ -414,7 +414,7 @@ fn stages_with_an_unknown_kind_is_a_usage_error() {
     assert!(out.stdout.is_empty(), "{out:?}");
     assert!(
         out.stderr.contains(
-            "unknown kind `nope`; kinds are `mcap`, `folders`, `detect`, `depth`, `project`, `featurize`, `label`, `envelope`, `perception_eval`, `overlays`, `frame_quality`, `gt_apples`, `previews` or `sql`"
+            "unknown kind `nope`; kinds are `mcap`, `folders`, `detect`, `depth`, `project`, `featurize`, `label`, `envelope`, `filter`, `perception_eval`, `overlays`, `frame_quality`, `gt_apples`, `previews`, `sql`, `active_learning` or `filter_eval`"
         ),
         "{out:?}"
     );

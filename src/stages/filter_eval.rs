@@ -1,0 +1,573 @@
+//! `kind: filter_eval` — the classifier as a filter in front of the IK check (DESIGN.md §7; paper:
+//! 38 % of candidates filtered before IK).
+//!
+//! Per repetition it trains the paper's model (entropy sampling, initial 50, 100 queries, on the
+//! protocol-A split of that seed) and applies it to the held-out candidates: a candidate is
+//! rejected (never sent to IK) when p_reachable < threshold. It reports the share rejected, the
+//! reachable fruit lost (1 − recall), and the IK calls and time saved per frame from measured
+//! costs: both oracles are timed on a sample of candidates (reachable and unreachable apart, since
+//! the numeric oracle's search is far slower when it fails), the classifier on the held-out set
+//! on one thread. The threshold that keeps recall ≥ `recall_target` is chosen on each
+//! repetition's test set and evaluated on its held-out set, so the figure is not fitted to the
+//! rows it is scored on.
+//!
+//! Tables: `<id>` (one row per oracle and rule: the default threshold and the recall-target
+//! one), `<id>_sweep` (thresholds 0.00 … 1.00: rejected share, recall, calls and milliseconds
+//! saved per frame). The first repetition's model is written to `<run>/_models/<id>.json` for
+//! the `filter` stage.
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use datafusion::arrow::array::{ArrayRef, RecordBatch};
+use datafusion::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use rayon::prelude::*;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+use super::active_learning::StrategyName;
+use super::cols::{f64_opt, strs, u32s};
+use super::label::{DEFAULT_URDF, LabelOracle, OracleKind};
+use super::learn_input::{Candidates, check_inputs, default_features};
+use super::{InputTable, SchemaProblem, TableDecl};
+use crate::arm::numeric::NumericConfig;
+use crate::learn::committee::CommitteeConfig;
+use crate::learn::forest::{Forest, ForestConfig};
+use crate::learn::pool::{self, Oracle, Sets, Spec};
+use crate::learn::protocol::{self, SplitConfig};
+use crate::learn::stats;
+
+/// One line for `reachflow stages`.
+pub const SUMMARY: &str = "Trains the paper's filter model (entropy, initial 50, 100 queries) per \
+repetition and applies it to held-out candidates before IK: share rejected, reachable fruit \
+lost, IK calls and time saved per frame with measured oracle (analytic and numeric) and \
+classifier costs, and the threshold that keeps recall ≥ 99 % (chosen on the test set). Tables \
+<id> and <id>_sweep; the first model goes to <run>/_models/<id>.json. Inputs: a featurize table \
+and a label table.";
+
+/// Config of a `filter_eval` experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FilterEvalConfig {
+    /// Repetitions (seeds `seed`, `seed + 1`, …; the same splits as an `active_learning`
+    /// experiment with the same seed and sizes).
+    #[serde(default = "thirty")]
+    #[schemars(range(min = 1, max = 10000))]
+    pub repetitions: u32,
+    /// The first repetition's seed.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Candidates in the labelled set (train + test).
+    #[serde(default = "default_labelled")]
+    #[schemars(range(min = 4))]
+    pub labelled: u32,
+    /// Share of the labelled set used for testing (and for choosing the recall threshold).
+    #[serde(default = "default_test_fraction")]
+    #[schemars(range(min = 0.01, max = 0.9))]
+    pub test_fraction: f64,
+    /// Held-out candidates the filter is evaluated on.
+    #[serde(default = "default_heldout")]
+    #[schemars(range(min = 1))]
+    pub heldout: u32,
+    /// How the model's training labels were chosen.
+    #[serde(default = "default_strategy")]
+    pub strategy: StrategyName,
+    /// Initial labelled size.
+    #[serde(default = "fifty")]
+    #[schemars(range(min = 2))]
+    pub initial: u32,
+    /// Queries after the initial set.
+    #[serde(default = "hundred")]
+    pub queries: u32,
+    /// Queries per round.
+    #[serde(default = "one")]
+    #[schemars(range(min = 1))]
+    pub batch: u32,
+    /// The committee, when `strategy` is `qbc`.
+    #[serde(default)]
+    pub committee: CommitteeConfig,
+    /// Trees of the model.
+    #[serde(default = "hundred")]
+    #[schemars(range(min = 1, max = 2000))]
+    pub trees: u32,
+    /// The default rule rejects candidates with p_reachable below this.
+    #[serde(default = "half")]
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub threshold: f64,
+    /// The recall the second rule must keep.
+    #[serde(default = "default_recall_target")]
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub recall_target: f64,
+    /// The arm whose oracles are timed, relative to the working directory.
+    #[serde(default = "default_urdf")]
+    pub urdf: String,
+    /// The numeric oracle's settings.
+    #[serde(default)]
+    pub numeric: NumericConfig,
+    /// How many held-out candidates each oracle is timed on.
+    #[serde(default = "default_cost_sample")]
+    #[schemars(range(min = 1))]
+    pub cost_sample: u32,
+    /// The feature columns, in the model's order.
+    #[serde(default = "default_features")]
+    pub features: Vec<String>,
+}
+
+fn one() -> u32 {
+    1
+}
+fn thirty() -> u32 {
+    30
+}
+fn fifty() -> u32 {
+    50
+}
+fn hundred() -> u32 {
+    100
+}
+fn half() -> f64 {
+    0.5
+}
+fn default_seed() -> u64 {
+    2026
+}
+fn default_labelled() -> u32 {
+    1000
+}
+fn default_test_fraction() -> f64 {
+    0.2
+}
+fn default_heldout() -> u32 {
+    2000
+}
+fn default_strategy() -> StrategyName {
+    StrategyName::Entropy
+}
+fn default_recall_target() -> f64 {
+    0.99
+}
+fn default_urdf() -> String {
+    DEFAULT_URDF.to_string()
+}
+fn default_cost_sample() -> u32 {
+    500
+}
+
+/// The thresholds of the sweep: 0.00, 0.01, …, 1.00.
+fn grid() -> Vec<f64> {
+    (0..=100).map(|i| i as f64 / 100.0).collect()
+}
+
+/// The table names of experiment `id`.
+pub fn table_names(id: &str) -> Vec<String> {
+    vec![id.to_string(), format!("{id}_sweep")]
+}
+
+fn summary_fields() -> Vec<Field> {
+    let o = |n: &str| Field::new(n, DataType::Float64, true);
+    vec![
+        Field::new("oracle", DataType::Utf8, false),
+        Field::new("rule", DataType::Utf8, false),
+        Field::new("n_seeds", DataType::UInt32, false),
+        o("threshold_mean"),
+        o("threshold_ci_lo"),
+        o("threshold_ci_hi"),
+        o("rejected_frac_mean"),
+        o("rejected_frac_ci_lo"),
+        o("rejected_frac_ci_hi"),
+        o("recall_mean"),
+        o("recall_ci_lo"),
+        o("recall_ci_hi"),
+        o("reachable_lost_frac_mean"),
+        o("candidates_per_frame"),
+        o("ik_calls_saved_per_frame"),
+        o("oracle_us_reachable"),
+        o("oracle_us_unreachable"),
+        o("classifier_us_per_candidate"),
+        o("ik_ms_per_frame_unfiltered"),
+        o("ik_ms_saved_per_frame"),
+        o("net_ms_saved_per_frame"),
+    ]
+}
+
+fn sweep_fields() -> Vec<Field> {
+    let f = |n: &str| Field::new(n, DataType::Float64, true);
+    vec![
+        f("threshold"),
+        f("rejected_frac"),
+        f("recall"),
+        f("reachable_lost_frac"),
+        f("ik_calls_saved_per_frame"),
+        f("analytic_ms_saved_per_frame"),
+        f("numeric_ms_saved_per_frame"),
+    ]
+}
+
+/// What one repetition's filter does on its held-out set at a threshold.
+#[derive(Debug, Clone, Copy, Default)]
+struct Effect {
+    rejected: f64,
+    recall: f64,
+    /// Shares of all held-out candidates rejected while reachable / unreachable.
+    rejected_pos: f64,
+    rejected_neg: f64,
+}
+
+fn effect(p: &[f64], y: &[u32], t: f64) -> Effect {
+    let n = p.len().max(1) as f64;
+    let pos = y.iter().filter(|&&c| c == 1).count();
+    let (mut rp, mut rn) = (0usize, 0usize);
+    for (&pi, &yi) in p.iter().zip(y) {
+        if pi < t {
+            if yi == 1 {
+                rp += 1;
+            } else {
+                rn += 1;
+            }
+        }
+    }
+    Effect {
+        rejected: (rp + rn) as f64 / n,
+        recall: if pos == 0 {
+            f64::NAN
+        } else {
+            (pos - rp) as f64 / pos as f64
+        },
+        rejected_pos: rp as f64 / n,
+        rejected_neg: rn as f64 / n,
+    }
+}
+
+/// One repetition's outcome.
+struct Rep {
+    model: Forest,
+    heldout_p: Vec<f64>,
+    heldout_y: Vec<u32>,
+    recall_threshold: f64,
+}
+
+/// Measured mean costs of one oracle, microseconds.
+#[derive(Debug, Clone, Copy)]
+struct Cost {
+    reachable_us: f64,
+    unreachable_us: f64,
+}
+
+impl FilterEvalConfig {
+    /// The tables, from the inputs' schemas; the URDF is checked here.
+    pub fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        check_inputs(inputs, &self.features)?;
+        let train =
+            self.labelled as usize - (self.labelled as f64 * self.test_fraction).round() as usize;
+        if (self.initial + self.queries) as usize > train {
+            return Err(SchemaProblem {
+                field: Some("queries"),
+                message: format!(
+                    "initial {} + queries {} exceeds the {train} train candidates",
+                    self.initial, self.queries
+                ),
+            });
+        }
+        for kind in [OracleKind::Analytic, OracleKind::Numeric] {
+            LabelOracle::load(&self.urdf, kind, &self.numeric).map_err(|message| {
+                SchemaProblem {
+                    field: Some("urdf"),
+                    message,
+                }
+            })?;
+        }
+        let names = table_names(id);
+        let d = |name: &String, fields| TableDecl {
+            name: name.clone(),
+            schema: Arc::new(Schema::new(fields)),
+            by_session: false,
+        };
+        Ok(vec![
+            d(&names[0], summary_fields()),
+            d(&names[1], sweep_fields()),
+        ])
+    }
+
+    /// Train, evaluate, time; write the first model to `model_path`.
+    pub fn run(
+        &self,
+        data: &Candidates,
+        schemas: &[SchemaRef],
+        model_path: &Path,
+        on_rep_done: &(dyn Fn() + Sync),
+    ) -> Result<Vec<RecordBatch>, String> {
+        let split_cfg = SplitConfig {
+            labelled: self.labelled as usize,
+            test_fraction: self.test_fraction,
+            heldout: self.heldout as usize,
+            pool: Some(0),
+        };
+        let reps: Vec<Rep> = (0..self.repetitions as usize)
+            .into_par_iter()
+            .map(|r| {
+                let seed = self.seed + r as u64;
+                let s = protocol::draw(&data.y, &split_cfg, seed)?;
+                let k = self.initial as usize;
+                let spec = Spec {
+                    query: self.strategy.query(&self.committee),
+                    batch: self.batch.max(1) as usize,
+                    budget: self.queries as usize,
+                    forest: ForestConfig {
+                        n_trees: self.trees as usize,
+                        ..ForestConfig::default()
+                    },
+                    seed,
+                    heldout_at: Vec::new(),
+                };
+                let sets = Sets {
+                    initial: &s.train[..k],
+                    pool: &s.train[k..],
+                    test: &s.test,
+                    heldout: &[],
+                };
+                let out = pool::run(&data.x, data.d, &mut Oracle::new(&data.y), sets, &spec)
+                    .map_err(|e| e.to_string())?;
+                let p1 = |rows: &[usize]| -> Result<Vec<f64>, String> {
+                    let mut x = Vec::with_capacity(rows.len() * data.d);
+                    for &i in rows {
+                        x.extend_from_slice(&data.x[i * data.d..(i + 1) * data.d]);
+                    }
+                    Ok(out
+                        .model
+                        .predict_proba(&x)
+                        .map_err(|e| e.to_string())?
+                        .chunks(2)
+                        .map(|p| p[1])
+                        .collect())
+                };
+                let test_p = p1(&s.test)?;
+                let test_y: Vec<u32> = s.test.iter().map(|&i| data.y[i]).collect();
+                // The largest grid threshold whose test recall still meets the target.
+                let recall_threshold = grid()
+                    .into_iter()
+                    .filter(|&t| {
+                        let r = effect(&test_p, &test_y, t).recall;
+                        r.is_nan() || r >= self.recall_target
+                    })
+                    .fold(0.0, f64::max);
+                let heldout_p = p1(&s.heldout)?;
+                let heldout_y = s.heldout.iter().map(|&i| data.y[i]).collect();
+                on_rep_done();
+                Ok(Rep {
+                    model: out.model,
+                    heldout_p,
+                    heldout_y,
+                    recall_threshold,
+                })
+            })
+            .collect::<Result<_, String>>()?;
+        let first = reps.first().ok_or("no repetition ran")?;
+        if let Some(dir) = model_path.parent() {
+            std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        }
+        first.model.save(model_path).map_err(|e| e.to_string())?;
+        // Costs, measured after the training so the two cores are free.
+        let split0 = protocol::draw(&data.y, &split_cfg, self.seed)?;
+        let sample: Vec<usize> = split0
+            .heldout
+            .iter()
+            .copied()
+            .take(self.cost_sample as usize)
+            .collect();
+        let analytic = self.cost(OracleKind::Analytic, data, &sample)?;
+        let numeric = self.cost(OracleKind::Numeric, data, &sample)?;
+        let classifier_us = classifier_cost(&first.model, data, &split0.heldout)?;
+        let per_frame = data.len() as f64 / data.frames.max(1) as f64;
+        let [summary_schema, sweep_schema] = schemas else {
+            return Err("filter_eval declares two tables".into());
+        };
+        let summary = self.summary(&reps, per_frame, classifier_us, analytic, numeric);
+        let sweep = sweep(&reps, per_frame, analytic, numeric);
+        Ok(vec![
+            RecordBatch::try_new(summary_schema.clone(), summary).map_err(|e| e.to_string())?,
+            RecordBatch::try_new(sweep_schema.clone(), sweep).map_err(|e| e.to_string())?,
+        ])
+    }
+
+    fn cost(&self, kind: OracleKind, data: &Candidates, rows: &[usize]) -> Result<Cost, String> {
+        let oracle = LabelOracle::load(&self.urdf, kind, &self.numeric)?;
+        // Grouped by the label (what the filter decides on), not by the IK verdict: a candidate
+        // blocked by fruit still costs a successful IK call.
+        let (mut sum, mut n) = ([0.0f64; 2], [0usize; 2]);
+        for &i in rows {
+            let target = data.p_arm[i];
+            if !target.iter().all(|v| v.is_finite()) {
+                continue;
+            }
+            let (_, ns) = oracle.solve_timed(target);
+            let c = data.y[i] as usize;
+            sum[c] += ns as f64 / 1e3;
+            n[c] += 1;
+        }
+        let avg = |s: f64, k: usize| if k == 0 { f64::NAN } else { s / k as f64 };
+        Ok(Cost {
+            reachable_us: avg(sum[1], n[1]),
+            unreachable_us: avg(sum[0], n[0]),
+        })
+    }
+
+    fn summary(
+        &self,
+        reps: &[Rep],
+        per_frame: f64,
+        classifier_us: f64,
+        analytic: Cost,
+        numeric: Cost,
+    ) -> Vec<ArrayRef> {
+        struct Row {
+            oracle: &'static str,
+            rule: String,
+            thr: stats::Summary,
+            rejected: stats::Summary,
+            recall: stats::Summary,
+            cost: Cost,
+            saved_calls: f64,
+            saved_ms: f64,
+            unfiltered_ms: f64,
+        }
+        let mut rows = Vec::new();
+        let rules: [(String, Box<dyn Fn(&Rep) -> f64>); 2] = [
+            (
+                format!("p < {}", self.threshold),
+                Box::new(|_| self.threshold),
+            ),
+            (
+                format!("recall ≥ {} on test", self.recall_target),
+                Box::new(|r| r.recall_threshold),
+            ),
+        ];
+        for (oracle, cost) in [("analytic", analytic), ("numeric", numeric)] {
+            for (rule, thr) in &rules {
+                let eff: Vec<(f64, Effect)> = reps
+                    .iter()
+                    .map(|r| {
+                        let t = thr(r);
+                        (t, effect(&r.heldout_p, &r.heldout_y, t))
+                    })
+                    .collect();
+                let mean = |f: fn(&Effect) -> f64| {
+                    stats::summary(&eff.iter().map(|(_, e)| f(e)).collect::<Vec<_>>()).mean
+                };
+                let pos_share = stats::summary(
+                    &reps
+                        .iter()
+                        .map(|r| {
+                            r.heldout_y.iter().filter(|&&c| c == 1).count() as f64
+                                / r.heldout_y.len().max(1) as f64
+                        })
+                        .collect::<Vec<_>>(),
+                )
+                .mean;
+                let saved_us = per_frame
+                    * (mean(|e| e.rejected_pos) * cost.reachable_us
+                        + mean(|e| e.rejected_neg) * cost.unreachable_us);
+                let unfiltered_us = per_frame
+                    * (pos_share * cost.reachable_us + (1.0 - pos_share) * cost.unreachable_us);
+                rows.push(Row {
+                    oracle,
+                    rule: rule.clone(),
+                    thr: stats::summary(&eff.iter().map(|(t, _)| *t).collect::<Vec<_>>()),
+                    rejected: stats::summary(
+                        &eff.iter().map(|(_, e)| e.rejected).collect::<Vec<_>>(),
+                    ),
+                    recall: stats::summary(&eff.iter().map(|(_, e)| e.recall).collect::<Vec<_>>()),
+                    cost,
+                    saved_calls: per_frame * mean(|e| e.rejected),
+                    saved_ms: saved_us / 1e3,
+                    unfiltered_ms: unfiltered_us / 1e3,
+                });
+            }
+        }
+        let n = reps.len() as u32;
+        vec![
+            strs(&rows, |r| r.oracle),
+            strs(&rows, |r| r.rule.as_str()),
+            u32s(&rows, |_| n),
+            f64_opt(&rows, |r| Some(r.thr.mean)),
+            f64_opt(&rows, |r| Some(r.thr.ci_lo)),
+            f64_opt(&rows, |r| Some(r.thr.ci_hi)),
+            f64_opt(&rows, |r| Some(r.rejected.mean)),
+            f64_opt(&rows, |r| Some(r.rejected.ci_lo)),
+            f64_opt(&rows, |r| Some(r.rejected.ci_hi)),
+            f64_opt(&rows, |r| Some(r.recall.mean)),
+            f64_opt(&rows, |r| Some(r.recall.ci_lo)),
+            f64_opt(&rows, |r| Some(r.recall.ci_hi)),
+            f64_opt(&rows, |r| Some(1.0 - r.recall.mean)),
+            f64_opt(&rows, |_| Some(per_frame)),
+            f64_opt(&rows, |r| Some(r.saved_calls)),
+            f64_opt(&rows, |r| Some(r.cost.reachable_us)),
+            f64_opt(&rows, |r| Some(r.cost.unreachable_us)),
+            f64_opt(&rows, |_| Some(classifier_us)),
+            f64_opt(&rows, |r| Some(r.unfiltered_ms)),
+            f64_opt(&rows, |r| Some(r.saved_ms)),
+            f64_opt(&rows, |r| {
+                Some(r.saved_ms - per_frame * classifier_us / 1e3)
+            }),
+        ]
+    }
+}
+
+/// The classifier's cost per candidate on one thread: the best of five passes over `rows`.
+fn classifier_cost(model: &Forest, data: &Candidates, rows: &[usize]) -> Result<f64, String> {
+    let mut x = Vec::with_capacity(rows.len() * data.d);
+    for &i in rows {
+        x.extend_from_slice(&data.x[i * data.d..(i + 1) * data.d]);
+    }
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .map_err(|e| e.to_string())?;
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let t0 = Instant::now();
+        one.install(|| model.predict_proba(&x))
+            .map_err(|e| e.to_string())?;
+        best = best.min(t0.elapsed().as_secs_f64());
+    }
+    Ok(best * 1e6 / rows.len().max(1) as f64)
+}
+
+fn sweep(reps: &[Rep], per_frame: f64, analytic: Cost, numeric: Cost) -> Vec<ArrayRef> {
+    let rows: Vec<(f64, Effect)> = grid()
+        .into_iter()
+        .map(|t| {
+            let es: Vec<Effect> = reps
+                .iter()
+                .map(|r| effect(&r.heldout_p, &r.heldout_y, t))
+                .collect();
+            let m =
+                |f: fn(&Effect) -> f64| stats::summary(&es.iter().map(f).collect::<Vec<_>>()).mean;
+            (
+                t,
+                Effect {
+                    rejected: m(|e| e.rejected),
+                    recall: m(|e| e.recall),
+                    rejected_pos: m(|e| e.rejected_pos),
+                    rejected_neg: m(|e| e.rejected_neg),
+                },
+            )
+        })
+        .collect();
+    let ms = |e: &Effect, c: Cost| {
+        per_frame * (e.rejected_pos * c.reachable_us + e.rejected_neg * c.unreachable_us) / 1e3
+    };
+    vec![
+        f64_opt(&rows, |r| Some(r.0)),
+        f64_opt(&rows, |r| Some(r.1.rejected)),
+        f64_opt(&rows, |r| Some(r.1.recall)),
+        f64_opt(&rows, |r| Some(1.0 - r.1.recall)),
+        f64_opt(&rows, |r| Some(per_frame * r.1.rejected)),
+        f64_opt(&rows, |r| Some(ms(&r.1, analytic))),
+        f64_opt(&rows, |r| Some(ms(&r.1, numeric))),
+    ]
+}
