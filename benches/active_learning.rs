@@ -1,31 +1,47 @@
 //! The learner's costs (issue: active learning). Target for one round of protocol B (fit on 800
 //! labelled, `predict_proba` on a 24,000 pool, entropy, top 50): ≤ 8 ms on the 2-core machine.
-//! The round's three parts, measured apart (the loop itself is not built yet):
-//! - `forest/fit 800`: 100 trees (scikit-learn defaults) on 800 rows × 9 features.
-//! - `forest/predict_proba 24000`: the pool's class probabilities.
-//! - `forest/entropy + top 50 of 24000`: scoring and the seeded pick.
 //!
-//! Data: 9 features shaped like the candidates' (an arm-frame point, its norm and angles, two
-//! noise-like columns), labelled by a reach-like rule with 5 % label noise.
+//! Group `round`, the round's parts measured apart and together (the loop itself lives elsewhere):
+//! - `fit 800`: 100 trees (scikit-learn defaults) on 800 rows × 9 features.
+//! - `predict_proba 24000`: the pool's class probabilities, from a [`Prepared`] pool (built once
+//!   per pool, not per round; its cost is `prepare pool 24000 (once)`).
+//! - `entropy + top 50`: scoring and the seeded pick.
+//! - `whole round`: the three in a row.
 //!
-//! `cargo bench --bench active_learning`.
+//! Data: by default a synthetic set as hard as the real candidates (about 29 % test error at 800
+//! rows, trees of about 270 nodes; the real features give 28 % and 260): 9 features shaped like
+//! the candidates' (an arm-frame point, its norm and angles, depth noise, box area, local
+//! density), labelled by a reach-like rule with 25 % label noise. With
+//! `REACHFLOW_BENCH_FEATURES=path.csv` (a header, 9 feature columns, then the 0/1 label, like
+//! `orchard_features.csv`), the rows of that file instead, shuffled with a fixed seed: the first
+//! 800 train, the next 24,000 are the pool.
+//!
+//! `cargo bench --bench active_learning -- round`.
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use reachflow::learn::forest::{Dataset, Forest, ForestConfig};
+use reachflow::learn::forest::{Dataset, Forest, ForestConfig, Prepared};
 use reachflow::learn::rng::Rng;
 use reachflow::learn::strategy::{Strategy, select};
 
-fn data(n: usize, seed: u64) -> (Vec<f64>, Vec<u32>) {
+const FEATURES: usize = 9;
+const TRAIN: usize = 800;
+const POOL: usize = 24_000;
+
+/// Synthetic candidates: `n` rows of 9 features and a noisy reachable label.
+fn synthetic(n: usize, seed: u64) -> (Vec<f64>, Vec<u32>) {
     let mut r = Rng::new(seed, 1);
-    let mut x = Vec::with_capacity(n * 9);
+    let mut x = Vec::with_capacity(n * FEATURES);
     let mut y = Vec::with_capacity(n);
     for _ in 0..n {
         let (px, py, pz) = (
-            r.unit() * 2.0 - 0.3,
-            r.unit() * 1.2 - 0.2,
-            1.2 + r.unit() * 0.7,
+            r.unit() * 1.6 - 0.5,
+            r.unit() * 1.2 - 0.4,
+            0.9 + r.unit() * 1.0,
         );
         let norm = (px * px + py * py + pz * pz).sqrt();
+        let sigma_z = 2e-6 + 1e-5 * r.unit() * pz;
+        let bbox_area = 0.002 + 0.004 * r.unit() / pz;
+        let d_local = 0.9 + 0.1 * r.unit();
         x.extend([
             px,
             py,
@@ -33,36 +49,100 @@ fn data(n: usize, seed: u64) -> (Vec<f64>, Vec<u32>) {
             norm,
             px.atan2(pz),
             (-py).atan2((px * px + pz * pz).sqrt()),
-            r.unit() * 1e-4,
-            r.unit() * 0.003,
-            r.unit(),
+            sigma_z,
+            bbox_area,
+            d_local,
         ]);
-        let reach = (0.0..=1.5).contains(&px) && pz < 1.8 && x[x.len() - 1] > 0.3;
-        y.push((reach ^ (r.unit() < 0.05)) as u32);
+        let reach = norm < 1.9 && px > -0.35 && py < 0.65 && d_local > 0.92;
+        y.push((reach ^ (r.unit() < 0.25)) as u32);
     }
     (x, y)
 }
 
+/// The rows of a features CSV, shuffled with a fixed seed.
+fn from_csv(path: &str) -> (Vec<f64>, Vec<u32>) {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let mut rows: Vec<(Vec<f64>, u32)> = Vec::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+        let parse = || -> Option<(Vec<f64>, u32)> {
+            if cells.len() != FEATURES + 1 {
+                return None;
+            }
+            let x = cells[..FEATURES]
+                .iter()
+                .map(|c| c.parse().ok())
+                .collect::<Option<Vec<f64>>>()?;
+            Some((x, cells[FEATURES].parse().ok()?))
+        };
+        let row = parse().unwrap_or_else(|| {
+            panic!(
+                "{path}:{}: expected {FEATURES} numbers and a 0/1 label",
+                i + 1
+            )
+        });
+        rows.push(row);
+    }
+    let mut r = Rng::new(0, 12345);
+    for i in (1..rows.len()).rev() {
+        rows.swap(i, r.below(i + 1));
+    }
+    let y = rows.iter().map(|r| r.1).collect();
+    (rows.into_iter().flat_map(|r| r.0).collect(), y)
+}
+
 fn bench(c: &mut Criterion) {
-    let (x, y) = data(800, 7);
-    let (pool, _) = data(24_000, 8);
+    let ((x, y), (pool, _), source) = match std::env::var("REACHFLOW_BENCH_FEATURES") {
+        Ok(path) => {
+            let (x, y) = from_csv(&path);
+            let n = y.len();
+            assert!(n > TRAIN, "{path}: {n} rows; more than {TRAIN} are needed");
+            let end = (TRAIN + POOL).min(n);
+            let train = (x[..TRAIN * FEATURES].to_vec(), y[..TRAIN].to_vec());
+            let pool = (x[TRAIN * FEATURES..end * FEATURES].to_vec(), Vec::new());
+            (train, pool, path)
+        }
+        Err(_) => (
+            synthetic(TRAIN, 7),
+            synthetic(POOL, 8),
+            "synthetic".to_string(),
+        ),
+    };
+    let pool_rows = pool.len() / FEATURES;
+    eprintln!(
+        "round: data {source}, {} training rows, {pool_rows} pool rows, {} rayon threads",
+        y.len(),
+        rayon::current_num_threads()
+    );
     let cfg = ForestConfig::default();
     let set = Dataset {
         x: &x,
-        n_features: 9,
+        n_features: FEATURES,
         y: &y,
     };
-    let mut g = c.benchmark_group("forest");
-    g.bench_function("fit 800", |b| {
+    let prepared = Prepared::new(&pool, FEATURES).expect("prepare the pool");
+    let mut g = c.benchmark_group("round");
+    g.bench_function(format!("prepare pool {pool_rows} (once)"), |b| {
+        b.iter(|| Prepared::new(&pool, FEATURES).expect("prepare").n_rows())
+    });
+    g.bench_function(format!("fit {TRAIN}"), |b| {
         b.iter(|| Forest::fit(set, 2, &cfg).expect("fit"))
     });
     let f = Forest::fit(set, 2, &cfg).expect("fit");
-    g.bench_function("predict_proba 24000", |b| {
-        b.iter(|| f.predict_proba(&pool).expect("predict").len())
+    g.bench_function(format!("predict_proba {pool_rows}"), |b| {
+        b.iter(|| f.predict_proba_prepared(&prepared).expect("predict").len())
     });
-    let proba = f.predict_proba(&pool).expect("predict");
-    g.bench_function("entropy + top 50 of 24000", |b| {
+    let proba = f.predict_proba_prepared(&prepared).expect("predict");
+    g.bench_function("entropy + top 50", |b| {
         b.iter(|| {
+            let s = Strategy::Entropy.scores(&proba, 2);
+            select(&s, 50, &mut Rng::new(1, 0))
+        })
+    });
+    g.bench_function("whole round", |b| {
+        b.iter(|| {
+            let f = Forest::fit(set, 2, &cfg).expect("fit");
+            let proba = f.predict_proba_prepared(&prepared).expect("predict");
             let s = Strategy::Entropy.scores(&proba, 2);
             select(&s, 50, &mut Rng::new(1, 0))
         })

@@ -78,4 +78,16 @@ stages:
              max(abs(f.sync_dt_ms)) AS max_sync_dt_ms
       FROM frames f JOIN frame_quality q ON f.session = q.session AND f.frame = q.frame
       GROUP BY f.session
-experiments: []
+# The paper's experiments (DESIGN.md §7) with the label stage as the oracle: protocols A and B,
+# all five strategies, 30 paired seeds; then the classifier as a filter in front of IK.
+# Tables: al_curves, al_queries, al_summary, al_splits, filter_eval, filter_eval_sweep
+# (queries/table1.sql lays al_summary out as the paper's Table 1).
+experiments:
+  - id: al
+    kind: active_learning
+    inputs: [features, labels]
+    repetitions: 30
+  - id: filter_eval
+    kind: filter_eval
+    inputs: [features, labels]
+    repetitions: 30

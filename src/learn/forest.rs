@@ -11,8 +11,27 @@
 //! midpoint of two consecutive distinct values; a leaf holds its weighted class fractions, and
 //! `predict_proba` is the mean of the trees' leaf fractions.
 //!
-//! Determinism: tree `i` draws only from the stream (seed, i) of [`super::rng::Rng`], and trees are
-//! combined in index order, so the forest is the same whatever the number of threads (rayon).
+//! Like scikit-learn, the forest works on `f32` features: inputs are rounded to `f32` (values that
+//! become equal are one value), two values closer than 1e-7 are not split apart, and thresholds
+//! are `f32` midpoints, chosen so that a training row goes left exactly when its rank is at most
+//! the split's.
+//!
+//! How it is fast (one round of active learning refits 100 trees on ~800 rows and scores a pool of
+//! ~24,000):
+//! - Fitting ranks every column once per fit; each tree then keeps, for every feature, its sampled
+//!   rows in rank order and splits those lists stably at each node, so no node ever sorts, and
+//!   the split search reads prefix weights off the lists (two-class fast path, no division).
+//! - Predicting pushes the whole pool down each tree at once, in groups of 32 rows: a node
+//!   compares a group's 32 values (column-major `f32`) with its threshold in one go and passes
+//!   each child a bit mask of the rows going there. A [`Prepared`] pool orders its rows so that
+//!   similar rows share groups; build it once and reuse it every round
+//!   ([`Forest::predict_proba_prepared`]). The loop is compiled a second time for AVX2, chosen
+//!   at run time; both builds give the same bits.
+//!
+//! Determinism: tree `i` draws only from the stream (seed, i) of [`super::rng::Rng`], and every
+//! row's probabilities are summed over the trees in index order (whatever the split of the pool
+//! into tasks), so the forest and its predictions are the same bit for bit whatever the number
+//! of threads (rayon).
 
 use std::path::Path;
 
@@ -84,17 +103,22 @@ impl Default for ForestConfig {
     }
 }
 
-/// One node: a split (`feature < u32::MAX`) or a leaf (its class fractions at `value`).
+/// Two values closer than this are one value (scikit-learn's `FEATURE_THRESHOLD`).
+const FEATURE_THRESHOLD: f64 = 1e-7;
+
+/// `Node::feature` of a leaf.
+const LEAF: u32 = u32::MAX;
+
+/// One node, in depth-first order (a split's left child is the node after it).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 struct Node {
+    /// The split's feature, or [`LEAF`].
     feature: u32,
-    threshold: f64,
-    left: u32,
-    right: u32,
-    value: u32,
+    /// Rows with `x[feature] <= threshold` go left (NaN goes right).
+    threshold: f32,
+    /// A split's right child; a leaf's index into [`Tree::values`] (in units of `n_classes`).
+    next: u32,
 }
-
-const LEAF: u32 = u32::MAX;
 
 /// One fitted tree.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -124,70 +148,373 @@ pub struct Dataset<'a> {
     pub y: &'a [u32],
 }
 
-impl Dataset<'_> {
-    fn rows(&self) -> usize {
-        self.y.len()
+/// Rows per group in prediction: a node compares a group's 32 values at once.
+const GROUP: usize = 32;
+
+/// One bit per row of a group.
+type Mask = u32;
+
+/// Rows to predict, ready for [`Forest::predict_proba_prepared`]: build it once for a pool that
+/// is scored again and again (every round of active learning), since building costs a few sorts
+/// of the pool (a few milliseconds for 24,000 rows). Keep one for the whole pool across
+/// rounds and skip the rows already labelled when reading the scores.
+///
+/// The rows are reordered so that similar rows are neighbours (a k-d ordering on per-feature
+/// ranks), stored column-major in `f32`, in groups of 32. A tree passes a group down a node with
+/// one comparison of 32 values, and similar rows stay in the same groups deep into the tree, so
+/// a pool costs about a seventh of the node visits of row-by-row prediction. Predictions come
+/// back in the original row order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Prepared {
+    n_rows: usize,
+    n_features: usize,
+    /// Rows padded to a whole number of groups.
+    stride: usize,
+    /// `cols[f * stride + i]`: feature f of the i-th row in the prepared order (NaN padding).
+    cols: Vec<f32>,
+    /// `order[i]`: the index in the input of the i-th row in the prepared order.
+    order: Vec<u32>,
+}
+
+impl Prepared {
+    /// The rows of `x` (row-major, `n_features` per row). Any value is accepted; NaN goes
+    /// right at every split.
+    pub fn new(x: &[f64], n_features: usize) -> Result<Self, ForestError> {
+        if n_features == 0 || !x.len().is_multiple_of(n_features) {
+            return Err(ForestError::Predict(format!(
+                "{} values is not a whole number of {n_features}-feature rows",
+                x.len()
+            )));
+        }
+        let n_rows = x.len() / n_features;
+        if n_rows > u32::MAX as usize / 2 {
+            return Err(ForestError::Predict(format!(
+                "{n_rows} rows; at most {} are supported",
+                u32::MAX / 2
+            )));
+        }
+        let order = kd_order(x, n_features, n_rows);
+        let stride = n_rows.div_ceil(GROUP) * GROUP;
+        let mut cols = vec![f32::NAN; stride * n_features];
+        for (i, &r) in order.iter().enumerate() {
+            let row = &x[r as usize * n_features..(r as usize + 1) * n_features];
+            for (f, &v) in row.iter().enumerate() {
+                cols[f * stride + i] = v as f32;
+            }
+        }
+        Ok(Prepared {
+            n_rows,
+            n_features,
+            stride,
+            cols,
+            order,
+        })
     }
-    fn at(&self, row: usize, f: usize) -> f64 {
-        self.x[row * self.n_features + f]
+
+    /// Number of rows.
+    pub fn n_rows(&self) -> usize {
+        self.n_rows
+    }
+
+    /// Number of features per row.
+    pub fn n_features(&self) -> usize {
+        self.n_features
     }
 }
 
-/// A node still to grow: its rows `all[start..end]`, depth, and the parent's child slot to
-/// patch (parent node, is the right child).
-type Pending = (usize, usize, usize, Option<(u32, bool)>);
+/// An order of the `n` rows of `x` in which neighbours are similar: split the rows at the median
+/// of the feature whose ranks spread widest, recursively, down to groups of [`GROUP`].
+fn kd_order(x: &[f64], d: usize, n: usize) -> Vec<u32> {
+    // Each feature's ranks, from a sort of (order-preserving bits of the value, row).
+    let by_feature: Vec<Vec<u32>> = (0..d)
+        .into_par_iter()
+        .map(|f| {
+            let mut keyed: Vec<(u64, u32)> = (0..n)
+                .map(|i| {
+                    let bits = x[i * d + f].to_bits();
+                    let key = if bits >> 63 == 1 {
+                        !bits
+                    } else {
+                        bits | 1 << 63
+                    };
+                    (key, i as u32)
+                })
+                .collect();
+            keyed.sort_unstable();
+            let mut rank = vec![0u32; n];
+            for (r, &(_, i)) in keyed.iter().enumerate() {
+                rank[i as usize] = r as u32;
+            }
+            rank
+        })
+        .collect();
+    let mut rank = vec![0u32; n * d];
+    for (f, ranks) in by_feature.iter().enumerate() {
+        for (i, &r) in ranks.iter().enumerate() {
+            rank[i * d + f] = r;
+        }
+    }
+    let mut order: Vec<u32> = (0..n as u32).collect();
+    let mut stack = vec![(0usize, n)];
+    while let Some((a, b)) = stack.pop() {
+        if b - a <= GROUP {
+            continue;
+        }
+        let part = &mut order[a..b];
+        let mut widest = (0usize, 0u32);
+        for f in 0..d {
+            let (lo, hi) = part.iter().fold((u32::MAX, 0u32), |(lo, hi), &i| {
+                let r = rank[i as usize * d + f];
+                (lo.min(r), hi.max(r))
+            });
+            if hi - lo > widest.1 {
+                widest = (f, hi - lo);
+            }
+        }
+        // Split at a whole number of groups, so that groups never straddle two cells.
+        let half = ((b - a) / 2).div_ceil(GROUP) * GROUP;
+        let f = widest.0;
+        part.select_nth_unstable_by_key(half, |&i| rank[i as usize * d + f]);
+        stack.push((a, a + half));
+        stack.push((a + half, b));
+    }
+    order
+}
+
+/// The training set, ranked once per fit and shared by all trees.
+struct Ranked<'a> {
+    n: usize,
+    d: usize,
+    y: &'a [u32],
+    /// `rank[f * n + row]`: the row's position among feature f's distinct values.
+    rank: Vec<u32>,
+    /// Feature f's distinct values, ascending.
+    values: Vec<Vec<f32>>,
+    /// `order[f * n ..][..n]`: the rows sorted by feature f (ties by row).
+    order: Vec<u32>,
+}
+
+impl<'a> Ranked<'a> {
+    fn new(data: Dataset<'a>) -> Self {
+        let (n, d) = (data.y.len(), data.n_features);
+        let mut rank = vec![0u32; n * d];
+        let mut order = Vec::with_capacity(n * d);
+        let mut values = Vec::with_capacity(d);
+        let mut col: Vec<(f32, u32)> = Vec::with_capacity(n);
+        for f in 0..d {
+            col.clear();
+            col.extend((0..n).map(|i| (data.x[i * d + f] as f32, i as u32)));
+            col.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            let mut vals: Vec<f32> = Vec::new();
+            for &(v, i) in &col {
+                if vals.last() != Some(&v) {
+                    vals.push(v);
+                }
+                rank[f * n + i as usize] = (vals.len() - 1) as u32;
+                order.push(i);
+            }
+            values.push(vals);
+        }
+        Ranked {
+            n,
+            d,
+            y: data.y,
+            rank,
+            values,
+            order,
+        }
+    }
+}
+
+/// A node still to grow: its rows at `[start, end)` of every feature's list, its depth, and the
+/// parent's child slot to patch (parent node, is the right child), and for two classes its
+/// (total, class 1) weights, known from the parent's split.
+type Pending = (usize, usize, usize, Option<(u32, bool)>, Option<(f64, f64)>);
+
+/// The best split found so far at a node.
+#[derive(Clone, Copy)]
+struct Best {
+    /// Impurity-decrease proxy as a fraction num / den (compared without dividing).
+    num: f64,
+    den: f64,
+    feature: usize,
+    /// Rows going left (a prefix of the feature's sorted list).
+    left: usize,
+    threshold: f32,
+    /// For two classes: the (total, class 1) weights going left.
+    left_weights: Option<(f64, f64)>,
+}
 
 /// Scratch of one tree's growth.
-struct Grow<'a> {
-    data: Dataset<'a>,
+struct Grow<'r, 'a> {
+    data: &'r Ranked<'a>,
     n_classes: usize,
     cfg: ForestConfig,
     mtry: usize,
+    /// Bootstrap draw count of each row.
     weight: Vec<f64>,
+    /// (`weight`, `weight` if the row is class 1 else 0): the binary fast path.
+    pairs: Vec<[f64; 2]>,
+    /// Distinct rows in the sample.
+    m: usize,
+    /// `lists[f * m ..][..m]`: the sampled rows sorted by feature f; a node owns the same range
+    /// of every feature's list.
+    lists: Vec<u32>,
+    goes_left: Vec<bool>,
+    scratch: Vec<u32>,
     rng: Rng,
     tree: Tree,
     features: Vec<usize>,
-    order: Vec<(f64, u32)>,
+    counts: Vec<f64>,
+    left_counts: Vec<f64>,
 }
 
-impl Grow<'_> {
-    fn counts(&self, idx: &[u32], out: &mut [f64]) {
-        out.iter_mut().for_each(|v| *v = 0.0);
-        for &i in idx {
-            out[self.data.y[i as usize] as usize] += self.weight[i as usize];
+impl Grow<'_, '_> {
+    fn counts(&mut self, a: usize, b: usize) {
+        self.counts.iter_mut().for_each(|v| *v = 0.0);
+        for &i in &self.lists[a..b] {
+            self.counts[self.data.y[i as usize] as usize] += self.weight[i as usize];
         }
     }
 
-    fn leaf(&mut self, counts: &[f64]) -> u32 {
-        let total: f64 = counts.iter().sum();
+    fn leaf(&mut self) -> u32 {
+        let total: f64 = self.counts.iter().sum();
         let value = (self.tree.values.len() / self.n_classes) as u32;
         self.tree.values.extend(
-            counts
+            self.counts
                 .iter()
                 .map(|c| if total > 0.0 { c / total } else { 0.0 }),
         );
         self.tree.nodes.push(Node {
             feature: LEAF,
             threshold: 0.0,
-            left: 0,
-            right: 0,
-            value,
+            next: value,
         });
         (self.tree.nodes.len() - 1) as u32
     }
 
-    /// The best split of `idx`: (feature, threshold, rows going left) or `None`.
-    fn best_split(&mut self, idx: &[u32], parent: &[f64]) -> Option<(usize, f64)> {
-        let k = self.n_classes;
-        let d = self.data.n_features;
+    /// The split of `list` (rows sorted by `f`) between positions `p - 1` and `p`, if the two
+    /// values are far enough apart: its `f32` threshold.
+    fn threshold(&self, f: usize, r_prev: u32, r: u32) -> Option<f32> {
+        let vals = &self.data.values[f];
+        let (xv, xn) = (vals[r_prev as usize], vals[r as usize]);
+        if (xn as f64) <= xv as f64 + FEATURE_THRESHOLD {
+            return None;
+        }
+        let mid = (xv as f64 / 2.0 + xn as f64 / 2.0) as f32;
+        Some(if mid >= xn || !mid.is_finite() {
+            xv
+        } else {
+            mid
+        })
+    }
+
+    /// Scan feature `f`'s list over `[a, b)` for a better split than `best` (two classes).
+    fn scan_binary(&self, f: usize, a: usize, b: usize, best: &mut Option<Best>) {
+        let n = self.data.n;
+        let list = &self.lists[f * self.m + a..f * self.m + b];
+        let rank = &self.data.rank[f * n..(f + 1) * n];
         let min_leaf = self.cfg.min_samples_leaf.max(1);
-        let parent_w: f64 = parent.iter().sum();
-        let mut best: Option<(f64, usize, f64)> = None; // (proxy, feature, threshold)
+        let (pw, p1) = (self.counts[0] + self.counts[1], self.counts[1]);
+        let len = list.len();
+        let (mut lw, mut l1) = (0.0f64, 0.0f64);
+        let mut r_prev = rank[list[0] as usize];
+        for p in 1..len {
+            let [w, w1] = self.pairs[list[p - 1] as usize];
+            lw += w;
+            l1 += w1;
+            let r = rank[list[p] as usize];
+            if r == r_prev {
+                continue;
+            }
+            let rp = r_prev;
+            r_prev = r;
+            if p < min_leaf || len - p < min_leaf {
+                continue;
+            }
+            let wr = pw - lw;
+            if lw <= 0.0 || wr <= 0.0 {
+                continue;
+            }
+            let (l0, r1) = (lw - l1, p1 - l1);
+            let r0 = wr - r1;
+            // (l0² + l1²) / lw + (r0² + r1²) / wr, as a fraction.
+            let num = (l0 * l0 + l1 * l1) * wr + (r0 * r0 + r1 * r1) * lw;
+            let den = lw * wr;
+            if best.is_none_or(|bs| num * bs.den > bs.num * den)
+                && let Some(threshold) = self.threshold(f, rp, r)
+            {
+                *best = Some(Best {
+                    num,
+                    den,
+                    feature: f,
+                    left: p,
+                    threshold,
+                    left_weights: Some((lw, l1)),
+                });
+            }
+        }
+    }
+
+    /// Scan feature `f`'s list over `[a, b)` for a better split than `best` (any classes).
+    fn scan_general(&mut self, f: usize, a: usize, b: usize, best: &mut Option<Best>) {
+        let n = self.data.n;
+        let min_leaf = self.cfg.min_samples_leaf.max(1);
+        let parent_w: f64 = self.counts.iter().sum();
+        let len = b - a;
+        self.left_counts.iter_mut().for_each(|v| *v = 0.0);
+        let mut lw = 0.0;
+        let at = |g: &Self, p: usize| g.lists[f * g.m + a + p] as usize;
+        let mut r_prev = self.data.rank[f * n + at(self, 0)];
+        for p in 1..len {
+            let i = at(self, p - 1);
+            let w = self.weight[i];
+            self.left_counts[self.data.y[i] as usize] += w;
+            lw += w;
+            let r = self.data.rank[f * n + at(self, p)];
+            if r == r_prev {
+                continue;
+            }
+            let rp = r_prev;
+            r_prev = r;
+            if p < min_leaf || len - p < min_leaf {
+                continue;
+            }
+            let wr = parent_w - lw;
+            if lw <= 0.0 || wr <= 0.0 {
+                continue;
+            }
+            let (mut sl, mut sr) = (0.0, 0.0);
+            for (cl, cp) in self.left_counts.iter().zip(&self.counts) {
+                sl += cl * cl;
+                let cr = cp - cl;
+                sr += cr * cr;
+            }
+            let (num, den) = (sl * wr + sr * lw, lw * wr);
+            if best.is_none_or(|bs| num * bs.den > bs.num * den)
+                && let Some(threshold) = self.threshold(f, rp, r)
+            {
+                *best = Some(Best {
+                    num,
+                    den,
+                    feature: f,
+                    left: p,
+                    threshold,
+                    left_weights: None,
+                });
+            }
+        }
+    }
+
+    /// The best split of the node at `[a, b)`, or `None`.
+    fn best_split(&mut self, a: usize, b: usize) -> Option<Best> {
+        let d = self.data.d;
+        let n = self.data.n;
+        let mut best = None;
         let mut tried = 0usize;
         // Features in a random order (Fisher–Yates as we go), until `mtry` non-constant ones.
         self.features.clear();
         self.features.extend(0..d);
-        let mut left = vec![0.0; k];
         for drawn in 0..d {
             if tried >= self.mtry {
                 break;
@@ -195,61 +522,57 @@ impl Grow<'_> {
             let j = drawn + self.rng.below(d - drawn);
             self.features.swap(drawn, j);
             let f = self.features[drawn];
-            self.order.clear();
-            self.order
-                .extend(idx.iter().map(|&i| (self.data.at(i as usize, f), i)));
-            self.order.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
-            let (lo, hi) = (self.order[0].0, self.order[self.order.len() - 1].0);
-            if hi <= lo + 1e-7 {
+            let list = &self.lists[f * self.m + a..f * self.m + b];
+            let vals = &self.data.values[f];
+            let lo = vals[self.data.rank[f * n + list[0] as usize] as usize];
+            let hi = vals[self.data.rank[f * n + list[list.len() - 1] as usize] as usize];
+            if hi as f64 <= lo as f64 + FEATURE_THRESHOLD {
                 continue; // constant here: does not count toward mtry
             }
             tried += 1;
-            left.iter_mut().for_each(|v| *v = 0.0);
-            let mut wl = 0.0;
-            let n = self.order.len();
-            for p in 1..n {
-                let (xv, i) = self.order[p - 1];
-                let c = self.data.y[i as usize] as usize;
-                let w = self.weight[i as usize];
-                left[c] += w;
-                wl += w;
-                let xn = self.order[p].0;
-                if xn <= xv + 1e-7 || p < min_leaf || n - p < min_leaf {
-                    continue;
-                }
-                let wr = parent_w - wl;
-                if wl <= 0.0 || wr <= 0.0 {
-                    continue;
-                }
-                let mut sl = 0.0;
-                let mut sr = 0.0;
-                for (cl, cp) in left.iter().zip(parent) {
-                    sl += cl * cl;
-                    let cr = cp - cl;
-                    sr += cr * cr;
-                }
-                let proxy = sl / wl + sr / wr;
-                if best.is_none_or(|(b, _, _)| proxy > b) {
-                    let mut thr = 0.5 * (xv + xn);
-                    if thr >= xn || !thr.is_finite() {
-                        thr = xv;
-                    }
-                    best = Some((proxy, f, thr));
-                }
+            if self.n_classes == 2 {
+                self.scan_binary(f, a, b, &mut best);
+            } else {
+                self.scan_general(f, a, b, &mut best);
             }
         }
-        best.map(|(_, f, t)| (f, t))
+        best
     }
 
-    fn grow(&mut self, all: &mut [u32]) {
-        let k = self.n_classes;
-        let mut stack: Vec<Pending> = vec![(0, all.len(), 0, None)];
-        let mut counts = vec![0.0; k];
-        while let Some((a, b, depth, parent)) = stack.pop() {
-            let idx = &all[a..b];
-            self.counts(idx, &mut counts);
+    /// Split every feature's list over `[a, b)` stably: the rows of `best` going left first.
+    fn partition(&mut self, a: usize, b: usize, best: &Best) {
+        let m = self.m;
+        let f = best.feature;
+        let chosen = &self.lists[f * m + a..f * m + b];
+        for (p, &i) in chosen.iter().enumerate() {
+            self.goes_left[i as usize] = p < best.left;
+        }
+        let goes_left = &self.goes_left;
+        for g in (0..self.data.d).filter(|&g| g != f) {
+            let list = &mut self.lists[g * m + a..g * m + b];
+            let right = &mut self.scratch[..b - a];
+            let (mut l, mut r) = (0, 0);
+            for p in 0..list.len() {
+                let i = list[p];
+                let go = goes_left[i as usize];
+                list[l] = i;
+                right[r] = i;
+                l += go as usize;
+                r += !go as usize;
+            }
+            list[l..].copy_from_slice(&right[..r]);
+        }
+    }
+
+    fn grow(&mut self) {
+        let mut stack: Vec<Pending> = vec![(0, self.m, 0, None, None)];
+        while let Some((a, b, depth, parent, known)) = stack.pop() {
+            match known {
+                Some((w, w1)) => self.counts.copy_from_slice(&[w - w1, w1]),
+                None => self.counts(a, b),
+            }
             let n = b - a;
-            let pure = counts.iter().filter(|&&c| c > 0.0).count() <= 1;
+            let pure = self.counts.iter().filter(|&&c| c > 0.0).count() <= 1;
             let deep = self.cfg.max_depth.is_some_and(|m| depth >= m);
             let split = if pure
                 || deep
@@ -258,42 +581,170 @@ impl Grow<'_> {
             {
                 None
             } else {
-                let parent_counts = counts.clone();
-                self.best_split(idx, &parent_counts)
+                self.best_split(a, b)
             };
             let node = match split {
-                None => self.leaf(&counts.clone()),
-                Some((f, thr)) => {
-                    let slice = &mut all[a..b];
-                    // Partition: rows with x ≤ thr first.
-                    let mut m = 0;
-                    for p in 0..slice.len() {
-                        if self.data.at(slice[p] as usize, f) <= thr {
-                            slice.swap(m, p);
-                            m += 1;
-                        }
-                    }
+                None => self.leaf(),
+                Some(best) => {
+                    self.partition(a, b, &best);
                     self.tree.nodes.push(Node {
-                        feature: f as u32,
-                        threshold: thr,
-                        left: 0,
-                        right: 0,
-                        value: 0,
+                        feature: best.feature as u32,
+                        threshold: best.threshold,
+                        next: 0,
                     });
                     let id = (self.tree.nodes.len() - 1) as u32;
                     // Right pushed first so the left subtree is numbered first.
-                    stack.push((a + m, b, depth + 1, Some((id, true))));
-                    stack.push((a, a + m, depth + 1, Some((id, false))));
+                    let m = a + best.left;
+                    let (right, left) = match best.left_weights {
+                        Some((lw, l1)) => {
+                            let (pw, p1) = (self.counts[0] + self.counts[1], self.counts[1]);
+                            (Some((pw - lw, p1 - l1)), Some((lw, l1)))
+                        }
+                        None => (None, None),
+                    };
+                    stack.push((m, b, depth + 1, Some((id, true)), right));
+                    stack.push((a, m, depth + 1, Some((id, false)), left));
                     id
                 }
             };
-            if let Some((p, right)) = parent {
-                let pn = &mut self.tree.nodes[p as usize];
-                if right {
-                    pn.right = node;
-                } else {
-                    pn.left = node;
+            if let Some((p, true)) = parent {
+                self.tree.nodes[p as usize].next = node;
+            }
+        }
+    }
+}
+
+/// A group's rows at a node: the group and a mask of its rows (bit j: the group's row j).
+type Rows = (u32, Mask);
+
+/// Reusable buffers of one prediction task.
+#[derive(Default)]
+struct Scratch {
+    /// The row lists of the nodes pending on `stack`, one after another (a node's children are
+    /// written after its list; popping a node drops every list after its own).
+    lists: Vec<Rows>,
+    /// The left child's list while a node is split.
+    left: Vec<Rows>,
+    /// Pending nodes: (node, start, end) of their lists.
+    stack: Vec<(u32, usize, usize)>,
+}
+
+/// Which of a group's `values` are `<= threshold` (NaN is not), one bit each.
+#[inline(always)]
+fn mask_le(values: &[f32; GROUP], threshold: f32) -> Mask {
+    let mut m: Mask = 0;
+    for (j, &v) in values.iter().enumerate() {
+        m |= ((v <= threshold) as Mask) << j;
+    }
+    m
+}
+
+impl Tree {
+    /// [`Tree::add_to_any`], compiled for AVX2 where the CPU has it (the same code and the same
+    /// results; the 32-wide comparisons and masked sums become a few vector instructions).
+    fn add_to(
+        &self,
+        pool: &Prepared,
+        groups: (usize, usize),
+        k: usize,
+        acc: &mut [f64],
+        s: &mut Scratch,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: `add_to_avx2` only requires AVX2, which the CPU has just reported.
+            return unsafe { self.add_to_avx2(pool, groups, k, acc, s) };
+        }
+        self.add_to_any(pool, groups, k, acc, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn add_to_avx2(
+        &self,
+        pool: &Prepared,
+        groups: (usize, usize),
+        k: usize,
+        acc: &mut [f64],
+        s: &mut Scratch,
+    ) {
+        self.add_to_any(pool, groups, k, acc, s)
+    }
+
+    /// Add this tree's leaf fractions to `acc` for groups `[g0, g1)` of `pool`: row-major, local
+    /// to the first group, `k` per row, or for two classes p(class 1) only, one per row.
+    #[inline(always)]
+    fn add_to_any(
+        &self,
+        pool: &Prepared,
+        (g0, g1): (usize, usize),
+        k: usize,
+        acc: &mut [f64],
+        s: &mut Scratch,
+    ) {
+        let stride = pool.stride;
+        s.lists.clear();
+        s.lists.extend((g0..g1).map(|g| {
+            let real = pool.n_rows.saturating_sub(g * GROUP).min(GROUP);
+            (g as u32, (u64::MAX >> (64 - real.max(1))) as Mask)
+        }));
+        s.stack.clear();
+        s.stack.push((0, 0, s.lists.len()));
+        while let Some((at, a, b)) = s.stack.pop() {
+            let nd = self.nodes[at as usize];
+            if nd.feature == LEAF {
+                let leaf = nd.next as usize;
+                for &(g, m) in &s.lists[a..b] {
+                    let base = (g as usize - g0) * GROUP;
+                    if k == 2 {
+                        let v = self.values[2 * leaf + 1];
+                        let out: &mut [f64; GROUP] = (&mut acc[base..base + GROUP])
+                            .try_into()
+                            .expect("whole groups");
+                        for (j, o) in out.iter_mut().enumerate() {
+                            *o += if (m >> j) & 1 == 1 { v } else { 0.0 };
+                        }
+                    } else {
+                        let v = &self.values[leaf * k..(leaf + 1) * k];
+                        let mut m = m;
+                        while m != 0 {
+                            let j = m.trailing_zeros() as usize;
+                            m &= m - 1;
+                            let o = &mut acc[(base + j) * k..(base + j + 1) * k];
+                            o.iter_mut().zip(v).for_each(|(o, v)| *o += v);
+                        }
+                    }
                 }
+                continue;
+            }
+            let col = &pool.cols[nd.feature as usize * stride..(nd.feature as usize + 1) * stride];
+            let n = b - a;
+            if s.lists.len() < b + 2 * n {
+                s.lists.resize(2 * (b + 2 * n), (0, 0));
+            }
+            if s.left.len() < n {
+                s.left.resize(2 * n, (0, 0));
+            }
+            let (head, tail) = s.lists.split_at_mut(b);
+            let (right, left) = (&mut tail[..n], &mut s.left[..n]);
+            let (mut nl, mut nr) = (0, 0);
+            for &(g, m) in &head[a..b] {
+                let g0 = g as usize * GROUP;
+                let values: &[f32; GROUP] = col[g0..g0 + GROUP].try_into().expect("whole groups");
+                let go = mask_le(values, nd.threshold) & m;
+                let stay = m & !go;
+                left[nl] = (g, go);
+                right[nr] = (g, stay);
+                nl += (go != 0) as usize;
+                nr += (stay != 0) as usize;
+            }
+            let (r0, r1) = (b, b + nr);
+            s.lists[r1..r1 + nl].copy_from_slice(&s.left[..nl]);
+            if nr > 0 {
+                s.stack.push((nd.next, r0, r1));
+            }
+            if nl > 0 {
+                s.stack.push((at + 1, r1, r1 + nl));
             }
         }
     }
@@ -306,7 +757,7 @@ impl Forest {
         n_classes: usize,
         cfg: &ForestConfig,
     ) -> Result<Self, ForestError> {
-        let n = data.rows();
+        let n = data.y.len();
         let d = data.n_features;
         let bad = |m: String| Err(ForestError::Data(m));
         if n == 0 || d == 0 {
@@ -319,6 +770,9 @@ impl Forest {
                 "{} feature values for {n} rows × {d} features",
                 data.x.len()
             ));
+        }
+        if n > u32::MAX as usize {
+            return bad(format!("{n} rows; at most {} are supported", u32::MAX));
         }
         if let Some(p) = data.x.iter().position(|v| !v.is_finite()) {
             return bad(format!(
@@ -339,38 +793,10 @@ impl Forest {
             MaxFeatures::All => d,
             MaxFeatures::Count(c) => c.clamp(1, d),
         };
+        let ranked = Ranked::new(data);
         let trees = (0..cfg.n_trees)
             .into_par_iter()
-            .map(|t| {
-                let mut rng = Rng::new(cfg.seed, t as u64);
-                let mut weight = vec![0.0; n];
-                if cfg.bootstrap {
-                    for _ in 0..n {
-                        weight[rng.below(n)] += 1.0;
-                    }
-                } else {
-                    weight.iter_mut().for_each(|w| *w = 1.0);
-                }
-                let mut rows: Vec<u32> = (0..n as u32)
-                    .filter(|&i| weight[i as usize] > 0.0)
-                    .collect();
-                let mut g = Grow {
-                    data,
-                    n_classes,
-                    cfg: *cfg,
-                    mtry,
-                    weight,
-                    rng,
-                    tree: Tree {
-                        nodes: Vec::new(),
-                        values: Vec::new(),
-                    },
-                    features: Vec::with_capacity(d),
-                    order: Vec::with_capacity(n),
-                };
-                g.grow(&mut rows);
-                g.tree
-            })
+            .map(|t| grow_tree(&ranked, n_classes, cfg, mtry, t))
             .collect();
         Ok(Forest {
             n_features: d,
@@ -392,49 +818,56 @@ impl Forest {
 
     /// Class probabilities of every row of `x` (row-major), `n_classes` per row.
     pub fn predict_proba(&self, x: &[f64]) -> Result<Vec<f64>, ForestError> {
-        let d = self.n_features;
-        if !x.len().is_multiple_of(d) {
+        if !x.len().is_multiple_of(self.n_features) {
             return Err(ForestError::Predict(format!(
-                "{} values is not a whole number of {d}-feature rows",
-                x.len()
+                "{} values is not a whole number of {}-feature rows",
+                x.len(),
+                self.n_features
+            )));
+        }
+        self.predict_proba_prepared(&Prepared::new(x, self.n_features)?)
+    }
+
+    /// Class probabilities of every row of `pool`, `n_classes` per row: the same numbers as
+    /// [`Forest::predict_proba`] on the rows `pool` was built from.
+    pub fn predict_proba_prepared(&self, pool: &Prepared) -> Result<Vec<f64>, ForestError> {
+        if pool.n_features != self.n_features {
+            return Err(ForestError::Predict(format!(
+                "the pool has {} features, the forest {}",
+                pool.n_features, self.n_features
             )));
         }
         let k = self.n_classes;
-        let n = x.len() / d;
-        let mut out = vec![0.0; n * k];
-        let scale = 1.0 / self.trees.len() as f64;
-        // Rows in blocks of 256, and within a block tree by tree, so each tree's nodes stay in
-        // cache while the block's rows walk it.
-        const BLOCK: usize = 256;
-        out.par_chunks_mut(k * BLOCK)
+        // Two classes: sum p(class 1) only, p(class 0) is its complement.
+        let per_row = if k == 2 { 1 } else { k };
+        let groups = pool.stride / GROUP;
+        let threads = rayon::current_num_threads().max(1);
+        let chunk = groups.div_ceil(2 * threads).max(64);
+        let mut acc = vec![0.0; pool.stride * per_row];
+        acc.par_chunks_mut(chunk * GROUP * per_row)
             .enumerate()
-            .for_each(|(chunk, o)| {
-                let rows = o.len() / k;
-                let base = chunk * BLOCK;
+            .for_each(|(c, acc)| {
+                let g0 = c * chunk;
+                let g1 = g0 + acc.len() / (GROUP * per_row);
+                let mut scratch = Scratch::default();
                 for t in &self.trees {
-                    for r in 0..rows {
-                        let row = &x[(base + r) * d..(base + r + 1) * d];
-                        let mut i = 0usize;
-                        let nd = loop {
-                            let nd = t.nodes[i];
-                            if nd.feature == LEAF {
-                                break nd;
-                            }
-                            // NaN goes right (it is not ≤ the threshold).
-                            i = if row[nd.feature as usize] <= nd.threshold {
-                                nd.left
-                            } else {
-                                nd.right
-                            } as usize;
-                        };
-                        let v = &t.values[nd.value as usize * k..(nd.value as usize + 1) * k];
-                        for (p, q) in o[r * k..(r + 1) * k].iter_mut().zip(v) {
-                            *p += q;
-                        }
-                    }
+                    t.add_to(pool, (g0, g1), k, acc, &mut scratch);
                 }
-                o.iter_mut().for_each(|p| *p *= scale);
             });
+        let scale = 1.0 / self.trees.len() as f64;
+        let mut out = vec![0.0; pool.n_rows * k];
+        for (i, &r) in pool.order.iter().enumerate() {
+            let o = &mut out[r as usize * k..(r as usize + 1) * k];
+            if k == 2 {
+                let p1 = acc[i] * scale;
+                o[0] = 1.0 - p1;
+                o[1] = p1;
+            } else {
+                o.iter_mut()
+                    .zip(&acc[i * k..(i + 1) * k])
+                    .for_each(|(o, a)| *o = a * scale);
+            }
+        }
         Ok(out)
     }
 
@@ -481,26 +914,94 @@ impl Forest {
             return Err(err("the model has no trees, classes or features".into()));
         }
         for (ti, t) in f.trees.iter().enumerate() {
-            let leaves = t.values.len() / f.n_classes;
-            let ok = !t.nodes.is_empty()
-                && t.values.len() % f.n_classes == 0
-                && t.nodes.iter().enumerate().all(|(i, n)| {
-                    if n.feature == LEAF {
-                        (n.value as usize) < leaves
-                    } else {
-                        (n.feature as usize) < f.n_features
-                            && (n.left as usize) > i
-                            && (n.right as usize) > i
-                            && (n.left as usize) < t.nodes.len()
-                            && (n.right as usize) < t.nodes.len()
-                    }
-                });
-            if !ok {
+            if !t.well_formed(f.n_features, f.n_classes) {
                 return Err(err(format!("tree {ti} is malformed")));
             }
         }
         Ok(f)
     }
+}
+
+impl Tree {
+    /// Whether prediction can walk this tree without going out of bounds or looping: every
+    /// split's children come after it, every leaf's values exist.
+    fn well_formed(&self, n_features: usize, n_classes: usize) -> bool {
+        let len = self.nodes.len();
+        let leaves = self.values.len() / n_classes;
+        len > 0
+            && len <= u32::MAX as usize
+            && self.values.len().is_multiple_of(n_classes)
+            && self.nodes.iter().enumerate().all(|(i, n)| {
+                if n.feature == LEAF {
+                    (n.next as usize) < leaves
+                } else {
+                    (n.feature as usize) < n_features
+                        && i + 1 < len
+                        && (n.next as usize) > i + 1
+                        && (n.next as usize) < len
+                }
+            })
+    }
+}
+
+/// Grow tree `t` of the forest.
+fn grow_tree(
+    ranked: &Ranked<'_>,
+    n_classes: usize,
+    cfg: &ForestConfig,
+    mtry: usize,
+    t: usize,
+) -> Tree {
+    let (n, d) = (ranked.n, ranked.d);
+    let mut rng = Rng::new(cfg.seed, t as u64);
+    let mut weight = vec![0.0; n];
+    if cfg.bootstrap {
+        for _ in 0..n {
+            weight[rng.below(n)] += 1.0;
+        }
+    } else {
+        weight.iter_mut().for_each(|w| *w = 1.0);
+    }
+    let pairs: Vec<[f64; 2]> = weight
+        .iter()
+        .zip(ranked.y)
+        .map(|(&w, &c)| [w, if c == 1 { w } else { 0.0 }])
+        .collect();
+    let m = weight.iter().filter(|&&w| w > 0.0).count();
+    // Each feature's order restricted to the sample, compacted without branches (one slot of
+    // slack for the last write).
+    let mut lists = vec![0u32; d * m + 1];
+    for f in 0..d {
+        let out = &mut lists[f * m..f * m + m + 1];
+        let mut k = 0;
+        for &i in &ranked.order[f * n..(f + 1) * n] {
+            out[k] = i;
+            k += (weight[i as usize] > 0.0) as usize;
+        }
+    }
+    lists.truncate(d * m);
+    let mut g = Grow {
+        data: ranked,
+        n_classes,
+        cfg: *cfg,
+        mtry,
+        weight,
+        pairs,
+        m,
+        lists,
+        goes_left: vec![false; n],
+        scratch: vec![0; m],
+        rng,
+        tree: Tree {
+            nodes: Vec::new(),
+            values: Vec::new(),
+        },
+        features: Vec::with_capacity(d),
+        counts: vec![0.0; n_classes],
+        left_counts: vec![0.0; n_classes],
+    };
+    g.grow();
+    g.tree
 }
 
 #[cfg(test)]
@@ -528,6 +1029,31 @@ mod tests {
         p.iter().zip(y).filter(|(a, b)| a == b).count() as f64 / y.len() as f64
     }
 
+    /// The textbook prediction, one row and one node at a time, in `f64` sums over the trees.
+    fn row_by_row(f: &Forest, x: &[f64]) -> Vec<f64> {
+        let (d, k) = (f.n_features, f.n_classes);
+        let mut out = vec![0.0; x.len() / d * k];
+        for (row, o) in x.chunks(d).zip(out.chunks_mut(k)) {
+            for t in &f.trees {
+                let mut at = 0;
+                while t.nodes[at].feature != LEAF {
+                    let nd = t.nodes[at];
+                    at = if (row[nd.feature as usize] as f32) <= nd.threshold {
+                        at + 1
+                    } else {
+                        nd.next as usize
+                    };
+                }
+                let leaf = t.nodes[at].next as usize;
+                for (c, o) in o.iter_mut().enumerate() {
+                    *o += t.values[leaf * k + c];
+                }
+            }
+            o.iter_mut().for_each(|p| *p /= f.trees.len() as f64);
+        }
+        out
+    }
+
     #[test]
     fn learns_a_noisy_circle_and_probabilities_sum_to_one() {
         let (x, y) = circle(800, 1);
@@ -543,6 +1069,7 @@ mod tests {
         // Fully grown trees on bootstrap samples fit the training rows almost perfectly.
         assert!(accuracy(&f, &x, &y) > 0.97);
         let p = f.predict_proba(&xt).unwrap();
+        assert_eq!(p.len(), 2 * 2000);
         for pr in p.chunks(2) {
             assert!(
                 (pr[0] + pr[1] - 1.0).abs() < 1e-9 && pr.iter().all(|v| (0.0..=1.0).contains(v))
@@ -553,8 +1080,80 @@ mod tests {
     }
 
     #[test]
+    fn pool_predictions_match_a_row_by_row_walk_of_the_trees() {
+        let (x, y) = circle(500, 5);
+        // An odd pool size (not whole groups), NaN and infinities included.
+        let (mut pool, _) = circle(1001, 6);
+        pool[0] = f64::NAN;
+        pool[5] = f64::INFINITY;
+        pool[10] = f64::NEG_INFINITY;
+        let data = Dataset {
+            x: &x,
+            n_features: 4,
+            y: &y,
+        };
+        let f = Forest::fit(data, 2, &ForestConfig::default()).unwrap();
+        let want = row_by_row(&f, &pool);
+        let got = f.predict_proba(&pool).unwrap();
+        let prepared = Prepared::new(&pool, 4).unwrap();
+        assert_eq!((prepared.n_rows(), prepared.n_features()), (1001, 4));
+        assert_eq!(f.predict_proba_prepared(&prepared).unwrap(), got);
+        for (i, (g, w)) in got.chunks(2).zip(want.chunks(2)).enumerate() {
+            assert!((g[1] - w[1]).abs() < 1e-12, "row {i}: {g:?} vs {w:?}");
+        }
+        // The portable build of the pool walk gives the same bits as the dispatched one.
+        let mut acc = vec![0.0; prepared.stride];
+        let mut s = Scratch::default();
+        for t in &f.trees {
+            t.add_to_any(&prepared, (0, prepared.stride / GROUP), 2, &mut acc, &mut s);
+        }
+        let scale = 1.0 / f.trees.len() as f64;
+        let portable: Vec<f64> = (0..1001).map(|i| acc[i] * scale).collect();
+        let dispatched: Vec<f64> = prepared
+            .order
+            .iter()
+            .map(|&r| got[2 * r as usize + 1])
+            .collect();
+        assert_eq!(portable, dispatched);
+    }
+
+    #[test]
+    fn three_classes_get_probabilities_per_class() {
+        // Class = which third of the circle the angle of (a, b) falls in.
+        let make = |n: usize, seed: u64| {
+            let mut r = Rng::new(seed, 7);
+            let mut x = Vec::new();
+            let mut y = Vec::new();
+            for _ in 0..n {
+                let (a, b) = (r.unit() * 2.0 - 1.0, r.unit() * 2.0 - 1.0);
+                x.extend([a, b, r.unit()]);
+                let angle = b.atan2(a) + std::f64::consts::PI;
+                y.push(((angle / (2.0 * std::f64::consts::PI / 3.0)) as u32).min(2));
+            }
+            (x, y)
+        };
+        let (x, y) = make(600, 1);
+        let (xt, yt) = make(1000, 2);
+        let data = Dataset {
+            x: &x,
+            n_features: 3,
+            y: &y,
+        };
+        let f = Forest::fit(data, 3, &ForestConfig::default()).unwrap();
+        assert_eq!((f.n_features(), f.n_classes()), (3, 3));
+        assert!(accuracy(&f, &xt, &yt) > 0.9);
+        let p = f.predict_proba(&xt).unwrap();
+        let want = row_by_row(&f, &xt);
+        for (g, w) in p.chunks(3).zip(want.chunks(3)) {
+            assert!((g.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+            assert!(g.iter().zip(w).all(|(a, b)| (a - b).abs() < 1e-12));
+        }
+    }
+
+    #[test]
     fn the_same_seed_gives_the_same_forest_on_any_number_of_threads() {
         let (x, y) = circle(300, 3);
+        let (pool, _) = circle(5000, 4);
         let data = Dataset {
             x: &x,
             n_features: 4,
@@ -570,13 +1169,20 @@ mod tests {
                 .num_threads(threads)
                 .build()
                 .unwrap()
-                .install(|| Forest::fit(data, 2, &cfg).unwrap())
+                .install(|| {
+                    let f = Forest::fit(data, 2, &cfg).unwrap();
+                    let p = f.predict_proba(&pool).unwrap();
+                    (f, p)
+                })
         };
         let one = fit_on(1);
-        assert_eq!(one, fit_on(2));
-        assert_eq!(one, fit_on(3));
+        for threads in [2, 3] {
+            let other = fit_on(threads);
+            assert!(one.0 == other.0, "{threads} threads: another forest");
+            assert!(one.1 == other.1, "{threads} threads: other probabilities");
+        }
         let other = Forest::fit(data, 2, &ForestConfig { seed: 43, ..cfg }).unwrap();
-        assert_ne!(one, other);
+        assert_ne!(one.0, other);
     }
 
     #[test]
@@ -600,20 +1206,57 @@ mod tests {
         let path = dir.path().join("forest.json");
         f.save(&path).unwrap();
         let g = Forest::load(&path).unwrap();
+        assert_eq!(f, g);
         assert_eq!(f.predict_proba(&x).unwrap(), g.predict_proba(&x).unwrap());
-        std::fs::write(&path, "{\"n_features\": 4").unwrap();
-        let e = Forest::load(&path).unwrap_err().to_string();
+    }
+
+    #[test]
+    fn a_corrupt_model_file_is_an_error_not_a_panic() {
+        let (x, y) = circle(200, 4);
+        let data = Dataset {
+            x: &x,
+            n_features: 4,
+            y: &y,
+        };
+        let cfg = ForestConfig {
+            n_trees: 3,
+            ..Default::default()
+        };
+        let f = Forest::fit(data, 2, &cfg).unwrap();
+        assert_ne!(f.trees[0].nodes[0].feature, LEAF);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("forest.json");
+        let load_err = |text: String| {
+            std::fs::write(&path, text).unwrap();
+            Forest::load(&path).unwrap_err().to_string()
+        };
+        let e = load_err("{\"n_features\": 4".into());
         assert!(
             e.contains("forest.json: not a reachflow forest model"),
             "{e}"
         );
-        let mut bad = f.clone();
-        bad.trees[0].nodes[0].left = 0;
-        if bad.trees[0].nodes[0].feature != LEAF {
-            std::fs::write(&path, serde_json::to_string(&bad).unwrap()).unwrap();
-            let e = Forest::load(&path).unwrap_err().to_string();
-            assert!(e.contains("tree 0 is malformed"), "{e}");
+        let e = Forest::load(&dir.path().join("missing.json")).unwrap_err();
+        assert!(e.to_string().contains("missing.json"), "{e}");
+        let broken: [fn(&mut Forest); 5] = [
+            |f| f.trees[0].nodes[0].next = 0, // a loop back to the root
+            |f| f.trees[0].nodes[0].next = u32::MAX - 1, // past the end
+            |f| f.trees[0].nodes[0].feature = 4, // no such feature
+            |f| f.trees[1].values.truncate(3), // leaves without values
+            |f| {
+                let last = f.trees[2].nodes.len() - 1;
+                f.trees[2].nodes[last].next = 10_000 // a leaf without values
+            },
+        ];
+        for (i, breaks) in broken.iter().enumerate() {
+            let mut bad = f.clone();
+            breaks(&mut bad);
+            let e = load_err(serde_json::to_string(&bad).unwrap());
+            assert!(e.contains("is malformed"), "case {i}: {e}");
         }
+        let mut empty = f.clone();
+        empty.trees.clear();
+        let e = load_err(serde_json::to_string(&empty).unwrap());
+        assert!(e.contains("no trees"), "{e}");
     }
 
     #[test]
@@ -634,42 +1277,69 @@ mod tests {
             e,
             ForestError::Data("row 1, feature 0 is NaN (features must be finite)".into())
         );
+        let fit = |x: &[f64], d: usize, y: &[u32], k: usize| {
+            Forest::fit(
+                Dataset {
+                    x,
+                    n_features: d,
+                    y,
+                },
+                k,
+                &ForestConfig::default(),
+            )
+        };
+        assert!(fit(&[], 2, &[], 2).is_err());
+        let e = fit(&[0.0, 1.0, 2.0], 2, &[0, 1], 2).unwrap_err();
+        assert!(e.to_string().contains("3 feature values for 2 rows"), "{e}");
+        let e = fit(&[0.0, 1.0], 1, &[0, 2], 2).unwrap_err();
+        assert!(e.to_string().contains("classes must be below 2"), "{e}");
         let e = Forest::fit(
             Dataset {
-                x: &[],
-                n_features: 2,
-                y: &[],
+                x: &[0.0],
+                n_features: 1,
+                y: &[0],
             },
             2,
-            &ForestConfig::default(),
-        );
-        assert!(e.is_err());
+            &ForestConfig {
+                n_trees: 0,
+                ..Default::default()
+            },
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("n_trees"), "{e}");
         // One class only: every leaf says that class.
-        let x = [0.0, 1.0, 2.0, 3.0];
+        let f = fit(&[0.0, 1.0, 2.0, 3.0], 1, &[1, 1, 1, 1], 2).unwrap();
+        assert_eq!(f.predict(&[5.0, -1.0]).unwrap(), [1, 1]);
+        // Constant features: a single leaf per tree, the class fractions of the sample.
+        let f = fit(&[0.5; 6], 2, &[0, 1, 1], 2).unwrap();
+        assert!(f.trees.iter().all(|t| t.nodes.len() == 1));
+        // Rows of the wrong width are refused.
+        let f2 = fit(&[0.0, 1.0, 2.0, 3.0], 2, &[0, 1], 2).unwrap();
+        let e = f2.predict_proba(&[1.0, 2.0, 3.0]).unwrap_err().to_string();
+        assert!(e.contains("not a whole number of 2-feature rows"), "{e}");
+        let p = Prepared::new(&[1.0, 2.0, 3.0], 3).unwrap();
+        let e = f2.predict_proba_prepared(&p).unwrap_err().to_string();
+        assert!(e.contains("the pool has 3 features, the forest 2"), "{e}");
+        assert!(Prepared::new(&[1.0], 0).is_err());
+        // An empty pool has no probabilities.
+        assert!(f2.predict_proba(&[]).unwrap().is_empty());
+    }
+
+    #[test]
+    fn values_closer_than_the_feature_threshold_are_not_split_apart() {
+        // Two classes that differ only by 1e-8 in their one feature: scikit-learn makes no
+        // split there, so every tree is a single leaf.
+        let x = [1.0, 1.0 + 1e-8, 1.0, 1.0 + 1e-8];
         let f = Forest::fit(
             Dataset {
                 x: &x,
                 n_features: 1,
-                y: &[1, 1, 1, 1],
+                y: &[0, 1, 0, 1],
             },
             2,
             &ForestConfig::default(),
         )
         .unwrap();
-        assert_eq!(f.predict(&[5.0, -1.0]).unwrap(), [1, 1]);
-        // Rows of the wrong width are refused.
-        let x2 = [0.0, 1.0, 2.0, 3.0];
-        let f2 = Forest::fit(
-            Dataset {
-                x: &x2,
-                n_features: 2,
-                y: &[0, 1],
-            },
-            2,
-            &ForestConfig::default(),
-        )
-        .unwrap();
-        let e = f2.predict_proba(&[1.0, 2.0, 3.0]).unwrap_err().to_string();
-        assert!(e.contains("not a whole number of 2-feature rows"), "{e}");
+        assert!(f.trees.iter().all(|t| t.nodes.len() == 1));
     }
 }

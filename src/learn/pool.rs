@@ -15,7 +15,7 @@
 use std::time::Instant;
 
 use super::committee::{self, CommitteeConfig};
-use super::forest::{Dataset, Forest, ForestConfig, ForestError};
+use super::forest::{Dataset, Forest, ForestConfig, ForestError, Prepared};
 use super::metrics::{self, Metrics};
 use super::rng::Rng;
 use super::strategy::{self, Strategy};
@@ -174,11 +174,14 @@ pub fn run(
     let batch = spec.batch.max(1);
     let mut lx = gather(x, d, sets.initial);
     let mut ly: Vec<u32> = sets.initial.iter().map(|&r| oracle.reveal(r)).collect();
-    let mut pool: Vec<usize> = sets.pool.to_vec();
-    let mut px = gather(x, d, &pool);
-    let tx = gather(x, d, sets.test);
+    // The pool, test and held-out rows are prepared for prediction once; each round predicts the
+    // whole prepared pool and reads the scores of the rows still unasked (`live`, in pool order).
+    let pool_x = gather(x, d, sets.pool);
+    let prepared_pool = Prepared::new(&pool_x, d)?;
+    let mut live: Vec<usize> = (0..sets.pool.len()).collect();
+    let tx = Prepared::new(&gather(x, d, sets.test), d)?;
     let ty: Vec<u32> = sets.test.iter().map(|&r| oracle.truth[r]).collect();
-    let hx = gather(x, d, sets.heldout);
+    let hx = Prepared::new(&gather(x, d, sets.heldout), d)?;
     let hy: Vec<u32> = sets.heldout.iter().map(|&r| oracle.truth[r]).collect();
     let mut ties = Rng::new(spec.seed, TIE_STREAM);
     let mut curve = Vec::new();
@@ -198,7 +201,7 @@ pub fn run(
             ..spec.forest
         };
         let model = Forest::fit(data, K, &fc)?;
-        let last = queries >= spec.budget || pool.is_empty();
+        let last = queries >= spec.budget || live.is_empty();
         let members = match spec.query {
             Query::Committee(c) if !last => {
                 committee::fit(data, K, &c, &spec.forest, seeds.next_u64())?
@@ -206,10 +209,10 @@ pub fn run(
             _ => Vec::new(),
         };
         let fit_s = t0.elapsed().as_secs_f64();
-        let test = metrics::binary(&p_one(&model.predict_proba(&tx)?, K), &ty, 0.5);
-        let heldout = if !hx.is_empty() && (last || spec.heldout_at.contains(&queries)) {
+        let test = metrics::binary(&p_one(&model.predict_proba_prepared(&tx)?, K), &ty, 0.5);
+        let heldout = if hx.n_rows() > 0 && (last || spec.heldout_at.contains(&queries)) {
             Some(metrics::binary(
-                &p_one(&model.predict_proba(&hx)?, K),
+                &p_one(&model.predict_proba_prepared(&hx)?, K),
                 &hy,
                 0.5,
             ))
@@ -235,23 +238,45 @@ pub fn run(
             });
         }
         let t1 = Instant::now();
-        let take = batch.min(spec.budget - queries).min(pool.len());
-        let proba = model.predict_proba(&px)?;
-        let scores = match spec.query {
-            Query::Single(s) => s.scores(&proba, K),
-            Query::Committee(c) => {
-                let outs = members
-                    .iter()
-                    .map(|m| m.predict_proba(&px))
-                    .collect::<Result<Vec<_>, _>>()?;
-                committee::scores(&outs, K, c.disagreement)
-            }
+        let take = batch.min(spec.budget - queries).min(live.len());
+        // Random sampling needs no pool predictions: only the picked rows' p is recorded.
+        let random = spec.query == Query::Single(Strategy::Random);
+        let (scores, picked, p1) = if random {
+            let scores = vec![0.0; live.len()];
+            let picked = strategy::select(&scores, take, &mut ties);
+            let rows: Vec<usize> = picked.iter().map(|&i| live[i]).collect();
+            let p1 = p_one(&model.predict_proba(&gather(&pool_x, d, &rows))?, K);
+            (scores, picked, p1)
+        } else {
+            let all = model.predict_proba_prepared(&prepared_pool)?;
+            let proba: Vec<f64> = live
+                .iter()
+                .flat_map(|&i| [all[i * K], all[i * K + 1]])
+                .collect();
+            let scores = match spec.query {
+                Query::Single(s) => s.scores(&proba, K),
+                Query::Committee(c) => {
+                    let outs = members
+                        .iter()
+                        .map(|m| {
+                            m.predict_proba_prepared(&prepared_pool).map(|a| {
+                                live.iter()
+                                    .flat_map(|&i| [a[i * K], a[i * K + 1]])
+                                    .collect::<Vec<f64>>()
+                            })
+                        })
+                        .collect::<Result<Vec<_>, _>>()?;
+                    committee::scores(&outs, K, c.disagreement)
+                }
+            };
+            let picked = strategy::select(&scores, take, &mut ties);
+            let p1 = picked.iter().map(|&i| proba[i * K + 1]).collect();
+            (scores, picked, p1)
         };
-        let picked = strategy::select(&scores, take, &mut ties);
         point.score_s = t1.elapsed().as_secs_f64();
         curve.push(point);
         for (rank, &i) in picked.iter().enumerate() {
-            let row = pool[i];
+            let row = sets.pool[live[i]];
             let label = oracle.reveal(row);
             lx.extend_from_slice(&x[row * d..(row + 1) * d]);
             ly.push(label);
@@ -260,22 +285,20 @@ pub fn run(
                 rank,
                 row,
                 score: scores[i],
-                p1: proba[i * K + 1],
+                p1: p1[rank],
                 label,
             });
         }
-        // Remove the asked rows from the pool (highest index first, so indices stay valid).
-        let mut gone = picked.clone();
-        gone.sort_unstable_by(|a, b| b.cmp(a));
-        for i in gone {
-            let last_row = pool.len() - 1;
-            pool.swap(i, last_row);
-            pool.pop();
-            for f in 0..d {
-                px.swap(i * d + f, last_row * d + f);
-            }
-            px.truncate(last_row * d);
+        // Drop the asked rows from `live`, keeping its order.
+        let mut gone = vec![false; live.len()];
+        for &i in &picked {
+            gone[i] = true;
         }
+        let mut k = 0;
+        live.retain(|_| {
+            k += 1;
+            !gone[k - 1]
+        });
         queries += picked.len();
         round += 1;
     }

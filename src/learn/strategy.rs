@@ -35,8 +35,29 @@ impl Strategy {
     }
 
     /// The informativeness of each row of `proba` (`k` classes per row); all zero for `Random`.
+    ///
+    /// With two classes every score is computed from one number, the minority probability
+    /// u = min(p₀, p₁) rounded to 1e-9: uncertainty u, margin −(1 − 2u), entropy H(u). Without
+    /// the rounding, p = 0.7 and p = 0.3 — a tie in exact arithmetic — could differ in the last
+    /// bit in one score and not in another, and the three strategies would break ties apart; with
+    /// it they rank every pool identically, ties included, as the mathematics says.
     pub fn scores(self, proba: &[f64], k: usize) -> Vec<f64> {
         let k = k.max(1);
+        if k == 2 {
+            return proba
+                .chunks(2)
+                .map(|p| {
+                    let u = (p[0].min(p[1]).clamp(0.0, 0.5) * 1e9).round() / 1e9;
+                    match self {
+                        Strategy::Random => 0.0,
+                        Strategy::Uncertainty => u,
+                        Strategy::Margin => -(1.0 - 2.0 * u),
+                        Strategy::Entropy if u > 0.0 => -(u * u.ln() + (1.0 - u) * (1.0 - u).ln()),
+                        Strategy::Entropy => 0.0,
+                    }
+                })
+                .collect();
+        }
         proba
             .chunks(k)
             .map(|p| match self {
@@ -114,6 +135,23 @@ mod tests {
             })
             .unwrap();
         assert_eq!(u[0], nearest);
+    }
+
+    #[test]
+    fn binary_ties_stay_ties_in_every_score() {
+        // Vote shares of 100 pure trees, as the forest produces them: 0.7 and 0.3 are the same
+        // distance from 0.5, but 70 × 0.01 and 1 − 0.3 differ in the last bit.
+        let mut r = Rng::new(4, 0);
+        let proba: Vec<f64> = (0..2000)
+            .flat_map(|_| {
+                let p1 = r.below(101) as f64 * 0.01;
+                [1.0 - p1, p1]
+            })
+            .collect();
+        let rank = |s: Strategy| select(&s.scores(&proba, 2), 2000, &mut Rng::new(9, 1));
+        let u = rank(Strategy::Uncertainty);
+        assert_eq!(u, rank(Strategy::Margin));
+        assert_eq!(u, rank(Strategy::Entropy));
     }
 
     #[test]

@@ -105,7 +105,8 @@ pub struct FilterEvalConfig {
     /// The numeric oracle's settings.
     #[serde(default)]
     pub numeric: NumericConfig,
-    /// How many held-out candidates each oracle is timed on.
+    /// How many held-out candidates each oracle is timed on (each call three times; the fastest
+    /// counts).
     #[serde(default = "default_cost_sample")]
     #[schemars(range(min = 1))]
     pub cost_sample: u32,
@@ -404,7 +405,12 @@ impl FilterEvalConfig {
             if !target.iter().all(|v| v.is_finite()) {
                 continue;
             }
-            let (_, ns) = oracle.solve_timed(target);
+            // The fastest of three calls: a preempted call (the machine is shared) says nothing
+            // about the oracle.
+            let ns = (0..3)
+                .map(|_| oracle.solve_timed(target).1)
+                .min()
+                .unwrap_or(0);
             let c = data.y[i] as usize;
             sum[c] += ns as f64 / 1e3;
             n[c] += 1;
@@ -436,7 +442,8 @@ impl FilterEvalConfig {
             unfiltered_ms: f64,
         }
         let mut rows = Vec::new();
-        let rules: [(String, Box<dyn Fn(&Rep) -> f64>); 2] = [
+        type Rule<'r> = (String, Box<dyn Fn(&Rep) -> f64 + 'r>);
+        let rules: [Rule; 2] = [
             (
                 format!("p < {}", self.threshold),
                 Box::new(|_| self.threshold),

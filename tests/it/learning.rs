@@ -1,0 +1,249 @@
+//! Active learning end to end: a short recorded orchard session through perception and labels,
+//! then the `active_learning` and `filter_eval` experiments at a small scale, checked with SQL
+//! (the oracle's bookkeeping, the pairing, the protocols' sets, the statistics' invariants), and
+//! the saved model applied by a `filter` stage.
+
+use crate::common::{cli, pipeline, sql_csv, tmp};
+use reachflow::sim::{SessionSpec, write_session};
+
+const STAGES: &str = "stages:
+  - {id: detections, kind: detect, inputs: [frames]}
+  - {id: candidates, kind: depth, inputs: [detections]}
+  - {id: points, kind: project, inputs: [candidates]}
+  - {id: features, kind: featurize, inputs: [points]}
+  - {id: labels, kind: label, inputs: [points], urdf: URDF}
+";
+
+const EXPERIMENTS: &str = "experiments:
+  - id: al
+    kind: active_learning
+    inputs: [features, labels]
+    repetitions: 4
+    labelled: 60
+    test_fraction: 0.25
+    heldout: 20
+    trees: 20
+    committee: {members: 3, trees: 5}
+    protocol_a: {initial_sizes: [4, 8], budgets: [5, 10], heldout_every: 5}
+    protocol_b: {pool: null, batch: 5, rounds: 2}
+  - id: filter_eval
+    kind: filter_eval
+    inputs: [features, labels]
+    repetitions: 3
+    labelled: 60
+    test_fraction: 0.25
+    heldout: 20
+    trees: 20
+    initial: 4
+    queries: 10
+    cost_sample: 10
+    urdf: URDF
+";
+
+fn one(csv: &str) -> Vec<String> {
+    csv.lines()
+        .nth(1)
+        .unwrap_or_default()
+        .split(',')
+        .map(str::to_string)
+        .collect()
+}
+
+#[test]
+fn active_learning_experiments_keep_their_books_and_the_filter_applies_the_model() {
+    let d = tmp();
+    std::fs::create_dir_all(d.path().join("bags")).unwrap();
+    let spec = SessionSpec::kinect("orchard-al", 10, 2027);
+    write_session(&d.path().join("bags/orchard-al.mcap"), &spec, &|_| {}).unwrap();
+    let urdf = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("data/arms/orchard_pprrr.urdf")
+        .display()
+        .to_string();
+    let stages = STAGES.replace("URDF", &urdf);
+    let p = pipeline(
+        d.path(),
+        "",
+        &format!("{stages}{}", EXPERIMENTS.replace("URDF", &urdf)),
+    );
+    let o = cli(
+        d.path(),
+        &["run", &p.display().to_string(), "--progress", "quiet"],
+    );
+    assert_eq!(o.code, 0, "{}\n{}", o.stdout, o.stderr);
+    let run = d.path().join("run");
+    let n: usize = one(&sql_csv(&run, "SELECT count(*) FROM features"))[0]
+        .parse()
+        .unwrap();
+    assert!(
+        n >= 80,
+        "only {n} candidates; the test needs labelled 60 + heldout 20"
+    );
+
+    // Splits: per repetition 45 train, 15 test, 20 held out, the rest is B's pool; no candidate
+    // in two sets; train_order numbers train 0..45.
+    let c = one(&sql_csv(
+        &run,
+        "SELECT count(DISTINCT rep), \
+           sum(CASE WHEN role = 'train' THEN 1 ELSE 0 END) / 4, \
+           sum(CASE WHEN role = 'test' THEN 1 ELSE 0 END) / 4, \
+           sum(CASE WHEN role = 'heldout' THEN 1 ELSE 0 END) / 4, \
+           sum(CASE WHEN role = 'pool' THEN 1 ELSE 0 END) / 4, \
+           count(*) - count(DISTINCT (rep, candidate_id)), \
+           (SELECT count(DISTINCT train_order) FROM al_splits WHERE role = 'train' AND rep = 1), \
+           max(train_order) FROM al_splits",
+    ));
+    assert_eq!(
+        c,
+        [
+            "4",
+            "45",
+            "15",
+            "20",
+            &(n - 80).to_string(),
+            "0",
+            "45",
+            "44"
+        ],
+        "splits"
+    );
+
+    // Every loop: the oracle was asked once per label (initial set included), never twice about
+    // one candidate, and only about its pool; protocol A has one point per query plus the final
+    // fit, B one per round.
+    let c = one(&sql_csv(
+        &run,
+        "WITH loops AS (SELECT protocol, rep, strategy, init_size, count(*) AS points, \
+            max(oracle_calls) AS calls, max(queries) AS q, max(labelled) AS l \
+            FROM al_curves GROUP BY protocol, rep, strategy, init_size) \
+         SELECT count(*), \
+           sum(CASE WHEN protocol = 'A' AND points = 11 AND q = 10 AND calls = init_size + 10 \
+                    THEN 1 ELSE 0 END), \
+           sum(CASE WHEN protocol = 'B' AND points = 3 AND q = 10 AND calls = 55 AND l = 55 \
+                    THEN 1 ELSE 0 END) FROM loops",
+    ));
+    assert_eq!(c, ["60", "40", "20"], "loops");
+    let c = one(&sql_csv(
+        &run,
+        "SELECT count(*), count(DISTINCT (q.protocol, q.rep, q.strategy, q.init_size, q.candidate_id)), \
+           sum(CASE WHEN s.role = 'pool' OR (s.role = 'train' AND s.train_order >= q.init_size) \
+                    THEN 0 ELSE 1 END), \
+           sum(CASE WHEN q.protocol = 'B' AND s.role <> 'pool' THEN 1 ELSE 0 END), \
+           sum(CASE WHEN q.reachable = l.reachable THEN 0 ELSE 1 END) \
+         FROM al_queries q JOIN al_splits s ON q.rep = s.rep AND q.candidate_id = s.candidate_id \
+         JOIN labels l ON l.candidate_id = q.candidate_id",
+    ));
+    assert_eq!(c, ["600", "600", "0", "0", "0"], "queries");
+
+    // For a binary label the three uncertainty scores rank alike, so with the same seed they ask
+    // the same candidates in the same order.
+    let c = one(&sql_csv(
+        &run,
+        "SELECT count(*) FROM al_queries e JOIN al_queries m ON e.protocol = m.protocol \
+           AND e.rep = m.rep AND e.init_size = m.init_size AND e.round = m.round \
+           AND e.rank = m.rank AND e.candidate_id = m.candidate_id \
+         WHERE e.strategy = 'entropy' AND m.strategy IN ('margin', 'uncertainty')",
+    ));
+    assert_eq!(c, ["240"], "entropy, margin and uncertainty disagree");
+
+    // Summary: A has 5 strategies × 2 initial sizes × 2 budgets, B 5; intervals contain their
+    // means; only random lacks a test; Holm never lowers a p-value.
+    let c = one(&sql_csv(
+        &run,
+        "SELECT count(*), sum(CASE WHEN protocol = 'A' THEN 1 ELSE 0 END), min(n_seeds), \
+           sum(CASE WHEN accuracy_ci_lo <= accuracy_mean AND accuracy_mean <= accuracy_ci_hi \
+                    AND aulc_mean BETWEEN 0 AND 1 THEN 1 ELSE 0 END), \
+           sum(CASE WHEN (strategy = 'random') = (wilcoxon_p IS NULL) THEN 1 ELSE 0 END), \
+           sum(CASE WHEN strategy <> 'random' AND holm_p >= wilcoxon_p AND holm_p <= 1 \
+                    THEN 1 ELSE 0 END), \
+           sum(CASE WHEN protocol = 'A' AND queries_mean = budget THEN 1 ELSE 0 END) \
+         FROM al_summary",
+    ));
+    assert_eq!(c, ["25", "20", "4", "25", "25", "20", "20"], "summary");
+
+    // The summary's accuracy is the curves' accuracy at the budget.
+    let c = one(&sql_csv(
+        &run,
+        "SELECT max(abs(s.accuracy_mean - c.m)) < 1e-12 FROM al_summary s JOIN \
+           (SELECT protocol, strategy, init_size, queries, avg(accuracy) AS m FROM al_curves \
+            GROUP BY protocol, strategy, init_size, queries) c \
+         ON s.protocol = c.protocol AND s.strategy = c.strategy AND s.init_size = c.init_size \
+           AND s.budget = c.queries",
+    ));
+    assert_eq!(c, ["true"]);
+
+    // The paper's Table 1 layout: one row per initial size and budget, a cell per strategy.
+    let q = concat!(env!("CARGO_MANIFEST_DIR"), "/queries/table1.sql");
+    let t = cli(
+        d.path(),
+        &[
+            "sql",
+            "--run",
+            &run.display().to_string(),
+            "--format",
+            "csv",
+            "-f",
+            q,
+        ],
+    );
+    assert_eq!(t.code, 0, "{}", t.stderr);
+    let lines: Vec<&str> = t.stdout.lines().collect();
+    assert_eq!(
+        lines[0],
+        "initial,queries,seeds,random,uncertainty,margin,entropy,qbc"
+    );
+    assert_eq!(lines.len(), 5, "{}", t.stdout);
+    assert!(
+        lines[1].starts_with("4,5,4,") && lines[1].contains(" ± "),
+        "{}",
+        t.stdout
+    );
+
+    // The filter evaluation: two oracles × two rules, shares in [0, 1], a sweep whose rejected
+    // share grows with the threshold, and the model file.
+    let c = one(&sql_csv(
+        &run,
+        "SELECT count(*) AS c0, sum(CASE WHEN rejected_frac_mean BETWEEN 0 AND 1 \
+           AND recall_mean BETWEEN 0 AND 1 AND oracle_us_reachable > 0 \
+           AND classifier_us_per_candidate > 0 THEN 1 ELSE 0 END) AS c1, \
+           (SELECT count(*) FROM filter_eval_sweep) AS c2, \
+           (SELECT max(rejected_frac) FROM filter_eval_sweep WHERE threshold = 0) AS c3 \
+         FROM filter_eval",
+    ));
+    assert_eq!(c, ["4", "4", "101", "0.0"], "filter_eval");
+    let c = one(&sql_csv(
+        &run,
+        "SELECT count(*) FROM filter_eval_sweep a JOIN filter_eval_sweep b \
+           ON b.threshold > a.threshold WHERE b.rejected_frac < a.rejected_frac",
+    ));
+    assert_eq!(c, ["0"], "the sweep's rejected share is not monotone");
+    let model = run.join("_models/filter_eval.json");
+    assert!(model.is_file(), "no model at {}", model.display());
+
+    // Everything is cached on a second run.
+    let again = cli(
+        d.path(),
+        &["run", &p.display().to_string(), "--progress", "quiet"],
+    );
+    assert_eq!(again.code, 0, "{}", again.stderr);
+    assert!(!again.stdout.contains(" ran "), "{}", again.stdout);
+
+    // The filter stage applies the saved model to every candidate.
+    let with_filter = format!(
+        "{stages}  - id: filtered\n    kind: filter\n    inputs: [features]\n    model: {}\n    threshold: 0.5\n",
+        model.display()
+    );
+    let p2 = pipeline(d.path(), "", &with_filter);
+    let o = cli(
+        d.path(),
+        &["run", &p2.display().to_string(), "--progress", "quiet"],
+    );
+    assert_eq!(o.code, 0, "{}\n{}", o.stdout, o.stderr);
+    let c = one(&sql_csv(
+        &run,
+        "SELECT count(*) = (SELECT count(*) FROM features), \
+           sum(CASE WHEN p_reachable BETWEEN 0 AND 1 THEN 1 ELSE 0 END) = count(*), \
+           sum(CASE WHEN keep = (p_reachable >= 0.5) THEN 1 ELSE 0 END) = count(*) \
+         FROM filtered",
+    ));
+    assert_eq!(c, ["true", "true", "true"], "filter");
+}
