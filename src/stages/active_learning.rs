@@ -946,7 +946,16 @@ impl CellValues {
                 .find(|p| p.test.accuracy >= target)
                 .map(|p| p.labelled as u32),
             fit_ms: upto.iter().map(|p| p.fit_s * 1e3).sum::<f64>() / upto.len().max(1) as f64,
-            score_ms: upto.iter().map(|p| p.score_s * 1e3).sum::<f64>() / upto.len().max(1) as f64,
+            // Per round that asked within the budget (the point at the budget asks for the next
+            // budget, or nothing).
+            score_ms: {
+                let asked: Vec<f64> = upto
+                    .iter()
+                    .filter(|p| p.queries < budget)
+                    .map(|p| p.score_s * 1e3)
+                    .collect();
+                stats::summary(&asked).mean
+            },
         }
     }
 }
