@@ -88,6 +88,26 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Export one table of a run as Parquet, CSV or NDJSON files for other tools (pandas,
+    /// polars, DuckDB, Spark). The same is possible in SQL: `COPY (SELECT …) TO 'dir/' STORED AS
+    /// PARQUET`.
+    Export {
+        /// The run directory, or a pipeline file (its run directory).
+        run: PathBuf,
+        /// The table to export (as `reachflow sql` names it).
+        #[arg(long)]
+        table: String,
+        /// File format.
+        #[arg(long, value_enum, default_value = "parquet")]
+        format: ExportFormat,
+        /// Write Hive-style folders `COL=value/` by this column (it is then left out of the
+        /// files, as Hive readers expect).
+        #[arg(long)]
+        partition_by: Option<String>,
+        /// The output directory (created; files in it are replaced).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Describe an MCAP file: topics, message counts, schemas, encodings, time range, damage.
     Inspect {
         /// The MCAP file.
@@ -231,6 +251,13 @@ fn dispatch(cli: Cli) -> Result<i32> {
         } => cmd_run(&pipeline, force, progress),
         Command::Validate { files } => cmd_validate(&files),
         Command::Stages { kind, json_schema } => cmd_stages(kind.as_deref(), json_schema),
+        Command::Export {
+            run,
+            table,
+            format,
+            partition_by,
+            out,
+        } => cmd_export(&run, &table, format, partition_by.as_deref(), &out),
         Command::Sql {
             run,
             file,
@@ -472,6 +499,138 @@ fn default_run_dir() -> Result<PathBuf> {
     }
 }
 
+/// The formats of `reachflow export`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ExportFormat {
+    /// Apache Parquet (zstd).
+    Parquet,
+    /// Comma-separated values with a header.
+    Csv,
+    /// One JSON object per line.
+    Ndjson,
+}
+
+impl ExportFormat {
+    fn stored_as(self) -> &'static str {
+        match self {
+            ExportFormat::Parquet => "PARQUET",
+            ExportFormat::Csv => "CSV",
+            ExportFormat::Ndjson => "JSON",
+        }
+    }
+    fn extension(self) -> &'static str {
+        match self {
+            ExportFormat::Parquet => "parquet",
+            ExportFormat::Csv => "csv",
+            ExportFormat::Ndjson => "ndjson",
+        }
+    }
+}
+
+fn run_dir_of(run: &Path) -> Result<PathBuf> {
+    Ok(
+        if run.extension().is_some_and(|e| e == "yaml" || e == "yml") {
+            config::load(run)?.run_dir
+        } else {
+            run.to_path_buf()
+        },
+    )
+}
+
+fn read_manifest(run_dir: &Path) -> Result<crate::runner::manifest::Manifest> {
+    crate::runner::manifest::Manifest::read(run_dir)
+        .map_err(|e| anyhow!(e))?
+        .ok_or_else(|| {
+            UsageError(format!(
+                "{} has no manifest.json; is it a run directory? (run a pipeline first)",
+                run_dir.display()
+            ))
+            .into()
+        })
+}
+
+/// `reachflow export`: one table through DataFusion's `COPY … TO`.
+fn cmd_export(
+    run: &Path,
+    table: &str,
+    format: ExportFormat,
+    partition_by: Option<&str>,
+    out: &Path,
+) -> Result<i32> {
+    let run_dir = run_dir_of(run)?;
+    let manifest = read_manifest(&run_dir)?;
+    let tables = manifest.tables();
+    let Some(rec) = tables.get(table) else {
+        let names: Vec<&str> = tables.keys().copied().collect();
+        return Err(UsageError(format!(
+            "{} has no table `{table}`; its tables are {}",
+            run_dir.display(),
+            names.join(", ")
+        ))
+        .into());
+    };
+    if let Some(col) = partition_by
+        && !rec.schema.iter().any(|c| c.name == col)
+        && !(rec.by_session && col == "session")
+    {
+        let cols: Vec<&str> = rec.schema.iter().map(|c| c.name.as_str()).collect();
+        return Err(UsageError(format!(
+            "table `{table}` has no column `{col}` to partition by; its columns are {}",
+            cols.join(", ")
+        ))
+        .into());
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let dir = out
+        .canonicalize()
+        .with_context(|| format!("cannot resolve {}", out.display()))?;
+    let quoted = |p: &Path| p.display().to_string().replace('\'', "''");
+    let target = match partition_by {
+        // A folder: DataFusion names the files inside each partition.
+        Some(_) => format!("{}/", quoted(&dir)),
+        None => {
+            let file = dir.join(format!("{table}.{}", format.extension()));
+            let _ = std::fs::remove_file(&file);
+            quoted(&file)
+        }
+    };
+    let mut sql = format!(
+        "COPY (SELECT * FROM \"{}\") TO '{target}' STORED AS {}",
+        table.replace('"', "\"\""),
+        format.stored_as()
+    );
+    if let Some(col) = partition_by {
+        // DataFusion takes the column bare here; it was checked against the table's columns.
+        sql.push_str(&format!(" PARTITIONED BY ({col})"));
+    }
+    if format == ExportFormat::Csv {
+        sql.push_str(" OPTIONS ('format.has_header' 'true')");
+    }
+    let rt = crate::sql::runtime()?;
+    let (_, batches) = rt.block_on(async {
+        let ctx = crate::sql::open_run(&run_dir, &manifest).await?;
+        crate::sql::collect(&ctx, &sql).await
+    })?;
+    let rows: u64 = batches
+        .first()
+        .and_then(|b| {
+            b.column(0)
+                .as_any()
+                .downcast_ref::<datafusion::arrow::array::UInt64Array>()
+                .map(|a| a.value(0))
+        })
+        .unwrap_or(0);
+    eprintln!(
+        "wrote {rows} rows of `{table}` to {} ({}{})",
+        dir.display(),
+        format.extension(),
+        partition_by
+            .map(|c| format!(", partitioned by {c}"))
+            .unwrap_or_default()
+    );
+    Ok(EXIT_OK)
+}
+
 fn cmd_sql(
     run: Option<&Path>,
     file: Option<&Path>,
@@ -480,10 +639,7 @@ fn cmd_sql(
     out: Option<&Path>,
 ) -> Result<i32> {
     let run_dir = match run {
-        Some(p) if p.extension().is_some_and(|e| e == "yaml" || e == "yml") => {
-            config::load(p)?.run_dir
-        }
-        Some(p) => p.to_path_buf(),
+        Some(p) => run_dir_of(p)?,
         None => default_run_dir()?,
     };
     let sql = match (file, query) {
@@ -492,14 +648,7 @@ fn cmd_sql(
         (None, Some(q)) => q.to_string(),
         (None, None) => return Err(UsageError("give a query or -f FILE".into()).into()),
     };
-    let manifest = crate::runner::manifest::Manifest::read(&run_dir)
-        .map_err(|e| anyhow!(e))?
-        .ok_or_else(|| {
-            UsageError(format!(
-                "{} has no manifest.json; is it a run directory? (run a pipeline first)",
-                run_dir.display()
-            ))
-        })?;
+    let manifest = read_manifest(&run_dir)?;
     let rt = crate::sql::runtime()?;
     let (schema, batches) = rt.block_on(async {
         let ctx = crate::sql::open_run(&run_dir, &manifest).await?;

@@ -158,3 +158,147 @@ fn query_errors_are_reported_not_panicked() {
     assert_eq!(o.code, 2);
     assert!(o.stderr.contains("no manifest.json"), "{}", o.stderr);
 }
+
+#[test]
+fn exports_read_back_with_independent_readers() {
+    use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+    let (dir, run) = small_run();
+    let r = run.to_str().unwrap();
+    let export = |args: &[&str]| {
+        let mut all = vec!["export", r];
+        all.extend_from_slice(args);
+        cli(dir.path(), &all)
+    };
+    let expected = cli(
+        dir.path(),
+        &[
+            "sql",
+            "--run",
+            r,
+            "--format",
+            "csv",
+            "SELECT count(*) AS n FROM frames",
+        ],
+    )
+    .stdout;
+    let n: usize = expected.lines().nth(1).unwrap().parse().unwrap();
+
+    // Parquet, read with the parquet crate's own reader (not DataFusion).
+    let out = dir.path().join("pq");
+    let o = export(&["--table", "frames", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.code, 0, "{}", o.stderr);
+    assert!(
+        o.stderr.contains(&format!("wrote {n} rows")),
+        "{}",
+        o.stderr
+    );
+    let f = std::fs::File::open(out.join("frames.parquet")).unwrap();
+    let reader = ParquetRecordBatchReaderBuilder::try_new(f)
+        .unwrap()
+        .build()
+        .unwrap();
+    let (mut rows, mut sessions) = (0, std::collections::BTreeSet::new());
+    for b in reader {
+        let b = b.unwrap();
+        rows += b.num_rows();
+        let s = b.column_by_name("session").expect("session column");
+        let s = arrow::compute::cast(s, &arrow::datatypes::DataType::Utf8).unwrap();
+        let s = s
+            .as_any()
+            .downcast_ref::<arrow::array::StringArray>()
+            .unwrap();
+        sessions.extend(s.iter().flatten().map(str::to_string));
+    }
+    assert_eq!(rows, n);
+    assert_eq!(sessions.into_iter().collect::<Vec<_>>(), ["north", "south"]);
+
+    // CSV, Hive-partitioned by session: read as plain text.
+    let out = dir.path().join("csv");
+    let o = export(&[
+        "--table",
+        "frames",
+        "--format",
+        "csv",
+        "--partition-by",
+        "session",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.code, 0, "{}", o.stderr);
+    let mut csv_rows = 0;
+    for part in ["session=north", "session=south"] {
+        for f in std::fs::read_dir(out.join(part)).unwrap().flatten() {
+            let text = std::fs::read_to_string(f.path()).unwrap();
+            let mut lines = text.lines();
+            let header = lines.next().unwrap();
+            assert!(
+                header.starts_with("frame,") && !header.contains("session"),
+                "{header}"
+            );
+            csv_rows += lines.count();
+        }
+    }
+    assert_eq!(csv_rows, n);
+
+    // NDJSON: one object per line, read with serde_json.
+    let out = dir.path().join("json");
+    let o = export(&[
+        "--table",
+        "frames",
+        "--format",
+        "ndjson",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.code, 0, "{}", o.stderr);
+    let text = std::fs::read_to_string(out.join("frames.ndjson")).unwrap();
+    let objs: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(objs.len(), n);
+    assert!(
+        objs.iter()
+            .all(|o| o["frame"].is_u64() && o["session"].is_string())
+    );
+
+    // Mistakes are usage errors that name the choices.
+    let o = export(&["--table", "nope", "--out", out.to_str().unwrap()]);
+    assert_eq!(o.code, 2);
+    assert!(
+        o.stderr.contains("no table `nope`") && o.stderr.contains("frames"),
+        "{}",
+        o.stderr
+    );
+    let o = export(&[
+        "--table",
+        "frames",
+        "--partition-by",
+        "nope",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.code, 2);
+    assert!(o.stderr.contains("no column `nope`"), "{}", o.stderr);
+
+    // SQL's COPY writes the same way.
+    let copy = dir.path().join("copy.csv");
+    let o = cli(
+        dir.path(),
+        &[
+            "sql",
+            "--run",
+            r,
+            &format!(
+                "COPY (SELECT session, count(*) AS n FROM frames GROUP BY session) TO '{}' STORED AS CSV OPTIONS ('format.has_header' 'true')",
+                copy.display()
+            ),
+        ],
+    );
+    assert_eq!(o.code, 0, "{}", o.stderr);
+    let text = std::fs::read_to_string(&copy).unwrap();
+    assert!(
+        text.starts_with("session,n\n") && text.lines().count() == 3,
+        "{text}"
+    );
+}
