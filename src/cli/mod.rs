@@ -108,6 +108,13 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Draw a run's report into RUN/report/: for now the learning curves of its active-learning
+    /// experiments (every strategy per protocol and initial size; entropy against random with
+    /// the budgets marked), PNG and SVG.
+    Report {
+        /// The run directory, or a pipeline file (its run directory).
+        run: PathBuf,
+    },
     /// Describe an MCAP file: topics, message counts, schemas, encodings, time range, damage.
     Inspect {
         /// The MCAP file.
@@ -251,6 +258,19 @@ fn dispatch(cli: Cli) -> Result<i32> {
         } => cmd_run(&pipeline, force, progress),
         Command::Validate { files } => cmd_validate(&files),
         Command::Stages { kind, json_schema } => cmd_stages(kind.as_deref(), json_schema),
+        Command::Report { run } => {
+            let dir = run_dir_of(&run)?;
+            let files = crate::report::write(&dir).map_err(|e| anyhow!(e))?;
+            for f in &files {
+                println!("{}", f.display());
+            }
+            eprintln!(
+                "wrote {} figures (PNG + SVG) to {}",
+                files.len(),
+                dir.join("report").display()
+            );
+            Ok(EXIT_OK)
+        }
         Command::Export {
             run,
             table,

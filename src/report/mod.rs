@@ -1,9 +1,19 @@
-//! Figures: plotters with a font shipped in the repo, so PNGs render the same on every machine.
+//! Figures and reports: plotters with a font shipped in the repo, so PNGs render the same on every
+//! machine.
 //!
 //! plotters draws text through ab_glyph, which loads no system fonts; [`ensure_font`] registers
 //! DejaVu Sans (src/report/DejaVuSans.ttf, licence beside it) as `sans-serif` once per process.
+//!
+//! [`write`] is `reachflow report RUN_DIR`: for now the learning curves of every
+//! `active_learning` experiment of the run ([`curves`]).
 
+pub mod curves;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::sync::Once;
+
+use datafusion::arrow::array::{Array, Float64Array, StringArray, UInt32Array};
 
 static FONT: Once = Once::new();
 
@@ -21,4 +31,135 @@ pub fn ensure_font() {
             DEJAVU_SANS,
         );
     });
+}
+
+/// Write the report of the run in `run_dir` into `run_dir/report/`; returns the files written.
+/// Experiments' tables are found by their columns, so any experiment id works.
+pub fn write(run_dir: &Path) -> Result<Vec<PathBuf>, String> {
+    let manifest = crate::runner::manifest::Manifest::read(run_dir)
+        .map_err(|e| e.to_string())?
+        .ok_or_else(|| {
+            format!(
+                "{} has no manifest.json; is it a run directory? (run a pipeline first)",
+                run_dir.display()
+            )
+        })?;
+    let curves: Vec<String> = manifest
+        .tables()
+        .iter()
+        .filter(|(name, t)| {
+            name.ends_with("_curves")
+                && ["protocol", "strategy", "init_size", "labelled", "accuracy"]
+                    .iter()
+                    .all(|c| t.schema.iter().any(|col| col.name == *c))
+        })
+        .map(|(name, _)| name.to_string())
+        .collect();
+    if curves.is_empty() {
+        return Err(format!(
+            "{} has no active-learning curves table (an `active_learning` experiment's \
+             <id>_curves); add an experiment to the pipeline and run it",
+            run_dir.display()
+        ));
+    }
+    let out = run_dir.join("report");
+    std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
+    let rt = crate::sql::runtime().map_err(|e| e.to_string())?;
+    let mut written = Vec::new();
+    for table in curves {
+        let rows = rt
+            .block_on(async {
+                let ctx = crate::sql::open_run(run_dir, &manifest).await?;
+                crate::sql::collect(
+                    &ctx,
+                    &format!(
+                        "SELECT protocol, strategy, init_size, labelled, accuracy FROM \"{table}\""
+                    ),
+                )
+                .await
+            })
+            .map_err(|e| format!("reading `{table}`: {e}"))?
+            .1;
+        let experiment = table.trim_end_matches("_curves");
+        written.extend(learning_curves(&rows, experiment, &out)?);
+    }
+    Ok(written)
+}
+
+/// (protocol, initial size) → strategy → labelled → accuracies over seeds.
+type Cells = BTreeMap<(String, u32), curves::Evaluations>;
+
+fn learning_curves(
+    rows: &[datafusion::arrow::array::RecordBatch],
+    experiment: &str,
+    out: &Path,
+) -> Result<Vec<PathBuf>, String> {
+    use crate::stages::cols::col;
+    let mut cells: Cells = BTreeMap::new();
+    for b in rows {
+        let text = |name: &str| -> Result<StringArray, String> {
+            let a = b
+                .column_by_name(name)
+                .ok_or_else(|| format!("no column `{name}`"))?;
+            let a =
+                datafusion::arrow::compute::cast(a, &datafusion::arrow::datatypes::DataType::Utf8)
+                    .map_err(|e| e.to_string())?;
+            a.as_any()
+                .downcast_ref::<StringArray>()
+                .cloned()
+                .ok_or_else(|| format!("`{name}` is not text"))
+        };
+        let (protocol, strategy) = (text("protocol")?, text("strategy")?);
+        let init = col::<UInt32Array>(b, "init_size")?;
+        let labelled = col::<UInt32Array>(b, "labelled")?;
+        let acc = col::<Float64Array>(b, "accuracy")?;
+        for i in 0..b.num_rows() {
+            if acc.is_null(i) {
+                continue;
+            }
+            cells
+                .entry((protocol.value(i).to_string(), init.value(i)))
+                .or_default()
+                .entry(strategy.value(i).to_string())
+                .or_default()
+                .entry(labelled.value(i))
+                .or_default()
+                .push(acc.value(i));
+        }
+    }
+    let mut written = Vec::new();
+    for ((protocol, init), evals) in &cells {
+        let all = curves::merge_identical(curves::series(evals));
+        let stem = out.join(format!("{experiment}_{protocol}_init{init}_strategies"));
+        let max_x = all
+            .iter()
+            .flat_map(|s| s.points.iter().map(|p| p.0))
+            .fold(0.0, f64::max);
+        let title = format!(
+            "Protocol {protocol}, initial {init}: every strategy (mean, 95 % band over seeds)"
+        );
+        curves::draw(&all, &title, &[], &stem)?;
+        written.push(stem.with_extension("png"));
+        // Active learning (entropy) against random, the budgets marked (paper Fig. 4).
+        let pair: Vec<curves::Series> = all
+            .iter()
+            .filter(|s| s.label == "random" || s.label.split(" = ").any(|l| l == "entropy"))
+            .cloned()
+            .collect();
+        if pair.len() == 2 && protocol == "A" {
+            let marks: Vec<(f64, String)> = [50.0, 100.0]
+                .iter()
+                .map(|q| (*init as f64 + q, format!("{q} queries")))
+                .filter(|(x, _)| *x <= max_x)
+                .collect();
+            let stem = out.join(format!(
+                "{experiment}_{protocol}_init{init}_entropy_vs_random"
+            ));
+            let title =
+                format!("Protocol {protocol}, initial {init}: entropy sampling against random");
+            curves::draw(&pair, &title, &marks, &stem)?;
+            written.push(stem.with_extension("png"));
+        }
+    }
+    Ok(written)
 }

@@ -219,6 +219,27 @@ fn active_learning_experiments_keep_their_books_and_the_filter_applies_the_model
     let model = run.join("_models/filter_eval.json");
     assert!(model.is_file(), "no model at {}", model.display());
 
+    // The report draws the learning curves: every strategy per protocol and initial size, and
+    // entropy against random for protocol A.
+    let rep = cli(d.path(), &["report", &run.display().to_string()]);
+    assert_eq!(rep.code, 0, "{}", rep.stderr);
+    for name in [
+        "al_A_init4_strategies",
+        "al_A_init8_strategies",
+        "al_A_init4_entropy_vs_random",
+        "al_B_init45_strategies",
+    ] {
+        for ext in ["png", "svg"] {
+            let f = run.join("report").join(format!("{name}.{ext}"));
+            assert!(f.is_file(), "{} missing; stdout: {}", f.display(), rep.stdout);
+        }
+    }
+    let svg = std::fs::read_to_string(run.join("report/al_A_init4_strategies.svg")).unwrap();
+    assert!(
+        svg.contains("entropy = margin = uncertainty (n = 4)") && svg.contains("random (n = 4)"),
+        "the three binary uncertainty strategies should share one line"
+    );
+
     // Everything is cached on a second run.
     let again = cli(
         d.path(),
