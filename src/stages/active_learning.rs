@@ -26,7 +26,10 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::cols::{bools, f64_opt, f64s, strs, u32_opt, u32s, u64s};
-use super::learn_input::{Candidates, check_inputs, default_features};
+use super::learn_input::{
+    Candidates, check_inputs, default_features, default_heldout, default_labelled,
+    default_repetitions, default_seed, default_test_fraction, default_trees,
+};
 use super::{InputTable, SchemaProblem, TableDecl};
 use crate::learn::committee::CommitteeConfig;
 use crate::learn::forest::ForestConfig;
@@ -168,7 +171,7 @@ pub struct ActiveLearningConfig {
     #[schemars(length(min = 1))]
     pub strategies: Vec<StrategyName>,
     /// Paired repetitions (seeds `seed`, `seed + 1`, …).
-    #[serde(default = "thirty")]
+    #[serde(default = "default_repetitions")]
     #[schemars(range(min = 1, max = 10000))]
     pub repetitions: u32,
     /// The first repetition's seed.
@@ -195,7 +198,7 @@ pub struct ActiveLearningConfig {
     #[serde(default)]
     pub committee: CommitteeConfig,
     /// Trees of the learner (scikit-learn default 100; every other setting is sklearn's).
-    #[serde(default = "hundred")]
+    #[serde(default = "default_trees")]
     #[schemars(range(min = 1, max = 2000))]
     pub trees: u32,
     /// The test accuracy whose first crossing `labels_to_target` reports.
@@ -216,14 +219,8 @@ fn ten() -> u32 {
 fn twenty() -> u32 {
     20
 }
-fn thirty() -> u32 {
-    30
-}
 fn fifty() -> u32 {
     50
-}
-fn hundred() -> u32 {
-    100
 }
 fn default_initial_sizes() -> Vec<u32> {
     vec![10, 30, 50]
@@ -245,18 +242,6 @@ fn default_strategies() -> Vec<StrategyName> {
         StrategyName::Entropy,
         StrategyName::Qbc,
     ]
-}
-fn default_seed() -> u64 {
-    2026
-}
-fn default_labelled() -> u32 {
-    1000
-}
-fn default_test_fraction() -> f64 {
-    0.2
-}
-fn default_heldout() -> u32 {
-    2000
 }
 fn default_target() -> f64 {
     0.95

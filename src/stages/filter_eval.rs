@@ -29,7 +29,10 @@ use serde::{Deserialize, Serialize};
 use super::active_learning::StrategyName;
 use super::cols::{f64_opt, strs, u32s};
 use super::label::{DEFAULT_URDF, LabelOracle, OracleKind};
-use super::learn_input::{Candidates, check_inputs, default_features};
+use super::learn_input::{
+    Candidates, check_inputs, default_features, default_heldout, default_labelled,
+    default_repetitions, default_seed, default_test_fraction, default_trees,
+};
 use super::{InputTable, SchemaProblem, TableDecl};
 use crate::arm::numeric::NumericConfig;
 use crate::learn::committee::CommitteeConfig;
@@ -52,7 +55,7 @@ and a label table.";
 pub struct FilterEvalConfig {
     /// Repetitions (seeds `seed`, `seed + 1`, …; the same splits as an `active_learning`
     /// experiment with the same seed and sizes).
-    #[serde(default = "thirty")]
+    #[serde(default = "default_repetitions")]
     #[schemars(range(min = 1, max = 10000))]
     pub repetitions: u32,
     /// The first repetition's seed.
@@ -88,7 +91,7 @@ pub struct FilterEvalConfig {
     #[serde(default)]
     pub committee: CommitteeConfig,
     /// Trees of the model.
-    #[serde(default = "hundred")]
+    #[serde(default = "default_trees")]
     #[schemars(range(min = 1, max = 2000))]
     pub trees: u32,
     /// The default rule rejects candidates with p_reachable below this.
@@ -118,9 +121,6 @@ pub struct FilterEvalConfig {
 fn one() -> u32 {
     1
 }
-fn thirty() -> u32 {
-    30
-}
 fn fifty() -> u32 {
     50
 }
@@ -129,18 +129,6 @@ fn hundred() -> u32 {
 }
 fn half() -> f64 {
     0.5
-}
-fn default_seed() -> u64 {
-    2026
-}
-fn default_labelled() -> u32 {
-    1000
-}
-fn default_test_fraction() -> f64 {
-    0.2
-}
-fn default_heldout() -> u32 {
-    2000
 }
 fn default_strategy() -> StrategyName {
     StrategyName::Entropy

@@ -15,22 +15,41 @@ use datafusion::arrow::datatypes::DataType;
 use super::cols::col;
 use super::{InputTable, SchemaProblem};
 
-/// The paper's 9 features, as the featurize stage names them.
-pub const DEFAULT_FEATURES: [&str; 9] = [
-    "f_x",
-    "f_y",
-    "f_z",
-    "f_norm",
-    "f_azimuth",
-    "f_elevation",
-    "f_sigma_z",
-    "f_bbox_area",
-    "f_d_local",
-];
-
-/// The default `features` list of a learning config.
+/// The default `features` list of a learning config: the featurize stage's 9 columns.
 pub fn default_features() -> Vec<String> {
-    DEFAULT_FEATURES.iter().map(|s| s.to_string()).collect()
+    super::featurize::FEATURES
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+}
+
+// Defaults the learning kinds share (serde's `default = "…"` needs functions): the protocols'
+// sizes, so that an `active_learning` and a `filter_eval` experiment with the same seed draw the
+// same splits.
+
+/// Seed of the first repetition.
+pub fn default_seed() -> u64 {
+    2026
+}
+/// Paired repetitions.
+pub fn default_repetitions() -> u32 {
+    30
+}
+/// The labelled set (train + test).
+pub fn default_labelled() -> u32 {
+    1000
+}
+/// Share of the labelled set kept for testing.
+pub fn default_test_fraction() -> f64 {
+    0.2
+}
+/// Held-out candidates.
+pub fn default_heldout() -> u32 {
+    2000
+}
+/// Trees of the learner (scikit-learn's default).
+pub fn default_trees() -> u32 {
+    100
 }
 
 /// Which input is which: (features table, labels table).
