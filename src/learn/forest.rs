@@ -18,15 +18,22 @@
 //!
 //! How it is fast (one round of active learning refits 100 trees on ~800 rows and scores a pool of
 //! ~24,000):
-//! - Fitting ranks every column once per fit; each tree then keeps, for every feature, its sampled
-//!   rows in rank order and splits those lists stably at each node, so no node ever sorts, and
-//!   the split search reads prefix weights off the lists (two-class fast path, no division).
+//! - Fitting ranks every column once per fit (one task per feature); each tree then keeps, for
+//!   every feature, its sampled rows in rank order and splits those lists stably at each node,
+//!   so no node ever sorts. Only a child that may still be split gets its lists (two classes
+//!   know each child's weights, so a child that is pure or too small to split is skipped), and
+//!   each side is written to scratch rather than in place (stores into the list being read
+//!   stall its loads). The split search reads prefix weights off the lists (two-class fast
+//!   path, no division) with the running best in registers and the threshold computed once per
+//!   feature. The tree builder is compiled a second time for AVX-512, chosen at run time; both
+//!   builds grow the same trees.
 //! - Predicting pushes the whole pool down each tree at once, in groups of 32 rows: a node
 //!   compares a group's 32 values (column-major `f32`) with its threshold in one go and passes
-//!   each child a bit mask of the rows going there. A [`Prepared`] pool orders its rows so that
-//!   similar rows share groups; build it once and reuse it every round
-//!   ([`Forest::predict_proba_prepared`]). The loop is compiled a second time for AVX2, chosen
-//!   at run time; both builds give the same bits.
+//!   each child a bit mask of the rows going there; a leaf adds its value to the rows of its
+//!   mask. A [`Prepared`] pool orders its rows so that similar rows share groups; build it once
+//!   and reuse it every round ([`Forest::predict_proba_prepared`]). The loop is compiled for
+//!   AVX-512 (two 16-lane comparisons straight into mask registers, four 8-lane masked adds per
+//!   leaf) or AVX2, chosen at run time; every build gives the same bits.
 //!
 //! Determinism: tree `i` draws only from the stream (seed, i) of [`super::rng::Rng`], and every
 //! row's probabilities are summed over the trees in index order (whatever the split of the pool
@@ -297,23 +304,32 @@ struct Ranked<'a> {
 impl<'a> Ranked<'a> {
     fn new(data: Dataset<'a>) -> Self {
         let (n, d) = (data.y.len(), data.n_features);
-        let mut rank = vec![0u32; n * d];
+        // One feature per task: (ranks by row, rows in order, distinct values).
+        let per_feature: Vec<(Vec<u32>, Vec<u32>, Vec<f32>)> = (0..d)
+            .into_par_iter()
+            .map(|f| {
+                let mut col: Vec<(f32, u32)> = (0..n)
+                    .map(|i| (data.x[i * d + f] as f32, i as u32))
+                    .collect();
+                col.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                let mut rank = vec![0u32; n];
+                let mut vals: Vec<f32> = Vec::new();
+                for &(v, i) in &col {
+                    if vals.last() != Some(&v) {
+                        vals.push(v);
+                    }
+                    rank[i as usize] = (vals.len() - 1) as u32;
+                }
+                (rank, col.into_iter().map(|c| c.1).collect(), vals)
+            })
+            .collect();
+        let mut rank = Vec::with_capacity(n * d);
         let mut order = Vec::with_capacity(n * d);
         let mut values = Vec::with_capacity(d);
-        let mut col: Vec<(f32, u32)> = Vec::with_capacity(n);
-        for f in 0..d {
-            col.clear();
-            col.extend((0..n).map(|i| (data.x[i * d + f] as f32, i as u32)));
-            col.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-            let mut vals: Vec<f32> = Vec::new();
-            for &(v, i) in &col {
-                if vals.last() != Some(&v) {
-                    vals.push(v);
-                }
-                rank[f * n + i as usize] = (vals.len() - 1) as u32;
-                order.push(i);
-            }
-            values.push(vals);
+        for (r, o, v) in per_feature {
+            rank.extend(r);
+            order.extend(o);
+            values.push(v);
         }
         Ranked {
             n,
@@ -410,53 +426,65 @@ impl Grow<'_, '_> {
     }
 
     /// Scan feature `f`'s list over `[a, b)` for a better split than `best` (two classes).
+    ///
+    /// The running best is kept in registers and its threshold computed once at the end: a
+    /// candidate must still have values far enough apart to count, as in [`Grow::threshold`].
+    #[inline(always)]
     fn scan_binary(&self, f: usize, a: usize, b: usize, best: &mut Option<Best>) {
         let n = self.data.n;
         let list = &self.lists[f * self.m + a..f * self.m + b];
         let rank = &self.data.rank[f * n..(f + 1) * n];
+        let vals = &self.data.values[f];
+        let pairs = &self.pairs[..];
         let min_leaf = self.cfg.min_samples_leaf.max(1);
         let (pw, p1) = (self.counts[0] + self.counts[1], self.counts[1]);
         let len = list.len();
+        // Any candidate beats the sentinel -1 / 1 (its num is >= 0, its den > 0).
+        let (mut bnum, mut bden) = best.map_or((-1.0, 1.0), |bs| (bs.num, bs.den));
+        // The winner of this scan: its position (0: none), ranks either side, left weights.
+        let (mut bp, mut brp, mut br, mut blw, mut bl1) = (0usize, 0u32, 0u32, 0.0, 0.0);
         let (mut lw, mut l1) = (0.0f64, 0.0f64);
         let mut r_prev = rank[list[0] as usize];
         for p in 1..len {
-            let [w, w1] = self.pairs[list[p - 1] as usize];
+            let [w, w1] = pairs[list[p - 1] as usize];
             lw += w;
             l1 += w1;
             let r = rank[list[p] as usize];
-            if r == r_prev {
-                continue;
-            }
             let rp = r_prev;
             r_prev = r;
-            if p < min_leaf || len - p < min_leaf {
-                continue;
-            }
             let wr = pw - lw;
-            if lw <= 0.0 || wr <= 0.0 {
-                continue;
-            }
+            // A split between distinct values, each side at least `min_leaf` rows and some
+            // weight (evaluated without branches: ties are frequent and unpredictable).
+            let valid =
+                (r != rp) & (p >= min_leaf) & (len - p >= min_leaf) & (lw > 0.0) & (wr > 0.0);
             let (l0, r1) = (lw - l1, p1 - l1);
             let r0 = wr - r1;
             // (l0² + l1²) / lw + (r0² + r1²) / wr, as a fraction.
             let num = (l0 * l0 + l1 * l1) * wr + (r0 * r0 + r1 * r1) * lw;
             let den = lw * wr;
-            if best.is_none_or(|bs| num * bs.den > bs.num * den)
-                && let Some(threshold) = self.threshold(f, rp, r)
+            if valid
+                && num * bden > bnum * den
+                && (vals[r as usize] as f64) > vals[rp as usize] as f64 + FEATURE_THRESHOLD
             {
-                *best = Some(Best {
-                    num,
-                    den,
-                    feature: f,
-                    left: p,
-                    threshold,
-                    left_weights: Some((lw, l1)),
-                });
+                (bnum, bden, bp, brp, br, blw, bl1) = (num, den, p, rp, r, lw, l1);
             }
+        }
+        if bp > 0
+            && let Some(threshold) = self.threshold(f, brp, br)
+        {
+            *best = Some(Best {
+                num: bnum,
+                den: bden,
+                feature: f,
+                left: bp,
+                threshold,
+                left_weights: Some((blw, bl1)),
+            });
         }
     }
 
     /// Scan feature `f`'s list over `[a, b)` for a better split than `best` (any classes).
+    #[inline(always)]
     fn scan_general(&mut self, f: usize, a: usize, b: usize, best: &mut Option<Best>) {
         let n = self.data.n;
         let min_leaf = self.cfg.min_samples_leaf.max(1);
@@ -507,6 +535,7 @@ impl Grow<'_, '_> {
     }
 
     /// The best split of the node at `[a, b)`, or `None`.
+    #[inline(always)]
     fn best_split(&mut self, a: usize, b: usize) -> Option<Best> {
         let d = self.data.d;
         let n = self.data.n;
@@ -539,31 +568,78 @@ impl Grow<'_, '_> {
         best
     }
 
+    /// Whether a two-class node of `rows` distinct rows at `depth`, with (total, class 1)
+    /// weights `known`, may be split: the leaf test of [`Grow::grow`].
+    fn may_split(&self, rows: usize, depth: usize, (w, w1): (f64, f64)) -> bool {
+        let pure = ((w - w1 > 0.0) as u8 + (w1 > 0.0) as u8) <= 1;
+        !(pure
+            || self.cfg.max_depth.is_some_and(|m| depth >= m)
+            || rows < self.cfg.min_samples_split.max(2)
+            || rows < 2 * self.cfg.min_samples_leaf.max(1))
+    }
+
     /// Split every feature's list over `[a, b)` stably: the rows of `best` going left first.
-    fn partition(&mut self, a: usize, b: usize, best: &Best) {
+    /// Only the children that may still be split need their lists (`need`: left, right); a
+    /// child that will be a leaf never reads them.
+    #[inline(always)]
+    fn partition(&mut self, a: usize, b: usize, best: &Best, need: (bool, bool)) {
         let m = self.m;
         let f = best.feature;
+        if !need.0 && !need.1 {
+            return;
+        }
         let chosen = &self.lists[f * m + a..f * m + b];
         for (p, &i) in chosen.iter().enumerate() {
             self.goes_left[i as usize] = p < best.left;
         }
         let goes_left = &self.goes_left;
+        let split = best.left;
         for g in (0..self.data.d).filter(|&g| g != f) {
             let list = &mut self.lists[g * m + a..g * m + b];
-            let right = &mut self.scratch[..b - a];
-            let (mut l, mut r) = (0, 0);
-            for p in 0..list.len() {
-                let i = list[p];
-                let go = goes_left[i as usize];
-                list[l] = i;
-                right[r] = i;
-                l += go as usize;
-                r += !go as usize;
+            match need {
+                (true, false) => {
+                    // The left rows, kept in order at the front; the rest is never read.
+                    let mut l = 0;
+                    for p in 0..list.len() {
+                        let i = list[p];
+                        list[l] = i;
+                        l += goes_left[i as usize] as usize;
+                    }
+                }
+                (false, true) => {
+                    // The right rows, kept in order at the back (written from the end).
+                    // Writes stay at or after the read position, so nothing unread is lost.
+                    let mut r = list.len();
+                    for p in (0..list.len()).rev() {
+                        let i = list[p];
+                        list[r - 1] = i;
+                        r -= !goes_left[i as usize] as usize;
+                        if r == split {
+                            break;
+                        }
+                    }
+                }
+                _ => {
+                    // Both sides into scratch (not in place: stores into the list being read
+                    // stall its loads), then back.
+                    let (left, right) = self.scratch.split_at_mut(m + 1);
+                    let (left, right) = (&mut left[..b - a + 1], &mut right[..b - a + 1]);
+                    let (mut l, mut r) = (0, 0);
+                    for &i in list.iter() {
+                        let go = goes_left[i as usize] as usize;
+                        left[l] = i;
+                        right[r] = i;
+                        l += go;
+                        r += 1 - go;
+                    }
+                    list[..l].copy_from_slice(&left[..l]);
+                    list[l..].copy_from_slice(&right[..r]);
+                }
             }
-            list[l..].copy_from_slice(&right[..r]);
         }
     }
 
+    #[inline(always)]
     fn grow(&mut self) {
         let mut stack: Vec<Pending> = vec![(0, self.m, 0, None, None)];
         while let Some((a, b, depth, parent, known)) = stack.pop() {
@@ -586,7 +662,20 @@ impl Grow<'_, '_> {
             let node = match split {
                 None => self.leaf(),
                 Some(best) => {
-                    self.partition(a, b, &best);
+                    let known_children = best.left_weights.map(|(lw, l1)| {
+                        let (pw, p1) = (self.counts[0] + self.counts[1], self.counts[1]);
+                        ((lw, l1), (pw - lw, p1 - l1))
+                    });
+                    // Without known weights (more than two classes) a leaf counts its rows
+                    // from the lists, so both children need them.
+                    let need = match known_children {
+                        Some((l, r)) => (
+                            self.may_split(best.left, depth + 1, l),
+                            self.may_split(n - best.left, depth + 1, r),
+                        ),
+                        None => (true, true),
+                    };
+                    self.partition(a, b, &best, need);
                     self.tree.nodes.push(Node {
                         feature: best.feature as u32,
                         threshold: best.threshold,
@@ -639,6 +728,68 @@ fn mask_le(values: &[f32; GROUP], threshold: f32) -> Mask {
     m
 }
 
+/// The two 32-row steps of prediction: which rows of a group go left, and adding a leaf's value
+/// to the rows of a mask. Implementations give the same bits.
+trait GroupOps {
+    fn mask_le(values: &[f32; GROUP], threshold: f32) -> Mask;
+    fn add_masked(out: &mut [f64; GROUP], m: Mask, v: f64);
+}
+
+/// Plain Rust, vectorised by the compiler.
+struct Portable;
+
+impl GroupOps for Portable {
+    #[inline(always)]
+    fn mask_le(values: &[f32; GROUP], threshold: f32) -> Mask {
+        mask_le(values, threshold)
+    }
+
+    #[inline(always)]
+    fn add_masked(out: &mut [f64; GROUP], m: Mask, v: f64) {
+        for (j, o) in out.iter_mut().enumerate() {
+            *o += if (m >> j) & 1 == 1 { v } else { 0.0 };
+        }
+    }
+}
+
+/// AVX-512: two 16-lane comparisons into mask registers, four 8-lane masked adds. Skipping a
+/// row instead of adding 0.0 gives the same bits: sums start at +0.0 and only grow.
+#[cfg(target_arch = "x86_64")]
+struct Avx512;
+
+#[cfg(target_arch = "x86_64")]
+impl GroupOps for Avx512 {
+    #[inline(always)]
+    fn mask_le(values: &[f32; GROUP], threshold: f32) -> Mask {
+        use std::arch::x86_64::*;
+        // SAFETY: only called from `add_to_avx512`, which requires AVX-512 F/BW/VL; the loads
+        // read 2 × 16 values of a 32-value array.
+        unsafe {
+            let t = _mm512_set1_ps(threshold);
+            let lo = _mm512_loadu_ps(values.as_ptr());
+            let hi = _mm512_loadu_ps(values.as_ptr().add(16));
+            let a = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(lo, t) as Mask;
+            let b = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(hi, t) as Mask;
+            a | b << 16
+        }
+    }
+
+    #[inline(always)]
+    fn add_masked(out: &mut [f64; GROUP], m: Mask, v: f64) {
+        use std::arch::x86_64::*;
+        // SAFETY: as above; the loads and stores cover 4 × 8 values of a 32-value array.
+        unsafe {
+            let v = _mm512_set1_pd(v);
+            for c in 0..4 {
+                let p = out.as_mut_ptr().add(8 * c);
+                let o = _mm512_loadu_pd(p);
+                let s = _mm512_mask_add_pd(o, (m >> (8 * c)) as u8, o, v);
+                _mm512_storeu_pd(p, s);
+            }
+        }
+    }
+}
+
 impl Tree {
     /// [`Tree::add_to_any`], compiled for AVX2 where the CPU has it (the same code and the same
     /// results; the 32-wide comparisons and masked sums become a few vector instructions).
@@ -651,11 +802,32 @@ impl Tree {
         s: &mut Scratch,
     ) {
         #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+        {
+            // SAFETY: `add_to_avx512` only requires these features, which the CPU has reported.
+            return unsafe { self.add_to_avx512(pool, groups, k, acc, s) };
+        }
+        #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: `add_to_avx2` only requires AVX2, which the CPU has just reported.
             return unsafe { self.add_to_avx2(pool, groups, k, acc, s) };
         }
-        self.add_to_any(pool, groups, k, acc, s)
+        self.add_to_any::<Portable>(pool, groups, k, acc, s)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vl")]
+    fn add_to_avx512(
+        &self,
+        pool: &Prepared,
+        groups: (usize, usize),
+        k: usize,
+        acc: &mut [f64],
+        s: &mut Scratch,
+    ) {
+        self.add_to_any::<Avx512>(pool, groups, k, acc, s)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -668,13 +840,13 @@ impl Tree {
         acc: &mut [f64],
         s: &mut Scratch,
     ) {
-        self.add_to_any(pool, groups, k, acc, s)
+        self.add_to_any::<Portable>(pool, groups, k, acc, s)
     }
 
     /// Add this tree's leaf fractions to `acc` for groups `[g0, g1)` of `pool`: row-major, local
     /// to the first group, `k` per row, or for two classes p(class 1) only, one per row.
     #[inline(always)]
-    fn add_to_any(
+    fn add_to_any<O: GroupOps>(
         &self,
         pool: &Prepared,
         (g0, g1): (usize, usize),
@@ -701,9 +873,7 @@ impl Tree {
                         let out: &mut [f64; GROUP] = (&mut acc[base..base + GROUP])
                             .try_into()
                             .expect("whole groups");
-                        for (j, o) in out.iter_mut().enumerate() {
-                            *o += if (m >> j) & 1 == 1 { v } else { 0.0 };
-                        }
+                        O::add_masked(out, m, v);
                     } else {
                         let v = &self.values[leaf * k..(leaf + 1) * k];
                         let mut m = m;
@@ -731,7 +901,7 @@ impl Tree {
             for &(g, m) in &head[a..b] {
                 let g0 = g as usize * GROUP;
                 let values: &[f32; GROUP] = col[g0..g0 + GROUP].try_into().expect("whole groups");
-                let go = mask_le(values, nd.threshold) & m;
+                let go = O::mask_le(values, nd.threshold) & m;
                 let stay = m & !go;
                 left[nl] = (g, go);
                 right[nr] = (g, stay);
@@ -944,8 +1114,40 @@ impl Tree {
     }
 }
 
-/// Grow tree `t` of the forest.
+/// Grow tree `t` of the forest: [`grow_tree_any`], compiled for AVX-512 where the CPU has it
+/// (the same code and the same trees).
 fn grow_tree(
+    ranked: &Ranked<'_>,
+    n_classes: usize,
+    cfg: &ForestConfig,
+    mtry: usize,
+    t: usize,
+) -> Tree {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512dq")
+        && std::arch::is_x86_feature_detected!("avx512vl")
+    {
+        // SAFETY: `grow_tree_avx512` only requires these features, which the CPU has reported.
+        return unsafe { grow_tree_avx512(ranked, n_classes, cfg, mtry, t) };
+    }
+    grow_tree_any(ranked, n_classes, cfg, mtry, t)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512vl")]
+fn grow_tree_avx512(
+    ranked: &Ranked<'_>,
+    n_classes: usize,
+    cfg: &ForestConfig,
+    mtry: usize,
+    t: usize,
+) -> Tree {
+    grow_tree_any(ranked, n_classes, cfg, mtry, t)
+}
+
+#[inline(always)]
+fn grow_tree_any(
     ranked: &Ranked<'_>,
     n_classes: usize,
     cfg: &ForestConfig,
@@ -990,7 +1192,7 @@ fn grow_tree(
         m,
         lists,
         goes_left: vec![false; n],
-        scratch: vec![0; m],
+        scratch: vec![0; 2 * (m + 1)],
         rng,
         tree: Tree {
             nodes: Vec::new(),
@@ -1105,7 +1307,7 @@ mod tests {
         let mut acc = vec![0.0; prepared.stride];
         let mut s = Scratch::default();
         for t in &f.trees {
-            t.add_to_any(&prepared, (0, prepared.stride / GROUP), 2, &mut acc, &mut s);
+            t.add_to_any::<Portable>(&prepared, (0, prepared.stride / GROUP), 2, &mut acc, &mut s);
         }
         let scale = 1.0 / f.trees.len() as f64;
         let portable: Vec<f64> = (0..1001).map(|i| acc[i] * scale).collect();
@@ -1115,6 +1317,38 @@ mod tests {
             .map(|&r| got[2 * r as usize + 1])
             .collect();
         assert_eq!(portable, dispatched);
+    }
+
+    #[test]
+    fn the_portable_tree_builder_grows_the_dispatched_ones_trees() {
+        let (x, mut y) = circle(600, 11);
+        for k in [2, 3] {
+            if k == 3 {
+                y.iter_mut().step_by(4).for_each(|c| *c = 2);
+            }
+            let data = Dataset {
+                x: &x,
+                n_features: 4,
+                y: &y,
+            };
+            let ranked = Ranked::new(data);
+            for cfg in [
+                ForestConfig::default(),
+                ForestConfig {
+                    min_samples_leaf: 3,
+                    max_depth: Some(6),
+                    ..ForestConfig::default()
+                },
+            ] {
+                for t in 0..5 {
+                    assert_eq!(
+                        grow_tree_any(&ranked, k, &cfg, 2, t),
+                        grow_tree(&ranked, k, &cfg, 2, t),
+                        "{k} classes, tree {t}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

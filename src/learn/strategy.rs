@@ -86,26 +86,31 @@ impl Strategy {
 }
 
 /// The indices of the `batch` highest `scores`, best first, ties broken by `rng`.
+///
+/// Every row draws one key from `rng`, in row order, and rows rank by score (NaN lowest), then
+/// key. Only rows scoring at least the `batch`-th best score can be picked, so just those are
+/// kept with their keys and sorted (the same picks as sorting the whole pool, at a fraction of
+/// the cost).
 pub fn select(scores: &[f64], batch: usize, rng: &mut Rng) -> Vec<usize> {
-    let mut keyed: Vec<(f64, u64, usize)> = scores
-        .iter()
-        .enumerate()
-        .map(|(i, &s)| {
-            (
-                if s.is_nan() { f64::NEG_INFINITY } else { s },
-                rng.next_u64(),
-                i,
-            )
-        })
-        .collect();
-    let batch = batch.min(keyed.len());
-    let order =
-        |a: &(f64, u64, usize), b: &(f64, u64, usize)| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1));
-    if batch < keyed.len() && batch > 0 {
-        keyed.select_nth_unstable_by(batch - 1, order);
-        keyed.truncate(batch);
+    let score = |s: f64| if s.is_nan() { f64::NEG_INFINITY } else { s };
+    let batch = batch.min(scores.len());
+    // The batch-th highest score (any score when the whole pool is taken).
+    let cut = if batch > 0 && batch < scores.len() {
+        let mut s: Vec<f64> = scores.iter().map(|&s| score(s)).collect();
+        let (_, &mut c, _) = s.select_nth_unstable_by(batch - 1, |a, b| b.total_cmp(a));
+        c
+    } else {
+        f64::NEG_INFINITY
+    };
+    let mut keyed: Vec<(f64, u64, usize)> = Vec::with_capacity(batch);
+    for (i, &s) in scores.iter().enumerate() {
+        let key = rng.next_u64();
+        let s = score(s);
+        if s.total_cmp(&cut).is_ge() {
+            keyed.push((s, key, i));
+        }
     }
-    keyed.sort_unstable_by(order);
+    keyed.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
     keyed.into_iter().take(batch).map(|x| x.2).collect()
 }
 
@@ -152,6 +157,34 @@ mod tests {
         let u = rank(Strategy::Uncertainty);
         assert_eq!(u, rank(Strategy::Margin));
         assert_eq!(u, rank(Strategy::Entropy));
+    }
+
+    #[test]
+    fn select_picks_what_sorting_the_whole_pool_picks() {
+        // Many ties (101 distinct scores), NaN, and batches around the pool's size.
+        let mut r = Rng::new(5, 0);
+        let mut scores: Vec<f64> = (0..3000).map(|_| r.below(101) as f64 * 0.01).collect();
+        scores[17] = f64::NAN;
+        for batch in [0, 1, 50, 2999, 3000, 4000] {
+            let mut keys = Rng::new(2, 3);
+            let mut all: Vec<(f64, u64, usize)> = scores
+                .iter()
+                .enumerate()
+                .map(|(i, &s)| {
+                    (
+                        if s.is_nan() { f64::NEG_INFINITY } else { s },
+                        keys.next_u64(),
+                        i,
+                    )
+                })
+                .collect();
+            all.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+            let want: Vec<usize> = all.iter().take(batch).map(|x| x.2).collect();
+            let mut rng = Rng::new(2, 3);
+            assert_eq!(select(&scores, batch, &mut rng), want, "batch {batch}");
+            // Every row drew its key, whatever the batch.
+            assert_eq!(rng.next_u64(), keys.next_u64());
+        }
     }
 
     #[test]

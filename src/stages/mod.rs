@@ -612,6 +612,9 @@ pub fn describe(d: &KindDoc) -> String {
     s.push_str(&wrap(d.summary, 4));
     let common = match d.role {
         Role::Source => "    id (string, required): unique id; names the node's tables\n",
+        Role::Experiment => {
+            "    id (string, required): unique id; names the experiment's tables (<id>_…)\n    inputs (list of table names, required): what the experiment reads\n"
+        }
         _ => {
             "    id (string, required): unique id; names the node's table\n    inputs (list of table names, required): what the stage reads\n"
         }

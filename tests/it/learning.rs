@@ -231,7 +231,12 @@ fn active_learning_experiments_keep_their_books_and_the_filter_applies_the_model
     ] {
         for ext in ["png", "svg"] {
             let f = run.join("report").join(format!("{name}.{ext}"));
-            assert!(f.is_file(), "{} missing; stdout: {}", f.display(), rep.stdout);
+            assert!(
+                f.is_file(),
+                "{} missing; stdout: {}",
+                f.display(),
+                rep.stdout
+            );
         }
     }
     let svg = std::fs::read_to_string(run.join("report/al_A_init4_strategies.svg")).unwrap();
