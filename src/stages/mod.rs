@@ -613,7 +613,7 @@ pub fn describe(d: &KindDoc) -> String {
     let common = match d.role {
         Role::Source => "    id (string, required): unique id; names the node's tables\n",
         Role::Experiment => {
-            "    id (string, required): unique id; names the experiment's tables (<id>_…)\n    inputs (list of table names, required): what the experiment reads\n"
+            "    id (string, required): unique id; names the experiment's tables (<id>, <id>_…)\n    inputs (list of table names, required): what the experiment reads\n"
         }
         _ => {
             "    id (string, required): unique id; names the node's table\n    inputs (list of table names, required): what the stage reads\n"
