@@ -606,8 +606,21 @@ fn cmd_export(
         .with_context(|| format!("cannot resolve {}", out.display()))?;
     let quoted = |p: &Path| p.display().to_string().replace('\'', "''");
     let target = match partition_by {
-        // A folder: DataFusion names the files inside each partition.
-        Some(_) => format!("{}/", quoted(&dir)),
+        // A folder: DataFusion names the files inside each partition, so an earlier export's
+        // partition folders are removed first (else both sets of files would be read).
+        Some(col) => {
+            let prefix = format!("{col}=");
+            for e in std::fs::read_dir(&dir)
+                .with_context(|| format!("cannot list {}", dir.display()))?
+                .flatten()
+            {
+                if e.file_name().to_string_lossy().starts_with(&prefix) && e.path().is_dir() {
+                    std::fs::remove_dir_all(e.path())
+                        .with_context(|| format!("cannot replace {}", e.path().display()))?;
+                }
+            }
+            format!("{}/", quoted(&dir))
+        }
         None => {
             let file = dir.join(format!("{table}.{}", format.extension()));
             let _ = std::fs::remove_file(&file);

@@ -19,7 +19,7 @@ pub struct Summary {
     pub n: usize,
     /// Their mean (NaN when there are none).
     pub mean: f64,
-    /// Sample standard deviation (n − 1; 0 for a single value).
+    /// Sample standard deviation (n − 1; NaN for a single value).
     pub std: f64,
     /// Lower end of the 95 % Student-t interval of the mean.
     pub ci_lo: f64,
@@ -42,12 +42,13 @@ pub fn summary(xs: &[f64]) -> Summary {
     }
     let mean = v.iter().sum::<f64>() / n as f64;
     if n == 1 {
+        // One value has no spread to estimate: the interval is undefined, not zero-width.
         return Summary {
             n,
             mean,
-            std: 0.0,
-            ci_lo: mean,
-            ci_hi: mean,
+            std: f64::NAN,
+            ci_lo: f64::NAN,
+            ci_hi: f64::NAN,
         };
     }
     let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
@@ -71,7 +72,9 @@ pub fn wilcoxon(a: &[f64], b: &[f64]) -> f64 {
     let mut d: Vec<f64> = a
         .iter()
         .zip(b)
-        .map(|(x, y)| x - y)
+        // Rounded to 1e-9 so that differences equal in exact arithmetic (accuracies are k/200)
+        // tie as they should, whatever the last bit of the subtraction.
+        .map(|(x, y)| ((x - y) * 1e9).round() / 1e9)
         .filter(|d| d.is_finite() && *d != 0.0)
         .collect();
     let n = d.len();
@@ -181,7 +184,7 @@ mod tests {
         // t(0.975, 3) = 3.182446305; half width = t · s / 2.
         assert!((s.ci_hi - 2.5 - 3.182_446_305 * 1.290_994_448_7 / 2.0).abs() < 1e-6);
         assert!(summary(&[]).mean.is_nan());
-        assert_eq!(summary(&[0.7]).ci_lo, 0.7);
+        assert!(summary(&[0.7]).ci_lo.is_nan() && summary(&[0.7]).mean == 0.7);
     }
 
     #[test]

@@ -1053,7 +1053,14 @@ fn run_table(cx: &mut Ctx<'_>, n: &Node, job: TableJob<'_>) -> Result<(), RunErr
         .collect();
     let key = combined_key(&config_hash(n), &inputs);
     cx.keys.insert(n.id.clone(), key.clone());
-    if cx.fresh(n, &key) {
+    // A filter evaluation's model file is an output too: a missing one re-runs it.
+    let model_lost = matches!(job, TableJob::FilterEval(_))
+        && !cx
+            .run_dir()
+            .join("_models")
+            .join(format!("{}.json", n.id))
+            .is_file();
+    if cx.fresh(n, &key) && !model_lost {
         cx.skip(n);
         return Ok(());
     }

@@ -433,6 +433,27 @@ impl ActiveLearningConfig {
             if a.budgets.contains(&0) {
                 return bad("protocol_a", "a budget of 0 asks nothing".into());
             }
+            for (what, list) in [("budgets", &a.budgets), ("initial_sizes", &a.initial_sizes)] {
+                let mut v = list.clone();
+                v.sort_unstable();
+                v.dedup();
+                if v.len() != list.len() {
+                    return bad(
+                        "protocol_a",
+                        format!("`{what}` lists a value twice (it would count its seeds twice)"),
+                    );
+                }
+            }
+            if let Some(b) = a.budgets.iter().find(|&&b| b % a.batch.max(1) != 0) {
+                return bad(
+                    "protocol_a",
+                    format!(
+                        "budget {b} is not a multiple of the batch {}; a curve has points only \
+                         after whole batches",
+                        a.batch
+                    ),
+                );
+            }
         }
         if self.strategies.len() > 1 && !self.strategies.contains(&StrategyName::Random) {
             return bad(
@@ -551,6 +572,16 @@ impl ActiveLearningConfig {
         let splits: Vec<Split> = (0..self.repetitions as usize)
             .map(|r| protocol::draw(&data.y, &split_cfg, self.seed + r as u64))
             .collect::<Result<_, _>>()?;
+        if self.protocols.contains(&ProtocolName::B) {
+            let need = (self.protocol_b.batch * self.protocol_b.rounds) as usize;
+            if let Some(s) = splits.iter().find(|s| s.rest.len() < need) {
+                return Err(format!(
+                    "protocol B's pool holds {} candidates, fewer than batch × rounds = {need}; \
+                     lower `protocol_b.rounds` or `heldout`/`labelled`, or record more frames",
+                    s.rest.len()
+                ));
+            }
+        }
         let tasks = self.tasks();
         let done: Vec<Done> = tasks
             .par_iter()
@@ -771,24 +802,57 @@ impl ActiveLearningConfig {
             r.delta_h = Some(d).filter(|d| d.is_finite());
             r.p_h = r.delta_h.map(|_| p);
         }
-        // Holm over each protocol's comparisons.
+        // Holm over each protocol's comparisons. Strategies whose every repetition gave exactly
+        // the same value in a cell (for a binary label uncertainty, margin and entropy always
+        // do) test one hypothesis, counted once; its adjusted p is copied to each of them.
         for proto in [ProtocolName::A, ProtocolName::B] {
             for heldout in [false, true] {
+                let value = |r: &Row| -> Vec<u64> {
+                    r.vals
+                        .iter()
+                        .map(|(_, v)| {
+                            if heldout {
+                                v.heldout_accuracy
+                            } else {
+                                v.accuracy
+                            }
+                            .to_bits()
+                        })
+                        .collect()
+                };
                 let idx: Vec<usize> = (0..rows.len())
                     .filter(|&i| {
                         rows[i].key.0 == proto
                             && if heldout { rows[i].p_h } else { rows[i].p }.is_some()
                     })
                     .collect();
-                let ps: Vec<f64> = idx
+                // One representative per distinct hypothesis.
+                let mut reps: Vec<usize> = Vec::new();
+                let mut of: Vec<usize> = Vec::with_capacity(idx.len());
+                for &i in &idx {
+                    let same = reps.iter().position(|&j| {
+                        rows[j].key.1 == rows[i].key.1
+                            && rows[j].key.2 == rows[i].key.2
+                            && value(&rows[j]) == value(&rows[i])
+                    });
+                    match same {
+                        Some(k) => of.push(k),
+                        None => {
+                            of.push(reps.len());
+                            reps.push(i);
+                        }
+                    }
+                }
+                let ps: Vec<f64> = reps
                     .iter()
                     .map(|&i| if heldout { rows[i].p_h } else { rows[i].p }.unwrap_or(1.0))
                     .collect();
-                for (&i, adj) in idx.iter().zip(stats::holm(&ps)) {
+                let adj = stats::holm(&ps);
+                for (&i, &k) in idx.iter().zip(&of) {
                     if heldout {
-                        rows[i].holm_h = Some(adj);
+                        rows[i].holm_h = Some(adj[k]);
                     } else {
-                        rows[i].holm = Some(adj);
+                        rows[i].holm = Some(adj[k]);
                     }
                 }
             }

@@ -3,7 +3,9 @@
 //!
 //! The model is a forest JSON written by a `filter_eval` experiment (`<run>/_models/<id>.json`)
 //! or any `Forest::save`; its content hash is part of the cache key, so a retrained model re-runs
-//! the stage. A candidate with a missing or non-finite feature cannot be judged: its p_reachable
+//! the stage. The file must exist when the pipeline is validated: stages run before experiments,
+//! so a `filter` stage uses the model of an earlier run (or another pipeline's), never one its
+//! own run is about to write. A candidate with a missing or non-finite feature cannot be judged: its p_reachable
 //! is null and it is kept (the IK check decides), so the filter never loses fruit silently.
 
 use std::path::Path;

@@ -6,8 +6,9 @@
 //! rejected (never sent to IK) when p_reachable < threshold. It reports the share rejected, the
 //! reachable fruit lost (1 − recall), and the IK calls and time saved per frame from measured
 //! costs: both oracles are timed on a sample of candidates (reachable and unreachable apart, since
-//! the numeric oracle's search is far slower when it fails), the classifier on the held-out set
-//! on one thread. The threshold that keeps recall ≥ `recall_target` is chosen on each
+//! the numeric oracle's search is far slower when it fails; only the IK call is counted, not the
+//! corridor check a rejected candidate also skips), the classifier on one thread in frame-sized
+//! batches, as a filter in front of IK would run it. The threshold that keeps recall ≥ `recall_target` is chosen on each
 //! repetition's test set and evaluated on its held-out set, so the figure is not fitted to the
 //! rows it is scored on.
 //!
@@ -108,7 +109,7 @@ pub struct FilterEvalConfig {
     /// The numeric oracle's settings.
     #[serde(default)]
     pub numeric: NumericConfig,
-    /// How many held-out candidates each oracle is timed on (each call three times; the fastest
+    /// How many held-out candidates each oracle is timed on (each call three times; the median
     /// counts).
     #[serde(default = "default_cost_sample")]
     #[schemars(range(min = 1))]
@@ -340,8 +341,10 @@ impl FilterEvalConfig {
                 let recall_threshold = grid()
                     .into_iter()
                     .filter(|&t| {
+                        // A test set without a reachable candidate certifies nothing: no
+                        // threshold above 0 (keep everything) is chosen then.
                         let r = effect(&test_p, &test_y, t).recall;
-                        r.is_nan() || r >= self.recall_target
+                        !r.is_nan() && r >= self.recall_target
                     })
                     .fold(0.0, f64::max);
                 let heldout_p = p1(&s.heldout)?;
@@ -370,8 +373,8 @@ impl FilterEvalConfig {
             .collect();
         let analytic = self.cost(OracleKind::Analytic, data, &sample)?;
         let numeric = self.cost(OracleKind::Numeric, data, &sample)?;
-        let classifier_us = classifier_cost(&first.model, data, &split0.heldout)?;
         let per_frame = data.len() as f64 / data.frames.max(1) as f64;
+        let classifier_us = classifier_cost(&first.model, data, &split0.heldout, per_frame)?;
         let [summary_schema, sweep_schema] = schemas else {
             return Err("filter_eval declares two tables".into());
         };
@@ -393,12 +396,11 @@ impl FilterEvalConfig {
             if !target.iter().all(|v| v.is_finite()) {
                 continue;
             }
-            // The fastest of three calls: a preempted call (the machine is shared) says nothing
-            // about the oracle.
-            let ns = (0..3)
-                .map(|_| oracle.solve_timed(target).1)
-                .min()
-                .unwrap_or(0);
+            // The median of three calls: one preempted call (the machine is shared) does not
+            // count, and the fastest of a warm back-to-back series would flatter the oracle.
+            let mut t: Vec<u64> = (0..3).map(|_| oracle.solve_timed(target).1).collect();
+            t.sort_unstable();
+            let ns = t[1];
             let c = data.y[i] as usize;
             sum[c] += ns as f64 / 1e3;
             n[c] += 1;
@@ -512,12 +514,25 @@ impl FilterEvalConfig {
     }
 }
 
-/// The classifier's cost per candidate on one thread: the best of five passes over `rows`.
-fn classifier_cost(model: &Forest, data: &Candidates, rows: &[usize]) -> Result<f64, String> {
-    let mut x = Vec::with_capacity(rows.len() * data.d);
-    for &i in rows {
-        x.extend_from_slice(&data.x[i * data.d..(i + 1) * data.d]);
-    }
+/// The classifier's cost per candidate on one thread, as a filter pays it: `rows` scored in
+/// frame-sized batches (`per_frame` candidates, rounded), the best of five passes.
+fn classifier_cost(
+    model: &Forest,
+    data: &Candidates,
+    rows: &[usize],
+    per_frame: f64,
+) -> Result<f64, String> {
+    let batch = (per_frame.round() as usize).max(1);
+    let batches: Vec<Vec<f64>> = rows
+        .chunks(batch)
+        .map(|c| {
+            let mut x = Vec::with_capacity(c.len() * data.d);
+            for &i in c {
+                x.extend_from_slice(&data.x[i * data.d..(i + 1) * data.d]);
+            }
+            x
+        })
+        .collect();
     let one = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
@@ -525,8 +540,10 @@ fn classifier_cost(model: &Forest, data: &Candidates, rows: &[usize]) -> Result<
     let mut best = f64::INFINITY;
     for _ in 0..5 {
         let t0 = Instant::now();
-        one.install(|| model.predict_proba(&x))
-            .map_err(|e| e.to_string())?;
+        for x in &batches {
+            one.install(|| model.predict_proba(x))
+                .map_err(|e| e.to_string())?;
+        }
         best = best.min(t0.elapsed().as_secs_f64());
     }
     Ok(best * 1e6 / rows.len().max(1) as f64)

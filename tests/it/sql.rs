@@ -225,6 +225,18 @@ fn exports_read_back_with_independent_readers() {
         out.to_str().unwrap(),
     ]);
     assert_eq!(o.code, 0, "{}", o.stderr);
+    // A second export into the same folder replaces the first (it does not add files).
+    let o = export(&[
+        "--table",
+        "frames",
+        "--format",
+        "csv",
+        "--partition-by",
+        "session",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.code, 0, "{}", o.stderr);
     let mut csv_rows = 0;
     for part in ["session=north", "session=south"] {
         for f in std::fs::read_dir(out.join(part)).unwrap().flatten() {
