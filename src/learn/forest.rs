@@ -127,6 +127,9 @@ struct Node {
     next: u32,
 }
 
+/// At most this many rows are predicted row by row (see [`Forest::predict_proba`]).
+const SMALL_BATCH: usize = 64;
+
 /// One fitted tree.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 struct Tree {
@@ -995,7 +998,55 @@ impl Forest {
                 self.n_features
             )));
         }
+        let n = x.len() / self.n_features;
+        if n <= SMALL_BATCH {
+            return Ok(self.predict_proba_rows(x));
+        }
         self.predict_proba_prepared(&Prepared::new(x, self.n_features)?)
+    }
+
+    /// A few rows (a frame's candidates): walked one row and one node at a time, which is
+    /// cheaper than preparing them for the group-wise walk. The sums run over the trees in index
+    /// order exactly as in [`Forest::predict_proba_prepared`], so the bits are the same (tested).
+    fn predict_proba_rows(&self, x: &[f64]) -> Vec<f64> {
+        let (d, k) = (self.n_features, self.n_classes);
+        let scale = 1.0 / self.trees.len() as f64;
+        let mut out = vec![0.0; x.len() / d * k];
+        let mut acc = vec![0.0; k];
+        for (row, o) in x.chunks(d).zip(out.chunks_mut(k)) {
+            acc.iter_mut().for_each(|a| *a = 0.0);
+            for t in &self.trees {
+                let mut at = 0usize;
+                loop {
+                    let nd = t.nodes[at];
+                    if nd.feature == LEAF {
+                        let leaf = nd.next as usize;
+                        if k == 2 {
+                            acc[1] += t.values[2 * leaf + 1];
+                        } else {
+                            acc.iter_mut()
+                                .zip(&t.values[leaf * k..(leaf + 1) * k])
+                                .for_each(|(a, v)| *a += v);
+                        }
+                        break;
+                    }
+                    // NaN goes right (it is not ≤ the threshold), as in the group walk.
+                    at = if (row[nd.feature as usize] as f32) <= nd.threshold {
+                        at + 1
+                    } else {
+                        nd.next as usize
+                    };
+                }
+            }
+            if k == 2 {
+                let p1 = acc[1] * scale;
+                o[0] = 1.0 - p1;
+                o[1] = p1;
+            } else {
+                o.iter_mut().zip(&acc).for_each(|(o, a)| *o = a * scale);
+            }
+        }
+        out
     }
 
     /// Class probabilities of every row of `pool`, `n_classes` per row: the same numbers as
@@ -1279,6 +1330,35 @@ mod tests {
         }
         // Uncertain rows exist (near the circle), so the probabilities are not just 0/1.
         assert!(p.chunks(2).any(|pr| pr[1] > 0.2 && pr[1] < 0.8));
+    }
+
+    #[test]
+    fn small_batches_walked_row_by_row_give_the_pool_walks_bits() {
+        for k in [2u32, 3] {
+            let (x, y) = circle(400, 11);
+            let y: Vec<u32> = y
+                .iter()
+                .zip(x.chunks(4))
+                .map(|(&c, r)| if k == 3 && r[0] > 0.5 { 2 } else { c })
+                .collect();
+            let data = Dataset {
+                x: &x,
+                n_features: 4,
+                y: &y,
+            };
+            let f = Forest::fit(data, k as usize, &ForestConfig::default()).unwrap();
+            let (mut rows, _) = circle(SMALL_BATCH, 12);
+            rows[3] = f64::NAN;
+            rows[9] = f64::INFINITY;
+            let small = f.predict_proba(&rows).unwrap();
+            let pooled = f
+                .predict_proba_prepared(&Prepared::new(&rows, 4).unwrap())
+                .unwrap();
+            assert_eq!(small, pooled, "{k} classes");
+            // One row, and an empty batch.
+            assert_eq!(f.predict_proba(&rows[..4]).unwrap(), pooled[..k as usize]);
+            assert!(f.predict_proba(&[]).unwrap().is_empty());
+        }
     }
 
     #[test]
