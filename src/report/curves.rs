@@ -1,4 +1,4 @@
-//! Learning curves (paper Fig. 4 and Fig. 6): test accuracy against labelled samples, the mean
+//! Learning curves (paper Fig. 4 and Fig. 6): accuracy against labelled samples, the mean
 //! over seeds with its 95 % Student-t band, one line per strategy, drawn as PNG and SVG.
 
 use std::collections::BTreeMap;
@@ -77,6 +77,7 @@ fn colour(label: &str) -> RGBColor {
 pub fn draw(
     lines: &[Series],
     title: &str,
+    y_desc: &str,
     marks: &[(f64, String)],
     stem: &Path,
 ) -> Result<(), String> {
@@ -87,6 +88,7 @@ pub fn draw(
         BitMapBackend::new(&png, (1000, 650)).into_drawing_area(),
         lines,
         title,
+        y_desc,
         marks,
     )
     .map_err(|e| format!("{}: {e}", png.display()))?;
@@ -94,6 +96,7 @@ pub fn draw(
         SVGBackend::new(&svg, (1000, 650)).into_drawing_area(),
         lines,
         title,
+        y_desc,
         marks,
     )
     .map_err(|e| format!("{}: {e}", svg.display()))
@@ -103,6 +106,7 @@ fn draw_on<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     lines: &[Series],
     title: &str,
+    y_desc: &str,
     marks: &[(f64, String)],
 ) -> Result<(), String>
 where
@@ -139,13 +143,20 @@ where
     chart
         .configure_mesh()
         .x_desc("labelled samples (initial set + queries)")
-        .y_desc("test accuracy (%)")
+        .y_desc(y_desc)
         .label_style(("sans-serif", 14))
         .axis_desc_style(("sans-serif", 16))
         .light_line_style(WHITE)
         .bold_line_style(RGBColor(225, 225, 225))
         .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_label_formatter(&|y| format!("{y:.0}"))
+        .y_label_formatter(&|y| {
+            // Whole percent unless the axis spans only a few points.
+            if yhi - ylo < 6.0 {
+                format!("{y:.1}")
+            } else {
+                format!("{y:.0}")
+            }
+        })
         .draw()
         .map_err(e)?;
     for (x, label) in marks {
@@ -242,7 +253,14 @@ mod tests {
         }
         let d = tempfile::tempdir().unwrap();
         let stem = d.path().join("curves");
-        draw(&lines, "test", &[(20.0, "20".into())], &stem).unwrap();
+        draw(
+            &lines,
+            "test",
+            "test accuracy (%)",
+            &[(20.0, "20".into())],
+            &stem,
+        )
+        .unwrap();
         assert!(std::fs::metadata(stem.with_extension("png")).unwrap().len() > 5_000);
         let svg = std::fs::read_to_string(stem.with_extension("svg")).unwrap();
         assert!(svg.contains("entropy (n = 5)") && svg.contains("test accuracy"));

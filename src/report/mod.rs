@@ -73,7 +73,8 @@ pub fn write(run_dir: &Path) -> Result<Vec<PathBuf>, String> {
                 crate::sql::collect(
                     &ctx,
                     &format!(
-                        "SELECT protocol, strategy, init_size, labelled, accuracy FROM \"{table}\""
+                        "SELECT protocol, strategy, init_size, labelled, accuracy, \
+                         heldout_accuracy FROM \"{table}\""
                     ),
                 )
                 .await
@@ -81,7 +82,8 @@ pub fn write(run_dir: &Path) -> Result<Vec<PathBuf>, String> {
             .map_err(|e| format!("reading `{table}`: {e}"))?
             .1;
         let experiment = table.trim_end_matches("_curves");
-        written.extend(learning_curves(&rows, experiment, &out)?);
+        written.extend(learning_curves(&rows, experiment, &out, Metric::Test)?);
+        written.extend(learning_curves(&rows, experiment, &out, Metric::Heldout)?);
     }
     Ok(written)
 }
@@ -89,10 +91,21 @@ pub fn write(run_dir: &Path) -> Result<Vec<PathBuf>, String> {
 /// (protocol, initial size) → strategy → labelled → accuracies over seeds.
 type Cells = BTreeMap<(String, u32), curves::Evaluations>;
 
+/// Which accuracy a figure plots.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Metric {
+    /// On the protocol's test set (every evaluation; the paper's curves).
+    Test,
+    /// On the large held-out set: drawn for protocol B, which evaluates it every round (protocol
+    /// A only at checkpoints).
+    Heldout,
+}
+
 fn learning_curves(
     rows: &[datafusion::arrow::array::RecordBatch],
     experiment: &str,
     out: &Path,
+    metric: Metric,
 ) -> Result<Vec<PathBuf>, String> {
     use crate::stages::cols::col;
     let mut cells: Cells = BTreeMap::new();
@@ -112,9 +125,15 @@ fn learning_curves(
         let (protocol, strategy) = (text("protocol")?, text("strategy")?);
         let init = col::<UInt32Array>(b, "init_size")?;
         let labelled = col::<UInt32Array>(b, "labelled")?;
-        let acc = col::<Float64Array>(b, "accuracy")?;
+        let acc = col::<Float64Array>(
+            b,
+            match metric {
+                Metric::Test => "accuracy",
+                Metric::Heldout => "heldout_accuracy",
+            },
+        )?;
         for i in 0..b.num_rows() {
-            if acc.is_null(i) {
+            if acc.is_null(i) || (metric == Metric::Heldout && protocol.value(i) != "B") {
                 continue;
             }
             cells
@@ -130,15 +149,21 @@ fn learning_curves(
     let mut written = Vec::new();
     for ((protocol, init), evals) in &cells {
         let all = curves::merge_identical(curves::series(evals));
-        let stem = out.join(format!("{experiment}_{protocol}_init{init}_strategies"));
+        let (suffix, y_desc, what) = match metric {
+            Metric::Test => ("", "test accuracy (%)", ""),
+            Metric::Heldout => ("_heldout", "held-out accuracy (%)", ", held-out set"),
+        };
+        let stem = out.join(format!(
+            "{experiment}_{protocol}_init{init}_strategies{suffix}"
+        ));
         let max_x = all
             .iter()
             .flat_map(|s| s.points.iter().map(|p| p.0))
             .fold(0.0, f64::max);
         let title = format!(
-            "Protocol {protocol}, initial {init}: every strategy (mean, 95 % band over seeds)"
+            "Protocol {protocol}, initial {init}: every strategy{what} (mean, 95 % band over seeds)"
         );
-        curves::draw(&all, &title, &[], &stem)?;
+        curves::draw(&all, &title, y_desc, &[], &stem)?;
         written.push(stem.with_extension("png"));
         // Active learning (entropy) against random, the budgets marked (paper Fig. 4).
         let pair: Vec<curves::Series> = all
@@ -146,7 +171,7 @@ fn learning_curves(
             .filter(|s| s.label == "random" || s.label.split(" = ").any(|l| l == "entropy"))
             .cloned()
             .collect();
-        if pair.len() == 2 && protocol == "A" {
+        if pair.len() == 2 && protocol == "A" && metric == Metric::Test {
             let marks: Vec<(f64, String)> = [50.0, 100.0]
                 .iter()
                 .map(|q| (*init as f64 + q, format!("{q} queries")))
@@ -157,7 +182,7 @@ fn learning_curves(
             ));
             let title =
                 format!("Protocol {protocol}, initial {init}: entropy sampling against random");
-            curves::draw(&pair, &title, &marks, &stem)?;
+            curves::draw(&pair, &title, y_desc, &marks, &stem)?;
             written.push(stem.with_extension("png"));
         }
     }

@@ -228,6 +228,7 @@ fn active_learning_experiments_keep_their_books_and_the_filter_applies_the_model
         "al_A_init8_strategies",
         "al_A_init4_entropy_vs_random",
         "al_B_init45_strategies",
+        "al_B_init45_strategies_heldout",
     ] {
         for ext in ["png", "svg"] {
             let f = run.join("report").join(format!("{name}.{ext}"));
