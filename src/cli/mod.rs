@@ -260,7 +260,8 @@ fn dispatch(cli: Cli) -> Result<i32> {
         Command::Stages { kind, json_schema } => cmd_stages(kind.as_deref(), json_schema),
         Command::Report { run } => {
             let dir = run_dir_of(&run)?;
-            let files = crate::report::write(&dir).map_err(|e| anyhow!(e))?;
+            let manifest = read_manifest(&dir)?;
+            let files = crate::report::write(&dir, &manifest).map_err(|e| anyhow!(e))?;
             for f in &files {
                 println!("{}", f.display());
             }

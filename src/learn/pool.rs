@@ -146,7 +146,8 @@ pub struct Outcome {
 /// The stream of the tie-breaking keys (rounds' forests use streams 1, 2, …).
 const TIE_STREAM: u64 = 0x7_1E5;
 
-fn gather(x: &[f64], d: usize, rows: &[usize]) -> Vec<f64> {
+/// The rows `rows` of the row-major matrix `x` (`d` values a row), in that order.
+pub fn gather(x: &[f64], d: usize, rows: &[usize]) -> Vec<f64> {
     let mut out = Vec::with_capacity(rows.len() * d);
     for &r in rows {
         out.extend_from_slice(&x[r * d..(r + 1) * d]);
@@ -154,7 +155,8 @@ fn gather(x: &[f64], d: usize, rows: &[usize]) -> Vec<f64> {
     out
 }
 
-fn p_one(proba: &[f64], k: usize) -> Vec<f64> {
+/// p(class 1) of each row of `proba` (`k` classes a row).
+pub fn p_one(proba: &[f64], k: usize) -> Vec<f64> {
     proba
         .chunks(k)
         .map(|p| p.get(1).copied().unwrap_or(0.0))

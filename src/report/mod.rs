@@ -33,17 +33,13 @@ pub fn ensure_font() {
     });
 }
 
-/// Write the report of the run in `run_dir` into `run_dir/report/`; returns the files written.
-/// Experiments' tables are found by their columns, so any experiment id works.
-pub fn write(run_dir: &Path) -> Result<Vec<PathBuf>, String> {
-    let manifest = crate::runner::manifest::Manifest::read(run_dir)
-        .map_err(|e| e.to_string())?
-        .ok_or_else(|| {
-            format!(
-                "{} has no manifest.json; is it a run directory? (run a pipeline first)",
-                run_dir.display()
-            )
-        })?;
+/// Write the report of the run in `run_dir` (whose manifest is `manifest`) into
+/// `run_dir/report/`; returns the files written. Experiments' tables are found by their columns,
+/// so any experiment id works.
+pub fn write(
+    run_dir: &Path,
+    manifest: &crate::runner::manifest::Manifest,
+) -> Result<Vec<PathBuf>, String> {
     let curves: Vec<String> = manifest
         .tables()
         .iter()
@@ -69,7 +65,7 @@ pub fn write(run_dir: &Path) -> Result<Vec<PathBuf>, String> {
     for table in curves {
         let rows = rt
             .block_on(async {
-                let ctx = crate::sql::open_run(run_dir, &manifest).await?;
+                let ctx = crate::sql::open_run(run_dir, manifest).await?;
                 crate::sql::collect(
                     &ctx,
                     &format!(

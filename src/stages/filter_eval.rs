@@ -232,6 +232,8 @@ fn effect(p: &[f64], y: &[u32], t: f64) -> Effect {
 /// One repetition's outcome.
 struct Rep {
     model: Forest,
+    /// The held-out rows (indices into the candidates).
+    heldout: Vec<usize>,
     heldout_p: Vec<f64>,
     heldout_y: Vec<u32>,
     recall_threshold: f64,
@@ -323,17 +325,11 @@ impl FilterEvalConfig {
                 let out = pool::run(&data.x, data.d, &mut Oracle::new(&data.y), sets, &spec)
                     .map_err(|e| e.to_string())?;
                 let p1 = |rows: &[usize]| -> Result<Vec<f64>, String> {
-                    let mut x = Vec::with_capacity(rows.len() * data.d);
-                    for &i in rows {
-                        x.extend_from_slice(&data.x[i * data.d..(i + 1) * data.d]);
-                    }
-                    Ok(out
+                    let proba = out
                         .model
-                        .predict_proba(&x)
-                        .map_err(|e| e.to_string())?
-                        .chunks(2)
-                        .map(|p| p[1])
-                        .collect())
+                        .predict_proba(&pool::gather(&data.x, data.d, rows))
+                        .map_err(|e| e.to_string())?;
+                    Ok(pool::p_one(&proba, 2))
                 };
                 let test_p = p1(&s.test)?;
                 let test_y: Vec<u32> = s.test.iter().map(|&i| data.y[i]).collect();
@@ -352,6 +348,7 @@ impl FilterEvalConfig {
                 on_rep_done();
                 Ok(Rep {
                     model: out.model,
+                    heldout: s.heldout,
                     heldout_p,
                     heldout_y,
                     recall_threshold,
@@ -364,8 +361,7 @@ impl FilterEvalConfig {
         }
         first.model.save(model_path).map_err(|e| e.to_string())?;
         // Costs, measured after the training so the two cores are free.
-        let split0 = protocol::draw(&data.y, &split_cfg, self.seed)?;
-        let sample: Vec<usize> = split0
+        let sample: Vec<usize> = first
             .heldout
             .iter()
             .copied()
@@ -374,7 +370,7 @@ impl FilterEvalConfig {
         let analytic = self.cost(OracleKind::Analytic, data, &sample)?;
         let numeric = self.cost(OracleKind::Numeric, data, &sample)?;
         let per_frame = data.len() as f64 / data.frames.max(1) as f64;
-        let classifier_us = classifier_cost(&first.model, data, &split0.heldout, per_frame)?;
+        let classifier_us = classifier_cost(&first.model, data, &first.heldout, per_frame)?;
         let [summary_schema, sweep_schema] = schemas else {
             return Err("filter_eval declares two tables".into());
         };
@@ -525,13 +521,7 @@ fn classifier_cost(
     let batch = (per_frame.round() as usize).max(1);
     let batches: Vec<Vec<f64>> = rows
         .chunks(batch)
-        .map(|c| {
-            let mut x = Vec::with_capacity(c.len() * data.d);
-            for &i in c {
-                x.extend_from_slice(&data.x[i * data.d..(i + 1) * data.d]);
-            }
-            x
-        })
+        .map(|c| pool::gather(&data.x, data.d, c))
         .collect();
     let one = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
