@@ -58,6 +58,13 @@ stages:
     every_n_frames: 100
     max_per_session: 3
     show_ground_truth: true
+  # The same frames with boxes coloured by the IK oracle's verdict (paper Fig. 5): reachable
+  # cyan, unreachable purple; the report shows the one with the most labelled candidates.
+  - id: reach_overlays
+    kind: overlays
+    inputs: [points, labels]
+    every_n_frames: 100
+    max_per_session: 3
   - id: frame_quality
     kind: frame_quality
     inputs: [frames]
@@ -91,3 +98,7 @@ experiments:
     kind: filter_eval
     inputs: [features, labels]
     repetitions: 30
+# After the run, RUN/report/index.html: learning curves, Table 1 (with the paper's numbers), the
+# envelope, a qualitative frame, perception, label reasons and the filter sweep, PNG and SVG.
+report:
+  enabled: true

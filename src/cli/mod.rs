@@ -108,9 +108,12 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
-    /// Draw a run's report into RUN/report/: for now the learning curves of its active-learning
-    /// experiments (every strategy per protocol and initial size; entropy against random with
-    /// the budgets marked), PNG and SVG.
+    /// Write a run's report into RUN/report/: index.html (reads offline) with the learning
+    /// curves, Table 1 (also as table1.md and table1.csv, the paper's numbers beside ours), the
+    /// workspace envelope, a qualitative frame, perception against ground truth, the label
+    /// reasons and the filter's threshold sweep, every figure as PNG and SVG. Sections whose
+    /// stages the run lacks are listed as missing. A pipeline's `report:` section does the same
+    /// after every `reachflow run`.
     Report {
         /// The run directory, or a pipeline file (its run directory).
         run: PathBuf,
@@ -261,14 +264,24 @@ fn dispatch(cli: Cli) -> Result<i32> {
         Command::Report { run } => {
             let dir = run_dir_of(&run)?;
             let manifest = read_manifest(&dir)?;
-            let files = crate::report::write(&dir, &manifest).map_err(|e| anyhow!(e))?;
-            for f in &files {
+            let title = config::load(Path::new(&manifest.pipeline_file))
+                .ok()
+                .and_then(|p| p.report)
+                .and_then(|r| r.title);
+            let w =
+                crate::report::write(&dir, &manifest, title.as_deref()).map_err(|e| anyhow!(e))?;
+            for f in &w.files {
                 println!("{}", f.display());
             }
+            println!("{}", w.index.display());
+            for m in &w.missing {
+                eprintln!("not in this run: {m}");
+            }
             eprintln!(
-                "wrote {} figures (PNG + SVG) to {}",
-                files.len(),
-                dir.join("report").display()
+                "wrote {} sections, {} files; open {}",
+                w.sections.len(),
+                w.files.len() + 1,
+                w.index.display()
             );
             Ok(EXIT_OK)
         }
@@ -355,6 +368,19 @@ fn cmd_run(pipeline: &Path, force: bool, progress: ProgressArg) -> Result<i32> {
             o.kind,
             status,
             rows.join(", ")
+        )?;
+    }
+    if let Some(r) = p.report.as_ref().filter(|r| r.enabled) {
+        let manifest = read_manifest(&summary.run_dir)?;
+        let title = r.title.clone();
+        let w = crate::report::write(&summary.run_dir, &manifest, title.as_deref())
+            .map_err(|e| anyhow!("writing the report: {e}"))?;
+        writeln!(
+            out,
+            "report → {} ({} sections, {} files)",
+            w.index.display(),
+            w.sections.len(),
+            w.files.len() + 1
         )?;
     }
     if summary.input_lost() {

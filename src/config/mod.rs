@@ -1,6 +1,7 @@
 //! Pipeline files: parse, check and resolve a `pipelines/*.yaml` into a [`Pipeline`].
 //!
-//! A pipeline file has `name`, `run_dir`, `sources`, `stages` and `experiments`. Loading never
+//! A pipeline file has `name`, `run_dir`, `sources`, `stages`, `experiments` and an optional
+//! `report` section ([`crate::report::ReportConfig`]). Loading never
 //! stops at the first problem: YAML positions come from [`yaml`], field checks from JSON Schemas
 //! generated from the config structs ([`schema`]), then ids, inputs, cycles and the column
 //! schemas each stage declares from its inputs are checked. Every problem carries
@@ -83,6 +84,8 @@ pub struct Pipeline {
     pub run_dir: PathBuf,
     /// Sources and stages, every node after its inputs.
     pub nodes: Vec<Node>,
+    /// The `report:` section, if the file has one.
+    pub report: Option<crate::report::ReportConfig>,
 }
 
 impl Pipeline {
@@ -126,6 +129,7 @@ fn top_schema() -> Value {
             "sources": {"type": "array", "items": {"type": "object"}},
             "stages": {"type": "array", "items": {"type": "object"}},
             "experiments": {"type": "array", "items": {"type": "object"}},
+            "report": crate::report::config::schema(),
         }
     })
 }
@@ -279,6 +283,10 @@ pub fn parse(path: &Path, text: &str) -> Result<Pipeline, ConfigError> {
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from("runs").join(&name));
     let nodes = resolve(items, &broken, &pos, &mut diags);
+    // The schema check above has already reported any problem with `report:`.
+    let report = doc
+        .get("report")
+        .and_then(|v| serde_json::from_value::<crate::report::ReportConfig>(v.clone()).ok());
     if !diags.is_empty() {
         return Err(ConfigError::Invalid(diags.sorted()));
     }
@@ -287,6 +295,7 @@ pub fn parse(path: &Path, text: &str) -> Result<Pipeline, ConfigError> {
         name,
         run_dir,
         nodes,
+        report,
     })
 }
 

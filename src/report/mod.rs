@@ -1,19 +1,40 @@
-//! Figures and reports: plotters with a font shipped in the repo, so PNGs render the same on every
-//! machine.
+//! Reports: `reachflow report RUN_DIR` (and the `report:` section of a pipeline file) writes
+//! RUN_DIR/report/ — index.html, which reads offline, with every figure as PNG and SVG and
+//! Table 1 as Markdown and CSV.
+//!
+//! What goes in is found from the manifest by the kind of stage that wrote each table, so any
+//! ids work and a run without, say, perception_eval simply has no perception section (the page
+//! lists what was missing and how to add it):
+//! - `active_learning`: learning curves ([`curves`]) and Table 1 ([`table1`], with polars);
+//! - `envelope` and `overlays` with reachability colours: figures the stages drew ([`gallery`]);
+//! - `perception_eval`: detection and 3-D error ([`perception`]);
+//! - `label`: the oracle's reasons ([`reasons`]);
+//! - `filter_eval`: the filter's threshold sweep and savings ([`filter`]).
 //!
 //! plotters draws text through ab_glyph, which loads no system fonts; [`ensure_font`] registers
-//! DejaVu Sans (src/report/DejaVuSans.ttf, licence beside it) as `sans-serif` once per process.
-//!
-//! [`write`] is `reachflow report RUN_DIR`: for now the learning curves of every
-//! `active_learning` experiment of the run ([`curves`]).
+//! DejaVu Sans (src/report/DejaVuSans.ttf, licence beside it) as `sans-serif` once per process,
+//! so figures render the same on every machine.
 
+pub mod charts;
+pub mod config;
 pub mod curves;
+pub mod data;
+pub mod dataframe;
+pub mod filter;
+pub mod gallery;
+pub mod html;
+pub mod perception;
+pub mod reasons;
+pub mod table1;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 use datafusion::arrow::array::{Array, Float64Array, StringArray, UInt32Array};
+
+pub use config::ReportConfig;
+use data::{RunData, TextTable};
 
 static FONT: Once = Once::new();
 
@@ -33,55 +54,281 @@ pub fn ensure_font() {
     });
 }
 
+/// A figure of the report: files relative to the report directory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Figure {
+    /// The PNG shown on the page.
+    pub png: String,
+    /// The SVG the image links to, if there is one.
+    pub svg: Option<String>,
+    /// What it shows.
+    pub caption: String,
+}
+
+impl Figure {
+    /// The PNG and SVG drawn at `stem` (inside `out`).
+    pub fn new(stem: &Path, out: &Path, caption: &str) -> Figure {
+        let rel = |p: PathBuf| {
+            p.strip_prefix(out)
+                .unwrap_or(&p)
+                .to_string_lossy()
+                .into_owned()
+        };
+        Figure {
+            png: rel(stem.with_extension("png")),
+            svg: Some(rel(stem.with_extension("svg"))),
+            caption: caption.to_string(),
+        }
+    }
+}
+
+/// One thing in a section.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Item {
+    /// A figure.
+    Figure(Figure),
+    /// A small table shown on the page.
+    Table {
+        /// What it is.
+        caption: String,
+        /// Its cells.
+        table: TextTable,
+    },
+    /// Files to download (relative to the report directory).
+    Files {
+        /// What they are.
+        caption: String,
+        /// The files.
+        files: Vec<String>,
+    },
+}
+
+/// A section of the report.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Section {
+    /// Its heading.
+    pub title: String,
+    /// One or two sentences on what it shows.
+    pub intro: String,
+    /// Figures and tables.
+    pub items: Vec<Item>,
+}
+
+/// What [`write`] wrote.
+#[derive(Debug, Clone)]
+pub struct Written {
+    /// RUN/report/index.html.
+    pub index: PathBuf,
+    /// Every figure (PNG and SVG) and table file.
+    pub files: Vec<PathBuf>,
+    /// The sections' titles.
+    pub sections: Vec<String>,
+    /// What the run did not have, with how to add it.
+    pub missing: Vec<String>,
+}
+
+/// Write `bytes` to `path` atomically (a temporary file beside it, then a rename).
+pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), String> {
+    let tmp = path.with_extension(format!(
+        "{}.tmp",
+        path.extension().and_then(|e| e.to_str()).unwrap_or("")
+    ));
+    std::fs::write(&tmp, bytes).map_err(|e| format!("cannot write {}: {e}", tmp.display()))?;
+    std::fs::rename(&tmp, path).map_err(|e| format!("cannot write {}: {e}", path.display()))
+}
+
 /// Write the report of the run in `run_dir` (whose manifest is `manifest`) into
-/// `run_dir/report/`; returns the files written. Experiments' tables are found by their columns,
-/// so any experiment id works.
+/// `run_dir/report/`, titled `title` (default `reachflow report: <pipeline>`).
 pub fn write(
     run_dir: &Path,
     manifest: &crate::runner::manifest::Manifest,
-) -> Result<Vec<PathBuf>, String> {
-    let curves: Vec<String> = manifest
-        .tables()
-        .iter()
-        .filter(|(name, t)| {
-            name.ends_with("_curves")
-                && ["protocol", "strategy", "init_size", "labelled", "accuracy"]
-                    .iter()
-                    .all(|c| t.schema.iter().any(|col| col.name == *c))
-        })
-        .map(|(name, _)| name.to_string())
+    title: Option<&str>,
+) -> Result<Written, String> {
+    let out = run_dir.join("report");
+    std::fs::create_dir_all(&out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
+    let data = RunData::open(run_dir, manifest)?;
+    let mut sections = Vec::new();
+    let mut missing = Vec::new();
+
+    let experiments: Vec<&str> = data
+        .stages_of("active_learning")
+        .into_iter()
+        .map(|(id, _)| id)
+        .filter(|id| data.has_table(&format!("{id}_curves"), &CURVE_COLUMNS))
         .collect();
-    if curves.is_empty() {
+    for id in &experiments {
+        sections.push(learning_curves(&data, id, &out)?);
+        sections.push(table_one(&data, id, &out)?);
+    }
+    if experiments.is_empty() {
+        missing.push(
+            "Learning curves and Table 1: the run has no `active_learning` experiment.".into(),
+        );
+    }
+    let envelopes: Vec<&str> = data.stages_of("envelope").iter().map(|s| s.0).collect();
+    for id in &envelopes {
+        sections.extend(gallery::envelope(&data, id, &out)?);
+    }
+    let mut framed = false;
+    for (id, _) in data.stages_of("overlays") {
+        if let Some(s) = gallery::qualitative_frame(&data, id, &out)? {
+            sections.push(s);
+            framed = true;
+            break;
+        }
+    }
+    if !framed {
+        missing.push(
+            "A qualitative frame: no `overlays` stage has a labels table among its inputs \
+             (inputs: [points, labels])."
+                .into(),
+        );
+    }
+    let perception: Vec<&str> = data
+        .stages_of("perception_eval")
+        .iter()
+        .map(|s| s.0)
+        .collect();
+    for id in &perception {
+        sections.push(perception::section(&data, id, &out)?);
+    }
+    if perception.is_empty() {
+        missing.push(
+            "Perception against ground truth: the run has no `perception_eval` stage \
+             (simulated sessions only)."
+                .into(),
+        );
+    }
+    let labels: Vec<&str> = data.stages_of("label").iter().map(|s| s.0).collect();
+    for id in &labels {
+        sections.push(reasons::section(&data, id, &out)?);
+    }
+    let filters: Vec<&str> = data
+        .stages_of("filter_eval")
+        .into_iter()
+        .map(|(id, _)| id)
+        .filter(|id| data.has_table(&format!("{id}_sweep"), &["threshold"]))
+        .collect();
+    for id in &filters {
+        sections.push(filter::section(&data, id, &out)?);
+    }
+    if filters.is_empty() {
+        missing.push("The filter evaluation: the run has no `filter_eval` experiment.".into());
+    }
+    if sections.is_empty() {
         return Err(format!(
-            "{} has no active-learning curves table (an `active_learning` experiment's \
-             <id>_curves); add an experiment to the pipeline and run it",
+            "{} has nothing to report: none of its stages is an active_learning, envelope, \
+             overlays, perception_eval, label or filter_eval (run a pipeline with them first, \
+             e.g. pipelines/quickstart.yaml)",
             run_dir.display()
         ));
     }
-    let out = run_dir.join("report");
-    std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
-    let rt = crate::sql::runtime().map_err(|e| e.to_string())?;
-    let mut written = Vec::new();
-    for table in curves {
-        let rows = rt
-            .block_on(async {
-                let ctx = crate::sql::open_run(run_dir, manifest).await?;
-                crate::sql::collect(
-                    &ctx,
-                    &format!(
-                        "SELECT protocol, strategy, init_size, labelled, accuracy, \
-                         heldout_accuracy FROM \"{table}\""
-                    ),
-                )
-                .await
-            })
-            .map_err(|e| format!("reading `{table}`: {e}"))?
-            .1;
-        let experiment = table.trim_end_matches("_curves");
-        written.extend(learning_curves(&rows, experiment, &out, Metric::Test)?);
-        written.extend(learning_curves(&rows, experiment, &out, Metric::Heldout)?);
+    let title = title
+        .map(str::to_string)
+        .unwrap_or_else(|| format!("reachflow report: {}", manifest.pipeline));
+    let meta = format!(
+        "Run `{}` of pipeline `{}` (reachflow {}). Click a figure for its SVG.",
+        run_dir.display(),
+        manifest.pipeline_file,
+        manifest.reachflow_version
+    );
+    let index = out.join("index.html");
+    write_file(
+        &index,
+        html::render(&title, &meta, &sections, &missing).as_bytes(),
+    )?;
+    let mut files = Vec::new();
+    for s in &sections {
+        for item in &s.items {
+            match item {
+                Item::Figure(f) => {
+                    files.push(out.join(&f.png));
+                    files.extend(f.svg.iter().map(|s| out.join(s)));
+                }
+                Item::Files { files: fs, .. } => files.extend(fs.iter().map(|f| out.join(f))),
+                Item::Table { .. } => {}
+            }
+        }
     }
-    Ok(written)
+    Ok(Written {
+        index,
+        files,
+        sections: sections.iter().map(|s| s.title.clone()).collect(),
+        missing,
+    })
+}
+
+/// The columns of an experiment's `<id>_curves` the figures read.
+const CURVE_COLUMNS: [&str; 6] = [
+    "protocol",
+    "strategy",
+    "init_size",
+    "labelled",
+    "accuracy",
+    "heldout_accuracy",
+];
+
+fn learning_curves(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, String> {
+    let rows = data.query(
+        &format!("learning curves of `{id}`"),
+        &format!("SELECT {} FROM \"{id}_curves\"", CURVE_COLUMNS.join(", ")),
+    )?;
+    let mut items = curve_figures(&rows, id, out, Metric::Test)?;
+    items.extend(curve_figures(&rows, id, out, Metric::Heldout)?);
+    Ok(Section {
+        title: format!("Learning curves (`{id}`)"),
+        intro: "Accuracy against the number of labelled samples, the mean over the paired \
+                seeds with its 95 % band (Student t). Protocol A is the paper's Table 1 \
+                set-up (1,000 labelled candidates, 80/20 split, one query a round); protocol B \
+                starts from 800 labels and queries batches of 50 from the rest of the pool."
+            .into(),
+        items,
+    })
+}
+
+fn table_one(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, String> {
+    let rows = data.query(
+        &format!("Table 1 of `{id}`"),
+        &format!("SELECT {} FROM \"{id}_summary\"", table1::SUMMARY_COLUMNS),
+    )?;
+    let df = dataframe::to_polars(&rows).map_err(|e| format!("Table 1 of `{id}`: {e}"))?;
+    let files = table1::write(&df, id, out)?;
+    let wide = table1::build(&df)?;
+    let md = table1::to_markdown(&wide, id);
+    // The page shows the Markdown table's cells.
+    let mut lines = md.lines().filter(|l| l.starts_with('|'));
+    let split = |l: &str| -> Vec<String> {
+        l.trim_matches('|')
+            .split('|')
+            .map(|c| c.trim().to_string())
+            .collect()
+    };
+    let header = lines.next().map(split).unwrap_or_default();
+    let rows: Vec<Vec<String>> = lines.skip(1).map(split).collect();
+    let rel = |p: &PathBuf| {
+        p.strip_prefix(out)
+            .unwrap_or(p)
+            .to_string_lossy()
+            .into_owned()
+    };
+    Ok(Section {
+        title: format!("Table 1 (`{id}`)"),
+        intro: "Protocol A's test accuracy (%) after 50 and 100 queries, mean ± half-width of \
+                the 95 % CI over the paired seeds; `*` marks a difference from random that \
+                survives Holm's correction (paired Wilcoxon), `(h*)` the same on the held-out \
+                set. The paper's single-run numbers are on the right."
+            .into(),
+        items: vec![
+            Item::Table {
+                caption: format!("Built with polars from `{id}_summary`."),
+                table: TextTable { header, rows },
+            },
+            Item::Files {
+                caption: "The table as files".into(),
+                files: files.iter().map(rel).collect(),
+            },
+        ],
+    })
 }
 
 /// (protocol, initial size) → strategy → labelled → accuracies over seeds.
@@ -97,12 +344,12 @@ enum Metric {
     Heldout,
 }
 
-fn learning_curves(
+fn curve_figures(
     rows: &[datafusion::arrow::array::RecordBatch],
     experiment: &str,
     out: &Path,
     metric: Metric,
-) -> Result<Vec<PathBuf>, String> {
+) -> Result<Vec<Item>, String> {
     use crate::stages::cols::col;
     let mut cells: Cells = BTreeMap::new();
     for b in rows {
@@ -142,7 +389,7 @@ fn learning_curves(
                 .push(acc.value(i));
         }
     }
-    let mut written = Vec::new();
+    let mut items = Vec::new();
     for ((protocol, init), evals) in &cells {
         let all = curves::merge_identical(curves::series(evals));
         let (suffix, y_desc, what) = match metric {
@@ -160,7 +407,14 @@ fn learning_curves(
             "Protocol {protocol}, initial {init}: every strategy{what} (mean, 95 % band over seeds)"
         );
         curves::draw(&all, &title, y_desc, &[], &stem)?;
-        written.push(stem.with_extension("png"));
+        items.push(Item::Figure(Figure::new(
+            &stem,
+            out,
+            &format!(
+                "Protocol {protocol}, {init} initial labels: every query strategy{what} \
+                 (paper Fig. 6). Strategies with identical curves share one line."
+            ),
+        )));
         // Active learning (entropy) against random, the budgets marked (paper Fig. 4).
         let pair: Vec<curves::Series> = all
             .iter()
@@ -179,8 +433,16 @@ fn learning_curves(
             let title =
                 format!("Protocol {protocol}, initial {init}: entropy sampling against random");
             curves::draw(&pair, &title, y_desc, &marks, &stem)?;
-            written.push(stem.with_extension("png"));
+            items.push(Item::Figure(Figure::new(
+                &stem,
+                out,
+                &format!(
+                    "Protocol {protocol}, {init} initial labels: active learning (entropy) \
+                     against random sampling, the 50- and 100-query budgets marked (paper \
+                     Fig. 4)."
+                ),
+            )));
         }
     }
-    Ok(written)
+    Ok(items)
 }

@@ -1,13 +1,17 @@
 //! `kind: overlays` — detections drawn on sampled colour frames, as PNG (a frame stage).
 //!
 //! Every `every_n_frames`-th frame of a session (up to `max_per_session`) is written to
-//! `<run>/_overlays/<id>/<session>/frame_<n>.png`: each box of the input table with its
+//! `<run>/_overlays/<id>/<session>/frame_<n>.png`: each box of the first input with its
 //! confidence (two decimals) above it, green when its `status` is `ok` (or the input has no
 //! status), orange otherwise; with `show_ground_truth`, the simulator's visible apple boxes in
-//! thin white. The table lists the files written.
+//! thin white. With a labels table as second input, boxes are coloured by the IK oracle's
+//! verdict instead (paper Fig. 5): reachable cyan, unreachable purple, unlabelled orange. The
+//! table lists the files written, with the counts of reachable and unreachable boxes.
+
+use std::sync::Arc;
 
 use datafusion::arrow::array::{
-    Array, ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array,
+    Array, ArrayRef, BooleanArray, Float64Array, RecordBatch, StringArray, UInt32Array,
 };
 use datafusion::arrow::datatypes::{DataType, Field, SchemaRef};
 use rayon::prelude::*;
@@ -22,7 +26,9 @@ use crate::io::image::RgbImage;
 /// One line for `reachflow stages`.
 pub const SUMMARY: &str = "Draws the input's boxes with their confidences on sampled colour \
 frames (green: status ok, orange: other statuses; optional ground truth in white) as PNG under \
-<run>/_overlays/<id>/<session>/, listed in a table. Input: detections, candidates or points.";
+<run>/_overlays/<id>/<session>/, listed in a table. Inputs: detections, candidates or points; \
+with a labels table second, boxes are coloured by reachability (cyan reachable, purple \
+unreachable, orange unlabelled).";
 
 /// Config of an `overlays` stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -57,19 +63,40 @@ const BOX_COLUMNS: [(&str, DataType); 6] = [
 ];
 
 impl OverlaysConfig {
-    /// One input with boxes.
+    /// One input with boxes, optionally a labels table (frame, det, reachable) second.
     pub fn outputs(
         &self,
         id: &str,
         inputs: &[InputTable],
     ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        let input = super::frames_input(inputs)?;
-        super::require_columns(input, &BOX_COLUMNS)?;
+        let (boxes, labels) = match inputs {
+            [one] => (one, None),
+            [b, l] => (b, Some(l)),
+            _ => {
+                return Err(SchemaProblem {
+                    field: Some("inputs"),
+                    message: format!(
+                        "needs a table with boxes, optionally followed by a labels table; got \
+                         {} inputs",
+                        inputs.len()
+                    ),
+                });
+            }
+        };
+        super::frames_input(std::slice::from_ref(boxes))?;
+        super::require_columns(boxes, &BOX_COLUMNS)?;
+        if let Some(l) = labels {
+            super::frames_input(std::slice::from_ref(l))?;
+            super::require_columns(boxes, &[("det", DataType::UInt32)])?;
+            super::require_columns(l, &LABEL_COLUMNS)?;
+        }
         Ok(vec![TableDecl::by_session(
             id,
             vec![
                 Field::new("frame", DataType::UInt32, false),
                 Field::new("boxes", DataType::UInt32, false),
+                Field::new("reachable", DataType::UInt32, true),
+                Field::new("unreachable", DataType::UInt32, true),
                 Field::new("png", DataType::Utf8, false),
             ],
         )])
@@ -80,6 +107,19 @@ impl OverlaysConfig {
         frame.is_multiple_of(every) && frame / every < self.max_per_session
     }
 }
+
+/// What a labels input must have.
+const LABEL_COLUMNS: [(&str, DataType); 3] = [
+    ("frame", DataType::UInt32),
+    ("det", DataType::UInt32),
+    ("reachable", DataType::Boolean),
+];
+
+/// Box colours: status ok / other status, and by the oracle's verdict (paper Fig. 5).
+const OK: [u8; 3] = [40, 230, 60];
+const NOT_OK: [u8; 3] = [255, 150, 0];
+const REACHABLE: [u8; 3] = [0, 255, 255];
+const UNREACHABLE: [u8; 3] = [190, 70, 255];
 
 /// 3×5 glyphs for digits and '.', one row per `u8` (bit 2 = left column).
 const GLYPHS: [[u8; 5]; 11] = [
@@ -169,6 +209,8 @@ fn text(img: &mut RgbImage, x: i64, y: i64, s: &str, c: [u8; 3], scale: i64) {
 struct Drawn {
     frame: u32,
     boxes: u32,
+    reachable: Option<u32>,
+    unreachable: Option<u32>,
     png: String,
 }
 
@@ -187,7 +229,32 @@ impl FrameStage for OverlaysConfig {
         schema: &SchemaRef,
         ctx: &StageContext,
     ) -> Result<RecordBatch, String> {
-        let input = part.only_input("boxes")?;
+        let (input, labels) = match part.upstream {
+            [one] => (*one, None),
+            [b, l] => (*b, Some(*l)),
+            _ => return Err("needs the rows of its boxes input (and of its labels)".into()),
+        };
+        // (frame, det) → reachable, from the labels input.
+        let verdicts: Option<std::collections::HashMap<(u32, u32), bool>> = match labels {
+            None => None,
+            Some(l) => {
+                let (f, d) = (
+                    col::<UInt32Array>(l, "frame")?,
+                    col::<UInt32Array>(l, "det")?,
+                );
+                let r = col::<BooleanArray>(l, "reachable")?;
+                Some(
+                    (0..l.num_rows())
+                        .filter(|&i| !r.is_null(i))
+                        .map(|i| ((f.value(i), d.value(i)), r.value(i)))
+                        .collect(),
+                )
+            }
+        };
+        let det = match verdicts {
+            Some(_) => Some(col::<UInt32Array>(input, "det")?),
+            None => None,
+        };
         let frame = col::<UInt32Array>(input, "frame")?;
         let b = super::cols::box_columns(input)?;
         let conf = col::<Float64Array>(input, "confidence")?;
@@ -210,10 +277,25 @@ impl FrameStage for OverlaysConfig {
                         }
                     }
                 }
-                let mut n = 0u32;
+                let (mut n, mut reach, mut unreach) = (0u32, 0u32, 0u32);
                 for i in (0..input.num_rows()).filter(|&i| frame.value(i) == f.frame) {
-                    let ok = status.is_none_or(|s| !s.is_null(i) && s.value(i) == "ok");
-                    let c = if ok { [40, 230, 60] } else { [255, 150, 0] };
+                    let c = match (&verdicts, det) {
+                        (Some(v), Some(det)) => match v.get(&(f.frame, det.value(i))) {
+                            Some(true) => {
+                                reach += 1;
+                                REACHABLE
+                            }
+                            Some(false) => {
+                                unreach += 1;
+                                UNREACHABLE
+                            }
+                            None => NOT_OK,
+                        },
+                        _ => {
+                            let ok = status.is_none_or(|s| !s.is_null(i) && s.value(i) == "ok");
+                            if ok { OK } else { NOT_OK }
+                        }
+                    };
                     let r = [b[0].value(i), b[1].value(i), b[2].value(i), b[3].value(i)];
                     rect(&mut img, r, c, scale);
                     let label = format!("{:.2}", conf.value(i));
@@ -236,9 +318,12 @@ impl FrameStage for OverlaysConfig {
                     .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
                 let path = dir.join(format!("frame_{:06}.png", f.frame));
                 super::previews::write_png(&path, &img)?;
+                let labelled = verdicts.is_some();
                 Ok(Some(Drawn {
                     frame: f.frame,
                     boxes: n,
+                    reachable: labelled.then_some(reach),
+                    unreachable: labelled.then_some(unreach),
                     png: path.display().to_string(),
                 }))
             })
@@ -252,6 +337,8 @@ impl FrameStage for OverlaysConfig {
         let cols: Vec<ArrayRef> = vec![
             u32s(&rows, |r| r.frame),
             u32s(&rows, |r| r.boxes),
+            Arc::new(rows.iter().map(|r| r.reachable).collect::<UInt32Array>()),
+            Arc::new(rows.iter().map(|r| r.unreachable).collect::<UInt32Array>()),
             strs(&rows, |r| r.png.as_str()),
             strs(&rows, |_| part.session),
         ];

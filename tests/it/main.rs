@@ -7,6 +7,7 @@ mod folders;
 mod learning;
 mod mcap;
 mod perception;
+mod report;
 mod runner;
 mod sim;
 mod sql;
