@@ -5,6 +5,7 @@
 use std::path::Path;
 
 use plotters::coord::Shift;
+use plotters::coord::ranged1d::ValueFormatter;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
@@ -72,6 +73,8 @@ pub struct Lines {
     pub y_range: Option<(f64, f64)>,
     /// Where the legend goes.
     pub legend: SeriesLabelPosition,
+    /// A logarithmic x axis (values ≤ 0 are not drawn).
+    pub x_log: bool,
 }
 
 /// Draw a bar chart into `<stem>.png` and `<stem>.svg`.
@@ -133,6 +136,7 @@ where
         .light_line_style(WHITE)
         .bold_line_style(RGBColor(225, 225, 225))
         .x_labels(n * 2 + 1)
+        .y_label_formatter(&|v| tick(*v, yhi - ylo))
         .x_label_formatter(&move |x: &f64| {
             // Labels only at the cluster centres (k + 0.5).
             let k = (x - 0.5).round();
@@ -215,13 +219,59 @@ where
     };
     let (x0, x1) = c.x_range.unwrap_or_else(|| fit(xs).map_or((0.0, 1.0), pad));
     let (y0, y1) = c.y_range.unwrap_or_else(|| fit(ys).map_or((0.0, 1.0), pad));
-    let mut chart = ChartBuilder::on(&root)
+    let mut builder = ChartBuilder::on(&root);
+    builder
         .caption(&c.title, ("sans-serif", 22))
         .margin(14)
         .x_label_area_size(48)
-        .y_label_area_size(70)
-        .build_cartesian_2d(x0..x1, y0..y1)
-        .map_err(e)?;
+        .y_label_area_size(70);
+    if c.x_log {
+        let x0 = x0.max(1e-3);
+        let x1 = x1.max(x0 * 10.0);
+        let chart = builder
+            .build_cartesian_2d((x0..x1).log_scale(), y0..y1)
+            .map_err(e)?;
+        lines_body(chart, c, (x0, x1), (y0, y1))?;
+    } else {
+        let chart = builder.build_cartesian_2d(x0..x1, y0..y1).map_err(e)?;
+        lines_body(chart, c, (x0, x1), (y0, y1))?;
+    }
+    root.present().map_err(e)
+}
+
+/// Tick labels: whole numbers on wide axes, one or two decimals on narrow ones.
+fn tick(v: f64, span: f64) -> String {
+    if span >= 10.0 {
+        format!("{v:.0}")
+    } else if span >= 1.0 {
+        format!("{v:.1}")
+    } else {
+        format!("{v:.2}")
+    }
+}
+
+/// The mesh, lines, marks and legend of a [`Lines`] chart on either kind of x axis.
+fn lines_body<'a, DB, X>(
+    mut chart: ChartContext<'a, DB, Cartesian2d<X, plotters::coord::types::RangedCoordf64>>,
+    c: &Lines,
+    (x0, x1): (f64, f64),
+    (y0, y1): (f64, f64),
+) -> Result<(), String>
+where
+    DB: DrawingBackend + 'a,
+    DB::ErrorType: 'static,
+    X: Ranged<ValueType = f64> + ValueFormatter<f64>,
+{
+    let e = |x: DrawingAreaErrorKind<DB::ErrorType>| x.to_string();
+    let x_fmt = |v: &f64| {
+        if c.x_log {
+            // Log ticks fall on 1, 2, 5 × 10^k; print them as plain numbers.
+            float_tick(*v)
+        } else {
+            tick(*v, x1 - x0)
+        }
+    };
+    let y_fmt = |v: &f64| tick(*v, y1 - y0);
     chart
         .configure_mesh()
         .x_desc(&c.x_desc)
@@ -230,6 +280,8 @@ where
         .axis_desc_style(("sans-serif", 16))
         .light_line_style(WHITE)
         .bold_line_style(RGBColor(225, 225, 225))
+        .x_label_formatter(&x_fmt)
+        .y_label_formatter(&y_fmt)
         .draw()
         .map_err(e)?;
     for (y, label) in &c.h_refs {
@@ -299,7 +351,17 @@ where
             .draw()
             .map_err(e)?;
     }
-    root.present().map_err(e)
+    Ok(())
+}
+
+/// A log-axis tick as a plain number (1, 20, 500, 0.5).
+fn float_tick(v: f64) -> String {
+    if v >= 1.0 {
+        format!("{v:.0}")
+    } else {
+        let s = format!("{v:.3}");
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    }
 }
 
 #[cfg(test)]
@@ -343,6 +405,7 @@ mod tests {
                 x_range: None,
                 y_range: None,
                 legend: SeriesLabelPosition::LowerRight,
+                x_log: false,
             },
         )
         .unwrap();

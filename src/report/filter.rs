@@ -98,6 +98,7 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
             x_range: Some((0.0, 100.0)),
             y_range: Some((0.0, 100.0)),
             legend: SeriesLabelPosition::LowerRight,
+            x_log: false,
         },
     )?;
     let mut items = vec![Item::Figure(Figure::new(
@@ -143,6 +144,7 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
             x_range: Some((0.0, 1.0)),
             y_range: None,
             legend: SeriesLabelPosition::UpperLeft,
+            x_log: false,
         },
     )?;
     items.push(Item::Figure(Figure::new(

@@ -100,7 +100,8 @@ pub fn qualitative_frame(
             caption: format!(
                 "Session {session}, frame {frame}: {reach} reachable apples in cyan, {unreach} \
                  unreachable in purple; of {boxes} boxes, those in orange were not labelled \
-                 (no usable depth). The frame with the most labelled candidates of `{id}`."
+                 (their depth status is not `ok`: no depth, a boundary or out of range). The \
+                 frame with the most labelled candidates of `{id}`."
             ),
         })],
     }))

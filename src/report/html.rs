@@ -129,9 +129,9 @@ pub fn render(title: &str, meta: &str, sections: &[Section], notes: &[String]) -
                         Some(svg) => format!("<a href=\"{}\" title=\"SVG\">{img}</a>", href(svg)),
                         None => img,
                     };
-                    let _ = write!(
+                    let _ = writeln!(
                         h,
-                        "<figure>{img}<figcaption>{}</figcaption></figure>\n",
+                        "<figure>{img}<figcaption>{}</figcaption></figure>",
                         inline(&f.caption)
                     );
                 }
@@ -148,9 +148,9 @@ pub fn render(title: &str, meta: &str, sections: &[Section], notes: &[String]) -
                         .iter()
                         .map(|f| format!("<a href=\"{}\">{}</a>", href(f), escape(f)))
                         .collect();
-                    let _ = write!(
+                    let _ = writeln!(
                         h,
-                        "<p class=\"caption\">{}: {}</p>\n",
+                        "<p class=\"caption\">{}: {}</p>",
                         inline(caption),
                         links.join(", ")
                     );

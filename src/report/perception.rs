@@ -160,18 +160,22 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
         }
     }
     if !by_mapping.is_empty() {
-        let mut x_max: f64 = 1.0;
+        // A log axis: the registered mapping's millimetres and the scale mapping's metres (it
+        // takes depth from the background when the box centre misses the apple) both read.
+        let mut x_max: f64 = 10.0;
+        let mut x_min: f64 = 1.0;
         let lines: Vec<Line> = by_mapping
             .iter()
             .map(|(m, errs)| {
                 let q = |p: f64| errs[((errs.len() - 1) as f64 * p).round() as usize];
-                x_max = x_max.max(q(0.95));
+                x_max = x_max.max(q(1.0) * 1.2);
+                x_min = x_min.min(q(0.01).max(0.1));
                 let step = (errs.len() / 400).max(1);
                 let mut points: Vec<(f64, f64)> = errs
                     .iter()
                     .enumerate()
                     .step_by(step)
-                    .map(|(i, e)| (*e, 100.0 * (i + 1) as f64 / errs.len() as f64))
+                    .map(|(i, e)| (e.max(0.1), 100.0 * (i + 1) as f64 / errs.len() as f64))
                     .collect();
                 points.push((*errs.last().unwrap_or(&0.0), 100.0));
                 Line {
@@ -196,17 +200,18 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
                 lines,
                 marks: Vec::new(),
                 h_refs: vec![(50.0, "median".into()), (90.0, "90th percentile".into())],
-                x_range: Some((0.0, x_max * 1.1)),
+                x_range: Some((x_min, x_max)),
                 y_range: Some((0.0, 102.0)),
                 legend: SeriesLabelPosition::LowerRight,
+                x_log: true,
             },
         )?;
         items.push(Item::Figure(Figure::new(
             &stem,
             out,
             "Cumulative distribution of the 3-D error (apples ≥ 50 % visible), registered \
-             mapping (intrinsics and colour–depth extrinsic) against the paper's scale mapping; \
-             the x axis ends a little past the larger 95th percentile.",
+             mapping (intrinsics and colour–depth extrinsic) against the paper's scale mapping, \
+             on a log axis.",
         )));
     }
     Ok(Section {

@@ -53,7 +53,7 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
     charts::bars(
         &stem,
         &Bars {
-            title: format!("Why candidates are (not) reachable (`{id}`)"),
+            title: format!("Why candidates are (not) reachable ({id})"),
             x_desc: "the IK oracle's reason".into(),
             y_desc: "share of labelled candidates (%)".into(),
             categories: reasons,

@@ -270,7 +270,9 @@ impl FrameStage for OverlaysConfig {
                 let Some(rgb) = &f.rgb else { return Ok(None) };
                 let mut img = rgb.clone();
                 let scale = (img.width / 480).max(1) as i64;
-                if let Some(gt) = &f.gt {
+                // Frames are decoded once for every stage, so another stage may have asked for
+                // the ground truth this one was not told to draw.
+                if let Some(gt) = f.gt.as_ref().filter(|_| self.show_ground_truth) {
                     for a in &gt.apples {
                         if let Some(v) = a.visible_bbox {
                             rect(&mut img, v, [255, 255, 255], 1);
