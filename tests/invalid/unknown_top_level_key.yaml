@@ -1,5 +1,5 @@
 # expect-error: :8:1: stagse: unknown key `stagse`
-# expect-error: valid keys are `experiments`, `name`, `run_dir`, `sources` or `stages`
+# expect-error: valid keys are `experiments`, `name`, `report`, `run_dir`, `sources` or `stages`
 name: typo
 sources:
   - id: frames
