@@ -279,8 +279,9 @@ fn learning_curves(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, 
         title: format!("Learning curves (`{id}`)"),
         intro: "Accuracy against the number of labelled samples, the mean over the paired \
                 seeds with its 95 % band (Student t). Protocol A is the paper's Table 1 \
-                set-up (1,000 labelled candidates, 80/20 split, one query a round); protocol B \
-                starts from 800 labels and queries batches of 50 from the rest of the pool."
+                set-up (a labelled set split 80/20 into train and test, one query a round); \
+                protocol B starts from a large initial set and queries batches from the rest of \
+                the pool (the paper: 800 and 50)."
             .into(),
         items,
     })
