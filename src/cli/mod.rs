@@ -264,8 +264,14 @@ fn dispatch(cli: Cli) -> Result<i32> {
         Command::Report { run } => {
             let dir = run_dir_of(&run)?;
             let manifest = read_manifest(&dir)?;
-            let title = config::load(Path::new(&manifest.pipeline_file))
-                .ok()
+            // The title from the pipeline's `report:` section, if its file is still where the
+            // run was started from.
+            let pipeline_file = Path::new(&manifest.pipeline_file);
+            let title = pipeline_file
+                .is_file()
+                .then(|| config::load(pipeline_file).ok())
+                .flatten()
+                .filter(|p| p.run_dir.canonicalize().ok() == dir.canonicalize().ok())
                 .and_then(|p| p.report)
                 .and_then(|r| r.title);
             let w =
@@ -370,18 +376,31 @@ fn cmd_run(pipeline: &Path, force: bool, progress: ProgressArg) -> Result<i32> {
             rows.join(", ")
         )?;
     }
+    // The tables are written and kept either way: a report that cannot be drawn is a warning.
     if let Some(r) = p.report.as_ref().filter(|r| r.enabled) {
-        let manifest = read_manifest(&summary.run_dir)?;
-        let title = r.title.clone();
-        let w = crate::report::write(&summary.run_dir, &manifest, title.as_deref())
-            .map_err(|e| anyhow!("writing the report: {e}"))?;
-        writeln!(
-            out,
-            "report → {} ({} sections, {} files)",
-            w.index.display(),
-            w.sections.len(),
-            w.files.len() + 1
-        )?;
+        let written = read_manifest(&summary.run_dir).and_then(|m| {
+            crate::report::write(&summary.run_dir, &m, r.title.as_deref()).map_err(|e| anyhow!(e))
+        });
+        match written {
+            Ok(w) => {
+                writeln!(
+                    out,
+                    "report → {} ({} sections, {} files)",
+                    w.index.display(),
+                    w.sections.len(),
+                    w.files.len() + 1
+                )?;
+                for m in &w.missing {
+                    eprintln!("report: not in this run: {m}");
+                }
+            }
+            Err(e) => eprintln!(
+                "warning: the run finished but its report was not written: {}; after fixing \
+                 it, run `reachflow report {}`",
+                chain_message(&e),
+                summary.run_dir.display()
+            ),
+        }
     }
     if summary.input_lost() {
         writeln!(

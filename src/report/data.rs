@@ -46,16 +46,32 @@ impl<'a> RunData<'a> {
 
     /// Run `sql`; the error names `what` (the figure or table it was for).
     pub fn query(&self, what: &str, sql: &str) -> Result<Vec<RecordBatch>, String> {
+        self.query_with_schema(what, sql).map(|(_, b)| b)
+    }
+
+    fn query_with_schema(
+        &self,
+        what: &str,
+        sql: &str,
+    ) -> Result<(datafusion::arrow::datatypes::SchemaRef, Vec<RecordBatch>), String> {
         self.rt
             .block_on(crate::sql::collect(&self.ctx, sql))
-            .map(|(_, b)| b)
             .map_err(|e| format!("{what}: {e}"))
     }
 
-    /// Run `sql` and render the result as text.
+    /// Run `sql` and render the result as text (the header even when there are no rows).
     pub fn text_table(&self, what: &str, sql: &str) -> Result<TextTable, String> {
-        let batches = self.query(what, sql)?;
-        text_table(&batches).map_err(|e| format!("{what}: {e}"))
+        let (schema, batches) = self.query_with_schema(what, sql)?;
+        let mut t = text_table(&batches).map_err(|e| format!("{what}: {e}"))?;
+        if t.header.is_empty() {
+            t.header = schema.fields().iter().map(|f| f.name().clone()).collect();
+        }
+        Ok(t)
+    }
+
+    /// The number of rows of table `name` (0 if the manifest does not list it).
+    pub fn rows(&self, name: &str) -> u64 {
+        self.manifest.tables().get(name).map_or(0, |t| t.rows)
     }
 
     /// The stages of `kind` that finished in this run, by id.

@@ -26,6 +26,7 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
             "SELECT oracle, rule, n_seeds, round(threshold_mean, 3) AS threshold, \
                     round(100 * rejected_frac_mean, 1) AS rejected_pct, \
                     round(100 * recall_mean, 1) AS recall_pct, \
+                    round(100 * reachable_lost_frac_mean, 1) AS lost_pct, \
                     round(candidates_per_frame, 1) AS candidates_per_frame, \
                     round(ik_calls_saved_per_frame, 2) AS ik_calls_saved_per_frame, \
                     round(oracle_us_reachable, 2) AS oracle_us_reachable, \
@@ -66,7 +67,7 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
         col(&summary, "rule")?,
         col(&summary, "threshold")?,
         col(&summary, "rejected_pct")?,
-        col(&summary, "recall_pct")?,
+        col(&summary, "lost_pct")?,
     );
     // The rules' points (the same for both oracles: the oracle changes only the cost).
     let marks: Vec<(String, (f64, f64))> = summary
@@ -74,10 +75,10 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
         .iter()
         .filter(|r| r[s_oracle] == "analytic")
         .filter_map(|r| {
-            let (t, rj, rc) = (num(&r[s_thr])?, num(&r[s_rej])?, num(&r[s_rec])?);
+            let (t, rj, lost) = (num(&r[s_thr])?, num(&r[s_rej])?, num(&r[s_rec])?);
             Some((
                 format!("{} (threshold {t:.2}): {rj:.1} % saved", r[s_rule]),
-                (100.0 - rc, rj),
+                (lost, rj),
             ))
         })
         .collect();

@@ -66,7 +66,7 @@ pub fn qualitative_frame(
         &format!("qualitative frame of `{id}`"),
         &format!(
             "SELECT session, frame, png, reachable, unreachable, boxes FROM \"{id}\" \
-             WHERE reachable IS NOT NULL \
+             WHERE reachable IS NOT NULL AND reachable + unreachable > 0 \
              ORDER BY reachable + unreachable DESC, least(reachable, unreachable) DESC, \
                       session, frame LIMIT 1"
         ),
@@ -88,7 +88,9 @@ pub fn qualitative_frame(
     } else {
         PathBuf::from(&row[2])
     };
-    let name = copy(&from, out, &format!("{id}_qualitative.png"))?;
+    let name = copy(&from, out, &format!("{id}_qualitative.png")).map_err(|e| {
+        format!("{e} (the `{id}` stage's frame; run the pipeline again with --force)")
+    })?;
     Ok(Some(Section {
         title: "A qualitative frame".into(),
         intro: "One colour frame with the detector's boxes and confidences, coloured by the IK \

@@ -150,32 +150,91 @@ pub fn write(
     let mut sections = Vec::new();
     let mut missing = Vec::new();
 
-    let experiments: Vec<&str> = data
-        .stages_of("active_learning")
-        .into_iter()
-        .map(|(id, _)| id)
-        .filter(|id| data.has_table(&format!("{id}_curves"), &CURVE_COLUMNS))
-        .collect();
-    for id in &experiments {
-        sections.push(learning_curves(&data, id, &out)?);
-        sections.push(table_one(&data, id, &out)?);
+    // A section that cannot be drawn (an empty table, a file deleted since the run) becomes a
+    // line under "Not in this run"; the others are still written.
+    let mut add = |what: &str, r: Result<Option<Section>, String>| match r {
+        Ok(Some(s)) => {
+            sections.push(s);
+            true
+        }
+        Ok(None) => false,
+        Err(e) => {
+            missing.push(format!("{what}: {e}"));
+            false
+        }
+    };
+    let experiments = data.stages_of("active_learning");
+    for (id, _) in &experiments {
+        let curves = format!("{id}_curves");
+        let what = format!("Learning curves and Table 1 of `{id}`");
+        if let Some(c) = CURVE_COLUMNS
+            .iter()
+            .find(|c| !data.has_table(&curves, &[c]))
+        {
+            add(
+                &what,
+                Err(format!(
+                    "`{curves}` has no column `{c}` (written by an older reachflow?); run the \
+                     pipeline again with --force"
+                )),
+            );
+        } else if data.rows(&curves) == 0 {
+            add(&what, Err(format!("`{curves}` has no rows")));
+        } else {
+            add(&what, learning_curves(&data, id, &out).map(Some));
+            add(&what, table_one(&data, id, &out).map(Some));
+        }
     }
-    if experiments.is_empty() {
-        missing.push(
-            "Learning curves and Table 1: the run has no `active_learning` experiment.".into(),
+    let no_experiment = experiments.is_empty();
+    for (id, _) in data.stages_of("envelope") {
+        add(
+            &format!("Workspace envelope `{id}`"),
+            gallery::envelope(&data, id, &out),
         );
-    }
-    let envelopes: Vec<&str> = data.stages_of("envelope").iter().map(|s| s.0).collect();
-    for id in &envelopes {
-        sections.extend(gallery::envelope(&data, id, &out)?);
     }
     let mut framed = false;
     for (id, _) in data.stages_of("overlays") {
-        if let Some(s) = gallery::qualitative_frame(&data, id, &out)? {
-            sections.push(s);
+        if add(
+            &format!("Qualitative frame of `{id}`"),
+            gallery::qualitative_frame(&data, id, &out),
+        ) {
             framed = true;
             break;
         }
+    }
+    let perception = data.stages_of("perception_eval");
+    for (id, _) in &perception {
+        let r = if data.rows(id) == 0 {
+            Err(format!("`{id}` has no rows"))
+        } else {
+            perception::section(&data, id, &out).map(Some)
+        };
+        add(&format!("Perception `{id}`"), r);
+    }
+    for (id, _) in data.stages_of("label") {
+        let r = if data.rows(id) == 0 {
+            Err(format!(
+                "`{id}` has no rows (no candidate had usable depth)"
+            ))
+        } else {
+            reasons::section(&data, id, &out).map(Some)
+        };
+        add(&format!("Reachability labels `{id}`"), r);
+    }
+    let filters = data.stages_of("filter_eval");
+    for (id, _) in &filters {
+        let sweep = format!("{id}_sweep");
+        let r = if data.rows(&sweep) == 0 || data.rows(id) == 0 {
+            Err(format!("`{id}` or `{sweep}` has no rows"))
+        } else {
+            filter::section(&data, id, &out).map(Some)
+        };
+        add(&format!("Filter evaluation `{id}`"), r);
+    }
+    if no_experiment {
+        missing.push(
+            "Learning curves and Table 1: the run has no `active_learning` experiment.".into(),
+        );
     }
     if !framed {
         missing.push(
@@ -184,14 +243,6 @@ pub fn write(
                 .into(),
         );
     }
-    let perception: Vec<&str> = data
-        .stages_of("perception_eval")
-        .iter()
-        .map(|s| s.0)
-        .collect();
-    for id in &perception {
-        sections.push(perception::section(&data, id, &out)?);
-    }
     if perception.is_empty() {
         missing.push(
             "Perception against ground truth: the run has no `perception_eval` stage \
@@ -199,28 +250,19 @@ pub fn write(
                 .into(),
         );
     }
-    let labels: Vec<&str> = data.stages_of("label").iter().map(|s| s.0).collect();
-    for id in &labels {
-        sections.push(reasons::section(&data, id, &out)?);
-    }
-    let filters: Vec<&str> = data
-        .stages_of("filter_eval")
-        .into_iter()
-        .map(|(id, _)| id)
-        .filter(|id| data.has_table(&format!("{id}_sweep"), &["threshold"]))
-        .collect();
-    for id in &filters {
-        sections.push(filter::section(&data, id, &out)?);
-    }
     if filters.is_empty() {
         missing.push("The filter evaluation: the run has no `filter_eval` experiment.".into());
     }
     if sections.is_empty() {
         return Err(format!(
             "{} has nothing to report: none of its stages is an active_learning, envelope, \
-             overlays, perception_eval, label or filter_eval (run a pipeline with them first, \
-             e.g. pipelines/quickstart.yaml)",
-            run_dir.display()
+             overlays, perception_eval, label or filter_eval with rows (run a pipeline with \
+             them first, e.g. pipelines/quickstart.yaml){}",
+            run_dir.display(),
+            missing
+                .iter()
+                .map(|m| format!("\n  {m}"))
+                .collect::<String>()
         ));
     }
     let title = title
@@ -273,8 +315,9 @@ fn learning_curves(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, 
         &format!("learning curves of `{id}`"),
         &format!("SELECT {} FROM \"{id}_curves\"", CURVE_COLUMNS.join(", ")),
     )?;
-    let mut items = curve_figures(&rows, id, out, Metric::Test)?;
-    items.extend(curve_figures(&rows, id, out, Metric::Heldout)?);
+    let named = |e: String| format!("`{id}_curves`: {e}");
+    let mut items = curve_figures(&rows, id, out, Metric::Test).map_err(named)?;
+    items.extend(curve_figures(&rows, id, out, Metric::Heldout).map_err(named)?);
     Ok(Section {
         title: format!("Learning curves (`{id}`)"),
         intro: "Accuracy against the number of labelled samples, the mean over the paired \
@@ -292,9 +335,10 @@ fn table_one(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, String
         &format!("Table 1 of `{id}`"),
         &format!("SELECT {} FROM \"{id}_summary\"", table1::SUMMARY_COLUMNS),
     )?;
-    let df = dataframe::to_polars(&rows).map_err(|e| format!("Table 1 of `{id}`: {e}"))?;
-    let files = table1::write(&df, id, out)?;
-    let wide = table1::build(&df)?;
+    let named = |e: String| format!("`{id}_summary`: {e}");
+    let df = dataframe::to_polars(&rows).map_err(named)?;
+    let wide = table1::build(&df).map_err(named)?;
+    let files = table1::write(&wide, id, out)?;
     let md = table1::to_markdown(&wide, id);
     // The page shows the Markdown table's cells.
     let mut lines = md.lines().filter(|l| l.starts_with('|'));

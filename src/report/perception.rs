@@ -54,7 +54,7 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
     // Recall by visible fraction, front row and next row apart (one mapping: detection does not
     // depend on it).
     let rows = data.query(
-        "recall by visible fraction",
+        &format!("recall by visible fraction (`{id}`)"),
         &format!(
             "SELECT CASE WHEN next_row THEN 'next row' ELSE 'front row' END AS row_kind, \
                     visible_fraction AS v, \
@@ -135,7 +135,7 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
 
     // The 3-D error's distribution per mapping.
     let rows = data.query(
-        "3-D error by mapping",
+        &format!("3-D error by mapping (`{id}`)"),
         &format!(
             "SELECT mapping, err_mm FROM \"{id}\" \
              WHERE outcome = 'tp' AND err_mm IS NOT NULL AND visible_fraction >= 0.5 \
@@ -169,7 +169,7 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
             .map(|(m, errs)| {
                 let q = |p: f64| errs[((errs.len() - 1) as f64 * p).round() as usize];
                 x_max = x_max.max(q(1.0) * 1.2);
-                x_min = x_min.min(q(0.01).max(0.1));
+                x_min = x_min.min(q(0.0).max(0.1));
                 let step = (errs.len() / 400).max(1);
                 let mut points: Vec<(f64, f64)> = errs
                     .iter()
@@ -177,7 +177,7 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
                     .step_by(step)
                     .map(|(i, e)| (e.max(0.1), 100.0 * (i + 1) as f64 / errs.len() as f64))
                     .collect();
-                points.push((*errs.last().unwrap_or(&0.0), 100.0));
+                points.push((errs.last().map_or(0.1, |e| e.max(0.1)), 100.0));
                 Line {
                     label: format!(
                         "{m}: median {:.1} mm, 90th pct. {:.1} mm (n = {})",

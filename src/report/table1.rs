@@ -39,6 +39,9 @@ fn pe(e: PolarsError) -> String {
 /// then `paper_<s>` for the paper's four strategies; rows by queries, then initial size. Only
 /// protocol A (the paper's table) is used; an empty frame if the summary has none.
 pub fn build(summary: &DataFrame) -> Result<DataFrame, String> {
+    if summary.height() == 0 {
+        return Err("no rows (did the experiment finish?)".into());
+    }
     let protocol = summary
         .column("protocol")
         .and_then(|c| c.str())
@@ -117,8 +120,11 @@ pub fn build(summary: &DataFrame) -> Result<DataFrame, String> {
             ))
             .map_err(pe)?;
     }
+    // Joins do not promise an order: sort once at the end.
     let mut wide = wide
         .left_join(&paper, ["budget", "init_size"], ["budget", "init_size"])
+        .map_err(pe)?
+        .sort(["budget", "init_size"], SortMultipleOptions::default())
         .map_err(pe)?;
     wide.rename("budget", "queries".into()).map_err(pe)?;
     wide.rename("init_size", "initial".into()).map_err(pe)?;
@@ -232,13 +238,13 @@ pub fn to_markdown(df: &DataFrame, experiment: &str) -> String {
     md
 }
 
-/// Write `table1.md` and `table1.csv` for `experiment` into `out`; returns both paths.
-pub fn write(summary: &DataFrame, experiment: &str, out: &Path) -> Result<Vec<PathBuf>, String> {
-    let wide = build(summary)?;
+/// Write the wide frame ([`build`]) as `<experiment>_table1.md` and `.csv` into `out`; returns
+/// both paths.
+pub fn write(wide: &DataFrame, experiment: &str, out: &Path) -> Result<Vec<PathBuf>, String> {
     let md = out.join(format!("{experiment}_table1.md"));
     let csv = out.join(format!("{experiment}_table1.csv"));
-    super::write_file(&md, to_markdown(&wide, experiment).as_bytes())?;
-    super::write_file(&csv, to_csv(&wide).as_bytes())?;
+    super::write_file(&md, to_markdown(wide, experiment).as_bytes())?;
+    super::write_file(&csv, to_csv(wide).as_bytes())?;
     Ok(vec![md, csv])
 }
 

@@ -10,7 +10,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use crate::common::{cli, pipeline, tmp};
+use crate::common::{cli, pipeline, sql_csv, tmp};
 use reachflow::sim::{SessionSpec, write_session};
 
 const STAGES: &str = "stages:
@@ -75,9 +75,12 @@ fn chromium() -> Option<&'static str> {
 /// Load `index` in headless Chromium and return the `data-images` and `data-broken` attributes
 /// the page's own script sets on `<body>` once everything has loaded.
 fn browser_check(browser: &str, index: &Path, profile: &Path) -> (String, String) {
-    let o = Command::new(browser)
+    // `timeout` (coreutils) so a browser that never exits fails the test instead of hanging it.
+    let o = Command::new("timeout")
+        .args(["120", browser])
         .args([
             "--headless",
+            "--disable-dev-shm-usage",
             "--no-sandbox",
             "--disable-gpu",
             "--no-first-run",
@@ -150,12 +153,11 @@ fn the_report_shows_every_section_and_every_image_loads_in_a_browser() {
         !html.contains("http://") && !html.contains("https://"),
         "the page must not need a network"
     );
+    // Learning curves: protocol A's initial size with every strategy and entropy against
+    // random, protocol B on test and held-out (4); envelope views (3); the qualitative frame;
+    // perception (2); reasons; the filter (2).
     let images = image_sources(&html);
-    assert!(
-        images.len() >= 12,
-        "only {} images: {images:?}",
-        images.len()
-    );
+    assert_eq!(images.len(), 13, "{images:?}");
     for src in &images {
         assert!(
             !src.contains('/') && !src.contains(".."),
@@ -164,6 +166,17 @@ fn the_report_shows_every_section_and_every_image_loads_in_a_browser() {
         let f = report.join(src);
         let bytes = std::fs::read(&f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
         assert!(bytes.starts_with(b"\x89PNG"), "{src} is not a PNG");
+    }
+    // Every other link (SVGs, Table 1's files) is a file in the report too.
+    let links: Vec<&str> = html
+        .split("<a href=\"")
+        .skip(1)
+        .filter_map(|s| s.split('"').next())
+        .filter(|l| !l.starts_with('#'))
+        .collect();
+    assert!(links.len() >= 13, "{links:?}");
+    for l in &links {
+        assert!(report.join(l).is_file(), "link {l} has no file");
     }
 
     // Table 1: our protocol A cells (initial 10 after 5 and 10 queries) with the paper's
@@ -183,15 +196,29 @@ fn the_report_shows_every_section_and_every_image_loads_in_a_browser() {
     assert!(md.contains("| Queries | Initial | Seeds | random |") && md.contains(" ± "));
 
     // The qualitative frame is the overlay with the most labelled candidates.
-    assert!(html.contains("reachable apples in cyan"));
-
-    // `reachflow report` writes the same page on demand.
-    let again = cli(
-        d.path(),
-        &["report", &d.path().join("run").display().to_string()],
+    let run = d.path().join("run");
+    let best = sql_csv(
+        &run,
+        "SELECT reachable, unreachable FROM reach_overlays \
+         ORDER BY reachable + unreachable DESC, least(reachable, unreachable) DESC, session, frame \
+         LIMIT 1",
     );
+    let best: Vec<&str> = best.lines().nth(1).unwrap().split(',').collect();
+    assert!(
+        html.contains(&format!(
+            "{} reachable apples in cyan, {} unreachable in purple",
+            best[0], best[1]
+        )),
+        "the qualitative frame is not the one with the most labelled candidates ({best:?})"
+    );
+
+    // `reachflow report` writes the same page on demand, from any working directory.
+    let again = cli(&run, &["report", "."]);
     assert_eq!(again.code, 0, "{}", again.stderr);
     assert!(again.stdout.contains("index.html"), "{}", again.stdout);
+    let html_again = std::fs::read_to_string(&index).unwrap();
+    assert!(html_again.contains("<title>Report test</title>"));
+    assert_eq!(image_sources(&html_again), images);
 
     match chromium() {
         Some(browser) => {
