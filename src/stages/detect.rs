@@ -22,6 +22,7 @@ use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, Tabl
 use crate::io::frame::Needs;
 use crate::vision::Detection;
 use crate::vision::color::{self, ColorParams};
+use crate::vision::refine::{self, RefineParams};
 
 /// One line for `reachflow stages`.
 pub const SUMMARY: &str = "Detects apples in each colour frame: `detector: color` (default; \
@@ -155,6 +156,16 @@ pub struct ColorDetectorConfig {
     #[serde(default = "d_merge_side_ratio")]
     #[schemars(range(min = 1.0))]
     pub merge_side_ratio: f64,
+    /// Refine boxes with the depth image (`vision::refine`): boxes too small for their depth
+    /// are fitted to the whole apple disc, apples colour missed are added, duplicates go. Needs
+    /// the session's CameraInfo for both cameras and the colour–depth transform; frames of a
+    /// session without them keep the colour boxes.
+    #[serde(default = "d_depth_refine")]
+    pub depth_refine: bool,
+    /// Nominal apple radius for `depth_refine`, metres (the simulator's apples: 35–45 mm).
+    #[serde(default = "d_apple_radius_m")]
+    #[schemars(range(min = 0.005, max = 0.5))]
+    pub apple_radius_m: f64,
 }
 
 fn default_min_confidence() -> f64 {
@@ -226,6 +237,12 @@ fn d_full_red() -> f64 {
 fn d_edge_max() -> f64 {
     ColorParams::default().edge_max as f64
 }
+fn d_depth_refine() -> bool {
+    true
+}
+fn d_apple_radius_m() -> f64 {
+    RefineParams::default().apple_radius_m
+}
 fn d_neck_ratio() -> f64 {
     ColorParams::default().neck_ratio as f64
 }
@@ -254,6 +271,8 @@ impl Default for ColorDetectorConfig {
             edge_max: p.edge_max as f64,
             merge_area_ratio: p.merge_area_ratio as f64,
             merge_side_ratio: p.merge_side_ratio as f64,
+            depth_refine: d_depth_refine(),
+            apple_radius_m: d_apple_radius_m(),
         }
     }
 }
@@ -329,6 +348,9 @@ impl DetectConfig {
             merge_area_ratio: c.merge_area_ratio as f32,
             merge_side_ratio: c.merge_side_ratio as f32,
             min_confidence: self.min_confidence as f32,
+            loose_rb_min: c
+                .depth_refine
+                .then(|| RefineParams::default().loose_rb_min),
         }
     }
 
@@ -355,8 +377,16 @@ impl DetectConfig {
                 }
             }
         };
+        let refine = (self.detector == DetectorKind::Color && self.color.depth_refine).then(|| {
+            RefineParams {
+                apple_radius_m: self.color.apple_radius_m,
+                ..RefineParams::default()
+            }
+        });
         Ok(DetectStage {
             detector,
+            refine,
+            min_confidence: self.min_confidence as f32,
             max_detections: self.max_detections as usize,
         })
     }
@@ -467,11 +497,14 @@ enum Detector {
 /// The running `detect` stage.
 pub struct DetectStage {
     detector: Detector,
+    /// Depth refinement of the colour boxes, when on.
+    refine: Option<RefineParams>,
+    min_confidence: f32,
     max_detections: usize,
 }
 
 thread_local! {
-    static SCRATCH: RefCell<color::Scratch> = RefCell::new(color::Scratch::default());
+    static SCRATCH: RefCell<(color::Scratch, refine::Scratch)> = RefCell::default();
 }
 
 struct Row {
@@ -484,7 +517,7 @@ impl FrameStage for DetectStage {
     fn needs(&self) -> Needs {
         Needs {
             rgb: true,
-            depth: false,
+            depth: self.refine.is_some(),
             gt: false,
         }
     }
@@ -503,9 +536,38 @@ impl FrameStage for DetectStage {
                     return Ok(Vec::new());
                 };
                 let mut dets = match &self.detector {
-                    Detector::Color(p) => {
-                        SCRATCH.with(|s| color::detect(img, p, &mut s.borrow_mut()))
-                    }
+                    Detector::Color(p) => SCRATCH.with(|s| {
+                        let (cs, rs) = &mut *s.borrow_mut();
+                        let dets = color::detect(img, p, cs);
+                        let calib = (part.calib.rgb, part.calib.depth, part.calib.rgb_from_depth);
+                        match (&self.refine, &f.depth, calib) {
+                            (Some(rp), Some(depth), (Some(rgb_k), Some(depth_k), Some(pose))) => {
+                                let fct = p.factor.max(1);
+                                let (w, h) = ((img.width / fct) as usize, (img.height / fct) as usize);
+                                if cs.mask.len() < w * h || cs.loose.len() < w * h {
+                                    return dets; // too small an image: nothing was segmented
+                                }
+                                refine::register(depth, &depth_k, &rgb_k, &pose, (w, h, fct), rs);
+                                // The registered depth is read while the scratch is reused.
+                                let z = std::mem::take(&mut rs.z);
+                                let grid = refine::Grid {
+                                    w,
+                                    h,
+                                    factor: fct,
+                                    width: img.width,
+                                    height: img.height,
+                                    strict: &cs.mask,
+                                    loose: &cs.loose,
+                                    z: &z,
+                                };
+                                let mut out = refine::refine(dets, &grid, rgb_k.fx, rp, rs);
+                                rs.z = z;
+                                out.retain(|d| d.confidence >= self.min_confidence);
+                                out
+                            }
+                            _ => dets,
+                        }
+                    }),
                     Detector::Onnx { model, opts, .. } => model
                         .detect(img, opts)
                         .map_err(|e| format!("frame {}: {e}", f.frame))?,

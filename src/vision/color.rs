@@ -81,6 +81,9 @@ pub struct ColorParams {
     /// …and whose union's longer side is at most this many times the longer side of the
     /// larger box (two whole apples side by side or diagonal never merge).
     pub merge_side_ratio: f32,
+    /// Also build the loose mask ([`Scratch::loose`]: strict, or `r − g ≥ 0` and `r − b ≥`
+    /// this), for [`super::refine`]; `None` skips it.
+    pub loose_rb_min: Option<i32>,
     /// Detections below this confidence are dropped.
     pub min_confidence: f32,
 }
@@ -109,6 +112,7 @@ impl Default for ColorParams {
             merge_area_ratio: 1.6,
             merge_side_ratio: 1.25,
             min_confidence: 0.5,
+            loose_rb_min: None,
         }
     }
 }
@@ -116,7 +120,10 @@ impl Default for ColorParams {
 /// Reusable buffers, so that a detector called frame after frame does not allocate.
 #[derive(Debug, Default)]
 pub struct Scratch {
-    mask: Vec<u8>,
+    /// The closed strict mask of the last frame (reduced grid, 1 = apple-coloured).
+    pub mask: Vec<u8>,
+    /// The closed loose mask of the last frame, when `loose_rb_min` is set.
+    pub loose: Vec<u8>,
     red: Vec<u8>,
     luma: Vec<u8>,
     member: Vec<bool>,
@@ -128,12 +135,12 @@ pub struct Scratch {
 
 /// A component's extent in reduced pixels (inclusive) and its pixel count.
 #[derive(Debug, Clone, Copy)]
-struct Comp {
-    x0: u32,
-    y0: u32,
-    x1: u32,
-    y1: u32,
-    area: u32,
+pub(super) struct Comp {
+    pub x0: u32,
+    pub y0: u32,
+    pub x1: u32,
+    pub y1: u32,
+    pub area: u32,
 }
 
 /// Chamfer weights (3-4): distances are in thirds of a pixel.
@@ -150,6 +157,9 @@ pub fn detect(img: &RgbImage, p: &ColorParams, s: &mut Scratch) -> Vec<Detection
     classify(img, p, f, w, h, s);
     if p.close {
         close(&mut s.mask, &mut s.tmp, w as usize, h as usize);
+        if p.loose_rb_min.is_some() {
+            close(&mut s.loose, &mut s.tmp, w as usize, h as usize);
+        }
     }
     if p.edge_max > 0.0 {
         cut_edges(&mut s.mask, &s.red, w as usize, h as usize, p.edge_max);
@@ -226,7 +236,11 @@ fn merge_fragments(dets: &mut Vec<Detection>, p: &ColorParams, f: f32) {
 
 fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scratch) {
     let Scratch {
-        mask, red, luma, ..
+        mask,
+        loose,
+        red,
+        luma,
+        ..
     } = s;
     let (w, h, f) = (w as usize, h as usize, f as usize);
     let stride = img.width as usize * 3;
@@ -236,6 +250,11 @@ fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scr
     red.resize(w * h, 0);
     luma.clear();
     luma.resize(w * h, 0);
+    loose.clear();
+    if p.loose_rb_min.is_some() {
+        loose.resize(w * h, 0);
+    }
+    let loose_rb = p.loose_rb_min.unwrap_or(i32::MAX);
     let n = (f * f) as i32;
     let shift = (n as u32).is_power_of_two().then(|| n.trailing_zeros());
     for y in 0..h {
@@ -280,6 +299,9 @@ fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scr
                 || rg >= p.strong_red_min
                 || (rg >= p.yellow_red_min && r - b >= p.yellow_blue_min && r >= p.yellow_r_min);
             *m = apple as u8;
+            if let Some(l) = loose.get_mut(y * w + x) {
+                *l = (apple || (rg >= 0 && r - b >= loose_rb)) as u8;
+            }
         }
     }
 }
@@ -320,7 +342,9 @@ fn close(mask: &mut [u8], tmp: &mut Vec<u8>, w: usize, h: usize) {
     morph(mask, tmp, w, h, false);
 }
 
-fn morph(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate: bool) {
+/// One 3×3 dilation (`dilate`) or erosion of `mask`, separable; outside the image counts as
+/// background for the dilation and as foreground for the erosion.
+pub(super) fn morph(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate: bool) {
     let op = |a: u8, b: u8| if dilate { a | b } else { a & b };
     let edge = if dilate { 0 } else { 1 };
     for y in 0..h {
@@ -356,7 +380,7 @@ fn find(parent: &mut [u32], mut i: u32) -> u32 {
 
 /// Two-pass 8-connected labelling with union-find; labels are 1-based and dense, in raster
 /// order of each component's first pixel.
-fn components(
+pub(super) fn components(
     mask: &[u8],
     w: usize,
     h: usize,

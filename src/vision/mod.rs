@@ -7,5 +7,6 @@
 pub mod boxes;
 pub mod color;
 pub mod onnx;
+pub mod refine;
 
 pub use boxes::{Detection, iou, nms};

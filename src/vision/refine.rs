@@ -1,0 +1,681 @@
+//! Depth-guided refinement of the `color` detector's boxes.
+//!
+//! Colour alone sees the red blush of a two-tone apple and misses its yellow side, so many boxes
+//! cover only part of their apple (a near miss at IoU < 0.5, which costs precision and recall
+//! at once), and some yellow apples are not found at all. The depth image says how large an apple
+//! at that distance must look, and which pixels around a box lie at the apple's depth. With
+//! both, per frame:
+//!
+//! 1. **Register** the depth image into the detector's reduced grid ([`register`]): every valid
+//!    depth pixel is moved to the colour camera (intrinsics and the colour ← depth transform)
+//!    and splatted on the 2×2 nearest cells, the nearest depth winning.
+//! 2. **Depth of each box**: the median registered depth over the box's strict-colour pixels
+//!    (at least 4), else over the valid cells of its central half; boxes without depth borrow the
+//!    frame's median depth of boxes whose size already agrees with their depth (≥ 3 such boxes,
+//!    and only for boxes at least [`RefineParams::fallback_min_px`] long).
+//! 3. **Refine boxes that are too small** for their depth (longer side < `keep_min` × the
+//!    expected diameter): in a window around the box, the cells of the loose colour mask
+//!    (strict, or `r − g ≥ 0` and `r − b ≥ loose_rb_min`) at the box's depth (within `dz`, or
+//!    without depth) form components; the one holding most of the box's strict pixels is the
+//!    apple. A circle is fitted to its boundary ([`fit_circle`]: least squares on the outer
+//!    envelope, the radius kept within `r_lo`–`r_hi` of the expected one); the new box is the
+//!    disc, limited to the component's extent inside it. A fit that fails, or whose disc the
+//!    component covers less than `min_support`, drops the box, except at the image edge, where
+//!    the box stays as it was. Larger boxes are left alone.
+//! 4. **New seeds**: loose-mask components that no box covers (an opening removes slivers), at
+//!    least `seed_min_area` cells, at a front-row depth (≤ `z_max_front`), are fitted the same
+//!    way and become boxes of confidence 0.5 when the disc is well covered (`seed_support`) and
+//!    holds most of the component (`seed_inside`): yellow apples that colour missed.
+//! 5. **Non-maximum suppression** at IoU `nms_iou` over everything.
+//!
+//! The constants were tuned on the built-in simulator's orchard (apples 35–45 mm in radius, one
+//! development subset of frames, checked on held-out frames), where they take detection precision
+//! from 0.84 to 0.91 and front-row recall from 0.84 to 0.90; a real orchard may need other values
+//! (`apple_radius_m` in the pipeline file). Written here because no crate does depth-aware box
+//! refinement; the connected components and morphology are the detector's own.
+
+use super::Detection;
+use super::color::{Comp, components, morph};
+use crate::geometry::{Intrinsics, Pose};
+use crate::io::image::DepthImage;
+
+/// The refinement's constants (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefineParams {
+    /// Nominal apple radius, metres.
+    pub apple_radius_m: f64,
+    /// Visible diameter over the pinhole diameter `2·fx·R / (z + R)` (off-axis stretch).
+    pub k_diam: f64,
+    /// Boxes whose longer side is below this share of the expected diameter are refined.
+    pub keep_min: f64,
+    /// Fitted diameters stay within these shares of the expected one.
+    pub r_lo: f64,
+    pub r_hi: f64,
+    /// Cells farther than this from the box's depth are not its apple, metres.
+    pub dz: f64,
+    /// A refined disc must be covered this much by its component.
+    pub min_support: f64,
+    /// Margin added around the component's extent, full-resolution pixels.
+    pub margin: f64,
+    /// Suppression threshold of the final NMS.
+    pub nms_iou: f32,
+    /// Boxes at least this long (full-resolution px) may borrow the frame's depth.
+    pub fallback_min_px: f64,
+    /// New seeds: smallest uncovered loose component, reduced cells.
+    pub seed_min_area: u32,
+    /// New seeds: disc coverage and share of the component inside the disc.
+    pub seed_support: f64,
+    pub seed_inside: f64,
+    /// New seeds: the depth-consistent part must fill this share of the expected disc.
+    pub seed_min_fill: f64,
+    /// New seeds and the fallback depth: front-row depths only, metres.
+    pub z_max_front: f64,
+    /// Loose colour mask: minimum r − b (with r − g ≥ 0).
+    pub loose_rb_min: i32,
+}
+
+impl Default for RefineParams {
+    fn default() -> Self {
+        RefineParams {
+            apple_radius_m: 0.040,
+            k_diam: 1.10,
+            keep_min: 0.75,
+            r_lo: 0.85,
+            r_hi: 1.20,
+            dz: 0.06,
+            min_support: 0.30,
+            margin: 2.0,
+            nms_iou: 0.5,
+            fallback_min_px: 28.0,
+            seed_min_area: 150,
+            seed_support: 0.60,
+            seed_inside: 0.75,
+            seed_min_fill: 0.35,
+            z_max_front: 2.5,
+            loose_rb_min: 40,
+        }
+    }
+}
+
+/// What the refinement reads: the detector's masks and the registered depth, all on the
+/// reduced grid of `w × h` cells of `factor` × `factor` colour pixels.
+pub struct Grid<'a> {
+    pub w: usize,
+    pub h: usize,
+    pub factor: u32,
+    /// Full-resolution image size.
+    pub width: u32,
+    pub height: u32,
+    /// The closed strict colour mask (the detector's).
+    pub strict: &'a [u8],
+    /// The closed loose colour mask.
+    pub loose: &'a [u8],
+    /// Registered depth, metres (0: none).
+    pub z: &'a [f32],
+}
+
+/// Reusable buffers.
+#[derive(Debug, Default)]
+pub struct Scratch {
+    /// The registered depth of the last [`register`].
+    pub z: Vec<f32>,
+    win: Vec<u8>,
+    labels: Vec<u32>,
+    parent: Vec<u32>,
+    labels2: Vec<u32>,
+    parent2: Vec<u32>,
+    cover: Vec<u8>,
+    tmp: Vec<u8>,
+    values: Vec<f32>,
+}
+
+/// Move the depth image into the colour camera's reduced grid (`w × h` cells of `factor` px):
+/// into `s.z`, metres along the colour camera's axis, 0 where no depth pixel landed.
+pub fn register(
+    depth: &DepthImage,
+    depth_k: &Intrinsics,
+    rgb_k: &Intrinsics,
+    rgb_from_depth: &Pose,
+    (w, h, factor): (usize, usize, u32),
+    s: &mut Scratch,
+) {
+    s.z.clear();
+    s.z.resize(w * h, f32::INFINITY);
+    let r = rgb_from_depth.0.rotation.to_rotation_matrix();
+    let r = r.matrix();
+    let t = rgb_from_depth.0.translation.vector;
+    let f = factor.max(1) as f64;
+    let (dw, dh) = (depth.width as usize, depth.height as usize);
+    if depth.m.len() < dw * dh || depth_k.fx == 0.0 || depth_k.fy == 0.0 {
+        s.z.iter_mut().for_each(|z| *z = 0.0);
+        return;
+    }
+    for v in 0..dh {
+        let ry = (v as f64 - depth_k.cy) / depth_k.fy;
+        for u in 0..dw {
+            let z = depth.m[v * dw + u] as f64;
+            if !(z > 0.0 && z.is_finite()) {
+                continue;
+            }
+            let p = [(u as f64 - depth_k.cx) / depth_k.fx * z, ry * z, z];
+            let q = [
+                r[(0, 0)] * p[0] + r[(0, 1)] * p[1] + r[(0, 2)] * p[2] + t.x,
+                r[(1, 0)] * p[0] + r[(1, 1)] * p[1] + r[(1, 2)] * p[2] + t.y,
+                r[(2, 0)] * p[0] + r[(2, 1)] * p[1] + r[(2, 2)] * p[2] + t.z,
+            ];
+            if q[2] <= 1e-6 {
+                continue;
+            }
+            let cu = (rgb_k.fx * q[0] / q[2] + rgb_k.cx) / f;
+            let cv = (rgb_k.fy * q[1] / q[2] + rgb_k.cy) / f;
+            if !(cu.is_finite() && cv.is_finite()) {
+                continue;
+            }
+            let (iu, iv) = ((cu - 0.5).floor(), (cv - 0.5).floor());
+            let zc = q[2] as f32;
+            for dv in 0..2 {
+                for du in 0..2 {
+                    let (x, y) = (iu + du as f64, iv + dv as f64);
+                    if x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h {
+                        let cell = &mut s.z[y as usize * w + x as usize];
+                        if zc < *cell {
+                            *cell = zc;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    for z in &mut s.z {
+        if !z.is_finite() {
+            *z = 0.0;
+        }
+    }
+}
+
+/// The median of `v` (the mean of the two middle values for an even count); `v` is reordered.
+fn median(v: &mut [f32]) -> Option<f64> {
+    let n = v.len();
+    if n == 0 {
+        return None;
+    }
+    let (_, &mut hi, _) = v.select_nth_unstable_by(n / 2, f32::total_cmp);
+    if n % 2 == 1 {
+        return Some(hi as f64);
+    }
+    let lo = v[..n / 2].iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    Some((lo as f64 + hi as f64) / 2.0)
+}
+
+/// A fitted circle in reduced cells: centre and radius.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Circle {
+    pub cx: f64,
+    pub cy: f64,
+    pub r: f64,
+}
+
+/// Fit a circle to boundary points, with the radius kept within `[r_lo, r_hi]`: six rounds of
+/// a least-squares (Kåsa) fit on the inliers; when its radius is out of range, the radius is
+/// clamped and the centre moved by five Gauss–Newton steps; inliers are the points within
+/// `[r − tol, r + 2·tol]` of the centre (`tol` = max(1, 0.08 r)), so that the outer envelope
+/// wins over inner edges. `None` with fewer than 8 points.
+pub fn fit_circle(px: &[f64], py: &[f64], r_lo: f64, r_hi: f64) -> Option<Circle> {
+    if px.len() < 8 || px.len() != py.len() {
+        return None;
+    }
+    let mut inl = vec![true; px.len()];
+    let mut res = None;
+    for _ in 0..6 {
+        let pts = || px.iter().zip(py).zip(&inl).filter(|(_, k)| **k).map(|(p, _)| p);
+        let n = pts().count();
+        if n < 8 {
+            break;
+        }
+        // Normal equations of [2x 2y 1]·(cx, cy, c) = x² + y².
+        let mut a = [[0.0f64; 3]; 3];
+        let mut b = [0.0f64; 3];
+        for (&x, &y) in pts() {
+            let row = [2.0 * x, 2.0 * y, 1.0];
+            let rhs = x * x + y * y;
+            for i in 0..3 {
+                for j in 0..3 {
+                    a[i][j] += row[i] * row[j];
+                }
+                b[i] += row[i] * rhs;
+            }
+        }
+        let m = nalgebra::Matrix3::from_fn(|i, j| a[i][j]);
+        let Some(sol) = m.lu().solve(&nalgebra::Vector3::new(b[0], b[1], b[2])) else {
+            break;
+        };
+        let (mut cx, mut cy) = (sol[0], sol[1]);
+        let mut r = (sol[2] + cx * cx + cy * cy).max(1e-6).sqrt();
+        if !(r_lo..=r_hi).contains(&r) {
+            r = r.clamp(r_lo.min(r_hi), r_hi.max(r_lo));
+            for _ in 0..5 {
+                let (mut jj, mut jr) = ([0.0f64; 3], [0.0f64; 2]);
+                for (&x, &y) in pts() {
+                    let (dx, dy) = (x - cx, y - cy);
+                    let d = (dx * dx + dy * dy).sqrt() + 1e-9;
+                    let (gx, gy) = (dx / d, dy / d);
+                    jj[0] += gx * gx;
+                    jj[1] += gx * gy;
+                    jj[2] += gy * gy;
+                    jr[0] += gx * (d - r);
+                    jr[1] += gy * (d - r);
+                }
+                let det = jj[0] * jj[2] - jj[1] * jj[1];
+                if det.abs() < 1e-12 {
+                    break;
+                }
+                cx += (jj[2] * jr[0] - jj[1] * jr[1]) / det;
+                cy += (jj[0] * jr[1] - jj[1] * jr[0]) / det;
+            }
+        }
+        if !(cx.is_finite() && cy.is_finite() && r.is_finite()) {
+            break;
+        }
+        res = Some(Circle { cx, cy, r });
+        let tol = (0.08 * r).max(1.0);
+        for ((k, &x), &y) in inl.iter_mut().zip(px).zip(py) {
+            let d = ((x - cx).powi(2) + (y - cy).powi(2)).sqrt();
+            *k = d >= r - tol && d <= r + 2.0 * tol;
+        }
+    }
+    res
+}
+
+/// A component on a sub-rectangle of the grid: `mask[(y - oy) * w + (x - ox)]`.
+struct Patch<'a> {
+    mask: &'a [u8],
+    w: usize,
+    h: usize,
+    /// Grid coordinates of the patch's cell (0, 0) (−1 for a padded patch at the image edge).
+    ox: isize,
+    oy: isize,
+}
+
+impl Patch<'_> {
+    fn at(&self, x: usize, y: usize) -> bool {
+        self.mask[y * self.w + x] != 0
+    }
+
+    /// Boundary points (grid coordinates): cells with a 4-neighbour inside the patch that is
+    /// not in it. Cells on the patch's own border are not used when `skip_border`.
+    fn boundary(&self, skip_border: bool, px: &mut Vec<f64>, py: &mut Vec<f64>) {
+        px.clear();
+        py.clear();
+        for y in 0..self.h {
+            for x in 0..self.w {
+                if !self.at(x, y) {
+                    continue;
+                }
+                let border = x == 0 || y == 0 || x + 1 == self.w || y + 1 == self.h;
+                if border && skip_border {
+                    continue;
+                }
+                let out = (x > 0 && !self.at(x - 1, y))
+                    || (x + 1 < self.w && !self.at(x + 1, y))
+                    || (y > 0 && !self.at(x, y - 1))
+                    || (y + 1 < self.h && !self.at(x, y + 1));
+                if out {
+                    px.push((x as isize + self.ox) as f64);
+                    py.push((y as isize + self.oy) as f64);
+                }
+            }
+        }
+    }
+}
+
+/// The box of a fitted disc limited to the component's extent inside it (full-resolution
+/// pixel edges, clipped to the image), the disc's coverage by the component and the component's
+/// share inside the disc.
+fn disc_box(patch: &Patch<'_>, c: Circle, g: &Grid<'_>, p: &RefineParams) -> Option<([f32; 4], f64, f64)> {
+    let (mut n, mut inside) = (0usize, 0usize);
+    let (mut x0, mut y0, mut x1, mut y1) = (isize::MAX, isize::MAX, isize::MIN, isize::MIN);
+    for y in 0..patch.h {
+        for x in 0..patch.w {
+            if !patch.at(x, y) {
+                continue;
+            }
+            n += 1;
+            let (gx, gy) = (x as isize + patch.ox, y as isize + patch.oy);
+            let d = ((gx as f64 - c.cx).powi(2) + (gy as f64 - c.cy).powi(2)).sqrt();
+            if d <= c.r {
+                inside += 1;
+                x0 = x0.min(gx);
+                y0 = y0.min(gy);
+                x1 = x1.max(gx);
+                y1 = y1.max(gy);
+            }
+        }
+    }
+    if inside == 0 {
+        return None;
+    }
+    let f = g.factor as f64;
+    let (cxf, cyf, rf) = (f * c.cx + f / 2.0, f * c.cy + f / 2.0, f * c.r + f / 2.0);
+    let m = p.margin;
+    let (w, h) = (g.width as f64, g.height as f64);
+    let b = [
+        (cxf - rf).max(f * x0 as f64 - m).clamp(0.0, w),
+        (cyf - rf).max(f * y0 as f64 - m).clamp(0.0, h),
+        (cxf + rf).min(f * x1 as f64 + f + m).clamp(0.0, w),
+        (cyf + rf).min(f * y1 as f64 + f + m).clamp(0.0, h),
+    ];
+    let support = inside as f64 / (std::f64::consts::PI * c.r * c.r);
+    Some((b.map(|v| v as f32), support, inside as f64 / n as f64))
+}
+
+impl RefineParams {
+    /// Expected apple diameter at depth `z` (metres), full-resolution pixels, for colour `fx`.
+    fn expected(&self, fx: f64, z: f64) -> f64 {
+        self.k_diam * 2.0 * fx * self.apple_radius_m / (z + self.apple_radius_m)
+    }
+
+    /// Radius range of a fit in reduced cells for an expected diameter `d` (full-res px).
+    fn radius_range(&self, d: f64, f: f64) -> (f64, f64) {
+        ((self.r_lo * d - 1.0) / (2.0 * f), (self.r_hi * d - 1.0) / (2.0 * f))
+    }
+}
+
+/// Refine the detector's boxes `dets` of one frame (see the module docs); `fx` is the colour
+/// camera's focal length in pixels.
+pub fn refine(dets: Vec<Detection>, g: &Grid<'_>, fx: f64, p: &RefineParams, s: &mut Scratch) -> Vec<Detection> {
+    let (w, h) = (g.w, g.h);
+    if w < 3 || h < 3 || g.strict.len() < w * h || g.loose.len() < w * h || g.z.len() < w * h {
+        return dets;
+    }
+    let f = g.factor.max(1) as f64;
+    let cells = |d: &Detection| {
+        let c = |v: f32, hi: usize, up: bool| {
+            let v = (v as f64 / f).max(0.0);
+            (if up { v.ceil() } else { v.floor() } as usize).min(hi)
+        };
+        (c(d.x0, w, false), c(d.y0, h, false), c(d.x1, w, true), c(d.y1, h, true))
+    };
+    let side = |d: &Detection| (d.x1 - d.x0).max(d.y1 - d.y0) as f64;
+    // 2. Each box's depth.
+    let mut zs = Vec::with_capacity(dets.len());
+    for d in &dets {
+        let (bx0, by0, bx1, by1) = cells(d);
+        s.values.clear();
+        for y in by0..by1 {
+            for x in bx0..bx1 {
+                let z = g.z[y * w + x];
+                if g.strict[y * w + x] != 0 && z > 0.0 {
+                    s.values.push(z);
+                }
+            }
+        }
+        if s.values.len() < 4 {
+            s.values.clear();
+            let (qw, qh) = ((bx1 - bx0) / 4, (by1 - by0) / 4);
+            for y in by0 + qh..by1 - qh {
+                for x in bx0 + qw..bx1 - qw {
+                    let z = g.z[y * w + x];
+                    if z > 0.0 {
+                        s.values.push(z);
+                    }
+                }
+            }
+        }
+        zs.push(if s.values.len() >= 4 { median(&mut s.values) } else { None });
+    }
+    s.values.clear();
+    for (d, z) in dets.iter().zip(&zs) {
+        if let Some(z) = *z
+            && z < p.z_max_front
+        {
+            let ratio = side(d) / p.expected(fx, z);
+            if ratio > 0.8 && ratio < 1.5 {
+                s.values.push(z as f32);
+            }
+        }
+    }
+    let fallback = if s.values.len() >= 3 { median(&mut s.values) } else { None };
+    // 3. Refine the boxes that are too small for their depth.
+    let mut out = Vec::with_capacity(dets.len());
+    let (mut px, mut py) = (Vec::new(), Vec::new());
+    for (d, z) in dets.into_iter().zip(zs) {
+        let s0 = side(&d);
+        let edge = d.x0 <= 1.0 || d.y0 <= 1.0 || d.x1 as f64 >= g.width as f64 - 1.0 || d.y1 as f64 >= g.height as f64 - 1.0;
+        let z = z.or(fallback.filter(|_| s0 >= p.fallback_min_px));
+        let Some(z) = z else {
+            out.push(d);
+            continue;
+        };
+        let dexp = p.expected(fx, z);
+        if s0 >= p.keep_min * dexp {
+            out.push(d);
+            continue;
+        }
+        let refined = refine_box(&d, z, dexp, g, p, s, &mut px, &mut py);
+        match refined {
+            Some(b) => out.push(Detection {
+                x0: b[0],
+                y0: b[1],
+                x1: b[2],
+                y1: b[3],
+                ..d
+            }),
+            None if edge => out.push(d),
+            None => {}
+        }
+    }
+    // 4. New seeds.
+    seeds(&mut out, g, fx, fallback, p, s, &mut px, &mut py);
+    // 5. NMS.
+    super::nms(out, p.nms_iou, false)
+}
+
+/// The refined box of `d` at depth `z` (expected diameter `dexp`), or `None` when the fit fails.
+#[allow(clippy::too_many_arguments)]
+fn refine_box(
+    d: &Detection,
+    z: f64,
+    dexp: f64,
+    g: &Grid<'_>,
+    p: &RefineParams,
+    s: &mut Scratch,
+    px: &mut Vec<f64>,
+    py: &mut Vec<f64>,
+) -> Option<[f32; 4]> {
+    let (w, h) = (g.w, g.h);
+    let f = g.factor.max(1) as f64;
+    let s0 = (d.x1 - d.x0).max(d.y1 - d.y0) as f64;
+    let half = s0 / (2.0 * f) + dexp / f;
+    let (cxb, cyb) = ((d.x0 + d.x1) as f64 / (2.0 * f), (d.y0 + d.y1) as f64 / (2.0 * f));
+    let wx0 = (cxb - half).max(0.0) as usize;
+    let wy0 = (cyb - half).max(0.0) as usize;
+    let wx1 = (((cxb + half).max(0.0) as usize) + 1).min(w);
+    let wy1 = (((cyb + half).max(0.0) as usize) + 1).min(h);
+    if wx1 <= wx0 + 1 || wy1 <= wy0 + 1 {
+        return None;
+    }
+    let (ww, wh) = (wx1 - wx0, wy1 - wy0);
+    s.win.clear();
+    s.win.resize(ww * wh, 0);
+    for y in 0..wh {
+        for x in 0..ww {
+            let i = (y + wy0) * w + x + wx0;
+            let zc = g.z[i] as f64;
+            s.win[y * ww + x] = (g.loose[i] != 0 && (zc == 0.0 || (zc - z).abs() <= p.dz)) as u8;
+        }
+    }
+    let comps = components(&s.win, ww, wh, &mut s.labels, &mut s.parent);
+    if comps.is_empty() {
+        return None;
+    }
+    // The component holding most of the box's strict pixels.
+    let mut votes = vec![0u32; comps.len() + 1];
+    let bx0 = ((d.x0 as f64 / f).floor().max(0.0) as usize).max(wx0);
+    let by0 = ((d.y0 as f64 / f).floor().max(0.0) as usize).max(wy0);
+    let bx1 = ((d.x1 as f64 / f).ceil().max(0.0) as usize).min(wx1);
+    let by1 = ((d.y1 as f64 / f).ceil().max(0.0) as usize).min(wy1);
+    for y in by0..by1 {
+        for x in bx0..bx1 {
+            if g.strict[y * w + x] != 0 {
+                votes[s.labels[(y - wy0) * ww + x - wx0] as usize] += 1;
+            }
+        }
+    }
+    votes[0] = 0;
+    let (best, &n) = votes.iter().enumerate().max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))?;
+    if n == 0 {
+        return None;
+    }
+    for (m, &l) in s.win.iter_mut().zip(&s.labels) {
+        *m = (l == best as u32) as u8;
+    }
+    let patch = Patch {
+        mask: &s.win,
+        w: ww,
+        h: wh,
+        ox: wx0 as isize,
+        oy: wy0 as isize,
+    };
+    patch.boundary(true, px, py);
+    let (r_lo, r_hi) = p.radius_range(dexp, f);
+    let c = fit_circle(px, py, r_lo, r_hi)?;
+    let (b, support, _) = disc_box(&patch, c, g, p)?;
+    (support >= p.min_support).then_some(b)
+}
+
+/// Add boxes for apple-coloured components no box covers (see the module docs).
+#[allow(clippy::too_many_arguments)]
+fn seeds(
+    out: &mut Vec<Detection>,
+    g: &Grid<'_>,
+    fx: f64,
+    fallback: Option<f64>,
+    p: &RefineParams,
+    s: &mut Scratch,
+    px: &mut Vec<f64>,
+    py: &mut Vec<f64>,
+) {
+    let (w, h) = (g.w, g.h);
+    let f = g.factor.max(1) as f64;
+    s.cover.clear();
+    s.cover.resize(w * h, 0);
+    for d in out.iter() {
+        let x0 = ((d.x0 as f64 / f).floor() as i64 - 2).max(0) as usize;
+        let y0 = ((d.y0 as f64 / f).floor() as i64 - 2).max(0) as usize;
+        let x1 = (((d.x1 as f64 / f).ceil() as i64 + 2).max(0) as usize).min(w);
+        let y1 = (((d.y1 as f64 / f).ceil() as i64 + 2).max(0) as usize).min(h);
+        for y in y0..y1 {
+            s.cover[y * w + x0..y * w + x1.max(x0)].iter_mut().for_each(|c| *c = 1);
+        }
+    }
+    for (c, &l) in s.cover.iter_mut().zip(g.loose) {
+        *c = (l != 0 && *c == 0) as u8;
+    }
+    // Opening: erosion (the image border does not erode), then dilation.
+    s.tmp.clear();
+    s.tmp.resize(w * h, 0);
+    morph(&mut s.cover, &mut s.tmp, w, h, false);
+    morph(&mut s.cover, &mut s.tmp, w, h, true);
+    let comps = components(&s.cover, w, h, &mut s.labels, &mut s.parent);
+    for (k, c) in comps.iter().enumerate() {
+        if c.area < p.seed_min_area {
+            continue;
+        }
+        if let Some(b) = seed(k as u32 + 1, c, g, fx, fallback, p, s, px, py) {
+            out.push(Detection {
+                x0: b[0],
+                y0: b[1],
+                x1: b[2],
+                y1: b[3],
+                confidence: 0.5,
+                class_id: 0,
+            });
+        }
+    }
+}
+
+/// The box of one uncovered component `label` (extent `c`), if it is disc-like at a front-row
+/// depth.
+#[allow(clippy::too_many_arguments)]
+fn seed(
+    label: u32,
+    c: &Comp,
+    g: &Grid<'_>,
+    fx: f64,
+    fallback: Option<f64>,
+    p: &RefineParams,
+    s: &mut Scratch,
+    px: &mut Vec<f64>,
+    py: &mut Vec<f64>,
+) -> Option<[f32; 4]> {
+    let w = g.w;
+    let f = g.factor.max(1) as f64;
+    let (x0, y0, x1, y1) = (c.x0 as usize, c.y0 as usize, c.x1 as usize + 1, c.y1 as usize + 1);
+    s.values.clear();
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let z = g.z[y * w + x];
+            if s.labels[y * w + x] == label && z > 0.0 {
+                s.values.push(z);
+            }
+        }
+    }
+    let z = if s.values.len() >= 10 { median(&mut s.values) } else { fallback }?;
+    if z > p.z_max_front {
+        return None;
+    }
+    let dexp = p.expected(fx, z);
+    let rexp = dexp / (2.0 * f);
+    // The depth-consistent part, padded by one empty cell all round.
+    let (pw, ph) = (x1 - x0 + 2, y1 - y0 + 2);
+    s.win.clear();
+    s.win.resize(pw * ph, 0);
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let zc = g.z[y * w + x] as f64;
+            let keep = s.labels[y * w + x] == label && (zc == 0.0 || (zc - z).abs() <= p.dz);
+            s.win[(y - y0 + 1) * pw + x - x0 + 1] = keep as u8;
+        }
+    }
+    let pieces = components(&s.win, pw, ph, &mut s.labels2, &mut s.parent2);
+    let (k, piece) = pieces
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.area.cmp(&b.1.area).then(b.0.cmp(&a.0)))?;
+    if (piece.area as f64) < p.seed_min_fill * std::f64::consts::PI * rexp * rexp {
+        return None;
+    }
+    let keep = k as u32 + 1;
+    for (m, &l) in s.win.iter_mut().zip(&s.labels2) {
+        *m = (l == keep) as u8;
+    }
+    let patch = Patch {
+        mask: &s.win,
+        w: pw,
+        h: ph,
+        ox: x0 as isize - 1,
+        oy: y0 as isize - 1,
+    };
+    // Boundary points in grid coordinates, without the image's border cells.
+    let (ox, oy) = (x0 as f64 - 1.0, y0 as f64 - 1.0);
+    px.clear();
+    py.clear();
+    for y in 0..ph {
+        for x in 0..pw {
+            if !patch.at(x, y) {
+                continue;
+            }
+            let out = !patch.at(x - 1, y) || !patch.at(x + 1, y) || !patch.at(x, y - 1) || !patch.at(x, y + 1);
+            let (gx, gy) = (x as f64 + ox, y as f64 + oy);
+            let inner = gx > 0.0 && gy > 0.0 && gx < (g.w - 1) as f64 && gy < (g.h - 1) as f64;
+            if out && inner {
+                px.push(gx);
+                py.push(gy);
+            }
+        }
+    }
+    let (r_lo, r_hi) = p.radius_range(dexp, f);
+    let circle = fit_circle(px, py, r_lo, r_hi)?;
+    let (b, support, inside) = disc_box(&patch, circle, g, p)?;
+    (support >= p.seed_support && inside >= p.seed_inside).then_some(b)
+}
