@@ -3,6 +3,10 @@
 //! decoding, MCAP reading and Parquet writing included — the whole `reachflow run` of those
 //! stages. Budget (issue: perception stages): ≥ 100 frames/s on the 2-core machine.
 //!
+//! Two variants: the default detector (with `depth_refine`, which registers every depth image into
+//! the colour grid to refine the boxes) and the colour boxes alone (`depth_refine: false`), so
+//! that the refinement's cost is the ratio of the two in one run.
+//!
 //! `cargo bench --bench perception`. The bag is recorded once into target/bench-data/.
 
 use std::path::PathBuf;
@@ -27,15 +31,19 @@ fn bag_dir() -> PathBuf {
     dir
 }
 
-fn perception(c: &mut Criterion) {
-    let bags = bag_dir();
-    let out = tempfile::tempdir().expect("out dir");
-    let file = out.path().join("perception.yaml");
+/// The pipeline of the four stages over the bench bag, with the detector's `color:` options.
+fn pipeline(
+    dir: &std::path::Path,
+    bags: &std::path::Path,
+    color: &str,
+) -> reachflow::config::Pipeline {
+    let file = dir.join("perception.yaml");
     let stages = [
         "stages:",
         "  - id: detections",
         "    kind: detect",
         "    inputs: [frames]",
+        color,
         "  - id: candidates",
         "    kind: depth",
         "    inputs: [detections]",
@@ -49,11 +57,15 @@ fn perception(c: &mut Criterion) {
     .join("\n");
     let text = format!(
         "name: bench\nrun_dir: {run}\nsources:\n  - id: frames\n    kind: mcap\n    paths: [\"{bags}/*.mcap\"]\n{stages}\n",
-        run = out.path().join("run").display(),
+        run = dir.join("run").display(),
         bags = bags.display()
     );
     std::fs::write(&file, text).expect("pipeline");
-    let p = reachflow::config::load(&file).expect("pipeline loads");
+    reachflow::config::load(&file).expect("pipeline loads")
+}
+
+fn perception(c: &mut Criterion) {
+    let bags = bag_dir();
     let opts = RunOptions {
         force: true,
         progress: ProgressMode::Quiet,
@@ -61,12 +73,25 @@ fn perception(c: &mut Criterion) {
     let mut g = c.benchmark_group("perception");
     g.throughput(Throughput::Elements(u64::from(FRAMES)));
     g.sample_size(10);
-    g.bench_function("detect_depth_project_featurize_120", |b| {
-        b.iter(|| {
-            let s = runner::run(&p, opts).expect("run");
-            assert_eq!(s.outcomes.len(), 5);
-        })
-    });
+    for (name, color) in [
+        (
+            "detect_depth_project_featurize_120",
+            "    color: {depth_refine: true}",
+        ),
+        (
+            "without_depth_refine_120",
+            "    color: {depth_refine: false}",
+        ),
+    ] {
+        let out = tempfile::tempdir().expect("out dir");
+        let p = pipeline(out.path(), &bags, color);
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                let s = runner::run(&p, opts).expect("run");
+                assert_eq!(s.outcomes.len(), 5);
+            })
+        });
+    }
     g.finish();
 }
 

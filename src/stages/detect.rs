@@ -1,8 +1,10 @@
 //! `kind: detect` — apples in each colour frame (a frame stage).
 //!
 //! Two detectors: `color` (the default, [`crate::vision::color`]: colour segmentation at reduced
-//! resolution, touching apples split by distance-transform peaks) and `onnx`
-//! ([`crate::vision::onnx`]: a YOLOv8/YOLO11-format model run with tract). One row per detection
+//! resolution, touching apples split by distance-transform peaks; with `depth_refine` (on by
+//! default) the boxes are then refined with the frame's depth image, [`crate::vision::refine`])
+//! and `onnx` ([`crate::vision::onnx`]: a YOLOv8/YOLO11-format model run with tract). One row per
+//! detection
 //! with `confidence ≥ min_confidence`: the box in colour pixels (pixel-edge coordinates: a box over
 //! pixels 10..=19 has x0 = 10, x1 = 20), the confidence, the class and the detector. `det`
 //! numbers the detections of a frame from 0, highest confidence first.
@@ -348,9 +350,7 @@ impl DetectConfig {
             merge_area_ratio: c.merge_area_ratio as f32,
             merge_side_ratio: c.merge_side_ratio as f32,
             min_confidence: self.min_confidence as f32,
-            loose_rb_min: c
-                .depth_refine
-                .then(|| RefineParams::default().loose_rb_min),
+            loose_rb_min: c.depth_refine.then(|| RefineParams::default().loose_rb_min),
         }
     }
 
@@ -543,7 +543,8 @@ impl FrameStage for DetectStage {
                         match (&self.refine, &f.depth, calib) {
                             (Some(rp), Some(depth), (Some(rgb_k), Some(depth_k), Some(pose))) => {
                                 let fct = p.factor.max(1);
-                                let (w, h) = ((img.width / fct) as usize, (img.height / fct) as usize);
+                                let (w, h) =
+                                    ((img.width / fct) as usize, (img.height / fct) as usize);
                                 if cs.mask.len() < w * h || cs.loose.len() < w * h {
                                     return dets; // too small an image: nothing was segmented
                                 }

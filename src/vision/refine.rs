@@ -227,7 +227,13 @@ pub fn fit_circle(px: &[f64], py: &[f64], r_lo: f64, r_hi: f64) -> Option<Circle
     let mut inl = vec![true; px.len()];
     let mut res = None;
     for _ in 0..6 {
-        let pts = || px.iter().zip(py).zip(&inl).filter(|(_, k)| **k).map(|(p, _)| p);
+        let pts = || {
+            px.iter()
+                .zip(py)
+                .zip(&inl)
+                .filter(|(_, k)| **k)
+                .map(|(p, _)| p)
+        };
         let n = pts().count();
         if n < 8 {
             break;
@@ -331,7 +337,12 @@ impl Patch<'_> {
 /// The box of a fitted disc limited to the component's extent inside it (full-resolution
 /// pixel edges, clipped to the image), the disc's coverage by the component and the component's
 /// share inside the disc.
-fn disc_box(patch: &Patch<'_>, c: Circle, g: &Grid<'_>, p: &RefineParams) -> Option<([f32; 4], f64, f64)> {
+fn disc_box(
+    patch: &Patch<'_>,
+    c: Circle,
+    g: &Grid<'_>,
+    p: &RefineParams,
+) -> Option<([f32; 4], f64, f64)> {
     let (mut n, mut inside) = (0usize, 0usize);
     let (mut x0, mut y0, mut x1, mut y1) = (isize::MAX, isize::MAX, isize::MIN, isize::MIN);
     for y in 0..patch.h {
@@ -376,13 +387,22 @@ impl RefineParams {
 
     /// Radius range of a fit in reduced cells for an expected diameter `d` (full-res px).
     fn radius_range(&self, d: f64, f: f64) -> (f64, f64) {
-        ((self.r_lo * d - 1.0) / (2.0 * f), (self.r_hi * d - 1.0) / (2.0 * f))
+        (
+            (self.r_lo * d - 1.0) / (2.0 * f),
+            (self.r_hi * d - 1.0) / (2.0 * f),
+        )
     }
 }
 
 /// Refine the detector's boxes `dets` of one frame (see the module docs); `fx` is the colour
 /// camera's focal length in pixels.
-pub fn refine(dets: Vec<Detection>, g: &Grid<'_>, fx: f64, p: &RefineParams, s: &mut Scratch) -> Vec<Detection> {
+pub fn refine(
+    dets: Vec<Detection>,
+    g: &Grid<'_>,
+    fx: f64,
+    p: &RefineParams,
+    s: &mut Scratch,
+) -> Vec<Detection> {
     let (w, h) = (g.w, g.h);
     if w < 3 || h < 3 || g.strict.len() < w * h || g.loose.len() < w * h || g.z.len() < w * h {
         return dets;
@@ -393,7 +413,12 @@ pub fn refine(dets: Vec<Detection>, g: &Grid<'_>, fx: f64, p: &RefineParams, s: 
             let v = (v as f64 / f).max(0.0);
             (if up { v.ceil() } else { v.floor() } as usize).min(hi)
         };
-        (c(d.x0, w, false), c(d.y0, h, false), c(d.x1, w, true), c(d.y1, h, true))
+        (
+            c(d.x0, w, false),
+            c(d.y0, h, false),
+            c(d.x1, w, true),
+            c(d.y1, h, true),
+        )
     };
     let side = |d: &Detection| (d.x1 - d.x0).max(d.y1 - d.y0) as f64;
     // 2. Each box's depth.
@@ -421,7 +446,11 @@ pub fn refine(dets: Vec<Detection>, g: &Grid<'_>, fx: f64, p: &RefineParams, s: 
                 }
             }
         }
-        zs.push(if s.values.len() >= 4 { median(&mut s.values) } else { None });
+        zs.push(if s.values.len() >= 4 {
+            median(&mut s.values)
+        } else {
+            None
+        });
     }
     s.values.clear();
     for (d, z) in dets.iter().zip(&zs) {
@@ -434,13 +463,20 @@ pub fn refine(dets: Vec<Detection>, g: &Grid<'_>, fx: f64, p: &RefineParams, s: 
             }
         }
     }
-    let fallback = if s.values.len() >= 3 { median(&mut s.values) } else { None };
+    let fallback = if s.values.len() >= 3 {
+        median(&mut s.values)
+    } else {
+        None
+    };
     // 3. Refine the boxes that are too small for their depth.
     let mut out = Vec::with_capacity(dets.len());
     let (mut px, mut py) = (Vec::new(), Vec::new());
     for (d, z) in dets.into_iter().zip(zs) {
         let s0 = side(&d);
-        let edge = d.x0 <= 1.0 || d.y0 <= 1.0 || d.x1 as f64 >= g.width as f64 - 1.0 || d.y1 as f64 >= g.height as f64 - 1.0;
+        let edge = d.x0 <= 1.0
+            || d.y0 <= 1.0
+            || d.x1 as f64 >= g.width as f64 - 1.0
+            || d.y1 as f64 >= g.height as f64 - 1.0;
         let z = z.or(fallback.filter(|_| s0 >= p.fallback_min_px));
         let Some(z) = z else {
             out.push(d);
@@ -486,7 +522,10 @@ fn refine_box(
     let f = g.factor.max(1) as f64;
     let s0 = (d.x1 - d.x0).max(d.y1 - d.y0) as f64;
     let half = s0 / (2.0 * f) + dexp / f;
-    let (cxb, cyb) = ((d.x0 + d.x1) as f64 / (2.0 * f), (d.y0 + d.y1) as f64 / (2.0 * f));
+    let (cxb, cyb) = (
+        (d.x0 + d.x1) as f64 / (2.0 * f),
+        (d.y0 + d.y1) as f64 / (2.0 * f),
+    );
     let wx0 = (cxb - half).max(0.0) as usize;
     let wy0 = (cyb - half).max(0.0) as usize;
     let wx1 = (((cxb + half).max(0.0) as usize) + 1).min(w);
@@ -522,7 +561,10 @@ fn refine_box(
         }
     }
     votes[0] = 0;
-    let (best, &n) = votes.iter().enumerate().max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))?;
+    let (best, &n) = votes
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))?;
     if n == 0 {
         return None;
     }
@@ -565,7 +607,9 @@ fn seeds(
         let x1 = (((d.x1 as f64 / f).ceil() as i64 + 2).max(0) as usize).min(w);
         let y1 = (((d.y1 as f64 / f).ceil() as i64 + 2).max(0) as usize).min(h);
         for y in y0..y1 {
-            s.cover[y * w + x0..y * w + x1.max(x0)].iter_mut().for_each(|c| *c = 1);
+            s.cover[y * w + x0..y * w + x1.max(x0)]
+                .iter_mut()
+                .for_each(|c| *c = 1);
         }
     }
     for (c, &l) in s.cover.iter_mut().zip(g.loose) {
@@ -610,7 +654,12 @@ fn seed(
 ) -> Option<[f32; 4]> {
     let w = g.w;
     let f = g.factor.max(1) as f64;
-    let (x0, y0, x1, y1) = (c.x0 as usize, c.y0 as usize, c.x1 as usize + 1, c.y1 as usize + 1);
+    let (x0, y0, x1, y1) = (
+        c.x0 as usize,
+        c.y0 as usize,
+        c.x1 as usize + 1,
+        c.y1 as usize + 1,
+    );
     s.values.clear();
     for y in y0..y1 {
         for x in x0..x1 {
@@ -620,7 +669,11 @@ fn seed(
             }
         }
     }
-    let z = if s.values.len() >= 10 { median(&mut s.values) } else { fallback }?;
+    let z = if s.values.len() >= 10 {
+        median(&mut s.values)
+    } else {
+        fallback
+    }?;
     if z > p.z_max_front {
         return None;
     }
@@ -665,7 +718,10 @@ fn seed(
             if !patch.at(x, y) {
                 continue;
             }
-            let out = !patch.at(x - 1, y) || !patch.at(x + 1, y) || !patch.at(x, y - 1) || !patch.at(x, y + 1);
+            let out = !patch.at(x - 1, y)
+                || !patch.at(x + 1, y)
+                || !patch.at(x, y - 1)
+                || !patch.at(x, y + 1);
             let (gx, gy) = (x as f64 + ox, y as f64 + oy);
             let inner = gx > 0.0 && gy > 0.0 && gx < (g.w - 1) as f64 && gy < (g.h - 1) as f64;
             if out && inner {
@@ -678,4 +734,239 @@ fn seed(
     let circle = fit_circle(px, py, r_lo, r_hi)?;
     let (b, support, inside) = disc_box(&patch, circle, g, p)?;
     (support >= p.seed_support && inside >= p.seed_inside).then_some(b)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const FX: f64 = 1000.0;
+
+    /// A `w × h` grid with one apple disc (centre, radius in cells) at depth `z`: its loose
+    /// mask is the disc, its strict mask only the disc's left third (a red blush), and the
+    /// depth is `z` on the disc and 3 m behind.
+    fn scene(
+        w: usize,
+        h: usize,
+        (cx, cy, r): (f64, f64, f64),
+        z: f32,
+    ) -> (Vec<u8>, Vec<u8>, Vec<f32>) {
+        let mut strict = vec![0u8; w * h];
+        let mut loose = vec![0u8; w * h];
+        let mut depth = vec![3.0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let (dx, dy) = (x as f64 - cx, y as f64 - cy);
+                if dx * dx + dy * dy <= r * r {
+                    loose[y * w + x] = 1;
+                    depth[y * w + x] = z;
+                    if dx < -r / 3.0 {
+                        strict[y * w + x] = 1;
+                    }
+                }
+            }
+        }
+        (strict, loose, depth)
+    }
+
+    fn grid<'a>(w: usize, h: usize, s: &'a [u8], l: &'a [u8], z: &'a [f32]) -> Grid<'a> {
+        Grid {
+            w,
+            h,
+            factor: 2,
+            width: 2 * w as u32,
+            height: 2 * h as u32,
+            strict: s,
+            loose: l,
+            z,
+        }
+    }
+
+    /// The disc's expected radius in cells at depth `z` for the default parameters.
+    fn radius_at(z: f64) -> f64 {
+        RefineParams::default().expected(FX, z) / 4.0
+    }
+
+    fn det(b: [f32; 4], confidence: f32) -> Detection {
+        Detection {
+            x0: b[0],
+            y0: b[1],
+            x1: b[2],
+            y1: b[3],
+            confidence,
+            class_id: 0,
+        }
+    }
+
+    #[test]
+    fn a_circle_is_recovered_from_its_boundary_and_its_radius_kept_in_range() {
+        let (px, py): (Vec<f64>, Vec<f64>) = (0..40)
+            .map(|k| {
+                let a = k as f64 / 40.0 * std::f64::consts::TAU;
+                (30.0 + 12.0 * a.cos(), 20.0 + 12.0 * a.sin())
+            })
+            .unzip();
+        let c = fit_circle(&px, &py, 5.0, 20.0).expect("a fit");
+        assert!(
+            (c.cx - 30.0).abs() < 0.01 && (c.cy - 20.0).abs() < 0.01,
+            "{c:?}"
+        );
+        assert!((c.r - 12.0).abs() < 0.01, "{c:?}");
+        let clamped = fit_circle(&px, &py, 5.0, 10.0).expect("a fit");
+        assert!(clamped.r <= 10.0 + 1e-9, "{clamped:?}");
+        assert!((clamped.cx - 30.0).abs() < 0.5, "{clamped:?}");
+        assert_eq!(fit_circle(&px[..7], &py[..7], 5.0, 20.0), None);
+    }
+
+    #[test]
+    fn a_box_over_the_blush_only_grows_to_the_whole_apple() {
+        let (w, h, z) = (160, 120, 1.2);
+        let r = radius_at(z);
+        let (s, l, d) = scene(w, h, (80.0, 60.0, r), z as f32);
+        let g = grid(w, h, &s, &l, &d);
+        // The blush's box: the left third of the disc, in full-resolution pixels.
+        let blush = det(
+            [
+                2.0 * (80.0 - r) as f32,
+                2.0 * (60.0 - 0.7 * r) as f32,
+                2.0 * (80.0 - r / 3.0) as f32,
+                2.0 * (60.0 + 0.7 * r) as f32,
+            ],
+            0.8,
+        );
+        let out = refine(
+            vec![blush],
+            &g,
+            FX,
+            &RefineParams::default(),
+            &mut Scratch::default(),
+        );
+        assert_eq!(out.len(), 1, "{out:?}");
+        let truth = [
+            2.0 * (80.0 - r) as f32,
+            2.0 * (60.0 - r) as f32,
+            2.0 * (80.0 + r + 1.0) as f32,
+            2.0 * (60.0 + r + 1.0) as f32,
+        ];
+        let iou = super::super::iou(out[0].rect(), truth);
+        assert!(
+            iou > 0.8,
+            "IoU {iou} of {:?} with the apple {truth:?}",
+            out[0]
+        );
+        assert!(
+            super::super::iou(blush.rect(), truth) < 0.5,
+            "the blush box was a near miss"
+        );
+        assert_eq!(out[0].confidence, 0.8);
+    }
+
+    #[test]
+    fn an_apple_colour_missed_is_seeded_and_a_box_right_for_its_depth_is_kept() {
+        let (w, h, z) = (200, 120, 1.0);
+        let r = radius_at(z);
+        let (_, mut l, d) = scene(w, h, (50.0, 60.0, r), z as f32);
+        let s = vec![0u8; w * h];
+        // A second apple, found by colour with a box of the right size: left alone.
+        let (s2, l2, _) = scene(w, h, (150.0, 60.0, r), z as f32);
+        let mut s = s;
+        let mut d = d;
+        for i in 0..w * h {
+            if l2[i] != 0 {
+                l[i] = 1;
+                s[i] = s2[i] | 1;
+                d[i] = z as f32;
+            }
+        }
+        let good = det(
+            [
+                2.0 * (150.0 - r) as f32,
+                2.0 * (60.0 - r) as f32,
+                2.0 * (150.0 + r + 1.0) as f32,
+                2.0 * (60.0 + r + 1.0) as f32,
+            ],
+            0.9,
+        );
+        let g = grid(w, h, &s, &l, &d);
+        let out = refine(
+            vec![good],
+            &g,
+            FX,
+            &RefineParams::default(),
+            &mut Scratch::default(),
+        );
+        assert_eq!(out.len(), 2, "{out:?}");
+        assert!(out.contains(&good));
+        let seed = out.iter().find(|b| **b != good).expect("a seed");
+        assert_eq!(seed.confidence, 0.5);
+        let truth = [
+            2.0 * (50.0 - r) as f32,
+            2.0 * (60.0 - r) as f32,
+            2.0 * (50.0 + r + 1.0) as f32,
+            2.0 * (60.0 + r + 1.0) as f32,
+        ];
+        assert!(
+            super::super::iou(seed.rect(), truth) > 0.8,
+            "{seed:?} vs {truth:?}"
+        );
+    }
+
+    #[test]
+    fn a_box_that_cannot_be_fitted_is_dropped_inside_the_image_and_kept_at_its_edge() {
+        let (w, h) = (160, 120);
+        // Depth says "an apple at 1 m" but the colour masks hold only a few stray cells.
+        let mut s = vec![0u8; w * h];
+        for (x, y) in [(40, 40), (41, 40), (0, 60), (1, 60)] {
+            s[y * w + x] = 1;
+        }
+        let l = s.clone();
+        let d = vec![1.0f32; w * h];
+        let g = grid(w, h, &s, &l, &d);
+        // Both boxes are far too small for an apple at 1 m, and their few apple-coloured cells
+        // give fewer than 8 boundary points.
+        let inside = det([76.0, 76.0, 90.0, 90.0], 0.7);
+        let edge = det([0.0, 110.0, 14.0, 124.0], 0.7);
+        let out = refine(
+            vec![inside, edge],
+            &g,
+            FX,
+            &RefineParams::default(),
+            &mut Scratch::default(),
+        );
+        assert_eq!(out, vec![edge]);
+    }
+
+    #[test]
+    fn a_wall_registers_at_its_depth_and_missing_depth_stays_empty() {
+        let k = Intrinsics {
+            width: 64,
+            height: 48,
+            fx: 50.0,
+            fy: 50.0,
+            cx: 31.5,
+            cy: 23.5,
+        };
+        let mut m = vec![2.0f32; 64 * 48];
+        m[0] = f32::NAN;
+        m[1] = 0.0;
+        let img = DepthImage {
+            width: 64,
+            height: 48,
+            m,
+        };
+        let mut s = Scratch::default();
+        register(&img, &k, &k, &Pose::identity(), (32, 24, 2), &mut s);
+        assert_eq!(s.z.len(), 32 * 24);
+        let filled = s.z.iter().filter(|&&z| z > 0.0).count();
+        assert!(filled >= 32 * 24 - 2, "{filled} cells with depth");
+        assert!(s.z.iter().all(|&z| z == 0.0 || (z - 2.0).abs() < 1e-6));
+        // An empty depth image registers to nothing.
+        let empty = DepthImage {
+            width: 64,
+            height: 48,
+            m: vec![0.0; 64 * 48],
+        };
+        register(&empty, &k, &k, &Pose::identity(), (32, 24, 2), &mut s);
+        assert!(s.z.iter().all(|&z| z == 0.0));
+    }
 }
