@@ -141,46 +141,65 @@ pub fn register(
 ) {
     s.z.clear();
     s.z.resize(w * h, f32::INFINITY);
-    let r = rgb_from_depth.0.rotation.to_rotation_matrix();
-    let r = r.matrix();
-    let t = rgb_from_depth.0.translation.vector;
-    let f = factor.max(1) as f64;
     let (dw, dh) = (depth.width as usize, depth.height as usize);
     if depth.m.len() < dw * dh || depth_k.fx == 0.0 || depth_k.fy == 0.0 {
         s.z.iter_mut().for_each(|z| *z = 0.0);
         return;
     }
+    // q = R·(z·(rx, ry, 1)) + t = z·(rx·R₀ + ry·R₁ + R₂) + t: the ray's rotated direction is a
+    // per-column term plus a per-row term, so a pixel costs a few multiply-adds, one division
+    // and the splat (this runs on every depth pixel of every frame). `f32` is ample for pixel
+    // coordinates.
+    let r = rgb_from_depth.0.rotation.to_rotation_matrix();
+    let r = r.matrix();
+    let t = rgb_from_depth.0.translation.vector;
+    let col = |j: usize| [r[(0, j)], r[(1, j)], r[(2, j)]];
+    let (r0, r1, r2) = (col(0), col(1), col(2));
+    let per_u: Vec<[f32; 3]> = (0..dw)
+        .map(|u| {
+            let rx = (u as f64 - depth_k.cx) / depth_k.fx;
+            [
+                (rx * r0[0]) as f32,
+                (rx * r0[1]) as f32,
+                (rx * r0[2]) as f32,
+            ]
+        })
+        .collect();
+    let f = factor.max(1) as f64;
+    let (sx, sy) = ((rgb_k.fx / f) as f32, (rgb_k.fy / f) as f32);
+    // Cell coordinate of the colour pixel centre, minus the half cell of the 2×2 splat.
+    let (ox, oy) = ((rgb_k.cx / f - 0.5) as f32, (rgb_k.cy / f - 0.5) as f32);
+    let (t0, t1, t2) = (t.x as f32, t.y as f32, t.z as f32);
+    let (wi, hi) = (w as i64, h as i64);
     for v in 0..dh {
         let ry = (v as f64 - depth_k.cy) / depth_k.fy;
-        for u in 0..dw {
-            let z = depth.m[v * dw + u] as f64;
+        let row = [
+            (ry * r1[0] + r2[0]) as f32,
+            (ry * r1[1] + r2[1]) as f32,
+            (ry * r1[2] + r2[2]) as f32,
+        ];
+        for (u, pu) in per_u.iter().enumerate() {
+            let z = depth.m[v * dw + u];
             if !(z > 0.0 && z.is_finite()) {
                 continue;
             }
-            let p = [(u as f64 - depth_k.cx) / depth_k.fx * z, ry * z, z];
-            let q = [
-                r[(0, 0)] * p[0] + r[(0, 1)] * p[1] + r[(0, 2)] * p[2] + t.x,
-                r[(1, 0)] * p[0] + r[(1, 1)] * p[1] + r[(1, 2)] * p[2] + t.y,
-                r[(2, 0)] * p[0] + r[(2, 1)] * p[1] + r[(2, 2)] * p[2] + t.z,
-            ];
-            if q[2] <= 1e-6 {
+            let q2 = z * (pu[2] + row[2]) + t2;
+            if q2 <= 1e-6 {
                 continue;
             }
-            let cu = (rgb_k.fx * q[0] / q[2] + rgb_k.cx) / f;
-            let cv = (rgb_k.fy * q[1] / q[2] + rgb_k.cy) / f;
-            if !(cu.is_finite() && cv.is_finite()) {
+            let inv = 1.0 / q2;
+            let cu = (z * (pu[0] + row[0]) + t0) * inv * sx + ox;
+            let cv = (z * (pu[1] + row[1]) + t1) * inv * sy + oy;
+            if !(cu > -1.0 && cv > -1.0 && cu < w as f32 && cv < h as f32) {
                 continue;
             }
-            let (iu, iv) = ((cu - 0.5).floor(), (cv - 0.5).floor());
-            let zc = q[2] as f32;
-            for dv in 0..2 {
-                for du in 0..2 {
-                    let (x, y) = (iu + du as f64, iv + dv as f64);
-                    if x >= 0.0 && y >= 0.0 && (x as usize) < w && (y as usize) < h {
-                        let cell = &mut s.z[y as usize * w + x as usize];
-                        if zc < *cell {
-                            *cell = zc;
-                        }
+            // floor() of values above −1: truncation after a shift by one.
+            let (iu, iv) = ((cu + 1.0) as i64 - 1, (cv + 1.0) as i64 - 1);
+            for (x, y) in [(iu, iv), (iu + 1, iv), (iu, iv + 1), (iu + 1, iv + 1)] {
+                if x >= 0 && y >= 0 && x < wi && y < hi {
+                    let cell = &mut s.z[y as usize * w + x as usize];
+                    if q2 < *cell {
+                        *cell = q2;
                     }
                 }
             }
@@ -436,9 +455,9 @@ pub fn refine(
         }
         if s.values.len() < 4 {
             s.values.clear();
-            let (qw, qh) = ((bx1 - bx0) / 4, (by1 - by0) / 4);
-            for y in by0 + qh..by1 - qh {
-                for x in bx0 + qw..bx1 - qw {
+            let (qw, qh) = (bx1.saturating_sub(bx0) / 4, by1.saturating_sub(by0) / 4);
+            for y in by0 + qh..by1.saturating_sub(qh) {
+                for x in bx0 + qw..bx1.saturating_sub(qw) {
                     let z = g.z[y * w + x];
                     if z > 0.0 {
                         s.values.push(z);
