@@ -545,8 +545,13 @@ impl FrameStage for DetectStage {
                                 let fct = p.factor.max(1);
                                 let (w, h) =
                                     ((img.width / fct) as usize, (img.height / fct) as usize);
-                                if cs.mask.len() < w * h || cs.loose.len() < w * h {
-                                    return dets; // too small an image: nothing was segmented
+                                // Masks of this frame, and calibration of these images (a
+                                // resized stream would misregister): else the colour boxes.
+                                let sizes = (depth.width, depth.height)
+                                    == (depth_k.width, depth_k.height)
+                                    && (img.width, img.height) == (rgb_k.width, rgb_k.height);
+                                if !sizes || cs.mask.len() != w * h || cs.loose.len() != w * h {
+                                    return dets;
                                 }
                                 refine::register(depth, &depth_k, &rgb_k, &pose, (w, h, fct), rs);
                                 // The registered depth is read while the scratch is reused.

@@ -152,6 +152,9 @@ pub fn detect(img: &RgbImage, p: &ColorParams, s: &mut Scratch) -> Vec<Detection
     let f = p.factor.max(1);
     let (w, h) = (img.width / f, img.height / f);
     if w < 3 || h < 3 || img.data.len() < (img.width as usize * img.height as usize * 3) {
+        // No masks for this frame (none of the last frame's may be taken for it).
+        s.mask.clear();
+        s.loose.clear();
         return Vec::new();
     }
     classify(img, p, f, w, h, s);

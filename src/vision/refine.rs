@@ -423,7 +423,15 @@ pub fn refine(
     s: &mut Scratch,
 ) -> Vec<Detection> {
     let (w, h) = (g.w, g.h);
-    if w < 3 || h < 3 || g.strict.len() < w * h || g.loose.len() < w * h || g.z.len() < w * h {
+    let usable =
+        fx.is_finite() && fx > 0.0 && p.apple_radius_m.is_finite() && p.apple_radius_m > 0.0;
+    if !usable
+        || w < 3
+        || h < 3
+        || g.strict.len() < w * h
+        || g.loose.len() < w * h
+        || g.z.len() < w * h
+    {
         return dets;
     }
     let f = g.factor.max(1) as f64;
@@ -545,10 +553,14 @@ fn refine_box(
         (d.x0 + d.x1) as f64 / (2.0 * f),
         (d.y0 + d.y1) as f64 / (2.0 * f),
     );
-    let wx0 = (cxb - half).max(0.0) as usize;
-    let wy0 = (cyb - half).max(0.0) as usize;
-    let wx1 = (((cxb + half).max(0.0) as usize) + 1).min(w);
-    let wy1 = (((cyb + half).max(0.0) as usize) + 1).min(h);
+    let wx0 = (cxb - half).clamp(0.0, w as f64) as usize;
+    let wy0 = (cyb - half).clamp(0.0, h as f64) as usize;
+    let wx1 = ((cxb + half).clamp(0.0, w as f64) as usize)
+        .saturating_add(1)
+        .min(w);
+    let wy1 = ((cyb + half).clamp(0.0, h as f64) as usize)
+        .saturating_add(1)
+        .min(h);
     if wx1 <= wx0 + 1 || wy1 <= wy0 + 1 {
         return None;
     }
@@ -621,10 +633,18 @@ fn seeds(
     s.cover.clear();
     s.cover.resize(w * h, 0);
     for d in out.iter() {
-        let x0 = ((d.x0 as f64 / f).floor() as i64 - 2).max(0) as usize;
-        let y0 = ((d.y0 as f64 / f).floor() as i64 - 2).max(0) as usize;
-        let x1 = (((d.x1 as f64 / f).ceil() as i64 + 2).max(0) as usize).min(w);
-        let y1 = (((d.y1 as f64 / f).ceil() as i64 + 2).max(0) as usize).min(h);
+        // In f64 and clamped before the casts: any box, even one outside the image, is safe.
+        let at = |v: f32, up: bool, hi: usize| {
+            let c = v as f64 / f;
+            let c = if up { c.ceil() + 2.0 } else { c.floor() - 2.0 };
+            if c.is_nan() {
+                0
+            } else {
+                c.clamp(0.0, hi as f64) as usize
+            }
+        };
+        let (x0, y0) = (at(d.x0, false, w), at(d.y0, false, h));
+        let (x1, y1) = (at(d.x1, true, w), at(d.y1, true, h));
         for y in y0..y1 {
             s.cover[y * w + x0..y * w + x1.max(x0)]
                 .iter_mut()
@@ -987,5 +1007,32 @@ mod tests {
         };
         register(&empty, &k, &k, &Pose::identity(), (32, 24, 2), &mut s);
         assert!(s.z.iter().all(|&z| z == 0.0));
+    }
+
+    #[test]
+    fn boxes_outside_the_image_or_not_finite_and_bad_parameters_do_not_panic() {
+        let (w, h, z) = (160, 120, 1.2);
+        let (s, l, d) = scene(w, h, (80.0, 60.0, radius_at(z)), z as f32);
+        let g = grid(w, h, &s, &l, &d);
+        let odd = vec![
+            det([400.0, 230.0, 410.0, 240.0], 0.9),
+            det([f32::NEG_INFINITY, 10.0, f32::INFINITY, 20.0], 0.9),
+            det([f32::NAN, 10.0, 20.0, f32::NAN], 0.9),
+            det([50.0, 50.0, 40.0, 40.0], 0.9),
+            det([1e30, 1e30, 1e30 + 1.0, 1e30 + 1.0], 0.9),
+        ];
+        let p = RefineParams::default();
+        let mut sc = Scratch::default();
+        let _ = refine(odd.clone(), &g, FX, &p, &mut sc);
+        // Unusable parameters leave the boxes as they are (compared as text: NaN ≠ NaN).
+        let same = |a: Vec<Detection>| assert_eq!(format!("{a:?}"), format!("{odd:?}"));
+        for fx in [f64::NAN, 0.0, -5.0] {
+            same(refine(odd.clone(), &g, fx, &p, &mut sc));
+        }
+        let nan = RefineParams {
+            apple_radius_m: f64::NAN,
+            ..p
+        };
+        same(refine(odd.clone(), &g, FX, &nan, &mut sc));
     }
 }
