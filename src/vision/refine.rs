@@ -127,6 +127,9 @@ pub struct Scratch {
     cover: Vec<u8>,
     tmp: Vec<u8>,
     values: Vec<f32>,
+    /// Boundary points of the component being fitted.
+    px: Vec<f64>,
+    py: Vec<f64>,
 }
 
 /// Move the depth image into the colour camera's reduced grid (`w × h` cells of `factor` px):
@@ -497,7 +500,6 @@ pub fn refine(
     };
     // 3. Refine the boxes that are too small for their depth.
     let mut out = Vec::with_capacity(dets.len());
-    let (mut px, mut py) = (Vec::new(), Vec::new());
     for (d, z) in dets.into_iter().zip(zs) {
         let s0 = side(&d);
         let edge = d.x0 <= 1.0
@@ -514,7 +516,7 @@ pub fn refine(
             out.push(d);
             continue;
         }
-        let refined = refine_box(&d, z, dexp, g, p, s, &mut px, &mut py);
+        let refined = refine_box(&d, z, dexp, g, p, s);
         match refined {
             Some(b) => out.push(Detection {
                 x0: b[0],
@@ -528,13 +530,12 @@ pub fn refine(
         }
     }
     // 4. New seeds.
-    seeds(&mut out, g, fx, fallback, p, s, &mut px, &mut py);
+    seeds(&mut out, g, fx, fallback, p, s);
     // 5. NMS.
     super::nms(out, p.nms_iou, false)
 }
 
 /// The refined box of `d` at depth `z` (expected diameter `dexp`), or `None` when the fit fails.
-#[allow(clippy::too_many_arguments)]
 fn refine_box(
     d: &Detection,
     z: f64,
@@ -542,8 +543,6 @@ fn refine_box(
     g: &Grid<'_>,
     p: &RefineParams,
     s: &mut Scratch,
-    px: &mut Vec<f64>,
-    py: &mut Vec<f64>,
 ) -> Option<[f32; 4]> {
     let (w, h) = (g.w, g.h);
     let f = g.factor.max(1) as f64;
@@ -609,15 +608,14 @@ fn refine_box(
         ox: wx0 as isize,
         oy: wy0 as isize,
     };
-    patch.boundary(true, px, py);
+    patch.boundary(true, &mut s.px, &mut s.py);
     let (r_lo, r_hi) = p.radius_range(dexp, f);
-    let c = fit_circle(px, py, r_lo, r_hi)?;
+    let c = fit_circle(&s.px, &s.py, r_lo, r_hi)?;
     let (b, support, _) = disc_box(&patch, c, g, p)?;
     (support >= p.min_support).then_some(b)
 }
 
 /// Add boxes for apple-coloured components no box covers (see the module docs).
-#[allow(clippy::too_many_arguments)]
 fn seeds(
     out: &mut Vec<Detection>,
     g: &Grid<'_>,
@@ -625,8 +623,6 @@ fn seeds(
     fallback: Option<f64>,
     p: &RefineParams,
     s: &mut Scratch,
-    px: &mut Vec<f64>,
-    py: &mut Vec<f64>,
 ) {
     let (w, h) = (g.w, g.h);
     let f = g.factor.max(1) as f64;
@@ -664,7 +660,7 @@ fn seeds(
         if c.area < p.seed_min_area {
             continue;
         }
-        if let Some(b) = seed(k as u32 + 1, c, g, fx, fallback, p, s, px, py) {
+        if let Some(b) = seed(k as u32 + 1, c, g, fx, fallback, p, s) {
             out.push(Detection {
                 x0: b[0],
                 y0: b[1],
@@ -679,7 +675,6 @@ fn seeds(
 
 /// The box of one uncovered component `label` (extent `c`), if it is disc-like at a front-row
 /// depth.
-#[allow(clippy::too_many_arguments)]
 fn seed(
     label: u32,
     c: &Comp,
@@ -688,8 +683,6 @@ fn seed(
     fallback: Option<f64>,
     p: &RefineParams,
     s: &mut Scratch,
-    px: &mut Vec<f64>,
-    py: &mut Vec<f64>,
 ) -> Option<[f32; 4]> {
     let w = g.w;
     let f = g.factor.max(1) as f64;
@@ -750,6 +743,7 @@ fn seed(
     };
     // Boundary points in grid coordinates, without the image's border cells.
     let (ox, oy) = (x0 as f64 - 1.0, y0 as f64 - 1.0);
+    let (px, py) = (&mut s.px, &mut s.py);
     px.clear();
     py.clear();
     for y in 0..ph {
@@ -770,7 +764,7 @@ fn seed(
         }
     }
     let (r_lo, r_hi) = p.radius_range(dexp, f);
-    let circle = fit_circle(px, py, r_lo, r_hi)?;
+    let circle = fit_circle(&s.px, &s.py, r_lo, r_hi)?;
     let (b, support, inside) = disc_box(&patch, circle, g, p)?;
     (support >= p.seed_support && inside >= p.seed_inside).then_some(b)
 }
@@ -826,6 +820,27 @@ mod tests {
         RefineParams::default().expected(FX, z) / 4.0
     }
 
+    /// The full-resolution box of a disc of the grid (centre, radius in cells).
+    fn apple_box(cx: f64, cy: f64, r: f64) -> [f32; 4] {
+        [
+            2.0 * (cx - r) as f32,
+            2.0 * (cy - r) as f32,
+            2.0 * (cx + r + 1.0) as f32,
+            2.0 * (cy + r + 1.0) as f32,
+        ]
+    }
+
+    /// [`refine`] with the default parameters and fresh scratch.
+    fn run(dets: Vec<Detection>, g: &Grid<'_>) -> Vec<Detection> {
+        refine(
+            dets,
+            g,
+            FX,
+            &RefineParams::default(),
+            &mut Scratch::default(),
+        )
+    }
+
     fn det(b: [f32; 4], confidence: f32) -> Detection {
         Detection {
             x0: b[0],
@@ -873,20 +888,9 @@ mod tests {
             ],
             0.8,
         );
-        let out = refine(
-            vec![blush],
-            &g,
-            FX,
-            &RefineParams::default(),
-            &mut Scratch::default(),
-        );
+        let out = run(vec![blush], &g);
         assert_eq!(out.len(), 1, "{out:?}");
-        let truth = [
-            2.0 * (80.0 - r) as f32,
-            2.0 * (60.0 - r) as f32,
-            2.0 * (80.0 + r + 1.0) as f32,
-            2.0 * (60.0 + r + 1.0) as f32,
-        ];
+        let truth = apple_box(80.0, 60.0, r);
         let iou = super::super::iou(out[0].rect(), truth);
         assert!(
             iou > 0.8,
@@ -917,33 +921,14 @@ mod tests {
                 d[i] = z as f32;
             }
         }
-        let good = det(
-            [
-                2.0 * (150.0 - r) as f32,
-                2.0 * (60.0 - r) as f32,
-                2.0 * (150.0 + r + 1.0) as f32,
-                2.0 * (60.0 + r + 1.0) as f32,
-            ],
-            0.9,
-        );
+        let good = det(apple_box(150.0, 60.0, r), 0.9);
         let g = grid(w, h, &s, &l, &d);
-        let out = refine(
-            vec![good],
-            &g,
-            FX,
-            &RefineParams::default(),
-            &mut Scratch::default(),
-        );
+        let out = run(vec![good], &g);
         assert_eq!(out.len(), 2, "{out:?}");
         assert!(out.contains(&good));
         let seed = out.iter().find(|b| **b != good).expect("a seed");
         assert_eq!(seed.confidence, 0.5);
-        let truth = [
-            2.0 * (50.0 - r) as f32,
-            2.0 * (60.0 - r) as f32,
-            2.0 * (50.0 + r + 1.0) as f32,
-            2.0 * (60.0 + r + 1.0) as f32,
-        ];
+        let truth = apple_box(50.0, 60.0, r);
         assert!(
             super::super::iou(seed.rect(), truth) > 0.8,
             "{seed:?} vs {truth:?}"
@@ -965,13 +950,7 @@ mod tests {
         // give fewer than 8 boundary points.
         let inside = det([76.0, 76.0, 90.0, 90.0], 0.7);
         let edge = det([0.0, 110.0, 14.0, 124.0], 0.7);
-        let out = refine(
-            vec![inside, edge],
-            &g,
-            FX,
-            &RefineParams::default(),
-            &mut Scratch::default(),
-        );
+        let out = run(vec![inside, edge], &g);
         assert_eq!(out, vec![edge]);
     }
 
