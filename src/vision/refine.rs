@@ -119,6 +119,8 @@ pub struct Grid<'a> {
 pub struct Scratch {
     /// The registered depth of the last [`register`].
     pub z: Vec<f32>,
+    /// [`register`]'s grid with a spare cell all round.
+    padded: Vec<f32>,
     win: Vec<u8>,
     labels: Vec<u32>,
     parent: Vec<u32>,
@@ -173,7 +175,14 @@ pub fn register(
     // Cell coordinate of the colour pixel centre, minus the half cell of the 2×2 splat.
     let (ox, oy) = ((rgb_k.cx / f - 0.5) as f32, (rgb_k.cy / f - 0.5) as f32);
     let (t0, t1, t2) = (t.x as f32, t.y as f32, t.z as f32);
-    let (wi, hi) = (w as i64, h as i64);
+    // The splat writes into a grid with one spare cell all round, so that the 2×2 cells of
+    // any landing point inside (−1, w) × (−1, h) need no bounds checks.
+    let pw = w + 2;
+    s.padded.clear();
+    s.padded.resize(pw * (h + 2), f32::INFINITY);
+    // Per row: the landing points of all its pixels first (a loop without branches, which the
+    // compiler vectorises), then the splat.
+    let (mut cus, mut cvs, mut zs) = (vec![0f32; dw], vec![0f32; dw], vec![0f32; dw]);
     for v in 0..dh {
         let ry = (v as f64 - depth_k.cy) / depth_k.fy;
         let row = [
@@ -181,36 +190,41 @@ pub fn register(
             (ry * r1[1] + r2[1]) as f32,
             (ry * r1[2] + r2[2]) as f32,
         ];
-        for (u, pu) in per_u.iter().enumerate() {
-            let z = depth.m[v * dw + u];
-            if !(z > 0.0 && z.is_finite()) {
-                continue;
-            }
+        let line = &depth.m[v * dw..(v + 1) * dw];
+        for (((pu, &z), (cu, cv)), zq) in per_u
+            .iter()
+            .zip(line)
+            .zip(cus.iter_mut().zip(cvs.iter_mut()))
+            .zip(zs.iter_mut())
+        {
             let q2 = z * (pu[2] + row[2]) + t2;
-            if q2 <= 1e-6 {
-                continue;
-            }
             let inv = 1.0 / q2;
-            let cu = (z * (pu[0] + row[0]) + t0) * inv * sx + ox;
-            let cv = (z * (pu[1] + row[1]) + t1) * inv * sy + oy;
-            if !(cu > -1.0 && cv > -1.0 && cu < w as f32 && cv < h as f32) {
+            *cu = (z * (pu[0] + row[0]) + t0) * inv * sx + ox;
+            *cv = (z * (pu[1] + row[1]) + t1) * inv * sy + oy;
+            // Invalid depth (0, negative, NaN, infinite) or a point behind the camera: NaN,
+            // which fails every test below.
+            let ok = z > 0.0 && z < f32::INFINITY && q2 > 1e-6;
+            *zq = if ok { q2 } else { f32::NAN };
+        }
+        for ((&cu, &cv), &q2) in cus.iter().zip(&cvs).zip(&zs) {
+            if !(q2 > 0.0 && cu > -1.0 && cv > -1.0 && cu < w as f32 && cv < h as f32) {
                 continue;
             }
-            // floor() of values above −1: truncation after a shift by one.
-            let (iu, iv) = ((cu + 1.0) as i64 - 1, (cv + 1.0) as i64 - 1);
-            for (x, y) in [(iu, iv), (iu + 1, iv), (iu, iv + 1), (iu + 1, iv + 1)] {
-                if x >= 0 && y >= 0 && x < wi && y < hi {
-                    let cell = &mut s.z[y as usize * w + x as usize];
-                    if q2 < *cell {
-                        *cell = q2;
-                    }
+            // floor() of values above −1, shifted by the spare cell: truncation.
+            let (x, y) = ((cu + 1.0) as usize, (cv + 1.0) as usize);
+            let at = y * pw + x;
+            for cell in [at, at + 1, at + pw, at + pw + 1] {
+                let c = &mut s.padded[cell];
+                if q2 < *c {
+                    *c = q2;
                 }
             }
         }
     }
-    for z in &mut s.z {
-        if !z.is_finite() {
-            *z = 0.0;
+    for y in 0..h {
+        let src = &s.padded[(y + 1) * pw + 1..(y + 1) * pw + 1 + w];
+        for (z, &p) in s.z[y * w..(y + 1) * w].iter_mut().zip(src) {
+            *z = if p.is_finite() { p } else { 0.0 };
         }
     }
 }
