@@ -4,10 +4,9 @@
 //! resolution, touching apples split by distance-transform peaks; with `depth_refine` (on by
 //! default) the boxes are then refined with the frame's depth image, [`crate::vision::refine`])
 //! and `onnx` ([`crate::vision::onnx`]: a YOLOv8/YOLO11-format model run with tract). One row per
-//! detection
-//! with `confidence ≥ min_confidence`: the box in colour pixels (pixel-edge coordinates: a box over
-//! pixels 10..=19 has x0 = 10, x1 = 20), the confidence, the class and the detector. `det`
-//! numbers the detections of a frame from 0, highest confidence first.
+//! detection with `confidence ≥ min_confidence`: the box in colour pixels (pixel-edge
+//! coordinates: a box over pixels 10..=19 has x0 = 10, x1 = 20), the confidence, the class and the
+//! detector. `det` numbers the detections of a frame from 0, highest confidence first.
 
 use std::cell::RefCell;
 use std::path::PathBuf;
@@ -28,9 +27,9 @@ use crate::vision::refine::{self, RefineParams};
 
 /// One line for `reachflow stages`.
 pub const SUMMARY: &str = "Detects apples in each colour frame: `detector: color` (default; \
-colour segmentation, touching apples split) or `detector: onnx` (a YOLOv8/YOLO11 ONNX model, \
-e.g. COCO class 47 \"apple\"). Output: one row per detection with the box (x0, y0, x1, y1 in \
-colour pixels), confidence, class and detector.";
+colour segmentation, touching apples split, boxes refined with the depth image) or \
+`detector: onnx` (a YOLOv8/YOLO11 ONNX model, e.g. COCO class 47 \"apple\"). Output: one row \
+per detection with the box (x0, y0, x1, y1 in colour pixels), confidence, class and detector.";
 
 /// Which detector runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
@@ -503,6 +502,50 @@ pub struct DetectStage {
     max_detections: usize,
 }
 
+/// The colour boxes `dets` of one frame refined with its depth image ([`refine`]), or as they
+/// are when the session lacks a calibration or the images do not match it (a resized stream
+/// would misregister).
+#[allow(clippy::too_many_arguments)]
+fn refine_frame(
+    dets: Vec<Detection>,
+    img: &crate::io::image::RgbImage,
+    depth: &crate::io::image::DepthImage,
+    calib: &crate::geometry::SessionCalib,
+    p: &ColorParams,
+    rp: &RefineParams,
+    cs: &color::Scratch,
+    rs: &mut refine::Scratch,
+) -> Vec<Detection> {
+    let (Some(rgb_k), Some(depth_k), Some(pose)) = (calib.rgb, calib.depth, calib.rgb_from_depth)
+    else {
+        return dets;
+    };
+    let fct = p.factor.max(1);
+    let (w, h) = ((img.width / fct) as usize, (img.height / fct) as usize);
+    let sizes = (depth.width, depth.height) == (depth_k.width, depth_k.height)
+        && (img.width, img.height) == (rgb_k.width, rgb_k.height);
+    // The masks must be this frame's (the detector clears them when it segments nothing).
+    if !sizes || cs.mask.len() != w * h || cs.loose.len() != w * h {
+        return dets;
+    }
+    refine::register(depth, &depth_k, &rgb_k, &pose, (w, h, fct), rs);
+    // The registered depth is read while the rest of the scratch is reused.
+    let z = std::mem::take(&mut rs.z);
+    let grid = refine::Grid {
+        w,
+        h,
+        factor: fct,
+        width: img.width,
+        height: img.height,
+        strict: &cs.mask,
+        loose: &cs.loose,
+        z: &z,
+    };
+    let out = refine::refine(dets, &grid, rgb_k.fx, rp, rs);
+    rs.z = z;
+    out
+}
+
 thread_local! {
     static SCRATCH: RefCell<(color::Scratch, refine::Scratch)> = RefCell::default();
 }
@@ -539,37 +582,14 @@ impl FrameStage for DetectStage {
                     Detector::Color(p) => SCRATCH.with(|s| {
                         let (cs, rs) = &mut *s.borrow_mut();
                         let dets = color::detect(img, p, cs);
-                        let calib = (part.calib.rgb, part.calib.depth, part.calib.rgb_from_depth);
-                        match (&self.refine, &f.depth, calib) {
-                            (Some(rp), Some(depth), (Some(rgb_k), Some(depth_k), Some(pose))) => {
-                                let fct = p.factor.max(1);
-                                let (w, h) =
-                                    ((img.width / fct) as usize, (img.height / fct) as usize);
-                                // Masks of this frame, and calibration of these images (a
-                                // resized stream would misregister): else the colour boxes.
-                                let sizes = (depth.width, depth.height)
-                                    == (depth_k.width, depth_k.height)
-                                    && (img.width, img.height) == (rgb_k.width, rgb_k.height);
-                                if !sizes || cs.mask.len() != w * h || cs.loose.len() != w * h {
-                                    return dets;
-                                }
-                                refine::register(depth, &depth_k, &rgb_k, &pose, (w, h, fct), rs);
-                                // The registered depth is read while the scratch is reused.
-                                let z = std::mem::take(&mut rs.z);
-                                let grid = refine::Grid {
-                                    w,
-                                    h,
-                                    factor: fct,
-                                    width: img.width,
-                                    height: img.height,
-                                    strict: &cs.mask,
-                                    loose: &cs.loose,
-                                    z: &z,
-                                };
-                                let mut out = refine::refine(dets, &grid, rgb_k.fx, rp, rs);
-                                rs.z = z;
-                                out.retain(|d| d.confidence >= self.min_confidence);
-                                out
+                        match (&self.refine, &f.depth) {
+                            (Some(rp), Some(depth)) => {
+                                let refined =
+                                    refine_frame(dets, img, depth, part.calib, p, rp, cs, rs);
+                                refined
+                                    .into_iter()
+                                    .filter(|d| d.confidence >= self.min_confidence)
+                                    .collect()
                             }
                             _ => dets,
                         }
