@@ -145,10 +145,9 @@ pub fn register(
     s: &mut Scratch,
 ) {
     s.z.clear();
-    s.z.resize(w * h, f32::INFINITY);
     let (dw, dh) = (depth.width as usize, depth.height as usize);
     if depth.m.len() < dw * dh || depth_k.fx == 0.0 || depth_k.fy == 0.0 {
-        s.z.iter_mut().for_each(|z| *z = 0.0);
+        s.z.resize(w * h, 0.0);
         return;
     }
     // q = R·(z·(rx, ry, 1)) + t = z·(rx·R₀ + ry·R₁ + R₂) + t: the ray's rotated direction is a
@@ -223,9 +222,7 @@ pub fn register(
     }
     for y in 0..h {
         let src = &s.padded[(y + 1) * pw + 1..(y + 1) * pw + 1 + w];
-        for (z, &p) in s.z[y * w..(y + 1) * w].iter_mut().zip(src) {
-            *z = if p.is_finite() { p } else { 0.0 };
-        }
+        s.z.extend(src.iter().map(|&p| if p.is_finite() { p } else { 0.0 }));
     }
 }
 
