@@ -114,6 +114,31 @@ pub struct Grid<'a> {
     pub z: &'a [f32],
 }
 
+impl Grid<'_> {
+    /// The cells `[x0, x1) × [y0, y1)` a box covers, grown by `grow` cells on every side and
+    /// clipped to the grid (computed in `f64` and clamped before the casts, so that any box, even
+    /// one outside the image or not finite, gives a valid range).
+    fn cells(&self, d: &Detection, grow: f64) -> (usize, usize, usize, usize) {
+        let f = self.factor.max(1) as f64;
+        let at = |v: f32, up: bool, hi: usize| {
+            let c = v as f64 / f;
+            let c = if up {
+                c.ceil() + grow
+            } else {
+                c.floor() - grow
+            };
+            // A NaN clamps to NaN, which casts to 0.
+            c.clamp(0.0, hi as f64) as usize
+        };
+        (
+            at(d.x0, false, self.w),
+            at(d.y0, false, self.h),
+            at(d.x1, true, self.w),
+            at(d.y1, true, self.h),
+        )
+    }
+}
+
 /// Reusable buffers.
 #[derive(Debug, Default)]
 pub struct Scratch {
@@ -448,24 +473,11 @@ pub fn refine(
     {
         return dets;
     }
-    let f = g.factor.max(1) as f64;
-    let cells = |d: &Detection| {
-        let c = |v: f32, hi: usize, up: bool| {
-            let v = (v as f64 / f).max(0.0);
-            (if up { v.ceil() } else { v.floor() } as usize).min(hi)
-        };
-        (
-            c(d.x0, w, false),
-            c(d.y0, h, false),
-            c(d.x1, w, true),
-            c(d.y1, h, true),
-        )
-    };
     let side = |d: &Detection| (d.x1 - d.x0).max(d.y1 - d.y0) as f64;
     // 2. Each box's depth.
     let mut zs = Vec::with_capacity(dets.len());
     for d in &dets {
-        let (bx0, by0, bx1, by1) = cells(d);
+        let (bx0, by0, bx1, by1) = g.cells(d, 0.0);
         s.values.clear();
         for y in by0..by1 {
             for x in bx0..bx1 {
@@ -590,10 +602,8 @@ fn refine_box(
     }
     // The component holding most of the box's strict pixels.
     let mut votes = vec![0u32; comps.len() + 1];
-    let bx0 = ((d.x0 as f64 / f).floor().max(0.0) as usize).max(wx0);
-    let by0 = ((d.y0 as f64 / f).floor().max(0.0) as usize).max(wy0);
-    let bx1 = ((d.x1 as f64 / f).ceil().max(0.0) as usize).min(wx1);
-    let by1 = ((d.y1 as f64 / f).ceil().max(0.0) as usize).min(wy1);
+    let (bx0, by0, bx1, by1) = g.cells(d, 0.0);
+    let (bx0, by0, bx1, by1) = (bx0.max(wx0), by0.max(wy0), bx1.min(wx1), by1.min(wy1));
     for y in by0..by1 {
         for x in bx0..bx1 {
             if g.strict[y * w + x] != 0 {
@@ -636,22 +646,10 @@ fn seeds(
     s: &mut Scratch,
 ) {
     let (w, h) = (g.w, g.h);
-    let f = g.factor.max(1) as f64;
     s.cover.clear();
     s.cover.resize(w * h, 0);
     for d in out.iter() {
-        // In f64 and clamped before the casts: any box, even one outside the image, is safe.
-        let at = |v: f32, up: bool, hi: usize| {
-            let c = v as f64 / f;
-            let c = if up { c.ceil() + 2.0 } else { c.floor() - 2.0 };
-            if c.is_nan() {
-                0
-            } else {
-                c.clamp(0.0, hi as f64) as usize
-            }
-        };
-        let (x0, y0) = (at(d.x0, false, w), at(d.y0, false, h));
-        let (x1, y1) = (at(d.x1, true, w), at(d.y1, true, h));
+        let (x0, y0, x1, y1) = g.cells(d, 2.0);
         for y in y0..y1 {
             s.cover[y * w + x0..y * w + x1.max(x0)]
                 .iter_mut()
