@@ -81,6 +81,17 @@ pub enum FrameError {
 
 /// Decode the images `needs` asks for.
 pub fn decode(session: Arc<str>, raw: &RawFrame, needs: Needs) -> Result<Frame, FrameError> {
+    decode_reusing(session, raw, needs, Vec::new())
+}
+
+/// [`decode`], with the pixels of an earlier frame's colour image to decode a JPEG into (see
+/// [`image::decode_rgb_compressed_into`]).
+pub fn decode_reusing(
+    session: Arc<str>,
+    raw: &RawFrame,
+    needs: Needs,
+    spare: Vec<u8>,
+) -> Result<Frame, FrameError> {
     let frame = raw.frame;
     let cdr = |role: &'static str| {
         move |e: CdrError| FrameError::Cdr {
@@ -94,7 +105,7 @@ pub fn decode(session: Arc<str>, raw: &RawFrame, needs: Needs) -> Result<Frame, 
         Some(match raw.rgb.0 {
             MsgType::CompressedImage => {
                 let m = ros2::CompressedImage::decode(&raw.rgb.1).map_err(cdr("colour"))?;
-                image::decode_rgb_compressed(&m.format, m.data).map_err(img)?
+                image::decode_rgb_compressed_into(&m.format, m.data, spare).map_err(img)?
             }
             _ => {
                 let m = ros2::Image::decode(&raw.rgb.1).map_err(cdr("colour"))?;

@@ -122,8 +122,20 @@ pub fn compressed_size(data: &[u8]) -> Option<(u32, u32)> {
 
 /// Decode a CompressedImage colour payload (JPEG or PNG) to RGB8.
 pub fn decode_rgb_compressed(format: &str, data: &[u8]) -> Result<RgbImage, ImageError> {
+    decode_rgb_compressed_into(format, data, Vec::new())
+}
+
+/// [`decode_rgb_compressed`], decoding a JPEG into `spare` (the pixels of an image no longer
+/// needed). A 1080p frame is 6 MB: a fresh buffer for every frame costs its zeroing and, once
+/// the allocator has given the memory back, the kernel's page faults — about 5 % of a frame
+/// pass. `spare` may have any size; it is resized.
+pub fn decode_rgb_compressed_into(
+    format: &str,
+    data: &[u8],
+    spare: Vec<u8>,
+) -> Result<RgbImage, ImageError> {
     match compressed_kind(format, data) {
-        Some("jpeg") => decode_jpeg(data),
+        Some("jpeg") => decode_jpeg(data, spare),
         Some("png") => {
             let img = decode_png(data, "colour")?;
             png_to_rgb(img)
@@ -136,7 +148,7 @@ pub fn decode_rgb_compressed(format: &str, data: &[u8]) -> Result<RgbImage, Imag
     }
 }
 
-fn decode_jpeg(data: &[u8]) -> Result<RgbImage, ImageError> {
+fn decode_jpeg(data: &[u8], mut pixels: Vec<u8>) -> Result<RgbImage, ImageError> {
     use zune_jpeg::zune_core::bytestream::ZCursor;
     use zune_jpeg::zune_core::colorspace::ColorSpace;
     use zune_jpeg::zune_core::options::DecoderOptions;
@@ -147,16 +159,21 @@ fn decode_jpeg(data: &[u8]) -> Result<RgbImage, ImageError> {
     if let Some((w, h)) = compressed_size(data) {
         check_pixels("colour", w, h)?;
     }
+    let jpeg = |e| corrupt("colour", format!("JPEG: {e:?}"));
     let mut dec = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(data), opts);
-    let pixels = dec
-        .decode()
-        .map_err(|e| corrupt("colour", format!("JPEG: {e:?}")))?;
+    dec.decode_headers().map_err(jpeg)?;
     let (w, h) = dec
         .dimensions()
         .ok_or_else(|| corrupt("colour", "JPEG without dimensions"))?;
-    if pixels.len() != w * h * 3 {
+    let size = dec
+        .output_buffer_size()
+        .ok_or_else(|| corrupt("colour", "JPEG without dimensions"))?;
+    if size != w * h * 3 {
         return Err(corrupt("colour", "JPEG decoded to an unexpected size"));
     }
+    // Every byte is written by the decoder; the old contents of a reused buffer do not matter.
+    pixels.resize(size, 0);
+    dec.decode_into(&mut pixels).map_err(jpeg)?;
     Ok(RgbImage {
         width: w as u32,
         height: h as u32,

@@ -878,6 +878,8 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
     let psize = partition_size();
     let mut lost_frames = 0u64;
     let mut lost_places = Vec::new();
+    // Colour buffers of decoded frames, reused partition after partition.
+    let mut spare: Vec<Vec<u8>> = Vec::new();
     for idx in indexes.iter() {
         let session: Arc<str> = idx.session.as_str().into();
         let calib = idx.calib();
@@ -886,9 +888,13 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
         let mut process =
             |buf: &mut Vec<RawFrame>, running: &mut Vec<Running<'_>>| -> Result<(), RunError> {
                 buf.sort_by_key(|r| r.frame);
+                let reuse: Vec<Vec<u8>> = (0..buf.len())
+                    .map(|_| spare.pop().unwrap_or_default())
+                    .collect();
                 let decoded: Vec<Result<Frame, frame::FrameError>> = buf
                     .par_iter()
-                    .map(|r| frame::decode(session.clone(), r, needs))
+                    .zip(reuse)
+                    .map(|(r, px)| frame::decode_reusing(session.clone(), r, needs, px))
                     .collect();
                 let mut frames = Vec::with_capacity(decoded.len());
                 for (d, raw) in decoded.into_iter().zip(buf.iter()) {
@@ -953,6 +959,8 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
                 }
                 task.inc(buf.len() as u64);
                 buf.clear();
+                // The colour pixels go to the next partition's decoding.
+                spare.extend(frames.into_iter().filter_map(|f| f.rgb.map(|i| i.data)));
                 Ok(())
             };
         let streamed = mcap_reader::stream_frames(idx, opts.mode, &mut |raw| {

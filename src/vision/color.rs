@@ -131,6 +131,8 @@ pub struct Scratch {
     labels: Vec<u32>,
     parent: Vec<u32>,
     dist: Vec<u16>,
+    /// One reduced row's block means (red, green, blue) while classifying.
+    means: Vec<i32>,
 }
 
 /// A component's extent in reduced pixels (inclusive) and its pixel count.
@@ -237,80 +239,134 @@ fn merge_fragments(dets: &mut Vec<Detection>, p: &ColorParams, f: f32) {
     }
 }
 
+/// Step 1 (downsample and classify) for the whole frame, one reduced row at a time: the row's
+/// block means first ([`block_means`]), then the colour rules over them ([`classify_row`]).
+///
+/// Two passes instead of one per-pixel loop: the rules then run over plain `i32` rows with no
+/// branches and no bounds checks, which the compiler turns into vector code (the one-pass loop
+/// was the detector's largest cost, about 27 cycles a reduced pixel).
 fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scratch) {
     let Scratch {
         mask,
         loose,
         red,
         luma,
+        means,
         ..
     } = s;
     let (w, h, f) = (w as usize, h as usize, f as usize);
-    let stride = img.width as usize * 3;
-    mask.clear();
-    mask.resize(w * h, 0);
-    red.clear();
-    red.resize(w * h, 0);
-    luma.clear();
-    luma.resize(w * h, 0);
+    for v in [&mut *mask, &mut *red, &mut *luma] {
+        v.clear();
+        v.resize(w * h, 0);
+    }
     loose.clear();
     if p.loose_rb_min.is_some() {
         loose.resize(w * h, 0);
     }
-    let loose_rb = p.loose_rb_min.unwrap_or(i32::MAX);
-    let n = (f * f) as i32;
-    let shift = (n as u32).is_power_of_two().then(|| n.trailing_zeros());
+    means.resize(3 * w, 0);
     for y in 0..h {
-        let row = &mut mask[y * w..(y + 1) * w];
-        // The default factor 2 reads its two source rows as 6-byte pairs (no inner loops).
-        let pair = (f == 2).then(|| {
-            (
-                &img.data[2 * y * stride..2 * y * stride + w * 6],
-                &img.data[(2 * y + 1) * stride..(2 * y + 1) * stride + w * 6],
-            )
-        });
-        for (x, m) in row.iter_mut().enumerate() {
-            let (mut r, mut g, mut b) = (0i32, 0i32, 0i32);
-            if let Some((r0, r1)) = pair {
-                let (a, c) = (&r0[x * 6..x * 6 + 6], &r1[x * 6..x * 6 + 6]);
-                r = a[0] as i32 + a[3] as i32 + c[0] as i32 + c[3] as i32;
-                g = a[1] as i32 + a[4] as i32 + c[1] as i32 + c[4] as i32;
-                b = a[2] as i32 + a[5] as i32 + c[2] as i32 + c[5] as i32;
-            } else {
-                for dy in 0..f {
-                    let base = (y * f + dy) * stride + x * f * 3;
-                    for px in img.data[base..base + f * 3].chunks_exact(3) {
-                        r += px[0] as i32;
-                        g += px[1] as i32;
-                        b += px[2] as i32;
-                    }
-                }
+        block_means(img, f, y, w, means);
+        let (r, rest) = means.split_at(w);
+        let (g, b) = rest.split_at(w);
+        let row = y * w..(y + 1) * w;
+        let rows = Rows {
+            mask: &mut mask[row.clone()],
+            red: &mut red[row.clone()],
+            luma: &mut luma[row.clone()],
+            loose: loose.get_mut(row),
+        };
+        classify_row(p, (r, g, &b[..w]), rows);
+    }
+}
+
+/// The means of the `f × f` blocks of reduced row `y`: red, green and blue, `w` each, one after
+/// another in `out`. Sums are non-negative, so for the default factor 2 a shift is the division.
+fn block_means(img: &RgbImage, f: usize, y: usize, w: usize, out: &mut [i32]) {
+    let stride = img.width as usize * 3;
+    let (r, rest) = out.split_at_mut(w);
+    let (g, b) = rest.split_at_mut(w);
+    if f == 2 {
+        let r0 = &img.data[2 * y * stride..2 * y * stride + w * 6];
+        let r1 = &img.data[(2 * y + 1) * stride..(2 * y + 1) * stride + w * 6];
+        // Pixel pairs as arrays, so that every index is known in bounds (the loop vectorises).
+        let rows = r0.as_chunks::<6>().0.iter().zip(r1.as_chunks::<6>().0);
+        for ((((a, c), r), g), b) in rows.zip(r.iter_mut()).zip(g.iter_mut()).zip(b.iter_mut()) {
+            *r = (a[0] as i32 + a[3] as i32 + c[0] as i32 + c[3] as i32) >> 2;
+            *g = (a[1] as i32 + a[4] as i32 + c[1] as i32 + c[4] as i32) >> 2;
+            *b = (a[2] as i32 + a[5] as i32 + c[2] as i32 + c[5] as i32) >> 2;
+        }
+        return;
+    }
+    block_means_any(img, f, y, w, (r, g, b));
+}
+
+/// [`block_means`] for any factor, one block at a time.
+fn block_means_any(
+    img: &RgbImage,
+    f: usize,
+    y: usize,
+    w: usize,
+    (r, g, b): (&mut [i32], &mut [i32], &mut [i32]),
+) {
+    let stride = img.width as usize * 3;
+    let n = (f * f) as i32;
+    for x in 0..w {
+        let (mut sr, mut sg, mut sb) = (0i32, 0i32, 0i32);
+        for dy in 0..f {
+            let base = (y * f + dy) * stride + x * f * 3;
+            for px in img.data[base..base + f * 3].chunks_exact(3) {
+                sr += px[0] as i32;
+                sg += px[1] as i32;
+                sb += px[2] as i32;
             }
-            // Sums are non-negative, so a shift equals the division when n is a power of two
-            // (the default factor 2): no integer division in this per-pixel loop.
-            let (r, g, b) = match shift {
-                Some(k) => (r >> k, g >> k, b >> k),
-                None => (r / n, g / n, b / n),
-            };
-            let rg = r - g;
-            red[y * w + x] = rg.clamp(0, 255) as u8;
-            luma[y * w + x] = ((r + g + b) / 3).clamp(0, 255) as u8;
-            let apple = (rg
-                >= p.red_min
-                    .saturating_add(p.brown_slope.saturating_mul((g - b).max(0)))
-                && g - b <= p.pink_max)
-                || rg >= p.strong_red_min
-                || (rg >= p.yellow_red_min && r - b >= p.yellow_blue_min && r >= p.yellow_r_min);
-            *m = apple as u8;
-            if let Some(l) = loose.get_mut(y * w + x) {
-                *l = (apple || (rg >= 0 && r - b >= loose_rb)) as u8;
-            }
+        }
+        (r[x], g[x], b[x]) = (sr / n, sg / n, sb / n);
+    }
+}
+
+/// One reduced row's outputs of [`classify_row`].
+struct Rows<'a> {
+    mask: &'a mut [u8],
+    red: &'a mut [u8],
+    luma: &'a mut [u8],
+    loose: Option<&'a mut [u8]>,
+}
+
+/// The colour rules (module docs, step 1) over one row of block means `(r, g, b)`: the strict
+/// mask, redness `r − g` and brightness, and the loose mask when asked for. Non-short-circuit
+/// `&`/`|` keep the loop branch-free.
+fn classify_row(p: &ColorParams, (r, g, b): (&[i32], &[i32], &[i32]), out: Rows<'_>) {
+    // The thresholds as plain locals, clamped to ±4,096 so that the sums below cannot overflow:
+    // r − g, g − b and r − b lie within ±255, so a threshold beyond ±4,096 acts as one at ±4,096
+    // (the saturating arithmetic of the rule's definition only matters for such values).
+    let c = |v: i32| v.clamp(-4096, 4096);
+    let (red_min, slope, pink_max) = (c(p.red_min), c(p.brown_slope), c(p.pink_max));
+    let (strong, yellow_rg, yellow_rb) = (
+        c(p.strong_red_min),
+        c(p.yellow_red_min),
+        c(p.yellow_blue_min),
+    );
+    let (yellow_r, loose_rb) = (c(p.yellow_r_min), c(p.loose_rb_min.unwrap_or(4096)));
+    let apple = move |r: i32, g: i32, b: i32| {
+        let (rg, gb) = (r - g, g - b);
+        ((rg >= red_min + slope * gb.max(0)) & (gb <= pink_max))
+            | (rg >= strong)
+            | ((rg >= yellow_rg) & (r - b >= yellow_rb) & (r >= yellow_r))
+    };
+    let px = r.iter().zip(g).zip(b);
+    let outs = out.mask.iter_mut().zip(out.red.iter_mut()).zip(out.luma.iter_mut());
+    for (((&r, &g), &b), ((m, red), luma)) in px.clone().zip(outs) {
+        *red = (r - g).clamp(0, 255) as u8;
+        *luma = ((r + g + b) as u32 / 3).min(255) as u8;
+        *m = apple(r, g, b) as u8;
+    }
+    if let Some(loose) = out.loose {
+        for (((&r, &g), &b), l) in px.zip(loose.iter_mut()) {
+            *l = (apple(r, g, b) | ((r - g >= 0) & (r - b >= loose_rb))) as u8;
         }
     }
 }
 
-/// Remove mask pixels on strong edges of the redness (r − g) channel (Sobel magnitude / 8 ≥ `edge_max`):
-/// the rim of a front apple against one behind it, which colour alone cannot separate.
 fn cut_edges(mask: &mut [u8], red: &[u8], w: usize, h: usize, edge_max: f32) {
     let t = (edge_max.clamp(0.0, 1e6) * 8.0) as i64;
     let t2 = t * t;
@@ -348,26 +404,51 @@ fn close(mask: &mut [u8], tmp: &mut Vec<u8>, w: usize, h: usize) {
 /// One 3×3 dilation (`dilate`) or erosion of `mask`, separable; outside the image counts as
 /// background for the dilation and as foreground for the erosion.
 pub(super) fn morph(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate: bool) {
-    let op = |a: u8, b: u8| if dilate { a | b } else { a & b };
-    let edge = if dilate { 0 } else { 1 };
-    for y in 0..h {
-        let src = &mask[y * w..(y + 1) * w];
-        let dst = &mut tmp[y * w..(y + 1) * w];
-        for x in 0..w {
-            let l = if x > 0 { src[x - 1] } else { edge };
-            let r = if x + 1 < w { src[x + 1] } else { edge };
-            dst[x] = op(op(l, src[x]), r);
+    if dilate {
+        morph_op::<true>(mask, tmp, w, h);
+    } else {
+        morph_op::<false>(mask, tmp, w, h);
+    }
+}
+
+/// [`morph`] for one operation, with the image edges handled apart so that the inner loops over
+/// whole rows have no branches (they vectorise; a check per pixel made this several times
+/// slower).
+fn morph_op<const DILATE: bool>(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize) {
+    let op = |a: u8, b: u8| if DILATE { a | b } else { a & b };
+    let edge = if DILATE { 0 } else { 1 };
+    if w == 0 || h == 0 || mask.len() < w * h || tmp.len() < w * h {
+        return;
+    }
+    for (src, dst) in mask.chunks_exact(w).zip(tmp.chunks_exact_mut(w)).take(h) {
+        if w == 1 {
+            dst[0] = op(op(edge, src[0]), edge);
+            continue;
+        }
+        dst[0] = op(op(edge, src[0]), src[1]);
+        dst[w - 1] = op(op(src[w - 2], src[w - 1]), edge);
+        for (d, s) in dst[1..w - 1].iter_mut().zip(src.windows(3)) {
+            *d = op(op(s[0], s[1]), s[2]);
         }
     }
     for y in 0..h {
-        for x in 0..w {
-            let u = if y > 0 { tmp[(y - 1) * w + x] } else { edge };
-            let d = if y + 1 < h {
-                tmp[(y + 1) * w + x]
-            } else {
-                edge
-            };
-            mask[y * w + x] = op(op(u, tmp[y * w + x]), d);
+        let row = |r: usize| &tmp[r * w..(r + 1) * w];
+        let out = &mut mask[y * w..(y + 1) * w];
+        match (y > 0, y + 1 < h) {
+            (true, true) => {
+                let (u, m, d) = (row(y - 1), row(y), row(y + 1));
+                for (((o, &u), &m), &d) in out.iter_mut().zip(u).zip(m).zip(d) {
+                    *o = op(op(u, m), d);
+                }
+            }
+            (up, down) => {
+                let m = row(y);
+                for (x, o) in out.iter_mut().enumerate() {
+                    let u = if up { tmp[(y - 1) * w + x] } else { edge };
+                    let d = if down { tmp[(y + 1) * w + x] } else { edge };
+                    *o = op(op(u, m[x]), d);
+                }
+            }
         }
     }
 }
@@ -894,5 +975,82 @@ mod tests {
             data: vec![0; 10],
         };
         assert!(run(&short).is_empty());
+    }
+
+    #[test]
+    fn the_vectorised_classification_matches_the_rules_pixel_by_pixel() {
+        // Noise over the whole colour cube, so that every rule and its boundaries are hit.
+        let (w, h) = (64u32, 48u32);
+        let mut r = crate::learn::rng::Rng::new(11, 0);
+        let data = (0..w * h * 3).map(|_| r.below(256) as u8).collect();
+        let img = RgbImage {
+            width: w,
+            height: h,
+            data,
+        };
+        let p = ColorParams {
+            loose_rb_min: Some(20),
+            ..ColorParams::default()
+        };
+        let mut s = Scratch::default();
+        classify(&img, &p, 2, w / 2, h / 2, &mut s);
+        let (rw, rh) = ((w / 2) as usize, (h / 2) as usize);
+        let mut fast = vec![0i32; 3 * rw];
+        let mut any = vec![0i32; 3 * rw];
+        for y in 0..rh {
+            block_means(&img, 2, y, rw, &mut fast);
+            let (ar, rest) = any.split_at_mut(rw);
+            let (ag, ab) = rest.split_at_mut(rw);
+            block_means_any(&img, 2, y, rw, (ar, ag, ab));
+            assert_eq!(fast, any, "row {y}");
+            for x in 0..rw {
+                let (r, g, b) = (fast[x], fast[rw + x], fast[2 * rw + x]);
+                let (rg, gb) = (r - g, g - b);
+                let apple = (rg >= p.red_min + p.brown_slope * gb.max(0) && gb <= p.pink_max)
+                    || rg >= p.strong_red_min
+                    || (rg >= p.yellow_red_min
+                        && r - b >= p.yellow_blue_min
+                        && r >= p.yellow_r_min);
+                let i = y * rw + x;
+                assert_eq!(s.mask[i], apple as u8, "strict at ({x}, {y})");
+                assert_eq!(s.loose[i], (apple || (rg >= 0 && r - b >= 20)) as u8);
+                assert_eq!(s.red[i], rg.clamp(0, 255) as u8);
+                assert_eq!(s.luma[i], ((r + g + b) / 3) as u8);
+            }
+        }
+        assert!(s.mask.contains(&1) && s.mask.contains(&0));
+    }
+
+    #[test]
+    fn dilation_and_erosion_match_their_definition_at_every_pixel_and_edge() {
+        let mut r = crate::learn::rng::Rng::new(12, 0);
+        for (w, h) in [(1, 1), (1, 5), (5, 1), (2, 2), (17, 9), (64, 33)] {
+            let mask: Vec<u8> = (0..w * h).map(|_| (r.below(3) > 0) as u8).collect();
+            for dilate in [true, false] {
+                // 3×3 neighbourhood; outside is 0 for the dilation and 1 for the erosion.
+                let at = |x: isize, y: isize| {
+                    if x < 0 || y < 0 || x >= w as isize || y >= h as isize {
+                        (!dilate) as u8
+                    } else {
+                        mask[y as usize * w + x as usize]
+                    }
+                };
+                let mut got = mask.clone();
+                morph(&mut got, &mut vec![0; w * h], w, h, dilate);
+                for y in 0..h as isize {
+                    for x in 0..w as isize {
+                        let n = (-1..=1).flat_map(|dy| (-1..=1).map(move |dx| (dx, dy)));
+                        let mut vals = n.map(|(dx, dy)| at(x + dx, y + dy));
+                        let want = if dilate {
+                            vals.any(|v| v == 1)
+                        } else {
+                            vals.all(|v| v == 1)
+                        };
+                        let i = y as usize * w + x as usize;
+                        assert_eq!(got[i], want as u8, "{w}×{h} dilate {dilate} at ({x}, {y})");
+                    }
+                }
+            }
+        }
     }
 }

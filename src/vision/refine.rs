@@ -237,10 +237,14 @@ pub fn register(
             // floor() of values above −1, shifted by the spare cell: truncation.
             let (x, y) = ((cu + 1.0) as usize, (cv + 1.0) as usize);
             let at = y * pw + x;
-            for cell in [at, at + 1, at + pw, at + pw + 1] {
-                let c = &mut s.padded[cell];
-                if q2 < *c {
-                    *c = q2;
+            // Nearest wins, without branches: which point is nearer is as good as random, and
+            // a mispredicted branch per cell cost more than the rest of the registration.
+            for row in [at, at + pw] {
+                if let Some(pair) = s.padded.get_mut(row..row + 2) {
+                    for c in pair {
+                        let v = *c;
+                        *c = if q2 < v { q2 } else { v };
+                    }
                 }
             }
         }
