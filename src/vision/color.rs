@@ -476,10 +476,9 @@ pub(super) fn components(
     parent.clear();
     parent.push(0);
     for y in 0..h {
-        for x in 0..w {
-            if mask[y * w + x] == 0 {
-                continue;
-            }
+        let row = &mask[y * w..(y + 1) * w];
+        let mut x = next_set(row, 0);
+        while x < w {
             let mut best = 0u32;
             let mut neigh = [0u32; 4];
             if x > 0 {
@@ -511,17 +510,17 @@ pub(super) fn components(
                 parent.push(best);
             }
             labels[y * w + x] = best;
+            x = next_set(row, x + 1);
         }
     }
     // Dense relabelling.
     let mut dense = vec![0u32; parent.len()];
     let mut comps: Vec<Comp> = Vec::new();
     for y in 0..h {
-        for x in 0..w {
+        let row = &mask[y * w..(y + 1) * w];
+        let mut x = next_set(row, 0);
+        while x < w {
             let l = labels[y * w + x];
-            if l == 0 {
-                continue;
-            }
             let root = find(parent, l) as usize;
             if dense[root] == 0 {
                 comps.push(Comp {
@@ -540,9 +539,26 @@ pub(super) fn components(
             c.x1 = c.x1.max(x as u32);
             c.y1 = y as u32;
             c.area += 1;
+            x = next_set(row, x + 1);
         }
     }
     comps
+}
+
+/// The first position at or after `x` where `row` is not 0 (`row.len()` if none), eight bytes
+/// at a time: masks are mostly background, and labelling skipped it one pixel at a time.
+fn next_set(row: &[u8], mut x: usize) -> usize {
+    while let Some(bytes) = row.get(x..x + 8) {
+        let word = u64::from_le_bytes(bytes.try_into().expect("eight bytes"));
+        if word != 0 {
+            return x + (word.trailing_zeros() / 8) as usize;
+        }
+        x += 8;
+    }
+    while x < row.len() && row[x] == 0 {
+        x += 1;
+    }
+    x.min(row.len())
 }
 
 /// A candidate apple centre inside a component (box-local reduced pixels).
@@ -1052,5 +1068,53 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn labelling_matches_a_flood_fill_on_sparse_and_dense_masks() {
+        let mut r = crate::learn::rng::Rng::new(13, 0);
+        for (w, h, ones) in [(1, 1, 2), (7, 3, 2), (37, 21, 10), (64, 40, 2), (45, 30, 1)] {
+            // About one pixel in `ones` set (clusters through the 8-neighbourhood).
+            let mask: Vec<u8> = (0..w * h).map(|_| (r.below(ones) == 0) as u8).collect();
+            let (mut labels, mut parent) = (Vec::new(), Vec::new());
+            let comps = components(&mask, w, h, &mut labels, &mut parent);
+            // Flood fill in raster order: the same dense labels and extents.
+            let mut want = vec![0u32; w * h];
+            let mut n = 0;
+            for start in 0..w * h {
+                if mask[start] == 0 || want[start] != 0 {
+                    continue;
+                }
+                n += 1;
+                let (mut area, mut stack) = (0, vec![start]);
+                want[start] = n;
+                let (mut x0, mut x1, mut y1) = (usize::MAX, 0, 0);
+                while let Some(i) = stack.pop() {
+                    let (x, y) = (i % w, i / w);
+                    (area, x0, x1, y1) = (area + 1, x0.min(x), x1.max(x), y1.max(y));
+                    for (dx, dy) in (-1isize..=1).flat_map(|a| (-1isize..=1).map(move |b| (a, b))) {
+                        let (nx, ny) = (x as isize + dx, y as isize + dy);
+                        if nx < 0 || ny < 0 || nx >= w as isize || ny >= h as isize {
+                            continue;
+                        }
+                        let j = ny as usize * w + nx as usize;
+                        if mask[j] == 1 && want[j] == 0 {
+                            want[j] = n;
+                            stack.push(j);
+                        }
+                    }
+                }
+                let c = comps[n as usize - 1];
+                assert_eq!(
+                    (c.area, c.x0, c.x1, c.y0, c.y1),
+                    (area, x0 as u32, x1 as u32, (start / w) as u32, y1 as u32)
+                );
+            }
+            assert_eq!(labels, want, "{w}×{h}");
+            assert_eq!(comps.len(), n as usize);
+        }
+        assert_eq!(next_set(&[0; 20], 3), 20);
+        assert_eq!(next_set(&[0, 0, 0, 0, 0, 0, 0, 0, 0, 1], 0), 9);
+        assert_eq!(next_set(&[1, 0, 0, 0, 0, 0, 0, 0, 0, 1], 1), 9);
     }
 }
