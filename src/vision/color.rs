@@ -288,12 +288,32 @@ fn block_means(img: &RgbImage, f: usize, y: usize, w: usize, out: &mut [i32]) {
     if f == 2 {
         let r0 = &img.data[2 * y * stride..2 * y * stride + w * 6];
         let r1 = &img.data[(2 * y + 1) * stride..(2 * y + 1) * stride + w * 6];
-        // Pixel pairs as arrays, so that every index is known in bounds (the loop vectorises).
-        let rows = r0.as_chunks::<6>().0.iter().zip(r1.as_chunks::<6>().0);
-        for ((((a, c), r), g), b) in rows.zip(r.iter_mut()).zip(g.iter_mut()).zip(b.iter_mut()) {
-            *r = (a[0] as i32 + a[3] as i32 + c[0] as i32 + c[3] as i32) >> 2;
-            *g = (a[1] as i32 + a[4] as i32 + c[1] as i32 + c[4] as i32) >> 2;
-            *b = (a[2] as i32 + a[5] as i32 + c[2] as i32 + c[5] as i32) >> 2;
+        // The two rows' sum first (a plain vector loop), then the pixel pairs of that sum, as
+        // arrays so that every index is known to be in bounds.
+        let mut pairs = [[0u16; 6]; 64];
+        for (((r0, r1), r), (g, b)) in r0
+            .as_chunks::<384>()
+            .0
+            .iter()
+            .zip(r1.as_chunks::<384>().0)
+            .zip(r.chunks_exact_mut(64))
+            .zip(g.chunks_exact_mut(64).zip(b.chunks_exact_mut(64)))
+        {
+            for (p, (a, c)) in pairs.as_flattened_mut().iter_mut().zip(r0.iter().zip(r1)) {
+                *p = *a as u16 + *c as u16;
+            }
+            for (i, p) in pairs.iter().enumerate() {
+                r[i] = ((p[0] + p[3]) >> 2) as i32;
+                g[i] = ((p[1] + p[4]) >> 2) as i32;
+                b[i] = ((p[2] + p[5]) >> 2) as i32;
+            }
+        }
+        // The last pixels of a row that is not a whole number of 64.
+        for x in w / 64 * 64..w {
+            let (a, c) = (&r0[6 * x..6 * x + 6], &r1[6 * x..6 * x + 6]);
+            r[x] = (a[0] as i32 + a[3] as i32 + c[0] as i32 + c[3] as i32) >> 2;
+            g[x] = (a[1] as i32 + a[4] as i32 + c[1] as i32 + c[4] as i32) >> 2;
+            b[x] = (a[2] as i32 + a[5] as i32 + c[2] as i32 + c[5] as i32) >> 2;
         }
         return;
     }
@@ -792,18 +812,22 @@ fn split(
     // Marker-controlled watershed on the distance transform: flood from the kept peaks, highest
     // distance first, so regions meet at the necks between apples.
     let mut owner: Vec<u32> = vec![u32::MAX; bw * bh];
+    // Highest distance first, then lowest index: one u64 key (distance above, the index's
+    // complement below) orders as (dist, Reverse(index)) and compares in one instruction.
+    let key = |i: usize| (dist[i] as u64) << 32 | (u32::MAX - i as u32) as u64;
     let mut heap = std::collections::BinaryHeap::new();
     for (j, k) in kept.iter().enumerate() {
         let i = k.y * bw + k.x;
         owner[i] = j as u32;
-        heap.push((dist[i], std::cmp::Reverse(i)));
+        heap.push(key(i));
     }
     let mut ext: Vec<(usize, usize, usize, usize, u32)> = kept
         .iter()
         .map(|_| (usize::MAX, usize::MAX, 0, 0, 0))
         .collect();
     let mut redness = vec![0u64; kept.len()];
-    while let Some((_, std::cmp::Reverse(i))) = heap.pop() {
+    while let Some(k) = heap.pop() {
+        let i = (u32::MAX - k as u32) as usize;
         let (bx, by) = (i % bw, i / bw);
         let j = owner[i];
         let gi = (c.y0 as usize + by - 1) * w + c.x0 as usize + bx - 1;
@@ -826,7 +850,7 @@ fn split(
         ] {
             if member[q] && owner[q] == u32::MAX {
                 owner[q] = j;
-                heap.push((dist[q], std::cmp::Reverse(q)));
+                heap.push(key(q));
             }
         }
     }
@@ -996,7 +1020,8 @@ mod tests {
     #[test]
     fn the_vectorised_classification_matches_the_rules_pixel_by_pixel() {
         // Noise over the whole colour cube, so that every rule and its boundaries are hit.
-        let (w, h) = (64u32, 48u32);
+        // 77 reduced pixels a row: one whole run of 64 and a rest.
+        let (w, h) = (154u32, 48u32);
         let mut r = crate::learn::rng::Rng::new(11, 0);
         let data = (0..w * h * 3).map(|_| r.below(256) as u8).collect();
         let img = RgbImage {
