@@ -736,6 +736,8 @@ fn mask_le(values: &[f32; GROUP], threshold: f32) -> Mask {
 trait GroupOps {
     fn mask_le(values: &[f32; GROUP], threshold: f32) -> Mask;
     fn add_masked(out: &mut [f64; GROUP], m: Mask, v: f64);
+    /// One more vote for the rows of `m`.
+    fn count_masked(votes: &mut [u16; GROUP], m: Mask);
 }
 
 /// Plain Rust, vectorised by the compiler.
@@ -751,6 +753,13 @@ impl GroupOps for Portable {
     fn add_masked(out: &mut [f64; GROUP], m: Mask, v: f64) {
         for (j, o) in out.iter_mut().enumerate() {
             *o += if (m >> j) & 1 == 1 { v } else { 0.0 };
+        }
+    }
+
+    #[inline(always)]
+    fn count_masked(votes: &mut [u16; GROUP], m: Mask) {
+        for (j, o) in votes.iter_mut().enumerate() {
+            *o += ((m >> j) & 1) as u16;
         }
     }
 }
@@ -791,6 +800,17 @@ impl GroupOps for Avx512 {
             }
         }
     }
+
+    #[inline(always)]
+    fn count_masked(votes: &mut [u16; GROUP], m: Mask) {
+        use std::arch::x86_64::*;
+        // SAFETY: as above (BW for 16-bit lanes); one load and one store of the 32 counts.
+        unsafe {
+            let p = votes.as_mut_ptr() as *mut __m512i;
+            let o = _mm512_loadu_si512(p as *const __m512i);
+            _mm512_storeu_si512(p, _mm512_mask_add_epi16(o, m, o, _mm512_set1_epi16(1)));
+        }
+    }
 }
 
 impl Tree {
@@ -801,7 +821,7 @@ impl Tree {
         pool: &Prepared,
         groups: (usize, usize),
         k: usize,
-        acc: &mut [f64],
+        (acc, votes): (&mut [f64], &mut [u16]),
         s: &mut Scratch,
     ) {
         #[cfg(target_arch = "x86_64")]
@@ -810,14 +830,14 @@ impl Tree {
             && std::arch::is_x86_feature_detected!("avx512vl")
         {
             // SAFETY: `add_to_avx512` only requires these features, which the CPU has reported.
-            return unsafe { self.add_to_avx512(pool, groups, k, acc, s) };
+            return unsafe { self.add_to_avx512(pool, groups, k, (acc, votes), s) };
         }
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: `add_to_avx2` only requires AVX2, which the CPU has just reported.
-            return unsafe { self.add_to_avx2(pool, groups, k, acc, s) };
+            return unsafe { self.add_to_avx2(pool, groups, k, (acc, votes), s) };
         }
-        self.add_to_any::<Portable>(pool, groups, k, acc, s)
+        self.add_to_any::<Portable>(pool, groups, k, (acc, votes), s)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -827,10 +847,10 @@ impl Tree {
         pool: &Prepared,
         groups: (usize, usize),
         k: usize,
-        acc: &mut [f64],
+        (acc, votes): (&mut [f64], &mut [u16]),
         s: &mut Scratch,
     ) {
-        self.add_to_any::<Avx512>(pool, groups, k, acc, s)
+        self.add_to_any::<Avx512>(pool, groups, k, (acc, votes), s)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -840,10 +860,10 @@ impl Tree {
         pool: &Prepared,
         groups: (usize, usize),
         k: usize,
-        acc: &mut [f64],
+        (acc, votes): (&mut [f64], &mut [u16]),
         s: &mut Scratch,
     ) {
-        self.add_to_any::<Portable>(pool, groups, k, acc, s)
+        self.add_to_any::<Portable>(pool, groups, k, (acc, votes), s)
     }
 
     /// Add this tree's leaf fractions to `acc` for groups `[g0, g1)` of `pool`: row-major, local
@@ -854,7 +874,7 @@ impl Tree {
         pool: &Prepared,
         (g0, g1): (usize, usize),
         k: usize,
-        acc: &mut [f64],
+        (acc, votes): (&mut [f64], &mut [u16]),
         s: &mut Scratch,
     ) {
         let stride = pool.stride;
@@ -869,10 +889,25 @@ impl Tree {
             let nd = self.nodes[at as usize];
             if nd.feature == LEAF {
                 let leaf = nd.next as usize;
+                let v = if k == 2 {
+                    self.values[2 * leaf + 1]
+                } else {
+                    0.0
+                };
+                // Two classes: nothing to add for a leaf of class 0 only; a vote for one of
+                // class 1 only (nearly every leaf of a full-depth tree is pure).
+                if k == 2 && v == 0.0 {
+                    continue;
+                }
+                let vote = k == 2 && v == 1.0 && !votes.is_empty();
                 for &(g, m) in &s.lists[a..b] {
                     let base = (g as usize - g0) * GROUP;
-                    if k == 2 {
-                        let v = self.values[2 * leaf + 1];
+                    if vote {
+                        let out: &mut [u16; GROUP] = (&mut votes[base..base + GROUP])
+                            .try_into()
+                            .expect("whole groups");
+                        O::count_masked(out, m);
+                    } else if k == 2 {
                         let out: &mut [f64; GROUP] = (&mut acc[base..base + GROUP])
                             .try_into()
                             .expect("whole groups");
@@ -1013,8 +1048,10 @@ impl Forest {
         let scale = 1.0 / self.trees.len() as f64;
         let mut out = vec![0.0; x.len() / d * k];
         let mut acc = vec![0.0; k];
+        let counted = self.votes_counted();
         for (row, o) in x.chunks(d).zip(out.chunks_mut(k)) {
             acc.iter_mut().for_each(|a| *a = 0.0);
+            let mut votes = 0u32;
             for t in &self.trees {
                 let mut at = 0usize;
                 loop {
@@ -1022,7 +1059,12 @@ impl Forest {
                     if nd.feature == LEAF {
                         let leaf = nd.next as usize;
                         if k == 2 {
-                            acc[1] += t.values[2 * leaf + 1];
+                            let v = t.values[2 * leaf + 1];
+                            if counted && v == 1.0 {
+                                votes += 1;
+                            } else if v != 0.0 {
+                                acc[1] += v;
+                            }
                         } else {
                             acc.iter_mut()
                                 .zip(&t.values[leaf * k..(leaf + 1) * k])
@@ -1039,7 +1081,7 @@ impl Forest {
                 }
             }
             if k == 2 {
-                let p1 = acc[1] * scale;
+                let p1 = (acc[1] + votes as f64) * scale;
                 o[0] = 1.0 - p1;
                 o[1] = p1;
             } else {
@@ -1047,6 +1089,13 @@ impl Forest {
             }
         }
         out
+    }
+
+    /// Whether p(class 1) of two classes is summed as whole votes of the pure class-1 leaves
+    /// (counted in 16 bits, so at most 65,535 trees) plus the other leaves' fractions in tree
+    /// order. Both walks sum that way, so they give the same bits.
+    fn votes_counted(&self) -> bool {
+        self.n_classes == 2 && self.trees.len() <= u16::MAX as usize
     }
 
     /// Class probabilities of every row of `pool`, `n_classes` per row: the same numbers as
@@ -1065,14 +1114,19 @@ impl Forest {
         let threads = rayon::current_num_threads().max(1);
         let chunk = groups.div_ceil(2 * threads).max(64);
         let mut acc = vec![0.0; pool.stride * per_row];
+        let counted = self.votes_counted();
+        // Whole votes per row (unused, and passed empty, unless `counted`).
+        let mut votes = vec![0u16; pool.stride];
         acc.par_chunks_mut(chunk * GROUP * per_row)
+            .zip(votes.par_chunks_mut(chunk * GROUP))
             .enumerate()
-            .for_each(|(c, acc)| {
+            .for_each(|(c, (acc, votes))| {
                 let g0 = c * chunk;
                 let g1 = g0 + acc.len() / (GROUP * per_row);
+                let votes = if counted { votes } else { &mut votes[..0] };
                 let mut scratch = Scratch::default();
                 for t in &self.trees {
-                    t.add_to(pool, (g0, g1), k, acc, &mut scratch);
+                    t.add_to(pool, (g0, g1), k, (acc, &mut *votes), &mut scratch);
                 }
             });
         let scale = 1.0 / self.trees.len() as f64;
@@ -1080,7 +1134,7 @@ impl Forest {
         for (i, &r) in pool.order.iter().enumerate() {
             let o = &mut out[r as usize * k..(r as usize + 1) * k];
             if k == 2 {
-                let p1 = acc[i] * scale;
+                let p1 = (acc[i] + votes[i] as f64) * scale;
                 o[0] = 1.0 - p1;
                 o[1] = p1;
             } else {
@@ -1385,12 +1439,18 @@ mod tests {
         }
         // The portable build of the pool walk gives the same bits as the dispatched one.
         let mut acc = vec![0.0; prepared.stride];
+        let mut votes = vec![0u16; prepared.stride];
         let mut s = Scratch::default();
+        let groups = (0, prepared.stride / GROUP);
         for t in &f.trees {
-            t.add_to_any::<Portable>(&prepared, (0, prepared.stride / GROUP), 2, &mut acc, &mut s);
+            t.add_to_any::<Portable>(&prepared, groups, 2, (&mut acc, &mut votes), &mut s);
         }
         let scale = 1.0 / f.trees.len() as f64;
-        let portable: Vec<f64> = (0..1001).map(|i| acc[i] * scale).collect();
+        let portable: Vec<f64> = (0..1001)
+            .map(|i| (acc[i] + votes[i] as f64) * scale)
+            .collect();
+        // Nearly every leaf is pure: most of the sum is whole votes.
+        assert!(votes.iter().map(|&v| v as usize).sum::<usize>() > 1001 * 10);
         let dispatched: Vec<f64> = prepared
             .order
             .iter()

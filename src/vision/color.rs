@@ -374,7 +374,11 @@ fn classify_row(p: &ColorParams, (r, g, b): (&[i32], &[i32], &[i32]), out: Rows<
             | ((rg >= yellow_rg) & (r - b >= yellow_rb) & (r >= yellow_r))
     };
     let px = r.iter().zip(g).zip(b);
-    let outs = out.mask.iter_mut().zip(out.red.iter_mut()).zip(out.luma.iter_mut());
+    let outs = out
+        .mask
+        .iter_mut()
+        .zip(out.red.iter_mut())
+        .zip(out.luma.iter_mut());
     for (((&r, &g), &b), ((m, red), luma)) in px.clone().zip(outs) {
         *red = (r - g).clamp(0, 255) as u8;
         *luma = ((r + g + b) as u32 / 3).min(255) as u8;
