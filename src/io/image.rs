@@ -165,13 +165,17 @@ fn decode_jpeg(data: &[u8], mut pixels: Vec<u8>) -> Result<RgbImage, ImageError>
     let (w, h) = dec
         .dimensions()
         .ok_or_else(|| corrupt("colour", "JPEG without dimensions"))?;
+    check_pixels("colour", w as u32, h as u32)?;
     let size = dec
         .output_buffer_size()
         .ok_or_else(|| corrupt("colour", "JPEG without dimensions"))?;
     if size != w * h * 3 {
         return Err(corrupt("colour", "JPEG decoded to an unexpected size"));
     }
-    // Every byte is written by the decoder; the old contents of a reused buffer do not matter.
+    // Zeroed, as a fresh buffer would be: a truncated scan can end the decode early and leave
+    // rows unwritten, and they must not show an earlier frame. (Memory already mapped: the
+    // saving over a fresh buffer is the kernel's page faults.)
+    pixels.clear();
     pixels.resize(size, 0);
     dec.decode_into(&mut pixels).map_err(jpeg)?;
     Ok(RgbImage {

@@ -356,20 +356,38 @@ struct Rows<'a> {
 /// mask, redness `r − g` and brightness, and the loose mask when asked for. Non-short-circuit
 /// `&`/`|` keep the loop branch-free.
 fn classify_row(p: &ColorParams, (r, g, b): (&[i32], &[i32], &[i32]), out: Rows<'_>) {
-    // The thresholds as plain locals, clamped to ±4,096 so that the sums below cannot overflow:
-    // r − g, g − b and r − b lie within ±255, so a threshold beyond ±4,096 acts as one at ±4,096
-    // (the saturating arithmetic of the rule's definition only matters for such values).
-    let c = |v: i32| v.clamp(-4096, 4096);
-    let (red_min, slope, pink_max) = (c(p.red_min), c(p.brown_slope), c(p.pink_max));
-    let (strong, yellow_rg, yellow_rb) = (
-        c(p.strong_red_min),
-        c(p.yellow_red_min),
-        c(p.yellow_blue_min),
-    );
-    let (yellow_r, loose_rb) = (c(p.yellow_r_min), c(p.loose_rb_min.unwrap_or(4096)));
+    // The thresholds as plain locals. Within ±4,096 (every sensible setting) the sums below
+    // cannot overflow and plain arithmetic is the rule's saturating arithmetic exactly; a
+    // setting beyond that takes the rule as defined, saturating, per pixel (slower, same bits).
+    let params = [
+        p.red_min,
+        p.brown_slope,
+        p.pink_max,
+        p.strong_red_min,
+        p.yellow_red_min,
+        p.yellow_blue_min,
+        p.yellow_r_min,
+        p.loose_rb_min.unwrap_or(0),
+    ];
+    let plain = params.iter().all(|v| v.abs() <= 4096);
+    let [
+        red_min,
+        slope,
+        pink_max,
+        strong,
+        yellow_rg,
+        yellow_rb,
+        yellow_r,
+        loose_rb,
+    ] = params;
     let apple = move |r: i32, g: i32, b: i32| {
         let (rg, gb) = (r - g, g - b);
-        ((rg >= red_min + slope * gb.max(0)) & (gb <= pink_max))
+        let brown = if plain {
+            red_min + slope * gb.max(0)
+        } else {
+            red_min.saturating_add(slope.saturating_mul(gb.max(0)))
+        };
+        ((rg >= brown) & (gb <= pink_max))
             | (rg >= strong)
             | ((rg >= yellow_rg) & (r - b >= yellow_rb) & (r >= yellow_r))
     };
@@ -391,6 +409,8 @@ fn classify_row(p: &ColorParams, (r, g, b): (&[i32], &[i32], &[i32]), out: Rows<
     }
 }
 
+/// Remove mask pixels on strong edges of the redness (r − g) channel (Sobel magnitude / 8 ≥ `edge_max`):
+/// the rim of a front apple against one behind it, which colour alone cannot separate.
 fn cut_edges(mask: &mut [u8], red: &[u8], w: usize, h: usize, edge_max: f32) {
     let t = (edge_max.clamp(0.0, 1e6) * 8.0) as i64;
     let t2 = t * t;
@@ -1033,31 +1053,55 @@ mod tests {
             height: h,
             data,
         };
-        let p = ColorParams {
-            loose_rb_min: Some(20),
-            ..ColorParams::default()
-        };
+        // The defaults, and settings far out of range (the saturating definition applies).
+        for p in [
+            ColorParams {
+                loose_rb_min: Some(20),
+                ..ColorParams::default()
+            },
+            ColorParams {
+                loose_rb_min: Some(20),
+                red_min: 10_000,
+                brown_slope: -40,
+                ..ColorParams::default()
+            },
+            ColorParams {
+                loose_rb_min: Some(20),
+                red_min: -4096,
+                brown_slope: 4200,
+                ..ColorParams::default()
+            },
+        ] {
+            check_classification(&img, &p);
+        }
+    }
+
+    fn check_classification(img: &RgbImage, p: &ColorParams) {
+        let (w, h) = (img.width, img.height);
         let mut s = Scratch::default();
-        classify(&img, &p, 2, w / 2, h / 2, &mut s);
+        classify(img, p, 2, w / 2, h / 2, &mut s);
         let (rw, rh) = ((w / 2) as usize, (h / 2) as usize);
         let mut fast = vec![0i32; 3 * rw];
         let mut any = vec![0i32; 3 * rw];
         for y in 0..rh {
-            block_means(&img, 2, y, rw, &mut fast);
+            block_means(img, 2, y, rw, &mut fast);
             let (ar, rest) = any.split_at_mut(rw);
             let (ag, ab) = rest.split_at_mut(rw);
-            block_means_any(&img, 2, y, rw, (ar, ag, ab));
+            block_means_any(img, 2, y, rw, (ar, ag, ab));
             assert_eq!(fast, any, "row {y}");
             for x in 0..rw {
                 let (r, g, b) = (fast[x], fast[rw + x], fast[2 * rw + x]);
                 let (rg, gb) = (r - g, g - b);
-                let apple = (rg >= p.red_min + p.brown_slope * gb.max(0) && gb <= p.pink_max)
+                let brown = p
+                    .red_min
+                    .saturating_add(p.brown_slope.saturating_mul(gb.max(0)));
+                let apple = (rg >= brown && gb <= p.pink_max)
                     || rg >= p.strong_red_min
                     || (rg >= p.yellow_red_min
                         && r - b >= p.yellow_blue_min
                         && r >= p.yellow_r_min);
                 let i = y * rw + x;
-                assert_eq!(s.mask[i], apple as u8, "strict at ({x}, {y})");
+                assert_eq!(s.mask[i], apple as u8, "strict at ({x}, {y}), {p:?}");
                 assert_eq!(s.loose[i], (apple || (rg >= 0 && r - b >= 20)) as u8);
                 assert_eq!(s.red[i], rg.clamp(0, 255) as u8);
                 assert_eq!(s.luma[i], ((r + g + b) / 3) as u8);
