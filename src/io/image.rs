@@ -126,9 +126,10 @@ pub fn decode_rgb_compressed(format: &str, data: &[u8]) -> Result<RgbImage, Imag
 }
 
 /// [`decode_rgb_compressed`], decoding a JPEG into `spare` (the pixels of an image no longer
-/// needed). A 1080p frame is 6 MB: a fresh buffer for every frame costs its zeroing and, once
-/// the allocator has given the memory back, the kernel's page faults — about 5 % of a frame
-/// pass. `spare` may have any size; it is resized.
+/// needed). A 1080p frame is 6 MB: a fresh buffer for every frame costs, once the allocator has
+/// given the memory back, the kernel's page faults and its clearing of the pages (with the
+/// zeroing, about 5 % of a frame pass before). `spare` may have any size; it is zeroed and
+/// resized, so nothing of the earlier image can show.
 pub fn decode_rgb_compressed_into(
     format: &str,
     data: &[u8],
