@@ -275,7 +275,7 @@ fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scr
             luma: &mut luma[row.clone()],
             loose: loose.get_mut(row),
         };
-        classify_row(p, (r, g, &b[..w]), rows);
+        classify_row(p, (r, g, b), rows);
     }
 }
 
@@ -309,28 +309,23 @@ fn block_means(img: &RgbImage, f: usize, y: usize, w: usize, out: &mut [i32]) {
             }
         }
         // The last pixels of a row that is not a whole number of 64.
-        for x in w / 64 * 64..w {
-            let (a, c) = (&r0[6 * x..6 * x + 6], &r1[6 * x..6 * x + 6]);
-            r[x] = (a[0] as i32 + a[3] as i32 + c[0] as i32 + c[3] as i32) >> 2;
-            g[x] = (a[1] as i32 + a[4] as i32 + c[1] as i32 + c[4] as i32) >> 2;
-            b[x] = (a[2] as i32 + a[5] as i32 + c[2] as i32 + c[5] as i32) >> 2;
-        }
+        block_means_any(img, f, y, w / 64 * 64..w, (r, g, b));
         return;
     }
-    block_means_any(img, f, y, w, (r, g, b));
+    block_means_any(img, f, y, 0..w, (r, g, b));
 }
 
-/// [`block_means`] for any factor, one block at a time.
+/// [`block_means`] for any factor, one block at a time, for the blocks `xs` of the row.
 fn block_means_any(
     img: &RgbImage,
     f: usize,
     y: usize,
-    w: usize,
+    xs: std::ops::Range<usize>,
     (r, g, b): (&mut [i32], &mut [i32], &mut [i32]),
 ) {
     let stride = img.width as usize * 3;
     let n = (f * f) as i32;
-    for x in 0..w {
+    for x in xs {
         let (mut sr, mut sg, mut sb) = (0i32, 0i32, 0i32);
         for dy in 0..f {
             let base = (y * f + dy) * stride + x * f * 3;
@@ -1087,7 +1082,7 @@ mod tests {
             block_means(img, 2, y, rw, &mut fast);
             let (ar, rest) = any.split_at_mut(rw);
             let (ag, ab) = rest.split_at_mut(rw);
-            block_means_any(img, 2, y, rw, (ar, ag, ab));
+            block_means_any(img, 2, y, 0..rw, (ar, ag, ab));
             assert_eq!(fast, any, "row {y}");
             for x in 0..rw {
                 let (r, g, b) = (fast[x], fast[rw + x], fast[2 * rw + x]);
