@@ -35,7 +35,7 @@ pub struct PatchParams {
     pub window_px: u32,
     /// Radius around the candidate point for D_local, metres (0.05).
     pub local_radius_m: f64,
-    /// Fewest valid patch values for a depth.
+    /// Fewest valid patch values for a depth (13: more than half of the 5×5 patch).
     pub min_valid: u32,
     /// Mapped pixels nearer than this to the depth image edge are `boundary`.
     pub border_px: u32,
@@ -51,7 +51,7 @@ impl Default for PatchParams {
             patch_px: 5,
             window_px: 15,
             local_radius_m: 0.05,
-            min_valid: 3,
+            min_valid: 13,
             border_px: 7,
             min_range_m: 0.5,
             max_range_m: 4.5,

@@ -31,7 +31,9 @@ pub struct GtApple {
     pub radius: f64,
     /// Visible share of the apple's silhouette in the colour image, 0–1.
     pub visible_fraction: f64,
-    /// Tight box of the full silhouette, clipped to the image: x0, y0, x1, y1 in colour pixels.
+    /// Tight box of the full silhouette, clipped to the image: x0, y0, x1, y1 in colour pixels,
+    /// pixel-edge coordinates as the detections' (a box over pixels 10..=19 has x0 = 10,
+    /// x1 = 20).
     pub bbox: [f64; 4],
     /// Tight box of the visible pixels, when any are visible.
     pub visible_bbox: Option<[f64; 4]>,

@@ -1029,9 +1029,12 @@ impl Renderer {
             data,
         }
     }
+    /// The apples in view. Boxes are in pixel-edge coordinates, as the detectors' (a box over
+    /// pixels 10..=19 has x0 = 10, x1 = 20): the projection's coordinates (a pixel's centre at
+    /// integer coordinates, as the intrinsics' cx, cy) plus half a pixel.
     fn ground_truth(&self, scene: &Scene, cam: &Cam) -> Vec<GtApple> {
         let k = cam.k;
-        let (wm, hm) = (f64::from(k.width - 1), f64::from(k.height - 1));
+        let (wm, hm) = (f64::from(k.width), f64::from(k.height));
         let mut out = Vec::new();
         for (ri, r) in self.refs.iter().enumerate() {
             if r.kind != Kind::Apple {
@@ -1055,7 +1058,7 @@ impl Renderer {
                 let lim = std::f64::consts::FRAC_PI_2 - 1e-9;
                 let lo = (th - al).max(-lim);
                 let hi = (th + al).min(lim);
-                Some((f * lo.tan() + pc, f * hi.tan() + pc))
+                Some((f * lo.tan() + pc + 0.5, f * hi.tan() + pc + 0.5))
             };
             let (Some((u0, u1)), Some((v0, v1))) =
                 (ext(c[0], c[2], k.fx, k.cx), ext(c[1], c[2], k.fy, k.cy))
@@ -1078,10 +1081,10 @@ impl Renderer {
             let visible_bbox = (v[0] > 0).then(|| {
                 [
                     // Half-resolution pixel i covers full-resolution pixels 2i and 2i + 1.
-                    (2.0 * f64::from(v[1]) - 0.5).clamp(0.0, wm),
-                    (2.0 * f64::from(v[3]) - 0.5).clamp(0.0, hm),
-                    (2.0 * f64::from(v[2]) + 1.5).clamp(0.0, wm),
-                    (2.0 * f64::from(v[4]) + 1.5).clamp(0.0, hm),
+                    (2.0 * f64::from(v[1])).clamp(0.0, wm),
+                    (2.0 * f64::from(v[3])).clamp(0.0, hm),
+                    (2.0 * f64::from(v[2]) + 2.0).clamp(0.0, wm),
+                    (2.0 * f64::from(v[4]) + 2.0).clamp(0.0, hm),
                 ]
             });
             out.push(GtApple {

@@ -64,7 +64,9 @@ pub struct DepthConfig {
     #[serde(default = "d_local_radius")]
     #[schemars(range(min = 0.0))]
     pub local_radius_m: f64,
-    /// Fewest valid values in the patch for a depth (else `no_depth`).
+    /// Fewest valid values in the patch for a depth (else `no_depth`). The default, 13, is
+    /// more than half the 5×5 patch: a median of fewer is as often a neighbour's depth (a leaf
+    /// around a gap through which a far apple shows) as the apple's.
     #[serde(default = "d_min_valid")]
     #[schemars(range(min = 1))]
     pub min_valid_px: u32,
@@ -160,6 +162,19 @@ impl DepthConfig {
             return Err(SchemaProblem {
                 field: Some("max_range_m"),
                 message: "max_range_m must be above min_range_m".into(),
+            });
+        }
+        if self.min_valid_px > self.patch_px * self.patch_px {
+            return Err(SchemaProblem {
+                field: Some("min_valid_px"),
+                message: format!(
+                    "min_valid_px {} is more than the {}×{} patch holds ({}); lower it or \
+                     widen patch_px",
+                    self.min_valid_px,
+                    self.patch_px,
+                    self.patch_px,
+                    self.patch_px * self.patch_px
+                ),
             });
         }
         Ok(vec![TableDecl::by_session(id, fields())])

@@ -23,6 +23,7 @@ use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, Tabl
 use crate::io::frame::Needs;
 use crate::vision::Detection;
 use crate::vision::color::{self, ColorParams};
+use crate::vision::next_row::{self, NextRowParams};
 use crate::vision::refine::{self, RefineParams};
 
 /// One line for `reachflow stages`.
@@ -167,6 +168,11 @@ pub struct ColorDetectorConfig {
     #[serde(default = "d_apple_radius_m")]
     #[schemars(range(min = 0.005, max = 0.5))]
     pub apple_radius_m: f64,
+    /// With `depth_refine`: also find the next row's apples (`vision::next_row`), small red
+    /// discs without depth seen through the front row's gaps. They get confidence 0.5 and
+    /// `no_depth` in the depth stage, so they never join the pool.
+    #[serde(default = "d_next_row")]
+    pub next_row: bool,
 }
 
 fn default_min_confidence() -> f64 {
@@ -241,6 +247,9 @@ fn d_edge_max() -> f64 {
 fn d_depth_refine() -> bool {
     true
 }
+fn d_next_row() -> bool {
+    true
+}
 fn d_apple_radius_m() -> f64 {
     RefineParams::default().apple_radius_m
 }
@@ -274,6 +283,7 @@ impl Default for ColorDetectorConfig {
             merge_side_ratio: p.merge_side_ratio as f64,
             depth_refine: d_depth_refine(),
             apple_radius_m: d_apple_radius_m(),
+            next_row: d_next_row(),
         }
     }
 }
@@ -382,9 +392,11 @@ impl DetectConfig {
                 ..RefineParams::default()
             }
         });
+        let next_row = (refine.is_some() && self.color.next_row).then(NextRowParams::default);
         Ok(DetectStage {
             detector,
             refine,
+            next_row,
             min_confidence: self.min_confidence as f32,
             max_detections: self.max_detections as usize,
         })
@@ -498,23 +510,39 @@ pub struct DetectStage {
     detector: Detector,
     /// Depth refinement of the colour boxes, when on.
     refine: Option<RefineParams>,
+    /// The next row's apples, when on (only with the refinement).
+    next_row: Option<NextRowParams>,
     min_confidence: f32,
     max_detections: usize,
 }
 
-/// The colour boxes `dets` of one frame refined with its depth image ([`refine`]), or as they
-/// are when the session lacks a calibration or the images do not match it (a resized stream
-/// would misregister).
-#[allow(clippy::too_many_arguments)]
-fn refine_frame(
+/// The passes after the colour detector that use the depth image, and the confidence the
+/// stage keeps.
+struct DepthPasses<'a> {
+    refine: &'a RefineParams,
+    next_row: Option<&'a NextRowParams>,
+    min_confidence: f32,
+}
+
+/// Per-thread buffers of the colour detector and its depth passes.
+#[derive(Default)]
+struct Scratches {
+    color: color::Scratch,
+    refine: refine::Scratch,
+    next_row: next_row::Scratch,
+}
+
+/// The colour boxes `dets` of one frame refined with its depth image ([`refine`]), the next
+/// row's apples added ([`next_row`]), and those below the stage's confidence dropped; or the
+/// colour boxes as they are when the session lacks a calibration or the images do not match it
+/// (a resized stream would misregister).
+fn depth_passes(
     dets: Vec<Detection>,
-    img: &crate::io::image::RgbImage,
-    depth: &crate::io::image::DepthImage,
+    (img, depth): (&crate::io::image::RgbImage, &crate::io::image::DepthImage),
     calib: &crate::geometry::SessionCalib,
     p: &ColorParams,
-    rp: &RefineParams,
-    cs: &color::Scratch,
-    rs: &mut refine::Scratch,
+    passes: &DepthPasses<'_>,
+    s: &mut Scratches,
 ) -> Vec<Detection> {
     let (Some(rgb_k), Some(depth_k), Some(pose)) = (calib.rgb, calib.depth, calib.rgb_from_depth)
     else {
@@ -524,10 +552,12 @@ fn refine_frame(
     let (w, h) = ((img.width / fct) as usize, (img.height / fct) as usize);
     let sizes = (depth.width, depth.height) == (depth_k.width, depth_k.height)
         && (img.width, img.height) == (rgb_k.width, rgb_k.height);
+    let cs = &s.color;
     // The masks must be this frame's (the detector clears them when it segments nothing).
     if !sizes || cs.mask.len() != w * h || cs.loose.len() != w * h {
         return dets;
     }
+    let rs = &mut s.refine;
     refine::register(depth, &depth_k, &rgb_k, &pose, (w, h, fct), rs);
     // The registered depth is read while the rest of the scratch is reused.
     let z = std::mem::take(&mut rs.z);
@@ -541,13 +571,23 @@ fn refine_frame(
         loose: &cs.loose,
         z: &z,
     };
-    let out = refine::refine(dets, &grid, rgb_k.fx, rp, rs);
+    let mut out: Vec<Detection> = refine::refine(dets, &grid, rgb_k.fx, passes.refine, rs)
+        .into_iter()
+        .filter(|d| d.confidence >= passes.min_confidence)
+        .collect();
+    if let Some(np) = passes.next_row {
+        let far = next_row::next_row(&out, &grid, img, p, np, &mut s.next_row);
+        out.extend(
+            far.into_iter()
+                .filter(|d| d.confidence >= passes.min_confidence),
+        );
+    }
     rs.z = z;
     out
 }
 
 thread_local! {
-    static SCRATCH: RefCell<(color::Scratch, refine::Scratch)> = RefCell::default();
+    static SCRATCH: RefCell<Scratches> = RefCell::default();
 }
 
 struct Row {
@@ -580,16 +620,16 @@ impl FrameStage for DetectStage {
                 };
                 let mut dets = match &self.detector {
                     Detector::Color(p) => SCRATCH.with(|s| {
-                        let (cs, rs) = &mut *s.borrow_mut();
-                        let dets = color::detect(img, p, cs);
+                        let s = &mut *s.borrow_mut();
+                        let dets = color::detect(img, p, &mut s.color);
                         match (&self.refine, &f.depth) {
                             (Some(rp), Some(depth)) => {
-                                let refined =
-                                    refine_frame(dets, img, depth, part.calib, p, rp, cs, rs);
-                                refined
-                                    .into_iter()
-                                    .filter(|d| d.confidence >= self.min_confidence)
-                                    .collect()
+                                let passes = DepthPasses {
+                                    refine: rp,
+                                    next_row: self.next_row.as_ref(),
+                                    min_confidence: self.min_confidence,
+                                };
+                                depth_passes(dets, (img, depth), part.calib, p, &passes, s)
                             }
                             _ => dets,
                         }

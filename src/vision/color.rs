@@ -117,6 +117,23 @@ impl Default for ColorParams {
     }
 }
 
+impl ColorParams {
+    /// The strict colour rule (module docs, step 1) for one pixel or block mean, as defined
+    /// (saturating), for callers that classify a few pixels; `classify` applies the same rule
+    /// to whole rows.
+    pub fn is_apple(&self, r: i32, g: i32, b: i32) -> bool {
+        let (rg, gb) = (r - g, g - b);
+        let brown = self
+            .red_min
+            .saturating_add(self.brown_slope.saturating_mul(gb.max(0)));
+        (rg >= brown && gb <= self.pink_max)
+            || rg >= self.strong_red_min
+            || (rg >= self.yellow_red_min
+                && r - b >= self.yellow_blue_min
+                && r >= self.yellow_r_min)
+    }
+}
+
 /// Reusable buffers, so that a detector called frame after frame does not allocate.
 #[derive(Debug, Default)]
 pub struct Scratch {
@@ -1086,15 +1103,8 @@ mod tests {
             assert_eq!(fast, any, "row {y}");
             for x in 0..rw {
                 let (r, g, b) = (fast[x], fast[rw + x], fast[2 * rw + x]);
-                let (rg, gb) = (r - g, g - b);
-                let brown = p
-                    .red_min
-                    .saturating_add(p.brown_slope.saturating_mul(gb.max(0)));
-                let apple = (rg >= brown && gb <= p.pink_max)
-                    || rg >= p.strong_red_min
-                    || (rg >= p.yellow_red_min
-                        && r - b >= p.yellow_blue_min
-                        && r >= p.yellow_r_min);
+                let rg = r - g;
+                let apple = p.is_apple(r, g, b);
                 let i = y * rw + x;
                 assert_eq!(s.mask[i], apple as u8, "strict at ({x}, {y}), {p:?}");
                 assert_eq!(s.loose[i], (apple || (rg >= 0 && r - b >= 20)) as u8);

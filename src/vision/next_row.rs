@@ -1,0 +1,729 @@
+//! Apples of the next row: small red discs seen through the gaps of the front row, beyond the
+//! depth camera's range.
+//!
+//! The colour detector and its depth refinement ([`super::refine`]) are built for the front row,
+//! whose apples are 60–110 px across at 0.9–1.4 m. The next row's apples are 14–21 px across at
+//! 4.7–5.2 m, so that its apples are most of the ground truth that is at least half visible, and
+//! they have no depth. This pass finds them, per frame, after the refinement:
+//!
+//! 1. **Candidates**: the 8-connected components of the detector's closed strict mask on the
+//!    reduced grid that are small (at least `min_area` cells and `min_side` long, at most
+//!    `split_max` long), not already detected (at most `max_cover` of their cells inside the
+//!    ellipse inscribed in a detection's box, scaled by `cover_ellipse`), and not at a front-row
+//!    depth (at most `max_near` of their cells with a registered depth below `near_m`: the
+//!    pieces of front-row apples and leaves have depth, the next row has none).
+//! 2. **One apple** (longest side ≤ `single_max` cells, aspect ≤ `max_aspect`, filling at least
+//!    `min_fill` of its extent): the box is the extent, at full resolution, of the loose colour
+//!    component (strict, or `r − g ≥ 0` and `r − b ≥ loose_rb_min`, closed 3×3) holding most of
+//!    the candidate's pixels, in a window `margin_px` wider than the candidate.
+//! 3. **A cluster** (longer than `single_max`): the loose pixels of the candidate are split
+//!    among the peaks of their distance transform (local maxima of at least `peak_min_px`,
+//!    `peak_sep_px` apart, the largest first), each pixel going to the peak whose disc it is
+//!    deepest in (a power diagram); each region of at least `region_min_px` pixels is an apple.
+//! 4. **Checks on every box**: at least `min_short_px` × `min_long_px`, a red channel that
+//!    reaches `min_red` somewhere (an apple's lit side; bark is dull) and varies by at least
+//!    `min_red_std` (an apple is shaded; bark and posts are flat).
+//!
+//! Boxes have confidence `confidence` (0.5). They carry no depth, so the depth stage gives them
+//! `no_depth` and they never join the pool of candidates.
+//!
+//! The constants were tuned on the built-in simulator (a Python study over 60 quickstart frames
+//! and 102 orchard frames): there they take the recall of apples at least half visible, both
+//! rows, from 0.55 to 0.84 (quickstart) at the same detection precision. Written here because no
+//! crate finds small objects this way; the labelling and morphology are the detector's own.
+
+use super::Detection;
+use super::color::{ColorParams, components, morph};
+use super::refine::Grid;
+use crate::io::image::RgbImage;
+
+/// The pass's constants (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NextRowParams {
+    /// Smallest candidate, reduced cells.
+    pub min_area: u32,
+    /// Shortest longer side of a candidate, reduced cells.
+    pub min_side: u32,
+    /// Longest side of a single apple, reduced cells.
+    pub single_max: u32,
+    /// Longest side of a cluster that is split, reduced cells; longer candidates are not apples.
+    pub split_max: u32,
+    /// Largest aspect (longer over shorter side) of a single apple.
+    pub max_aspect: f64,
+    /// Smallest share of its extent a single apple fills.
+    pub min_fill: f64,
+    /// Largest share of a candidate's cells inside a detection's ellipse.
+    pub max_cover: f64,
+    /// The ellipse inscribed in a detection's box, scaled by this, is what it covers.
+    pub cover_ellipse: f64,
+    /// Largest share of a candidate's cells at a front-row depth.
+    pub max_near: f64,
+    /// Depths below this are the front row, metres.
+    pub near_m: f32,
+    /// Window margin around a single apple's candidate, full-resolution pixels.
+    pub margin_px: usize,
+    /// Smallest loose component at full resolution, pixels.
+    pub min_pixels: u32,
+    /// Clusters: smallest peak of the distance transform, pixels.
+    pub peak_min_px: f32,
+    /// Clusters: smallest distance between two peaks, pixels.
+    pub peak_sep_px: f32,
+    /// Clusters: smallest region of a peak, pixels.
+    pub region_min_px: usize,
+    /// Smallest shorter and longer side of a box, full-resolution pixels.
+    pub min_short_px: u32,
+    pub min_long_px: u32,
+    /// The box's red channel must reach this somewhere…
+    pub min_red: u8,
+    /// …and have at least this standard deviation.
+    pub min_red_std: f64,
+    /// Loose colour at full resolution: minimum `r − b` (with `r − g ≥ 0`).
+    pub loose_rb_min: i32,
+    /// Confidence of the boxes found.
+    pub confidence: f32,
+}
+
+impl Default for NextRowParams {
+    fn default() -> Self {
+        NextRowParams {
+            min_area: 8,
+            min_side: 3,
+            single_max: 10,
+            split_max: 20,
+            max_aspect: 2.2,
+            min_fill: 0.45,
+            max_cover: 0.2,
+            cover_ellipse: 0.9,
+            max_near: 0.3,
+            near_m: 3.0,
+            margin_px: 3,
+            min_pixels: 9,
+            peak_min_px: 4.0,
+            peak_sep_px: 8.0,
+            region_min_px: 30,
+            min_short_px: 10,
+            min_long_px: 12,
+            min_red: 105,
+            min_red_std: 12.0,
+            loose_rb_min: 40,
+            confidence: 0.5,
+        }
+    }
+}
+
+/// Reusable buffers.
+#[derive(Debug, Default)]
+pub struct Scratch {
+    cover: Vec<u8>,
+    labels: Vec<u32>,
+    parent: Vec<u32>,
+    win: Vec<u8>,
+    tmp: Vec<u8>,
+    wlabels: Vec<u32>,
+    wparent: Vec<u32>,
+    dist: Vec<f32>,
+    edge: Vec<(u16, u16)>,
+}
+
+/// A candidate: its extent on the reduced grid (cells), its label in the grid's labelling, and
+/// the grid's geometry.
+#[derive(Debug, Clone, Copy)]
+struct Cand {
+    x: usize,
+    y: usize,
+    w: usize,
+    h: usize,
+    label: u32,
+    /// Grid width (cells) and factor (pixels a cell).
+    gw: usize,
+    f: usize,
+}
+
+impl Cand {
+    /// Its cells at full resolution, grown by `margin` pixels and clipped to the image.
+    fn window(&self, margin: usize, img: &RgbImage) -> Win {
+        Win {
+            x0: (self.f * self.x).saturating_sub(margin),
+            y0: (self.f * self.y).saturating_sub(margin),
+            x1: (self.f * (self.x + self.w) + margin).min(img.width as usize),
+            y1: (self.f * (self.y + self.h) + margin).min(img.height as usize),
+        }
+    }
+
+    /// Whether the full-resolution pixel `(x, y)` of `win` lies in one of its cells.
+    fn holds(&self, (x, y): (usize, usize), win: Win, labels: &[u32]) -> bool {
+        let (cx, cy) = ((win.x0 + x) / self.f, (win.y0 + y) / self.f);
+        labels.get(cy * self.gw + cx) == Some(&self.label)
+    }
+}
+
+/// A window of the full-resolution image: `[x0, x1) × [y0, y1)`.
+#[derive(Debug, Clone, Copy)]
+struct Win {
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+}
+
+impl Win {
+    fn w(&self) -> usize {
+        self.x1 - self.x0
+    }
+    fn h(&self) -> usize {
+        self.y1 - self.y0
+    }
+}
+
+/// The next row's apples in one frame (see the module docs): new boxes, none of them among
+/// `dets`. `colour` holds the strict colour rule; `img` is the frame the grid was made from.
+pub fn next_row(
+    dets: &[Detection],
+    g: &Grid<'_>,
+    img: &RgbImage,
+    colour: &ColorParams,
+    p: &NextRowParams,
+    s: &mut Scratch,
+) -> Vec<Detection> {
+    let (w, h) = (g.w, g.h);
+    let f = g.factor.max(1) as usize;
+    let (iw, ih) = (img.width as usize, img.height as usize);
+    if w == 0
+        || h == 0
+        || g.strict.len() < w * h
+        || g.z.len() < w * h
+        || img.data.len() < iw * ih * 3
+        || w * f > iw
+        || h * f > ih
+    {
+        return Vec::new();
+    }
+    cover(dets, g, p.cover_ellipse, &mut s.cover);
+    let comps = components(g.strict, w, h, &mut s.labels, &mut s.parent);
+    let mut out = Vec::new();
+    for (k, c) in comps.iter().enumerate() {
+        let label = k as u32 + 1;
+        let (cw, ch) = (c.x1 - c.x0 + 1, c.y1 - c.y0 + 1);
+        let long = cw.max(ch);
+        if c.area < p.min_area || long < p.min_side || long > p.split_max {
+            continue;
+        }
+        let single = long <= p.single_max;
+        if single
+            && (long as f64 > p.max_aspect * cw.min(ch) as f64
+                || (c.area as f64) < p.min_fill * (cw * ch) as f64)
+        {
+            continue;
+        }
+        let (mut covered, mut near) = (0u32, 0u32);
+        for y in c.y0 as usize..=c.y1 as usize {
+            for x in c.x0 as usize..=c.x1 as usize {
+                let i = y * w + x;
+                if s.labels[i] == label {
+                    covered += s.cover[i] as u32;
+                    let z = g.z[i];
+                    near += (z > 0.0 && z < p.near_m) as u32;
+                }
+            }
+        }
+        let area = c.area as f64;
+        if covered as f64 > p.max_cover * area || near as f64 > p.max_near * area {
+            continue;
+        }
+        let cand = Cand {
+            x: c.x0 as usize,
+            y: c.y0 as usize,
+            w: cw as usize,
+            h: ch as usize,
+            label,
+            gw: w,
+            f,
+        };
+        let boxes = if single {
+            single_apple(cand, img, colour, p, s).into_iter().collect()
+        } else {
+            cluster(cand, img, colour, p, s)
+        };
+        for b in boxes {
+            if plausible(b, img, p) {
+                out.push(Detection {
+                    x0: b.x0 as f32,
+                    y0: b.y0 as f32,
+                    x1: b.x1 as f32,
+                    y1: b.y1 as f32,
+                    confidence: p.confidence,
+                    class_id: 0,
+                });
+            }
+        }
+    }
+    out
+}
+
+/// The cells of the reduced grid inside the ellipse inscribed in a box of `dets`, scaled by
+/// `scale`, as 1s in `cover`.
+fn cover(dets: &[Detection], g: &Grid<'_>, scale: f64, cover: &mut Vec<u8>) {
+    let (w, h) = (g.w, g.h);
+    let f = g.factor.max(1) as f64;
+    cover.clear();
+    cover.resize(w * h, 0);
+    for d in dets {
+        let (x0, y0, x1, y1) = (d.x0 as f64, d.y0 as f64, d.x1 as f64, d.y1 as f64);
+        if !(x0.is_finite() && y0.is_finite() && x1.is_finite() && y1.is_finite()) {
+            continue;
+        }
+        let cell = |v: f64, hi: usize| v.clamp(0.0, hi as f64) as usize;
+        let (cx0, cy0) = (cell((x0 / f).floor(), w), cell((y0 / f).floor(), h));
+        let (cx1, cy1) = (cell((x1 / f).ceil(), w), cell((y1 / f).ceil(), h));
+        let (cx, cy) = ((x0 + x1) / (2.0 * f), (y0 + y1) / (2.0 * f));
+        let ax = ((x1 - x0) / (2.0 * f) * scale).max(0.5);
+        let ay = ((y1 - y0) / (2.0 * f) * scale).max(0.5);
+        for y in cy0..cy1 {
+            let dy = (y as f64 + 0.5 - cy) / ay;
+            for x in cx0..cx1 {
+                let dx = (x as f64 + 0.5 - cx) / ax;
+                if dx * dx + dy * dy <= 1.0 {
+                    cover[y * w + x] = 1;
+                }
+            }
+        }
+    }
+}
+
+/// The window's loose colour mask (1 = strict, or `r − g ≥ 0` and `r − b ≥ loose_rb_min`),
+/// closed 3×3, into `s.win`.
+fn loose_window(
+    win: Win,
+    img: &RgbImage,
+    colour: &ColorParams,
+    p: &NextRowParams,
+    s: &mut Scratch,
+) {
+    let (ww, wh) = (win.w(), win.h());
+    let stride = img.width as usize * 3;
+    s.win.clear();
+    s.win.resize(ww * wh, 0);
+    for y in 0..wh {
+        let row = &img.data[(win.y0 + y) * stride + win.x0 * 3..(win.y0 + y) * stride + win.x1 * 3];
+        for (m, px) in s.win[y * ww..(y + 1) * ww]
+            .iter_mut()
+            .zip(row.chunks_exact(3))
+        {
+            let (r, g, b) = (px[0] as i32, px[1] as i32, px[2] as i32);
+            *m = (colour.is_apple(r, g, b) || (r - g >= 0 && r - b >= p.loose_rb_min)) as u8;
+        }
+    }
+    s.tmp.clear();
+    s.tmp.resize(ww * wh, 0);
+    morph(&mut s.win, &mut s.tmp, ww, wh, true);
+    morph(&mut s.win, &mut s.tmp, ww, wh, false);
+}
+
+/// Step 2: the full-resolution box of a single apple's candidate, or `None` when its loose
+/// component is too small.
+fn single_apple(
+    cand: Cand,
+    img: &RgbImage,
+    colour: &ColorParams,
+    p: &NextRowParams,
+    s: &mut Scratch,
+) -> Option<Win> {
+    let win = cand.window(p.margin_px, img);
+    loose_window(win, img, colour, p, s);
+    let (ww, wh) = (win.w(), win.h());
+    let comps = components(&s.win, ww, wh, &mut s.wlabels, &mut s.wparent);
+    // The component holding most of the candidate's pixels (the first of equals).
+    let mut votes = vec![0u32; comps.len() + 1];
+    for y in 0..wh {
+        for x in 0..ww {
+            if cand.holds((x, y), win, &s.labels) {
+                votes[s.wlabels[y * ww + x] as usize] += 1;
+            }
+        }
+    }
+    votes[0] = 0;
+    let (best, &n) = votes
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
+        .expect("votes has the background entry");
+    let (f, x, y) = (cand.f, cand.x, cand.y);
+    if n == 0 {
+        // No loose pixel under the candidate (cannot happen for a strict candidate, whose
+        // pixels are loose too, unless the closing differs at the image edge): its cells.
+        return Some(Win {
+            x0: f * x,
+            y0: f * y,
+            x1: f * (x + cand.w),
+            y1: f * (y + cand.h),
+        });
+    }
+    let c = &comps[best - 1];
+    (c.area >= p.min_pixels).then(|| Win {
+        x0: win.x0 + c.x0 as usize,
+        y0: win.y0 + c.y0 as usize,
+        x1: win.x0 + c.x1 as usize + 1,
+        y1: win.y0 + c.y1 as usize + 1,
+    })
+}
+
+/// Step 3: the boxes of the apples of a cluster's candidate.
+fn cluster(
+    cand: Cand,
+    img: &RgbImage,
+    colour: &ColorParams,
+    p: &NextRowParams,
+    s: &mut Scratch,
+) -> Vec<Win> {
+    let win = cand.window(2, img);
+    loose_window(win, img, colour, p, s);
+    let (ww, wh) = (win.w(), win.h());
+    for y in 0..wh {
+        for x in 0..ww {
+            if !cand.holds((x, y), win, &s.labels) {
+                s.win[y * ww + x] = 0;
+            }
+        }
+    }
+    distance(&s.win, ww, wh, &mut s.dist, &mut s.edge);
+    // Peaks: local maxima over (2·⌊sep/2⌋ + 1)² pixels of at least peak_min_px.
+    let r = (p.peak_sep_px / 2.0).max(0.0) as isize;
+    let mut peaks: Vec<(f32, usize, usize)> = Vec::new();
+    for y in 0..wh {
+        for x in 0..ww {
+            let d = s.dist[y * ww + x];
+            if d < p.peak_min_px {
+                continue;
+            }
+            let mut top = true;
+            'n: for dy in -r..=r {
+                for dx in -r..=r {
+                    let (nx, ny) = (x as isize + dx, y as isize + dy);
+                    if nx >= 0
+                        && ny >= 0
+                        && (nx as usize) < ww
+                        && (ny as usize) < wh
+                        && s.dist[ny as usize * ww + nx as usize] > d
+                    {
+                        top = false;
+                        break 'n;
+                    }
+                }
+            }
+            if top {
+                peaks.push((d, x, y));
+            }
+        }
+    }
+    // The largest first (raster order among equals), then greedy suppression.
+    peaks.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let sep2 = p.peak_sep_px * p.peak_sep_px;
+    let mut keep: Vec<(f32, usize, usize)> = Vec::new();
+    for q in peaks {
+        let far = keep.iter().all(|k| {
+            let (dx, dy) = (q.1 as f32 - k.1 as f32, q.2 as f32 - k.2 as f32);
+            dx * dx + dy * dy >= sep2
+        });
+        if far {
+            keep.push(q);
+        }
+    }
+    if keep.is_empty() {
+        return Vec::new();
+    }
+    // Each pixel to the peak whose disc it is deepest in.
+    let mut ext = vec![(usize::MAX, usize::MAX, 0usize, 0usize, 0usize); keep.len()];
+    for y in 0..wh {
+        for x in 0..ww {
+            if s.win[y * ww + x] == 0 {
+                continue;
+            }
+            let mut best = (f32::INFINITY, 0usize);
+            for (k, q) in keep.iter().enumerate() {
+                let (dx, dy) = (x as f32 - q.1 as f32, y as f32 - q.2 as f32);
+                let v = dx * dx + dy * dy - q.0 * q.0;
+                if v < best.0 {
+                    best = (v, k);
+                }
+            }
+            let e = &mut ext[best.1];
+            *e = (e.0.min(x), e.1.min(y), e.2.max(x), e.3.max(y), e.4 + 1);
+        }
+    }
+    ext.into_iter()
+        .filter(|e| e.4 >= p.region_min_px.max(1))
+        .map(|e| Win {
+            x0: win.x0 + e.0,
+            y0: win.y0 + e.1,
+            x1: win.x0 + e.2 + 1,
+            y1: win.y0 + e.3 + 1,
+        })
+        .collect()
+}
+
+/// Exact Euclidean distance of every mask pixel to the nearest background pixel (0 on the
+/// background; outside the window counts as background), into `dist`. By brute force over the
+/// background pixels that touch the mask: windows are a few hundred pixels, and this runs for a
+/// few clusters a frame.
+fn distance(mask: &[u8], w: usize, h: usize, dist: &mut Vec<f32>, edge: &mut Vec<(u16, u16)>) {
+    dist.clear();
+    dist.resize(w * h, 0.0);
+    edge.clear();
+    let at = |x: isize, y: isize| {
+        x >= 0
+            && y >= 0
+            && (x as usize) < w
+            && (y as usize) < h
+            && mask[y as usize * w + x as usize] != 0
+    };
+    // Background pixels next to the mask, the window's outside included (as coordinates + 1).
+    for y in -1..=h as isize {
+        for x in -1..=w as isize {
+            if at(x, y) {
+                continue;
+            }
+            let touches = (-1..=1).any(|dy| (-1..=1).any(|dx| at(x + dx, y + dy)));
+            if touches {
+                edge.push(((x + 1) as u16, (y + 1) as u16));
+            }
+        }
+    }
+    for y in 0..h {
+        for x in 0..w {
+            if mask[y * w + x] == 0 {
+                continue;
+            }
+            let (px, py) = (x as i32 + 1, y as i32 + 1);
+            let d2 = edge
+                .iter()
+                .map(|&(ex, ey)| {
+                    let (dx, dy) = (px - ex as i32, py - ey as i32);
+                    dx * dx + dy * dy
+                })
+                .min()
+                .unwrap_or(0);
+            dist[y * w + x] = (d2 as f32).sqrt();
+        }
+    }
+}
+
+/// Step 4: the box's size and its red channel.
+fn plausible(b: Win, img: &RgbImage, p: &NextRowParams) -> bool {
+    let (bw, bh) = (b.w() as u32, b.h() as u32);
+    if bw.min(bh) < p.min_short_px || bw.max(bh) < p.min_long_px {
+        return false;
+    }
+    let stride = img.width as usize * 3;
+    let (mut max, mut sum, mut sum2, mut n) = (0u8, 0f64, 0f64, 0f64);
+    for y in b.y0..b.y1 {
+        for px in img.data[y * stride + b.x0 * 3..y * stride + b.x1 * 3].chunks_exact(3) {
+            let r = px[0];
+            max = max.max(r);
+            sum += r as f64;
+            sum2 += r as f64 * r as f64;
+            n += 1.0;
+        }
+    }
+    if n == 0.0 || max < p.min_red {
+        return false;
+    }
+    let mean = sum / n;
+    let var = (sum2 / n - mean * mean).max(0.0);
+    var.sqrt() >= p.min_red_std
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::vision::color::{self, ColorParams};
+
+    const W: u32 = 320;
+    const H: u32 = 240;
+
+    /// A green image with shaded red discs `(cx, cy, r)` in full-resolution pixels.
+    fn image(discs: &[(f64, f64, f64)]) -> RgbImage {
+        let mut data = Vec::with_capacity((W * H * 3) as usize);
+        for y in 0..H {
+            for x in 0..W {
+                let (px, py) = (x as f64 + 0.5, y as f64 + 0.5);
+                let inside = discs.iter().find_map(|&(cx, cy, r)| {
+                    let d = ((px - cx).powi(2) + (py - cy).powi(2)).sqrt();
+                    (d <= r).then_some(d / r)
+                });
+                let rgb = match inside {
+                    // Lit in the middle, darker at the rim.
+                    Some(t) => [(200.0 - 90.0 * t) as u8, 40, 40],
+                    None => [60, 120, 50],
+                };
+                data.extend_from_slice(&rgb);
+            }
+        }
+        RgbImage {
+            width: W,
+            height: H,
+            data,
+        }
+    }
+
+    /// The detector's closed strict mask of `img` (factor 2).
+    fn strict_mask(img: &RgbImage) -> Vec<u8> {
+        let p = ColorParams {
+            loose_rb_min: Some(40),
+            ..ColorParams::default()
+        };
+        let mut s = color::Scratch::default();
+        color::detect(img, &p, &mut s);
+        s.mask.clone()
+    }
+
+    /// Boxes found in `img` with the registered depth `z` (metres per reduced cell) and the
+    /// detections `dets`.
+    fn run(img: &RgbImage, z: &[f32], dets: &[Detection]) -> Vec<Detection> {
+        let mask = strict_mask(img);
+        let g = Grid {
+            w: (W / 2) as usize,
+            h: (H / 2) as usize,
+            factor: 2,
+            width: W,
+            height: H,
+            strict: &mask,
+            loose: &mask,
+            z,
+        };
+        let mut s = Scratch::default();
+        next_row(
+            dets,
+            &g,
+            img,
+            &ColorParams::default(),
+            &NextRowParams::default(),
+            &mut s,
+        )
+    }
+
+    fn no_depth() -> Vec<f32> {
+        vec![0.0; (W / 2 * H / 2) as usize]
+    }
+
+    fn iou_disc(d: &Detection, (cx, cy, r): (f64, f64, f64)) -> f32 {
+        let b = [cx - r, cy - r, cx + r, cy + r].map(|v| v as f32);
+        crate::vision::iou([d.x0, d.y0, d.x1, d.y1], b)
+    }
+
+    #[test]
+    fn a_small_apple_without_depth_is_found_with_a_tight_box() {
+        let disc = (100.0, 80.0, 8.5);
+        let found = run(&image(&[disc]), &no_depth(), &[]);
+        assert_eq!(found.len(), 1, "{found:?}");
+        assert!(iou_disc(&found[0], disc) > 0.8, "{found:?}");
+        assert_eq!(found[0].confidence, 0.5);
+    }
+
+    #[test]
+    fn a_red_piece_at_front_row_depth_is_not_a_next_row_apple() {
+        let disc = (100.0, 80.0, 8.5);
+        let mut z = no_depth();
+        for y in 30..50 {
+            for x in 40..60 {
+                z[y * (W / 2) as usize + x] = 1.0;
+            }
+        }
+        assert!(run(&image(&[disc]), &z, &[]).is_empty());
+    }
+
+    #[test]
+    fn an_apple_inside_a_detection_is_not_found_again() {
+        let disc = (100.0, 80.0, 8.5);
+        let det = Detection {
+            x0: 90.0,
+            y0: 70.0,
+            x1: 110.0,
+            y1: 90.0,
+            confidence: 0.9,
+            class_id: 0,
+        };
+        assert!(run(&image(&[disc]), &no_depth(), &[det]).is_empty());
+        // A box elsewhere does not hide it.
+        let elsewhere = Detection {
+            x0: 200.0,
+            x1: 260.0,
+            ..det
+        };
+        assert_eq!(run(&image(&[disc]), &no_depth(), &[elsewhere]).len(), 1);
+    }
+
+    #[test]
+    fn two_touching_apples_are_split_into_two_boxes() {
+        let (a, b) = ((150.0, 120.0, 8.5), (165.0, 121.0, 8.5));
+        let mut found = run(&image(&[a, b]), &no_depth(), &[]);
+        assert_eq!(found.len(), 2, "{found:?}");
+        found.sort_by(|p, q| p.x0.total_cmp(&q.x0));
+        assert!(iou_disc(&found[0], a) > 0.6, "{found:?}");
+        assert!(iou_disc(&found[1], b) > 0.6, "{found:?}");
+    }
+
+    #[test]
+    fn flat_dull_red_bark_and_large_red_regions_are_not_apples() {
+        // A flat patch of dull red-brown, apple-sized: passes the strict rule, fails the red
+        // checks.
+        let mut img = image(&[]);
+        for y in 70..88 {
+            for x in 90..108 {
+                let i = ((y * W + x) * 3) as usize;
+                img.data[i..i + 3].copy_from_slice(&[100, 40, 40]);
+            }
+        }
+        assert!(run(&img, &no_depth(), &[]).is_empty());
+        // A red disc far larger than a next-row apple.
+        assert!(run(&image(&[(160.0, 120.0, 40.0)]), &no_depth(), &[]).is_empty());
+    }
+
+    #[test]
+    fn bad_inputs_give_no_boxes_and_no_panic() {
+        let img = image(&[(100.0, 80.0, 8.5)]);
+        let mask = strict_mask(&img);
+        let z = no_depth();
+        let mut s = Scratch::default();
+        let (cp, p) = (ColorParams::default(), NextRowParams::default());
+        // Boxes that are not finite or lie outside the image.
+        let odd = [
+            Detection {
+                x0: f32::NAN,
+                y0: 0.0,
+                x1: f32::INFINITY,
+                y1: 1e30,
+                confidence: 0.9,
+                class_id: 0,
+            },
+            Detection {
+                x0: -500.0,
+                y0: -500.0,
+                x1: -400.0,
+                y1: 9e9,
+                confidence: 0.9,
+                class_id: 0,
+            },
+        ];
+        let g = Grid {
+            w: (W / 2) as usize,
+            h: (H / 2) as usize,
+            factor: 2,
+            width: W,
+            height: H,
+            strict: &mask,
+            loose: &mask,
+            z: &z,
+        };
+        assert_eq!(next_row(&odd, &g, &img, &cp, &p, &mut s).len(), 1);
+        // A grid larger than the image, short masks, an empty grid.
+        let big = Grid { w: 400, ..g };
+        assert!(next_row(&[], &big, &img, &cp, &p, &mut s).is_empty());
+        let short = Grid {
+            strict: &mask[..10],
+            ..g
+        };
+        assert!(next_row(&[], &short, &img, &cp, &p, &mut s).is_empty());
+        let empty = Grid { w: 0, h: 0, ..g };
+        assert!(next_row(&[], &empty, &img, &cp, &p, &mut s).is_empty());
+    }
+}
