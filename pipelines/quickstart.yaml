@@ -44,6 +44,7 @@ stages:
     kind: depth
     inputs: [detections]
     mapping: scale
+    min_size_ratio: 0        # as the paper: no size check
   - id: points_scale
     kind: project
     inputs: [candidates_scale]

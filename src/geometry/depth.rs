@@ -70,6 +70,9 @@ pub enum Status {
     NoDepth,
     /// The median is outside the configured range.
     OutOfRange,
+    /// The box is far smaller than the object would look at that depth: the depth belongs to
+    /// something in front of it (a leaf around the gap a far apple shows through).
+    TooSmall,
 }
 
 impl Status {
@@ -80,6 +83,7 @@ impl Status {
             Status::Boundary => "boundary",
             Status::NoDepth => "no_depth",
             Status::OutOfRange => "out_of_range",
+            Status::TooSmall => "too_small",
         }
     }
 }
@@ -273,6 +277,23 @@ pub fn sample(
     out
 }
 
+/// The size check of a sample with status `ok`: a box whose longer side (colour pixels) is
+/// below `min_ratio` × the diameter a sphere of `radius_m` has at the sample's depth, for
+/// colour focal length `fx`, becomes [`Status::TooSmall`]. `min_ratio` 0 (or a non-positive
+/// `fx` or radius) turns the check off.
+pub fn check_size(s: &mut DepthSample, long_side_px: f64, fx: f64, radius_m: f64, min_ratio: f64) {
+    if s.status != Status::Ok || !(min_ratio > 0.0 && fx > 0.0 && radius_m > 0.0) {
+        return;
+    }
+    let Some(z) = s.z_m.or(s.median_m).filter(|z| *z > 0.0) else {
+        return;
+    };
+    let expected = 2.0 * fx * radius_m / z;
+    if long_side_px < min_ratio * expected {
+        s.status = Status::TooSmall;
+    }
+}
+
 /// D_local: the share of the `window_px`² window around the mapped pixel whose back-projected
 /// points lie within `local_radius_m` of the candidate point (both in the depth camera frame;
 /// invalid pixels count as not near). Under the scale mapping the depth intrinsics are not
@@ -413,6 +434,33 @@ mod tests {
         let s = sample(960.0, 540.0, (1920, 1080), &wall(6.0), &Mapping::Scale, &p);
         assert_eq!(s.status, Status::OutOfRange);
         assert_eq!(s.median_m, Some(6.0));
+    }
+
+    #[test]
+    fn boxes_far_too_small_for_their_depth_are_too_small() {
+        let p = PatchParams::default();
+        let ok = sample(960.0, 540.0, (1920, 1080), &wall(1.0), &Mapping::Scale, &p);
+        assert_eq!(ok.status, Status::Ok);
+        // An apple of 40 mm at 1 m is 86.5 px across at fx 1081.37.
+        let check = |long: f64, ratio: f64| {
+            let mut s = ok;
+            check_size(&mut s, long, 1081.37, 0.04, ratio);
+            s.status
+        };
+        assert_eq!(check(17.0, 0.4), Status::TooSmall);
+        assert_eq!(check(40.0, 0.4), Status::Ok);
+        // Off, or without a focal length: unchanged.
+        assert_eq!(check(17.0, 0.0), Status::Ok);
+        let mut s = ok;
+        check_size(&mut s, 17.0, f64::NAN, 0.04, 0.4);
+        assert_eq!(s.status, Status::Ok);
+        // Only an `ok` sample is checked; the depth stays in the row.
+        let mut s = sample(960.0, 540.0, (1920, 1080), &wall(0.0), &Mapping::Scale, &p);
+        check_size(&mut s, 1.0, 1081.37, 0.04, 0.4);
+        assert_eq!(s.status, Status::NoDepth);
+        let mut s = ok;
+        check_size(&mut s, 17.0, 1081.37, 0.04, 0.4);
+        assert_eq!(s.z_m, ok.z_m);
     }
 
     #[test]

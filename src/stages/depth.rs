@@ -4,8 +4,9 @@
 //! u·512/1920, v·424/1080) or `mapping: registered` (both intrinsics and the colour–depth
 //! extrinsic from /tf_static); the median of the valid values of the 5×5 patch there is the
 //! depth; σ_Z and D_local come from the same place (DESIGN.md §6). Every detection keeps a row:
-//! `status` says `ok`, `boundary`, `no_depth` or `out_of_range`. Each row gets its stable
-//! `candidate_id`.
+//! `status` says `ok`, `boundary`, `no_depth`, `out_of_range` or `too_small` (a box far smaller
+//! than an apple at that depth: the depth is something in front of it). Each row gets its
+//! stable `candidate_id`.
 
 use datafusion::arrow::array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array};
 use datafusion::arrow::datatypes::{DataType, Field, SchemaRef};
@@ -22,7 +23,7 @@ use crate::io::frame::Needs;
 pub const SUMMARY: &str = "Depth at each detection: box centre → depth pixel (`mapping: scale`, \
 the paper's, or `registered`, with intrinsics and the colour–depth extrinsic), median of the \
 valid 5×5 patch, σ_Z and D_local. Every detection keeps a row with a status (ok | boundary | \
-no_depth | out_of_range) and a stable candidate_id. Input: a detections table.";
+no_depth | out_of_range | too_small) and a stable candidate_id. Input: a detections table.";
 
 /// How box centres find their depth pixel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
@@ -81,12 +82,29 @@ pub struct DepthConfig {
     #[serde(default = "d_max_range")]
     #[schemars(range(min = 0.0))]
     pub max_range_m: f64,
+    /// A box whose longer side is below this share of the diameter an apple of
+    /// `object_radius_m` has at its depth gets `too_small`: its depth is something in front of
+    /// it (a leaf around the gap a far apple shows through). Needs the colour CameraInfo; 0
+    /// turns the check off.
+    #[serde(default = "d_min_size_ratio")]
+    #[schemars(range(min = 0.0, max = 1.0))]
+    pub min_size_ratio: f64,
+    /// The object's radius for `min_size_ratio`, metres (the simulator's apples: 35–45 mm).
+    #[serde(default = "d_object_radius")]
+    #[schemars(range(min = 0.001))]
+    pub object_radius_m: f64,
     /// `registered`: the depth camera's position in the colour optical frame, metres, used
     /// instead of /tf_static (for bags without that transform). Rotation is taken as identity.
     #[serde(default)]
     pub depth_translation_m: Option<[f64; 3]>,
 }
 
+fn d_min_size_ratio() -> f64 {
+    0.4
+}
+fn d_object_radius() -> f64 {
+    0.04
+}
 fn d_patch() -> u32 {
     PatchParams::default().patch_px
 }
@@ -292,10 +310,20 @@ impl FrameStage for DepthConfig {
                 .map(|k| (k.width, k.height))
                 .or(f.rgb.as_ref().map(|r| (r.width, r.height)))
                 .unwrap_or((1920, 1080));
-            let s = match &f.depth {
+            let mut s = match &f.depth {
                 Some(img) => depth::sample(u, v, rgb_size, img, &mapping, &p),
                 None => return Err(format!("frame {fr} has no depth image")),
             };
+            if let Some(k) = part.calib.rgb {
+                let long = (b[2] - b[0]).max(b[3] - b[1]);
+                depth::check_size(
+                    &mut s,
+                    long,
+                    k.fx,
+                    self.object_radius_m,
+                    self.min_size_ratio,
+                );
+            }
             rows.push(Row {
                 frame: fr,
                 det: det.value(i),

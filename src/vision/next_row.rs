@@ -20,12 +20,14 @@
 //!    among the peaks of their distance transform (local maxima of at least `peak_min_px`,
 //!    `peak_sep_px` apart, the largest first), each pixel going to the peak whose disc it is
 //!    deepest in (a power diagram); each region of at least `region_min_px` pixels is an apple.
-//! 4. **Checks on every box**: at least `min_short_px` × `min_long_px`, a red channel that
-//!    reaches `min_red` somewhere (an apple's lit side; bark is dull) and varies by at least
-//!    `min_red_std` (an apple is shaded; bark and posts are flat).
+//! 4. **Checks on every box**: at least `min_short_px` × `min_long_px` and at most
+//!    `max_long_px` long, a red channel that reaches `min_red` somewhere (an apple's lit side;
+//!    bark is dull) and varies by at least `min_red_std` (an apple is shaded; bark and posts
+//!    are flat).
 //!
-//! Boxes have confidence `confidence` (0.5). They carry no depth, so the depth stage gives them
-//! `no_depth` and they never join the pool of candidates.
+//! Boxes have confidence `confidence` (0.5). Their own pixels have no depth: the depth stage
+//! gives them `no_depth`, or `too_small` when its patch reaches the leaves around the gap, so
+//! they never join the pool of candidates.
 //!
 //! The constants were tuned on the built-in simulator (a Python study over 60 quickstart frames
 //! and 102 orchard frames): there they take the recall of apples at least half visible, both
@@ -73,6 +75,9 @@ pub struct NextRowParams {
     /// Smallest shorter and longer side of a box, full-resolution pixels.
     pub min_short_px: u32,
     pub min_long_px: u32,
+    /// Longest side of a box, full-resolution pixels (a next-row apple is 14–21 px across;
+    /// longer boxes are mostly two apples or an apple and wood).
+    pub max_long_px: u32,
     /// The box's red channel must reach this somewhere…
     pub min_red: u8,
     /// …and have at least this standard deviation.
@@ -103,6 +108,7 @@ impl Default for NextRowParams {
             region_min_px: 30,
             min_short_px: 10,
             min_long_px: 12,
+            max_long_px: 26,
             min_red: 105,
             min_red_std: 12.0,
             loose_rb_min: 40,
@@ -510,7 +516,7 @@ fn distance(mask: &[u8], w: usize, h: usize, dist: &mut Vec<f32>, edge: &mut Vec
 /// Step 4: the box's size and its red channel.
 fn plausible(b: Win, img: &RgbImage, p: &NextRowParams) -> bool {
     let (bw, bh) = (b.w() as u32, b.h() as u32);
-    if bw.min(bh) < p.min_short_px || bw.max(bh) < p.min_long_px {
+    if bw.min(bh) < p.min_short_px || bw.max(bh) < p.min_long_px || bw.max(bh) > p.max_long_px {
         return false;
     }
     let stride = img.width as usize * 3;
