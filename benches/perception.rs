@@ -3,9 +3,10 @@
 //! decoding, MCAP reading and Parquet writing included — the whole `reachflow run` of those
 //! stages. Budget (issue: perception stages): ≥ 100 frames/s on the 2-core machine.
 //!
-//! Two variants: the default detector (with `depth_refine`, which registers every depth image into
-//! the colour grid to refine the boxes) and the colour boxes alone (`depth_refine: false`), so
-//! that the refinement's cost is the ratio of the two in one run.
+//! Three variants: the default detector (with `depth_refine`, which registers every depth image
+//! into the colour grid to refine the boxes, and `next_row`, which looks for the next row's small
+//! apples at full resolution), the refinement without `next_row`, and the colour boxes alone
+//! (`depth_refine: false`), so that each pass's cost is a ratio within one run.
 //!
 //! `cargo bench --bench perception`. The bag is recorded once into target/bench-data/.
 
@@ -77,6 +78,10 @@ fn perception(c: &mut Criterion) {
         (
             "detect_depth_project_featurize_120",
             "    color: {depth_refine: true}",
+        ),
+        (
+            "without_next_row_120",
+            "    color: {depth_refine: true, next_row: false}",
         ),
         (
             "without_depth_refine_120",

@@ -576,7 +576,8 @@ fn depth_passes(
         .filter(|d| d.confidence >= passes.min_confidence)
         .collect();
     if let Some(np) = passes.next_row {
-        let far = next_row::next_row(&out, &grid, img, p, np, &mut s.next_row);
+        let labels = cs.mask_labels();
+        let far = next_row::next_row(&out, &grid, img, p, labels, np, &mut s.next_row);
         out.extend(
             far.into_iter()
                 .filter(|d| d.confidence >= passes.min_confidence),

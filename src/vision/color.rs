@@ -150,11 +150,24 @@ pub struct Scratch {
     dist: Vec<u16>,
     /// One reduced row's block means (red, green, blue) while classifying.
     means: Vec<i32>,
+    /// The components of `mask` behind `labels`, when the labels are `mask`'s (no `edge_max`).
+    comps: Vec<Comp>,
+    labels_are_mask: bool,
+}
+
+impl Scratch {
+    /// The last frame's labelling of [`Scratch::mask`] (8-connected, 1-based labels, one per
+    /// cell) and its components, when the detector labelled that mask as it is (with
+    /// `edge_max`, it labels a cut copy).
+    pub fn mask_labels(&self) -> Option<(&[u32], &[Comp])> {
+        (self.labels_are_mask && self.labels.len() == self.mask.len())
+            .then_some((&self.labels[..], &self.comps[..]))
+    }
 }
 
 /// A component's extent in reduced pixels (inclusive) and its pixel count.
 #[derive(Debug, Clone, Copy)]
-pub(super) struct Comp {
+pub struct Comp {
     pub x0: u32,
     pub y0: u32,
     pub x1: u32,
@@ -174,6 +187,7 @@ pub fn detect(img: &RgbImage, p: &ColorParams, s: &mut Scratch) -> Vec<Detection
         // No masks for this frame (none of the last frame's may be taken for it).
         s.mask.clear();
         s.loose.clear();
+        s.labels_are_mask = false;
         return Vec::new();
     }
     classify(img, p, f, w, h, s);
@@ -200,6 +214,8 @@ pub fn detect(img: &RgbImage, p: &ColorParams, s: &mut Scratch) -> Vec<Detection
         }
         split(c, label as u32 + 1, w as usize, p, f, s, &mut out);
     }
+    s.comps = comps;
+    s.labels_are_mask = p.edge_max <= 0.0;
     if p.merge_area_ratio > 0.0 {
         merge_fragments(&mut out, p, f as f32);
     }

@@ -35,7 +35,7 @@
 //! crate finds small objects this way; the labelling and morphology are the detector's own.
 
 use super::Detection;
-use super::color::{ColorParams, components, morph};
+use super::color::{ColorParams, Comp, components, morph};
 use super::refine::Grid;
 use crate::io::image::RgbImage;
 
@@ -182,12 +182,15 @@ impl Win {
 }
 
 /// The next row's apples in one frame (see the module docs): new boxes, none of them among
-/// `dets`. `colour` holds the strict colour rule; `img` is the frame the grid was made from.
+/// `dets`. `colour` holds the strict colour rule; `img` is the frame the grid was made from;
+/// `strict_labels` is the detector's labelling of `g.strict` when it has one (else the strict
+/// mask is labelled here).
 pub fn next_row(
     dets: &[Detection],
     g: &Grid<'_>,
     img: &RgbImage,
     colour: &ColorParams,
+    strict_labels: Option<(&[u32], &[Comp])>,
     p: &NextRowParams,
     s: &mut Scratch,
 ) -> Vec<Detection> {
@@ -205,7 +208,16 @@ pub fn next_row(
         return Vec::new();
     }
     cover(dets, g, p.cover_ellipse, &mut s.cover);
-    let comps = components(g.strict, w, h, &mut s.labels, &mut s.parent);
+    // Labels of our own are read while the rest of the scratch is reused.
+    let mut own_labels = std::mem::take(&mut s.labels);
+    let own_comps;
+    let (labels, comps): (&[u32], &[Comp]) = match strict_labels {
+        Some((l, c)) if l.len() == w * h => (l, c),
+        _ => {
+            own_comps = components(g.strict, w, h, &mut own_labels, &mut s.parent);
+            (&own_labels, &own_comps)
+        }
+    };
     let mut out = Vec::new();
     for (k, c) in comps.iter().enumerate() {
         let label = k as u32 + 1;
@@ -225,7 +237,7 @@ pub fn next_row(
         for y in c.y0 as usize..=c.y1 as usize {
             for x in c.x0 as usize..=c.x1 as usize {
                 let i = y * w + x;
-                if s.labels[i] == label {
+                if labels[i] == label {
                     covered += s.cover[i] as u32;
                     let z = g.z[i];
                     near += (z > 0.0 && z < p.near_m) as u32;
@@ -246,9 +258,11 @@ pub fn next_row(
             f,
         };
         let boxes = if single {
-            single_apple(cand, img, colour, p, s).into_iter().collect()
+            single_apple(cand, labels, img, colour, p, s)
+                .into_iter()
+                .collect()
         } else {
-            cluster(cand, img, colour, p, s)
+            cluster(cand, labels, img, colour, p, s)
         };
         for b in boxes {
             if plausible(b, img, p) {
@@ -263,6 +277,7 @@ pub fn next_row(
             }
         }
     }
+    s.labels = own_labels;
     out
 }
 
@@ -329,6 +344,7 @@ fn loose_window(
 /// component is too small.
 fn single_apple(
     cand: Cand,
+    labels: &[u32],
     img: &RgbImage,
     colour: &ColorParams,
     p: &NextRowParams,
@@ -342,7 +358,7 @@ fn single_apple(
     let mut votes = vec![0u32; comps.len() + 1];
     for y in 0..wh {
         for x in 0..ww {
-            if cand.holds((x, y), win, &s.labels) {
+            if cand.holds((x, y), win, labels) {
                 votes[s.wlabels[y * ww + x] as usize] += 1;
             }
         }
@@ -376,6 +392,7 @@ fn single_apple(
 /// Step 3: the boxes of the apples of a cluster's candidate.
 fn cluster(
     cand: Cand,
+    labels: &[u32],
     img: &RgbImage,
     colour: &ColorParams,
     p: &NextRowParams,
@@ -386,7 +403,7 @@ fn cluster(
     let (ww, wh) = (win.w(), win.h());
     for y in 0..wh {
         for x in 0..ww {
-            if !cand.holds((x, y), win, &s.labels) {
+            if !cand.holds((x, y), win, labels) {
                 s.win[y * ww + x] = 0;
             }
         }
@@ -602,6 +619,7 @@ mod tests {
             &g,
             img,
             &ColorParams::default(),
+            None,
             &NextRowParams::default(),
             &mut s,
         )
@@ -720,16 +738,16 @@ mod tests {
             loose: &mask,
             z: &z,
         };
-        assert_eq!(next_row(&odd, &g, &img, &cp, &p, &mut s).len(), 1);
+        assert_eq!(next_row(&odd, &g, &img, &cp, None, &p, &mut s).len(), 1);
         // A grid larger than the image, short masks, an empty grid.
         let big = Grid { w: 400, ..g };
-        assert!(next_row(&[], &big, &img, &cp, &p, &mut s).is_empty());
+        assert!(next_row(&[], &big, &img, &cp, None, &p, &mut s).is_empty());
         let short = Grid {
             strict: &mask[..10],
             ..g
         };
-        assert!(next_row(&[], &short, &img, &cp, &p, &mut s).is_empty());
+        assert!(next_row(&[], &short, &img, &cp, None, &p, &mut s).is_empty());
         let empty = Grid { w: 0, h: 0, ..g };
-        assert!(next_row(&[], &empty, &img, &cp, &p, &mut s).is_empty());
+        assert!(next_row(&[], &empty, &img, &cp, None, &p, &mut s).is_empty());
     }
 }
