@@ -1276,12 +1276,13 @@ mod tests {
                 let fr = render_frame(&s, f);
                 assert!(!fr.apples.is_empty());
                 for a in &fr.apples {
-                    let uv = k.project(a.centre_cam).unwrap();
+                    // Pixel-centre coordinates to pixel edges, the boxes' convention.
+                    let uv = k.project(a.centre_cam).unwrap().map(|c| c + 0.5);
                     let [x0, y0, x1, y1] = a.bbox;
-                    assert!(0.0 <= x0 && x0 <= x1 && x1 <= 1919.0, "{a:?}");
-                    assert!(0.0 <= y0 && y0 <= y1 && y1 <= 1079.0, "{a:?}");
+                    assert!(0.0 <= x0 && x0 <= x1 && x1 <= 1920.0, "{a:?}");
+                    assert!(0.0 <= y0 && y0 <= y1 && y1 <= 1080.0, "{a:?}");
                     let centre_in =
-                        (0.0..=1919.0).contains(&uv[0]) && (0.0..=1079.0).contains(&uv[1]);
+                        (0.0..=1920.0).contains(&uv[0]) && (0.0..=1080.0).contains(&uv[1]);
                     if centre_in {
                         assert!(
                             x0 <= uv[0] && uv[0] <= x1 && y0 <= uv[1] && uv[1] <= y1,
@@ -1294,7 +1295,7 @@ mod tests {
                             "{a:?}"
                         );
                         assert!(
-                            x0 == 0.0 || y0 == 0.0 || x1 == 1919.0 || y1 == 1079.0,
+                            x0 == 0.0 || y0 == 0.0 || x1 == 1920.0 || y1 == 1080.0,
                             "{a:?}"
                         );
                     }

@@ -92,13 +92,15 @@ fn ground_truth_boxes_centres_depth_and_occlusion_are_consistent() {
     assert_eq!(o.code, 0, "{o:?}");
     // Every box lies in the image and holds the projection of its apple's centre — unless the
     // centre is outside the image: such apples are in the truth because part of them shows.
+    // Boxes are in pixel edges (the image spans 0..1920 × 0..1080); the projection is in pixel
+    // centres, so half a pixel is added to it.
     let bad = sql_csv(
         &run,
-        "SELECT count(*) AS bad FROM (SELECT *, 1081.37 * x_m / z_m + 959.5 AS u, 1081.37 * y_m / z_m + 539.5 AS v FROM gt) \
-         WHERE x0 < 0 OR y0 < 0 OR x1 > 1919 OR y1 > 1079 OR x0 > x1 OR y0 > y1 \
-         OR (u >= 0 AND u <= 1919 AND v >= 0 AND v <= 1079 \
+        "SELECT count(*) AS bad FROM (SELECT *, 1081.37 * x_m / z_m + 960.0 AS u, 1081.37 * y_m / z_m + 540.0 AS v FROM gt) \
+         WHERE x0 < 0 OR y0 < 0 OR x1 > 1920 OR y1 > 1080 OR x0 > x1 OR y0 > y1 \
+         OR (u >= 0 AND u <= 1920 AND v >= 0 AND v <= 1080 \
              AND (u < x0 - 0.5 OR u > x1 + 0.5 OR v < y0 - 0.5 OR v > y1 + 0.5)) \
-         OR ((u < 0 OR u > 1919 OR v < 0 OR v > 1079) AND (vis_x0 IS NULL OR visible_fraction = 0))",
+         OR ((u < 0 OR u > 1920 OR v < 0 OR v > 1080) AND (vis_x0 IS NULL OR visible_fraction = 0))",
     );
     assert_eq!(bad, "bad\n0\n");
     let edge = sql_csv(
