@@ -7,6 +7,7 @@ SELECT session,
        sum(CASE WHEN status = 'boundary' THEN 1 ELSE 0 END) AS boundary,
        sum(CASE WHEN status = 'no_depth' THEN 1 ELSE 0 END) AS no_depth,
        sum(CASE WHEN status = 'out_of_range' THEN 1 ELSE 0 END) AS out_of_range,
+       sum(CASE WHEN status = 'too_small' THEN 1 ELSE 0 END) AS too_small,
        round(avg(CASE WHEN status = 'ok' THEN z_m END), 3) AS mean_z_m
 FROM candidates
 GROUP BY session

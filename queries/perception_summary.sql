@@ -1,7 +1,7 @@
 -- Detection precision and recall against the simulator's ground truth, and the 3-D error of the
 -- matched candidates, by depth mapping. Recall is for apples at least 50 % visible (the target
 -- population), for those of the front row alone (the next row, 4.7–5.2 m away, shows apples of
--- 15–20 px), and for every visible apple; precision counts every detection.
+-- 14–21 px), and for every visible apple; precision counts every detection.
 -- Run: reachflow sql --run runs/orchard -f queries/perception_summary.sql
 SELECT mapping,
        sum(CASE WHEN outcome = 'tp' THEN 1 ELSE 0 END) AS tp,

@@ -102,7 +102,8 @@ pub fn qualitative_frame(
             caption: format!(
                 "Session {session}, frame {frame}: {reach} reachable apples in cyan, {unreach} \
                  unreachable in purple; of {boxes} boxes, those in orange were not labelled \
-                 (their depth status is not `ok`: no depth, a boundary or out of range). The \
+                 (their depth status is not `ok`: no depth, a boundary, out of range or a box too \
+                 small for its depth). The \
                  frame with the most labelled candidates of `{id}`."
             ),
         })],

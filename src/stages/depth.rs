@@ -65,12 +65,12 @@ pub struct DepthConfig {
     #[serde(default = "d_local_radius")]
     #[schemars(range(min = 0.0))]
     pub local_radius_m: f64,
-    /// Fewest valid values in the patch for a depth (else `no_depth`). The default, 13, is
-    /// more than half the 5×5 patch: a median of fewer is as often a neighbour's depth (a leaf
-    /// around a gap through which a far apple shows) as the apple's.
-    #[serde(default = "d_min_valid")]
+    /// Fewest valid values in the patch for a depth (else `no_depth`). By default more than
+    /// half the patch (13 of the 5×5): a median of fewer is as often a neighbour's depth (a
+    /// leaf around a gap through which a far apple shows) as the apple's.
+    #[serde(default)]
     #[schemars(range(min = 1))]
-    pub min_valid_px: u32,
+    pub min_valid_px: Option<u32>,
     /// Mapped pixels nearer than this to the depth image edge are `boundary`.
     #[serde(default = "d_border")]
     pub border_px: u32,
@@ -113,9 +113,6 @@ fn d_window() -> u32 {
 }
 fn d_local_radius() -> f64 {
     PatchParams::default().local_radius_m
-}
-fn d_min_valid() -> u32 {
-    PatchParams::default().min_valid
 }
 fn d_border() -> u32 {
     PatchParams::default().border_px
@@ -182,20 +179,26 @@ impl DepthConfig {
                 message: "max_range_m must be above min_range_m".into(),
             });
         }
-        if self.min_valid_px > self.patch_px * self.patch_px {
+        let cells = self.patch_cells();
+        if let Some(v) = self.min_valid_px
+            && v > cells
+        {
             return Err(SchemaProblem {
                 field: Some("min_valid_px"),
                 message: format!(
-                    "min_valid_px {} is more than the {}×{} patch holds ({}); lower it or \
-                     widen patch_px",
-                    self.min_valid_px,
-                    self.patch_px,
-                    self.patch_px,
-                    self.patch_px * self.patch_px
+                    "min_valid_px {v} is more than the patch holds ({cells} values for \
+                     patch_px {}); lower it or widen patch_px",
+                    self.patch_px
                 ),
             });
         }
         Ok(vec![TableDecl::by_session(id, fields())])
+    }
+
+    /// Values in the patch: `patch_px` rounded to odd (the patch is centred on a pixel), squared.
+    fn patch_cells(&self) -> u32 {
+        let side = 2 * (self.patch_px / 2) + 1;
+        side * side
     }
 
     fn params(&self) -> PatchParams {
@@ -203,7 +206,7 @@ impl DepthConfig {
             patch_px: self.patch_px,
             window_px: self.window_px,
             local_radius_m: self.local_radius_m,
-            min_valid: self.min_valid_px,
+            min_valid: self.min_valid_px.unwrap_or(self.patch_cells() / 2 + 1),
             border_px: self.border_px,
             min_range_m: self.min_range_m,
             max_range_m: self.max_range_m,

@@ -150,15 +150,15 @@ pub struct Scratch {
     dist: Vec<u16>,
     /// One reduced row's block means (red, green, blue) while classifying.
     means: Vec<i32>,
-    /// The components of `mask` behind `labels`, when the labels are `mask`'s (no `edge_max`).
+    /// The components of `mask` behind `labels`, when the labels are this frame's.
     comps: Vec<Comp>,
     labels_are_mask: bool,
 }
 
 impl Scratch {
     /// The last frame's labelling of [`Scratch::mask`] (8-connected, 1-based labels, one per
-    /// cell) and its components, when the detector labelled that mask as it is (with
-    /// `edge_max`, it labels a cut copy).
+    /// cell) and its components; `None` when the last frame was not labelled. (With `edge_max`,
+    /// the mask is cut in place before it is labelled, so the two still agree.)
     pub fn mask_labels(&self) -> Option<(&[u32], &[Comp])> {
         (self.labels_are_mask && self.labels.len() == self.mask.len())
             .then_some((&self.labels[..], &self.comps[..]))
@@ -215,7 +215,7 @@ pub fn detect(img: &RgbImage, p: &ColorParams, s: &mut Scratch) -> Vec<Detection
         split(c, label as u32 + 1, w as usize, p, f, s, &mut out);
     }
     s.comps = comps;
-    s.labels_are_mask = p.edge_max <= 0.0;
+    s.labels_are_mask = true;
     if p.merge_area_ratio > 0.0 {
         merge_fragments(&mut out, p, f as f32);
     }

@@ -29,10 +29,12 @@
 //! gives them `no_depth`, or `too_small` when its patch reaches the leaves around the gap, so
 //! they never join the pool of candidates.
 //!
-//! The constants were tuned on the built-in simulator (a Python study over 60 quickstart frames
-//! and 102 orchard frames): there they take the recall of apples at least half visible, both
-//! rows, from 0.55 to 0.84 (quickstart) at the same detection precision. Written here because no
-//! crate finds small objects this way; the labelling and morphology are the detector's own.
+//! The constants were tuned on the built-in simulator, in a Python study over 60 quickstart frames
+//! and 102 orchard frames, for the detector's default grid of 2 × 2 pixels (with another
+//! `downsample` the pass finds nothing). On the whole runs they take the recall of apples at
+//! least half visible, both rows, from 0.55 to 0.83 on quickstart (precision 0.913 before and
+//! after) and from 0.47 to 0.81 on the orchard (precision 0.915 → 0.904). Written here because
+//! no crate finds small objects this way; the labelling and morphology are the detector's own.
 
 use super::Detection;
 use super::color::{ColorParams, Comp, components, morph};
@@ -86,6 +88,8 @@ pub struct NextRowParams {
     pub loose_rb_min: i32,
     /// Confidence of the boxes found.
     pub confidence: f32,
+    /// Boxes found overlapping more than this (IoU) are one apple.
+    pub nms_iou: f32,
 }
 
 impl Default for NextRowParams {
@@ -113,6 +117,7 @@ impl Default for NextRowParams {
             min_red_std: 12.0,
             loose_rb_min: 40,
             confidence: 0.5,
+            nms_iou: 0.5,
         }
     }
 }
@@ -159,7 +164,7 @@ impl Cand {
     /// Whether the full-resolution pixel `(x, y)` of `win` lies in one of its cells.
     fn holds(&self, (x, y): (usize, usize), win: Win, labels: &[u32]) -> bool {
         let (cx, cy) = ((win.x0 + x) / self.f, (win.y0 + y) / self.f);
-        labels.get(cy * self.gw + cx) == Some(&self.label)
+        cx < self.gw && labels.get(cy * self.gw + cx) == Some(&self.label)
     }
 }
 
@@ -197,7 +202,9 @@ pub fn next_row(
     let (w, h) = (g.w, g.h);
     let f = g.factor.max(1) as usize;
     let (iw, ih) = (img.width as usize, img.height as usize);
-    if w == 0
+    // The cell sizes below are for the default grid of 2 × 2 pixels.
+    if f != 2
+        || w == 0
         || h == 0
         || g.strict.len() < w * h
         || g.z.len() < w * h
@@ -278,7 +285,8 @@ pub fn next_row(
         }
     }
     s.labels = own_labels;
-    out
+    // Two strict pieces of one loose component give the same box.
+    super::nms(out, p.nms_iou, false)
 }
 
 /// The cells of the reduced grid inside the ellipse inscribed in a box of `dets`, scaled by
@@ -371,8 +379,8 @@ fn single_apple(
         .expect("votes has the background entry");
     let (f, x, y) = (cand.f, cand.x, cand.y);
     if n == 0 {
-        // No loose pixel under the candidate (cannot happen for a strict candidate, whose
-        // pixels are loose too, unless the closing differs at the image edge): its cells.
+        // No loose pixel under the candidate (its cells were filled by the closing, or their
+        // block means are apple-coloured while no single pixel is): its cells.
         return Some(Win {
             x0: f * x,
             y0: f * y,
@@ -703,13 +711,13 @@ mod tests {
     }
 
     #[test]
-    fn bad_inputs_give_no_boxes_and_no_panic() {
+    fn bad_inputs_do_not_panic_and_odd_grids_give_no_boxes() {
         let img = image(&[(100.0, 80.0, 8.5)]);
         let mask = strict_mask(&img);
         let z = no_depth();
         let mut s = Scratch::default();
         let (cp, p) = (ColorParams::default(), NextRowParams::default());
-        // Boxes that are not finite or lie outside the image.
+        // Boxes that are not finite or lie outside the image hide nothing: the apple is found.
         let odd = [
             Detection {
                 x0: f32::NAN,
@@ -749,5 +757,66 @@ mod tests {
         assert!(next_row(&[], &short, &img, &cp, None, &p, &mut s).is_empty());
         let empty = Grid { w: 0, h: 0, ..g };
         assert!(next_row(&[], &empty, &img, &cp, None, &p, &mut s).is_empty());
+        // Another grid factor: the pass is tuned for 2 × 2 cells and finds nothing.
+        let coarse = Grid {
+            w: (W / 4) as usize,
+            h: (H / 4) as usize,
+            factor: 4,
+            ..g
+        };
+        assert!(next_row(&[], &coarse, &img, &cp, None, &p, &mut s).is_empty());
+    }
+
+    #[test]
+    fn the_detectors_labelling_gives_the_same_boxes_as_labelling_anew() {
+        let img = image(&[(100.0, 80.0, 8.5), (150.0, 120.0, 8.5), (165.0, 121.0, 8.5)]);
+        let cp = ColorParams {
+            loose_rb_min: Some(40),
+            ..ColorParams::default()
+        };
+        let mut cs = color::Scratch::default();
+        color::detect(&img, &cp, &mut cs);
+        let z = no_depth();
+        let g = Grid {
+            w: (W / 2) as usize,
+            h: (H / 2) as usize,
+            factor: 2,
+            width: W,
+            height: H,
+            strict: &cs.mask,
+            loose: &cs.loose,
+            z: &z,
+        };
+        let p = NextRowParams::default();
+        let mut s = Scratch::default();
+        let reused = next_row(&[], &g, &img, &cp, cs.mask_labels(), &p, &mut s);
+        let anew = next_row(&[], &g, &img, &cp, None, &p, &mut s);
+        assert_eq!(reused.len(), 3, "{reused:?}");
+        assert_eq!(reused, anew);
+    }
+
+    #[test]
+    fn an_apple_cut_by_the_image_edge_is_found_inside_the_image() {
+        let disc = (3.0, 100.0, 8.5);
+        let found = run(&image(&[disc]), &no_depth(), &[]);
+        assert_eq!(found.len(), 1, "{found:?}");
+        let d = found[0];
+        assert!(
+            d.x0 == 0.0 && d.x1 <= 13.0 && d.y0 >= 90.0 && d.y1 <= 110.0,
+            "{d:?}"
+        );
+    }
+
+    #[test]
+    fn a_bright_but_flat_red_patch_is_not_an_apple() {
+        // Bright enough for `min_red`, but without the shading of a sphere.
+        let mut img = image(&[]);
+        for y in 70..88 {
+            for x in 90..108 {
+                let i = ((y * W + x) * 3) as usize;
+                img.data[i..i + 3].copy_from_slice(&[180, 40, 40]);
+            }
+        }
+        assert!(run(&img, &no_depth(), &[]).is_empty());
     }
 }

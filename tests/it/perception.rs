@@ -76,7 +76,7 @@ fn perception_stages_measure_up_against_ground_truth() {
         &run,
         "SELECT (SELECT count(*) FROM detections) = (SELECT count(*) FROM candidates), \
          (SELECT count(DISTINCT candidate_id) FROM candidates) = (SELECT count(*) FROM candidates), \
-         (SELECT count(*) FROM candidates WHERE status NOT IN ('ok','boundary','no_depth','out_of_range'))",
+         (SELECT count(*) FROM candidates WHERE status NOT IN ('ok','boundary','no_depth','out_of_range','too_small'))",
     );
     assert_eq!(counts.lines().nth(1), Some("true,true,0"), "{counts}");
 
