@@ -607,20 +607,25 @@ mod tests {
         s.mask.clone()
     }
 
-    /// Boxes found in `img` with the registered depth `z` (metres per reduced cell) and the
-    /// detections `dets`.
-    fn run(img: &RgbImage, z: &[f32], dets: &[Detection]) -> Vec<Detection> {
-        let mask = strict_mask(img);
-        let g = Grid {
+    /// The grid of a `W × H` image at factor 2.
+    fn grid<'a>(strict: &'a [u8], loose: &'a [u8], z: &'a [f32]) -> Grid<'a> {
+        Grid {
             w: (W / 2) as usize,
             h: (H / 2) as usize,
             factor: 2,
             width: W,
             height: H,
-            strict: &mask,
-            loose: &mask,
+            strict,
+            loose,
             z,
-        };
+        }
+    }
+
+    /// Boxes found in `img` with the registered depth `z` (metres per reduced cell) and the
+    /// detections `dets`.
+    fn run(img: &RgbImage, z: &[f32], dets: &[Detection]) -> Vec<Detection> {
+        let mask = strict_mask(img);
+        let g = grid(&mask, &mask, z);
         let mut s = Scratch::default();
         next_row(
             dets,
@@ -694,18 +699,22 @@ mod tests {
         assert!(iou_disc(&found[1], b) > 0.6, "{found:?}");
     }
 
-    #[test]
-    fn flat_dull_red_bark_and_large_red_regions_are_not_apples() {
-        // A flat patch of dull red-brown, apple-sized: passes the strict rule, fails the red
-        // checks.
+    /// The green image with an apple-sized square of one colour.
+    fn flat_patch(rgb: [u8; 3]) -> RgbImage {
         let mut img = image(&[]);
         for y in 70..88 {
             for x in 90..108 {
                 let i = ((y * W + x) * 3) as usize;
-                img.data[i..i + 3].copy_from_slice(&[100, 40, 40]);
+                img.data[i..i + 3].copy_from_slice(&rgb);
             }
         }
-        assert!(run(&img, &no_depth(), &[]).is_empty());
+        img
+    }
+
+    #[test]
+    fn flat_dull_red_bark_and_large_red_regions_are_not_apples() {
+        // Dull red-brown: passes the strict rule, fails the red checks.
+        assert!(run(&flat_patch([100, 40, 40]), &no_depth(), &[]).is_empty());
         // A red disc far larger than a next-row apple.
         assert!(run(&image(&[(160.0, 120.0, 40.0)]), &no_depth(), &[]).is_empty());
     }
@@ -736,16 +745,7 @@ mod tests {
                 class_id: 0,
             },
         ];
-        let g = Grid {
-            w: (W / 2) as usize,
-            h: (H / 2) as usize,
-            factor: 2,
-            width: W,
-            height: H,
-            strict: &mask,
-            loose: &mask,
-            z: &z,
-        };
+        let g = grid(&mask, &mask, &z);
         assert_eq!(next_row(&odd, &g, &img, &cp, None, &p, &mut s).len(), 1);
         // A grid larger than the image, short masks, an empty grid.
         let big = Grid { w: 400, ..g };
@@ -777,16 +777,7 @@ mod tests {
         let mut cs = color::Scratch::default();
         color::detect(&img, &cp, &mut cs);
         let z = no_depth();
-        let g = Grid {
-            w: (W / 2) as usize,
-            h: (H / 2) as usize,
-            factor: 2,
-            width: W,
-            height: H,
-            strict: &cs.mask,
-            loose: &cs.loose,
-            z: &z,
-        };
+        let g = grid(&cs.mask, &cs.loose, &z);
         let p = NextRowParams::default();
         let mut s = Scratch::default();
         let reused = next_row(&[], &g, &img, &cp, cs.mask_labels(), &p, &mut s);
@@ -810,13 +801,6 @@ mod tests {
     #[test]
     fn a_bright_but_flat_red_patch_is_not_an_apple() {
         // Bright enough for `min_red`, but without the shading of a sphere.
-        let mut img = image(&[]);
-        for y in 70..88 {
-            for x in 90..108 {
-                let i = ((y * W + x) * 3) as usize;
-                img.data[i..i + 3].copy_from_slice(&[180, 40, 40]);
-            }
-        }
-        assert!(run(&img, &no_depth(), &[]).is_empty());
+        assert!(run(&flat_patch([180, 40, 40]), &no_depth(), &[]).is_empty());
     }
 }
