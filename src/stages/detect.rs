@@ -170,7 +170,7 @@ pub struct ColorDetectorConfig {
     pub apple_radius_m: f64,
     /// With `depth_refine`: also find the next row's apples (`vision::next_row`), small red
     /// discs without depth seen through the front row's gaps. They get confidence 0.5, and
-    /// `no_depth` or `too_small` in the depth stage, so they never join the pool.
+    /// mostly `no_depth` or `too_small` in the depth stage, so few join the pool.
     #[serde(default = "d_next_row")]
     pub next_row: bool,
 }

@@ -26,8 +26,8 @@
 //!    are flat).
 //!
 //! Boxes have confidence `confidence` (0.5). Their own pixels have no depth: the depth stage
-//! gives them `no_depth`, or `too_small` when its patch reaches the leaves around the gap, so
-//! they never join the pool of candidates.
+//! gives them `no_depth`, or `too_small` when its patch reaches the leaves around the gap. A
+//! few (0.8 % of the orchard's pool) still get a leaf's depth there and join the pool.
 //!
 //! The constants were tuned on the built-in simulator, in a Python study over 60 quickstart frames
 //! and 102 orchard frames, for the detector's default grid of 2 × 2 pixels (with another
