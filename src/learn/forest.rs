@@ -25,15 +25,19 @@
 //!   each side is written to scratch rather than in place (stores into the list being read
 //!   stall its loads). The split search reads prefix weights off the lists (two-class fast
 //!   path, no division) with the running best in registers and the threshold computed once per
-//!   feature. The tree builder is compiled a second time for AVX-512, chosen at run time; both
-//!   builds grow the same trees.
-//! - Predicting pushes the whole pool down each tree at once, in groups of 32 rows: a node
+//!   feature. The tree builder is compiled a second time for AVX-512, chosen at run time, where
+//!   the split search scores 8 positions at a time and the lists are split 16 rows at a time by
+//!   masked compression ([`super::grow_avx512`]); both builds grow the same trees (tested).
+//! - Predicting pushes the whole pool down each tree at once, in groups of 64 rows: a node
 //!   compares a group's 32 values (column-major `f32`) with its threshold in one go and passes
 //!   each child a bit mask of the rows going there; a leaf adds its value to the rows of its
-//!   mask. A [`Prepared`] pool orders its rows so that similar rows share groups; build it once
-//!   and reuse it every round ([`Forest::predict_proba_prepared`]). The loop is compiled for
-//!   AVX-512 (two 16-lane comparisons straight into mask registers, four 8-lane masked adds per
-//!   leaf) or AVX2, chosen at run time; every build gives the same bits.
+//!   mask. A [`Prepared`] pool orders its rows so that similar rows share groups, and codes each
+//!   value as its 16-bit rank among the pool's values of that feature (a node's threshold
+//!   becomes a rank cut once per forest), so that a group's 64 values are two cache lines and two
+//!   comparisons; build it once and reuse it every round ([`Forest::predict_proba_prepared`]).
+//!   The loop is compiled for AVX-512 (two 32-lane comparisons straight into mask registers,
+//!   eight 8-lane masked adds per leaf) or AVX2, chosen at run time; every build gives the same
+//!   bits, and so does a pool with too many distinct values for 16 bits, kept in `f32`.
 //!
 //! Determinism: tree `i` draws only from the stream (seed, i) of [`super::rng::Rng`], and every
 //! row's probabilities are summed over the trees in index order (whatever the split of the pool
@@ -45,6 +49,8 @@ use std::path::Path;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+#[cfg(target_arch = "x86_64")]
+use super::grow_avx512;
 use super::rng::Rng;
 
 /// What can go wrong fitting or loading a forest.
@@ -158,11 +164,12 @@ pub struct Dataset<'a> {
     pub y: &'a [u32],
 }
 
-/// Rows per group in prediction: a node compares a group's 32 values at once.
-const GROUP: usize = 32;
+/// Rows per group in prediction: a node compares a group's 64 values at once (64 rather than
+/// 32: about 8 % less time on a 24,000-row pool, as measured in session 9).
+const GROUP: usize = 64;
 
 /// One bit per row of a group.
-type Mask = u32;
+type Mask = u64;
 
 /// Rows to predict, ready for [`Forest::predict_proba_prepared`]: build it once for a pool that
 /// is scored again and again (every round of active learning), since building costs a few sorts
@@ -170,20 +177,102 @@ type Mask = u32;
 /// rounds and skip the rows already labelled when reading the scores.
 ///
 /// The rows are reordered so that similar rows are neighbours (a k-d ordering on per-feature
-/// ranks), stored column-major in `f32`, in groups of 32. A tree passes a group down a node with
-/// one comparison of 32 values, and similar rows stay in the same groups deep into the tree, so
-/// a pool costs about a seventh of the node visits of row-by-row prediction. Predictions come
-/// back in the original row order.
+/// ranks), stored column-major as 16-bit ranks (or `f32` when a feature has 65,535 distinct
+/// values or more), in groups of 64. A tree passes a group down a node with two comparisons of
+/// 32 values, and similar rows stay in the same groups deep into the tree, so a pool costs
+/// about a seventh of the node visits of row-by-row prediction. Predictions come back in the
+/// original row order.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Prepared {
     n_rows: usize,
     n_features: usize,
     /// Rows padded to a whole number of groups.
     stride: usize,
-    /// `cols[f * stride + i]`: feature f of the i-th row in the prepared order (NaN padding).
+    /// `cols[f * stride + i]`: feature f of the i-th row in the prepared order (NaN padding);
+    /// empty when the pool is [`Ranks`]-coded.
     cols: Vec<f32>,
+    /// The pool coded as ranks, when every feature has few enough distinct values.
+    ranks: Option<Ranks>,
     /// `order[i]`: the index in the input of the i-th row in the prepared order.
     order: Vec<u32>,
+}
+
+/// A pool coded as 16-bit ranks: 32 ranks are one 64-byte line, compared with a node's cut in
+/// one instruction (half the bytes and half the comparisons of `f32`).
+#[derive(Debug, Clone, PartialEq)]
+struct Ranks {
+    /// `cols[f * stride + i]`: the rank of feature f of the i-th row among `levels[f]`
+    /// ([`NAN_RANK`] for NaN and padding).
+    cols: Vec<u16>,
+    /// Feature f's distinct values as `f32`, ascending (NaN left out; -0 and 0 are one value).
+    levels: Vec<Vec<f32>>,
+    /// `coarse[f][i]` = `levels[f][COARSE * i]`: a short index into the levels, so that a cut
+    /// is found in a few cached steps (one per node of every forest that scores the pool).
+    coarse: Vec<Vec<f32>>,
+}
+
+/// Levels per step of [`Ranks::coarse`].
+const COARSE: usize = 64;
+
+/// The rank of NaN: above every cut, so NaN goes right as in the `f32` comparison.
+const NAN_RANK: u16 = u16::MAX;
+
+impl Ranks {
+    /// `x` (row-major, `d` per row) in the `order` of a pool of `stride` rows, or `None` when
+    /// a feature has more distinct values than ranks below [`NAN_RANK`].
+    fn new(x: &[f64], d: usize, order: &[u32], stride: usize) -> Option<Ranks> {
+        let per_feature: Vec<Option<(Vec<f32>, Vec<u16>)>> = (0..d)
+            .into_par_iter()
+            .map(|f| {
+                let mut keyed: Vec<(f32, u32)> = order
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &r)| (x[r as usize * d + f] as f32, i as u32))
+                    .filter(|(v, _)| !v.is_nan())
+                    .collect();
+                keyed.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+                let mut levels: Vec<f32> = Vec::new();
+                let mut col = vec![NAN_RANK; stride];
+                for &(v, i) in &keyed {
+                    if levels.last() != Some(&v) {
+                        levels.push(v);
+                    }
+                    col[i as usize] = (levels.len() - 1) as u16;
+                }
+                (levels.len() < NAN_RANK as usize).then_some((levels, col))
+            })
+            .collect();
+        let mut cols = Vec::with_capacity(stride * d);
+        let mut levels = Vec::with_capacity(d);
+        for feature in per_feature {
+            let (l, c) = feature?;
+            levels.push(l);
+            cols.extend(c);
+        }
+        let coarse = levels
+            .iter()
+            .map(|l| l.iter().step_by(COARSE).copied().collect())
+            .collect();
+        Some(Ranks {
+            cols,
+            levels,
+            coarse,
+        })
+    }
+
+    /// The cut of a split `x[feature] <= threshold`: rows go left exactly when their rank is
+    /// below it.
+    fn cut(&self, feature: usize, threshold: f32) -> u16 {
+        // Levels [COARSE * (c - 1), COARSE * c) hold the last one at or below the threshold.
+        let c = self.coarse[feature].partition_point(|&l| l <= threshold);
+        if c == 0 {
+            return 0;
+        }
+        let from = COARSE * (c - 1);
+        let levels = &self.levels[feature];
+        let block = &levels[from..levels.len().min(from + COARSE)];
+        (from + block.partition_point(|&l| l <= threshold)) as u16
+    }
 }
 
 impl Prepared {
@@ -205,11 +294,15 @@ impl Prepared {
         }
         let order = kd_order(x, n_features, n_rows);
         let stride = n_rows.div_ceil(GROUP) * GROUP;
-        let mut cols = vec![f32::NAN; stride * n_features];
-        for (i, &r) in order.iter().enumerate() {
-            let row = &x[r as usize * n_features..(r as usize + 1) * n_features];
-            for (f, &v) in row.iter().enumerate() {
-                cols[f * stride + i] = v as f32;
+        let ranks = Ranks::new(x, n_features, &order, stride);
+        let mut cols = Vec::new();
+        if ranks.is_none() {
+            cols = vec![f32::NAN; stride * n_features];
+            for (i, &r) in order.iter().enumerate() {
+                let row = &x[r as usize * n_features..(r as usize + 1) * n_features];
+                for (f, &v) in row.iter().enumerate() {
+                    cols[f * stride + i] = v as f32;
+                }
             }
         }
         Ok(Prepared {
@@ -217,6 +310,7 @@ impl Prepared {
             n_features,
             stride,
             cols,
+            ranks,
             order,
         })
     }
@@ -302,6 +396,8 @@ struct Ranked<'a> {
     values: Vec<Vec<f32>>,
     /// `order[f * n ..][..n]`: the rows sorted by feature f (ties by row).
     order: Vec<u32>,
+    /// `xv[f * n + row]`: the row's value of feature f as `f32`.
+    xv: Vec<f32>,
 }
 
 impl<'a> Ranked<'a> {
@@ -329,7 +425,9 @@ impl<'a> Ranked<'a> {
         let mut rank = Vec::with_capacity(n * d);
         let mut order = Vec::with_capacity(n * d);
         let mut values = Vec::with_capacity(d);
+        let mut xv = Vec::with_capacity(n * d);
         for (r, o, v) in per_feature {
+            xv.extend(r.iter().map(|&r| v[r as usize]));
             rank.extend(r);
             order.extend(o);
             values.push(v);
@@ -341,6 +439,7 @@ impl<'a> Ranked<'a> {
             rank,
             values,
             order,
+            xv,
         }
     }
 }
@@ -374,12 +473,16 @@ struct Grow<'r, 'a> {
     weight: Vec<f64>,
     /// (`weight`, `weight` if the row is class 1 else 0): the binary fast path.
     pairs: Vec<[f64; 2]>,
+    /// 2 × `weight` + 1 if the row is class 1: the same, packed for the AVX-512 search.
+    wy: Vec<i32>,
     /// Distinct rows in the sample.
     m: usize,
     /// `lists[f * m ..][..m]`: the sampled rows sorted by feature f; a node owns the same range
     /// of every feature's list.
     lists: Vec<u32>,
-    goes_left: Vec<bool>,
+    /// Whether each row goes left at the node being split (0 or 1; 3 bytes of slack for the
+    /// AVX-512 partition's 4-byte gathers).
+    goes_left: Vec<u8>,
     scratch: Vec<u32>,
     rng: Rng,
     tree: Tree,
@@ -433,7 +536,13 @@ impl Grow<'_, '_> {
     /// The running best is kept in registers and its threshold computed once at the end: a
     /// candidate must still have values far enough apart to count, as in [`Grow::threshold`].
     #[inline(always)]
-    fn scan_binary(&self, f: usize, a: usize, b: usize, best: &mut Option<Best>) {
+    fn scan_binary<const AVX512: bool>(
+        &self,
+        f: usize,
+        a: usize,
+        b: usize,
+        best: &mut Option<Best>,
+    ) {
         let n = self.data.n;
         let list = &self.lists[f * self.m + a..f * self.m + b];
         let rank = &self.data.rank[f * n..(f + 1) * n];
@@ -442,6 +551,37 @@ impl Grow<'_, '_> {
         let min_leaf = self.cfg.min_samples_leaf.max(1);
         let (pw, p1) = (self.counts[0] + self.counts[1], self.counts[1]);
         let len = list.len();
+        #[cfg(target_arch = "x86_64")]
+        if AVX512 && len >= grow_avx512::SHORT && pw <= grow_avx512::EXACT_WEIGHT {
+            let incoming = best.map_or((-1.0, 1.0), |bs| (bs.num, bs.den));
+            // SAFETY: `AVX512` is only set by `grow_tree_avx512`, which has the features;
+            // the list holds rows of this fit; the node's weight is small enough.
+            let found = unsafe {
+                grow_avx512::scan_binary(
+                    list,
+                    &self.wy,
+                    &self.data.xv[f * n..(f + 1) * n],
+                    (pw, p1),
+                    min_leaf,
+                    FEATURE_THRESHOLD,
+                    incoming,
+                )
+            };
+            if let Some(s) = found
+                && let Some(threshold) =
+                    self.threshold(f, rank[list[s.p - 1] as usize], rank[list[s.p] as usize])
+            {
+                *best = Some(Best {
+                    num: s.num,
+                    den: s.den,
+                    feature: f,
+                    left: s.p,
+                    threshold,
+                    left_weights: Some((s.lw, s.l1)),
+                });
+            }
+            return;
+        }
         // Any candidate beats the sentinel -1 / 1 (its num is >= 0, its den > 0).
         let (mut bnum, mut bden) = best.map_or((-1.0, 1.0), |bs| (bs.num, bs.den));
         // The winner of this scan: its position (0: none), ranks either side, left weights.
@@ -539,7 +679,7 @@ impl Grow<'_, '_> {
 
     /// The best split of the node at `[a, b)`, or `None`.
     #[inline(always)]
-    fn best_split(&mut self, a: usize, b: usize) -> Option<Best> {
+    fn best_split<const AVX512: bool>(&mut self, a: usize, b: usize) -> Option<Best> {
         let d = self.data.d;
         let n = self.data.n;
         let mut best = None;
@@ -563,7 +703,7 @@ impl Grow<'_, '_> {
             }
             tried += 1;
             if self.n_classes == 2 {
-                self.scan_binary(f, a, b, &mut best);
+                self.scan_binary::<AVX512>(f, a, b, &mut best);
             } else {
                 self.scan_general(f, a, b, &mut best);
             }
@@ -585,7 +725,13 @@ impl Grow<'_, '_> {
     /// Only the children that may still be split need their lists (`need`: left, right); a
     /// child that will be a leaf never reads them.
     #[inline(always)]
-    fn partition(&mut self, a: usize, b: usize, best: &Best, need: (bool, bool)) {
+    fn partition<const AVX512: bool>(
+        &mut self,
+        a: usize,
+        b: usize,
+        best: &Best,
+        need: (bool, bool),
+    ) {
         let m = self.m;
         let f = best.feature;
         if !need.0 && !need.1 {
@@ -593,12 +739,19 @@ impl Grow<'_, '_> {
         }
         let chosen = &self.lists[f * m + a..f * m + b];
         for (p, &i) in chosen.iter().enumerate() {
-            self.goes_left[i as usize] = p < best.left;
+            self.goes_left[i as usize] = (p < best.left) as u8;
         }
         let goes_left = &self.goes_left;
         let split = best.left;
         for g in (0..self.data.d).filter(|&g| g != f) {
             let list = &mut self.lists[g * m + a..g * m + b];
+            #[cfg(target_arch = "x86_64")]
+            if AVX512 {
+                // SAFETY: `AVX512` is only set by `grow_tree_avx512`, which has the features;
+                // `goes_left` has a byte per row and 3 of slack; the scratch is long enough.
+                unsafe { grow_avx512::partition(list, goes_left, &mut self.scratch, split, need) };
+                continue;
+            }
             match need {
                 (true, false) => {
                     // The left rows, kept in order at the front; the rest is never read.
@@ -616,7 +769,7 @@ impl Grow<'_, '_> {
                     for p in (0..list.len()).rev() {
                         let i = list[p];
                         list[r - 1] = i;
-                        r -= !goes_left[i as usize] as usize;
+                        r -= (goes_left[i as usize] ^ 1) as usize;
                         if r == split {
                             break;
                         }
@@ -643,7 +796,7 @@ impl Grow<'_, '_> {
     }
 
     #[inline(always)]
-    fn grow(&mut self) {
+    fn grow<const AVX512: bool>(&mut self) {
         let mut stack: Vec<Pending> = vec![(0, self.m, 0, None, None)];
         while let Some((a, b, depth, parent, known)) = stack.pop() {
             match known {
@@ -660,7 +813,7 @@ impl Grow<'_, '_> {
             {
                 None
             } else {
-                self.best_split(a, b)
+                self.best_split::<AVX512>(a, b)
             };
             let node = match split {
                 None => self.leaf(),
@@ -678,7 +831,7 @@ impl Grow<'_, '_> {
                         ),
                         None => (true, true),
                     };
-                    self.partition(a, b, &best, need);
+                    self.partition::<AVX512>(a, b, &best, need);
                     self.tree.nodes.push(Node {
                         feature: best.feature as u32,
                         threshold: best.threshold,
@@ -731,10 +884,12 @@ fn mask_le(values: &[f32; GROUP], threshold: f32) -> Mask {
     m
 }
 
-/// The two 32-row steps of prediction: which rows of a group go left, and adding a leaf's value
+/// The two group-wide steps of prediction: which rows of a group go left, and adding a leaf's value
 /// to the rows of a mask. Implementations give the same bits.
 trait GroupOps {
     fn mask_le(values: &[f32; GROUP], threshold: f32) -> Mask;
+    /// Which of a group's ranks are below `cut`, one bit each.
+    fn mask_lt(ranks: &[u16; GROUP], cut: u16) -> Mask;
     fn add_masked(out: &mut [f64; GROUP], m: Mask, v: f64);
     /// One more vote for the rows of `m`.
     fn count_masked(votes: &mut [u16; GROUP], m: Mask);
@@ -747,6 +902,15 @@ impl GroupOps for Portable {
     #[inline(always)]
     fn mask_le(values: &[f32; GROUP], threshold: f32) -> Mask {
         mask_le(values, threshold)
+    }
+
+    #[inline(always)]
+    fn mask_lt(ranks: &[u16; GROUP], cut: u16) -> Mask {
+        let mut m: Mask = 0;
+        for (j, &r) in ranks.iter().enumerate() {
+            m |= ((r < cut) as Mask) << j;
+        }
+        m
     }
 
     #[inline(always)]
@@ -764,7 +928,7 @@ impl GroupOps for Portable {
     }
 }
 
-/// AVX-512: two 16-lane comparisons into mask registers, four 8-lane masked adds. Skipping a
+/// AVX-512: 16- or 32-lane comparisons into mask registers, 8-lane masked adds. Skipping a
 /// row instead of adding 0.0 gives the same bits: sums start at +0.0 and only grow.
 #[cfg(target_arch = "x86_64")]
 struct Avx512;
@@ -775,24 +939,37 @@ impl GroupOps for Avx512 {
     fn mask_le(values: &[f32; GROUP], threshold: f32) -> Mask {
         use std::arch::x86_64::*;
         // SAFETY: only called from `add_to_avx512`, which requires AVX-512 F/BW/VL; the loads
-        // read 2 × 16 values of a 32-value array.
+        // read 4 × 16 values of a 64-value array.
         unsafe {
             let t = _mm512_set1_ps(threshold);
-            let lo = _mm512_loadu_ps(values.as_ptr());
-            let hi = _mm512_loadu_ps(values.as_ptr().add(16));
-            let a = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(lo, t) as Mask;
-            let b = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(hi, t) as Mask;
-            a | b << 16
+            let mut m: Mask = 0;
+            for c in 0..GROUP / 16 {
+                let v = _mm512_loadu_ps(values.as_ptr().add(16 * c));
+                m |= (_mm512_cmp_ps_mask::<_CMP_LE_OQ>(v, t) as Mask) << (16 * c);
+            }
+            m
+        }
+    }
+
+    #[inline(always)]
+    fn mask_lt(ranks: &[u16; GROUP], cut: u16) -> Mask {
+        use std::arch::x86_64::*;
+        // SAFETY: as above (BW for 16-bit lanes); two loads of 32 ranks of a 64-rank array.
+        unsafe {
+            let c = _mm512_set1_epi16(cut as i16);
+            let a = _mm512_loadu_si512(ranks.as_ptr() as *const __m512i);
+            let b = _mm512_loadu_si512(ranks.as_ptr().add(32) as *const __m512i);
+            (_mm512_cmplt_epu16_mask(a, c) as Mask) | (_mm512_cmplt_epu16_mask(b, c) as Mask) << 32
         }
     }
 
     #[inline(always)]
     fn add_masked(out: &mut [f64; GROUP], m: Mask, v: f64) {
         use std::arch::x86_64::*;
-        // SAFETY: as above; the loads and stores cover 4 × 8 values of a 32-value array.
+        // SAFETY: as above; the loads and stores cover 8 × 8 values of a 64-value array.
         unsafe {
             let v = _mm512_set1_pd(v);
-            for c in 0..4 {
+            for c in 0..GROUP / 8 {
                 let p = out.as_mut_ptr().add(8 * c);
                 let o = _mm512_loadu_pd(p);
                 let s = _mm512_mask_add_pd(o, (m >> (8 * c)) as u8, o, v);
@@ -804,21 +981,72 @@ impl GroupOps for Avx512 {
     #[inline(always)]
     fn count_masked(votes: &mut [u16; GROUP], m: Mask) {
         use std::arch::x86_64::*;
-        // SAFETY: as above (BW for 16-bit lanes); one load and one store of the 32 counts.
+        // SAFETY: as above (BW for 16-bit lanes); two loads and stores of 32 of the 64 counts.
         unsafe {
-            let p = votes.as_mut_ptr() as *mut __m512i;
-            let o = _mm512_loadu_si512(p as *const __m512i);
-            _mm512_storeu_si512(p, _mm512_mask_add_epi16(o, m, o, _mm512_set1_epi16(1)));
+            for c in 0..GROUP / 32 {
+                let p = votes.as_mut_ptr().add(32 * c) as *mut __m512i;
+                let o = _mm512_loadu_si512(p as *const __m512i);
+                let k = (m >> (32 * c)) as u32;
+                _mm512_storeu_si512(p, _mm512_mask_add_epi16(o, k, o, _mm512_set1_epi16(1)));
+            }
         }
     }
 }
 
+/// Pass the groups `rows` down a node whose test is `goes_left` on a group's values of `col`:
+/// the groups with rows going left into `left`, those with rows going right into `right`, and
+/// how many of each.
+#[inline(always)]
+fn split_groups<T>(
+    col: &[T],
+    goes_left: impl Fn(&[T; GROUP]) -> Mask,
+    rows: &[Rows],
+    (left, right): (&mut [Rows], &mut [Rows]),
+) -> (usize, usize) {
+    let (groups, _) = col.as_chunks::<GROUP>();
+    let n = rows.len();
+    assert!(left.len() >= n && right.len() >= n);
+    let (mut nl, mut nr) = (0, 0);
+    for &(g, m) in rows {
+        let go = goes_left(&groups[g as usize]) & m;
+        let stay = m & !go;
+        // SAFETY: nl and nr count rows seen before this one, so both are below n, which
+        // neither side's length is below (asserted).
+        unsafe {
+            *left.get_unchecked_mut(nl) = (g, go);
+            *right.get_unchecked_mut(nr) = (g, stay);
+        }
+        nl += (go != 0) as usize;
+        nr += (stay != 0) as usize;
+    }
+    (nl, nr)
+}
+
 impl Tree {
+    /// The [`Ranks::cut`] of each node of this tree for `pool` (empty unless it is rank-coded).
+    fn cuts(&self, pool: &Prepared) -> Vec<u16> {
+        match &pool.ranks {
+            Some(r) => self
+                .nodes
+                .iter()
+                .map(|nd| {
+                    if nd.feature == LEAF {
+                        0
+                    } else {
+                        r.cut(nd.feature as usize, nd.threshold)
+                    }
+                })
+                .collect(),
+            None => Vec::new(),
+        }
+    }
+
     /// [`Tree::add_to_any`], compiled for AVX2 where the CPU has it (the same code and the same
-    /// results; the 32-wide comparisons and masked sums become a few vector instructions).
+    /// results; the group-wide comparisons and masked sums become a few vector instructions).
     fn add_to(
         &self,
         pool: &Prepared,
+        cuts: &[u16],
         groups: (usize, usize),
         k: usize,
         (acc, votes): (&mut [f64], &mut [u16]),
@@ -830,14 +1058,14 @@ impl Tree {
             && std::arch::is_x86_feature_detected!("avx512vl")
         {
             // SAFETY: `add_to_avx512` only requires these features, which the CPU has reported.
-            return unsafe { self.add_to_avx512(pool, groups, k, (acc, votes), s) };
+            return unsafe { self.add_to_avx512(pool, cuts, groups, k, (acc, votes), s) };
         }
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: `add_to_avx2` only requires AVX2, which the CPU has just reported.
-            return unsafe { self.add_to_avx2(pool, groups, k, (acc, votes), s) };
+            return unsafe { self.add_to_avx2(pool, cuts, groups, k, (acc, votes), s) };
         }
-        self.add_to_any::<Portable>(pool, groups, k, (acc, votes), s)
+        self.add_to_any::<Portable>(pool, cuts, groups, k, (acc, votes), s)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -845,12 +1073,13 @@ impl Tree {
     fn add_to_avx512(
         &self,
         pool: &Prepared,
+        cuts: &[u16],
         groups: (usize, usize),
         k: usize,
         (acc, votes): (&mut [f64], &mut [u16]),
         s: &mut Scratch,
     ) {
-        self.add_to_any::<Avx512>(pool, groups, k, (acc, votes), s)
+        self.add_to_any::<Avx512>(pool, cuts, groups, k, (acc, votes), s)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -858,20 +1087,23 @@ impl Tree {
     fn add_to_avx2(
         &self,
         pool: &Prepared,
+        cuts: &[u16],
         groups: (usize, usize),
         k: usize,
         (acc, votes): (&mut [f64], &mut [u16]),
         s: &mut Scratch,
     ) {
-        self.add_to_any::<Portable>(pool, groups, k, (acc, votes), s)
+        self.add_to_any::<Portable>(pool, cuts, groups, k, (acc, votes), s)
     }
 
     /// Add this tree's leaf fractions to `acc` for groups `[g0, g1)` of `pool`: row-major, local
     /// to the first group, `k` per row, or for two classes p(class 1) only, one per row.
+    /// `cuts`: each node's [`Ranks::cut`] when the pool is rank-coded (else unused).
     #[inline(always)]
     fn add_to_any<O: GroupOps>(
         &self,
         pool: &Prepared,
+        cuts: &[u16],
         (g0, g1): (usize, usize),
         k: usize,
         (acc, votes): (&mut [f64], &mut [u16]),
@@ -925,7 +1157,7 @@ impl Tree {
                 }
                 continue;
             }
-            let col = &pool.cols[nd.feature as usize * stride..(nd.feature as usize + 1) * stride];
+            let f = nd.feature as usize;
             let n = b - a;
             if s.lists.len() < b + 2 * n {
                 s.lists.resize(2 * (b + 2 * n), (0, 0));
@@ -935,17 +1167,23 @@ impl Tree {
             }
             let (head, tail) = s.lists.split_at_mut(b);
             let (right, left) = (&mut tail[..n], &mut s.left[..n]);
-            let (mut nl, mut nr) = (0, 0);
-            for &(g, m) in &head[a..b] {
-                let g0 = g as usize * GROUP;
-                let values: &[f32; GROUP] = col[g0..g0 + GROUP].try_into().expect("whole groups");
-                let go = O::mask_le(values, nd.threshold) & m;
-                let stay = m & !go;
-                left[nl] = (g, go);
-                right[nr] = (g, stay);
-                nl += (go != 0) as usize;
-                nr += (stay != 0) as usize;
-            }
+            let (nl, nr) = match &pool.ranks {
+                Some(ranks) => {
+                    let cut = cuts[at as usize];
+                    split_groups(
+                        &ranks.cols[f * stride..(f + 1) * stride],
+                        |v| O::mask_lt(v, cut),
+                        &head[a..b],
+                        (left, right),
+                    )
+                }
+                None => split_groups(
+                    &pool.cols[f * stride..(f + 1) * stride],
+                    |v| O::mask_le(v, nd.threshold),
+                    &head[a..b],
+                    (left, right),
+                ),
+            };
             let (r0, r1) = (b, b + nr);
             s.lists[r1..r1 + nl].copy_from_slice(&s.left[..nl]);
             if nr > 0 {
@@ -1117,6 +1355,7 @@ impl Forest {
         let counted = self.votes_counted();
         // Whole votes per row (unused, and passed empty, unless `counted`).
         let mut votes = vec![0u16; pool.stride];
+        let cuts: Vec<Vec<u16>> = self.trees.par_iter().map(|t| t.cuts(pool)).collect();
         acc.par_chunks_mut(chunk * GROUP * per_row)
             .zip(votes.par_chunks_mut(chunk * GROUP))
             .enumerate()
@@ -1125,8 +1364,8 @@ impl Forest {
                 let g1 = g0 + acc.len() / (GROUP * per_row);
                 let votes = if counted { votes } else { &mut votes[..0] };
                 let mut scratch = Scratch::default();
-                for t in &self.trees {
-                    t.add_to(pool, (g0, g1), k, (acc, &mut *votes), &mut scratch);
+                for (t, cuts) in self.trees.iter().zip(&cuts) {
+                    t.add_to(pool, cuts, (g0, g1), k, (acc, &mut *votes), &mut scratch);
                 }
             });
         let scale = 1.0 / self.trees.len() as f64;
@@ -1232,15 +1471,16 @@ fn grow_tree(
     if std::arch::is_x86_feature_detected!("avx512f")
         && std::arch::is_x86_feature_detected!("avx512dq")
         && std::arch::is_x86_feature_detected!("avx512vl")
+        && std::arch::is_x86_feature_detected!("popcnt")
     {
         // SAFETY: `grow_tree_avx512` only requires these features, which the CPU has reported.
         return unsafe { grow_tree_avx512(ranked, n_classes, cfg, mtry, t) };
     }
-    grow_tree_any(ranked, n_classes, cfg, mtry, t)
+    grow_tree_any::<false>(ranked, n_classes, cfg, mtry, t)
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx512dq,avx512vl")]
+#[target_feature(enable = "avx512f,avx512dq,avx512vl,popcnt")]
 fn grow_tree_avx512(
     ranked: &Ranked<'_>,
     n_classes: usize,
@@ -1248,11 +1488,12 @@ fn grow_tree_avx512(
     mtry: usize,
     t: usize,
 ) -> Tree {
-    grow_tree_any(ranked, n_classes, cfg, mtry, t)
+    grow_tree_any::<true>(ranked, n_classes, cfg, mtry, t)
 }
 
+/// `AVX512`: use the AVX-512 kernels (only from [`grow_tree_avx512`]).
 #[inline(always)]
-fn grow_tree_any(
+fn grow_tree_any<const AVX512: bool>(
     ranked: &Ranked<'_>,
     n_classes: usize,
     cfg: &ForestConfig,
@@ -1274,11 +1515,33 @@ fn grow_tree_any(
         .zip(ranked.y)
         .map(|(&w, &c)| [w, if c == 1 { w } else { 0.0 }])
         .collect();
+    let wy: Vec<i32> = weight
+        .iter()
+        .zip(ranked.y)
+        .map(|(&w, &c)| 2 * w as i32 + (c == 1) as i32)
+        .collect();
     let m = weight.iter().filter(|&&w| w > 0.0).count();
-    // Each feature's order restricted to the sample, compacted without branches (one slot of
-    // slack for the last write).
-    let mut lists = vec![0u32; d * m + 1];
-    for f in 0..d {
+    // Each feature's order restricted to the sample, compacted without branches (16 slots of
+    // slack for the last writes: one in the scalar loop, a full vector in the AVX-512 one).
+    let mut lists = vec![0u32; d * m + 16];
+    #[cfg(target_arch = "x86_64")]
+    if AVX512 {
+        let mut keep: Vec<u8> = weight.iter().map(|&w| (w > 0.0) as u8).collect();
+        keep.extend([0; 3]);
+        for f in 0..d {
+            // SAFETY: `AVX512` is only set by `grow_tree_avx512`, which has the features; the
+            // order holds rows below n, `keep` has 3 bytes of slack and `lists` 16 slots.
+            let k = unsafe {
+                grow_avx512::compact(
+                    &ranked.order[f * n..(f + 1) * n],
+                    &keep,
+                    &mut lists[f * m..],
+                )
+            };
+            debug_assert_eq!(k, m);
+        }
+    }
+    for f in (0..d).filter(|_| !AVX512) {
         let out = &mut lists[f * m..f * m + m + 1];
         let mut k = 0;
         for &i in &ranked.order[f * n..(f + 1) * n] {
@@ -1294,10 +1557,11 @@ fn grow_tree_any(
         mtry,
         weight,
         pairs,
+        wy,
         m,
         lists,
-        goes_left: vec![false; n],
-        scratch: vec![0; 2 * (m + 1)],
+        goes_left: vec![0; n + 3],
+        scratch: vec![0; 2 * (m + 1) + 16],
         rng,
         tree: Tree {
             nodes: Vec::new(),
@@ -1307,7 +1571,7 @@ fn grow_tree_any(
         counts: vec![0.0; n_classes],
         left_counts: vec![0.0; n_classes],
     };
-    g.grow();
+    g.grow::<AVX512>();
     g.tree
 }
 
@@ -1443,7 +1707,8 @@ mod tests {
         let mut s = Scratch::default();
         let groups = (0, prepared.stride / GROUP);
         for t in &f.trees {
-            t.add_to_any::<Portable>(&prepared, groups, 2, (&mut acc, &mut votes), &mut s);
+            let cuts = t.cuts(&prepared);
+            t.add_to_any::<Portable>(&prepared, &cuts, groups, 2, (&mut acc, &mut votes), &mut s);
         }
         let scale = 1.0 / f.trees.len() as f64;
         let portable: Vec<f64> = (0..1001)
@@ -1461,13 +1726,23 @@ mod tests {
 
     #[test]
     fn the_portable_tree_builder_grows_the_dispatched_ones_trees() {
-        let (x, mut y) = circle(600, 11);
+        // Continuous features; many ties (values on a coarse grid); and a root heavier than
+        // the AVX-512 search's exact range, so that both searches run within one tree.
+        let (x, y) = circle(600, 11);
+        let ties: Vec<f64> = x.iter().map(|v| (v * 8.0).round() / 8.0).collect();
+        let (big, big_y) = circle(2600, 12);
+        for (x, y) in [(&x, &y), (&ties, &y), (&big, &big_y)] {
+            same_trees_both_ways(x, y.clone());
+        }
+    }
+
+    fn same_trees_both_ways(x: &[f64], mut y: Vec<u32>) {
         for k in [2, 3] {
             if k == 3 {
                 y.iter_mut().step_by(4).for_each(|c| *c = 2);
             }
             let data = Dataset {
-                x: &x,
+                x,
                 n_features: 4,
                 y: &y,
             };
@@ -1479,16 +1754,95 @@ mod tests {
                     max_depth: Some(6),
                     ..ForestConfig::default()
                 },
+                ForestConfig {
+                    bootstrap: false,
+                    ..ForestConfig::default()
+                },
             ] {
                 for t in 0..5 {
                     assert_eq!(
-                        grow_tree_any(&ranked, k, &cfg, 2, t),
+                        grow_tree_any::<false>(&ranked, k, &cfg, 2, t),
                         grow_tree(&ranked, k, &cfg, 2, t),
                         "{k} classes, tree {t}"
                     );
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_rank_coded_pool_predicts_the_bits_of_an_f32_pool() {
+        let (x, y) = circle(500, 21);
+        let data = Dataset {
+            x: &x,
+            n_features: 4,
+            y: &y,
+        };
+        let f = Forest::fit(data, 2, &ForestConfig::default()).unwrap();
+        // Ties, both zeros, NaN, infinities and values on the trees' thresholds.
+        let (mut pool, _) = circle(3001, 22);
+        pool.iter_mut()
+            .step_by(3)
+            .for_each(|v| *v = (*v * 4.0).round() / 4.0);
+        pool[0] = f64::NAN;
+        pool[1] = -0.0;
+        pool[2] = 0.0;
+        pool[5] = f64::INFINITY;
+        pool[10] = f64::NEG_INFINITY;
+        for (i, nd) in f.trees[0]
+            .nodes
+            .iter()
+            .filter(|n| n.feature != LEAF)
+            .enumerate()
+        {
+            pool[(100 + i) * 4 + nd.feature as usize] = nd.threshold as f64;
+        }
+        let ranked = Prepared::new(&pool, 4).unwrap();
+        assert!(ranked.ranks.is_some() && ranked.cols.is_empty());
+        let mut plain = ranked.clone();
+        plain.ranks = None;
+        plain.cols = vec![f32::NAN; plain.stride * 4];
+        for (i, &r) in plain.order.iter().enumerate() {
+            for f in 0..4 {
+                plain.cols[f * plain.stride + i] = pool[r as usize * 4 + f] as f32;
+            }
+        }
+        assert_eq!(
+            f.predict_proba_prepared(&ranked).unwrap(),
+            f.predict_proba_prepared(&plain).unwrap()
+        );
+        // Every cut splits the levels exactly where the threshold does.
+        let r = ranked.ranks.as_ref().unwrap();
+        for nd in f
+            .trees
+            .iter()
+            .flat_map(|t| &t.nodes)
+            .filter(|n| n.feature != LEAF)
+        {
+            let levels = &r.levels[nd.feature as usize];
+            let cut = r.cut(nd.feature as usize, nd.threshold) as usize;
+            assert!(levels[..cut].iter().all(|&l| l <= nd.threshold));
+            assert!(levels[cut..].iter().all(|&l| l > nd.threshold));
+        }
+    }
+
+    #[test]
+    fn a_pool_with_too_many_distinct_values_is_kept_in_f32() {
+        let n = NAN_RANK as usize + 10;
+        let pool: Vec<f64> = (0..n).map(|i| i as f64 * 1e-3).collect();
+        let p = Prepared::new(&pool, 1).unwrap();
+        assert!(p.ranks.is_none() && p.cols.len() == p.stride);
+        let x: Vec<f64> = (0..200).map(|i| i as f64 * 0.5).collect();
+        let y: Vec<u32> = (0..200).map(|i| (i % 7 < 3) as u32).collect();
+        let data = Dataset {
+            x: &x,
+            n_features: 1,
+            y: &y,
+        };
+        let f = Forest::fit(data, 2, &ForestConfig::default()).unwrap();
+        let got = f.predict_proba_prepared(&p).unwrap();
+        let want = f.predict_proba_rows(&pool[..64]);
+        assert_eq!(&got[..128], &want[..]);
     }
 
     #[test]

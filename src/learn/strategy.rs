@@ -8,7 +8,13 @@
 //! identically (a test checks it). Query-by-committee needs a committee of forests and comes with
 //! the learning loop.
 
+use rayon::prelude::*;
+
 use super::rng::Rng;
+
+/// Rows per task when scoring in parallel (each score is independent, so the split cannot
+/// change a bit).
+const SCORE_TASK: usize = 4096;
 
 /// How the next queries are chosen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,7 +51,8 @@ impl Strategy {
         let k = k.max(1);
         if k == 2 {
             return proba
-                .chunks(2)
+                .par_chunks(2)
+                .with_min_len(SCORE_TASK)
                 .map(|p| {
                     let u = (p[0].min(p[1]).clamp(0.0, 0.5) * 1e9).round() / 1e9;
                     match self {
@@ -59,7 +66,8 @@ impl Strategy {
                 .collect();
         }
         proba
-            .chunks(k)
+            .par_chunks(k)
+            .with_min_len(SCORE_TASK)
             .map(|p| match self {
                 Strategy::Random => 0.0,
                 Strategy::Uncertainty => 1.0 - p.iter().copied().fold(0.0, f64::max),
