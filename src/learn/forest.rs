@@ -40,9 +40,10 @@
 //!   bits, and so does a pool with too many distinct values for 16 bits, kept in `f32`.
 //!
 //! Determinism: tree `i` draws only from the stream (seed, i) of [`super::rng::Rng`], and every
-//! row's probabilities are summed over the trees in index order (whatever the split of the pool
-//! into tasks), so the forest and its predictions are the same bit for bit whatever the number
-//! of threads (rayon).
+//! row's probabilities are summed the same way by every walk: over four fixed blocks of
+//! consecutive trees, each in index order, then the blocks in order (the blocks are the tasks
+//! of the pool walk; the row walk sums alike). So the forest and its predictions are the same
+//! bit for bit whatever the number of threads (rayon).
 
 use std::path::Path;
 
@@ -132,6 +133,10 @@ struct Node {
     /// A split's right child; a leaf's index into [`Tree::values`] (in units of `n_classes`).
     next: u32,
 }
+
+/// The forest's trees are summed in this many blocks (see [`Forest::tree_block`]): enough for
+/// two threads to share four tasks.
+const TREE_BLOCKS: usize = 4;
 
 /// At most this many rows are predicted row by row (see [`Forest::predict_proba`]).
 const SMALL_BATCH: usize = 64;
@@ -868,8 +873,6 @@ struct Scratch {
     /// The row lists of the nodes pending on `stack`, one after another (a node's children are
     /// written after its list; popping a node drops every list after its own).
     lists: Vec<Rows>,
-    /// The left child's list while a node is split.
-    left: Vec<Rows>,
     /// Pending nodes: (node, start, end) of their lists.
     stack: Vec<(u32, usize, usize)>,
 }
@@ -1162,11 +1165,11 @@ impl Tree {
             if s.lists.len() < b + 2 * n {
                 s.lists.resize(2 * (b + 2 * n), (0, 0));
             }
-            if s.left.len() < n {
-                s.left.resize(2 * n, (0, 0));
-            }
+            // The right child's list at [b, b + nr), the left one's at [b + n, b + n + nl):
+            // no copy to close the gap, since the left subtree (popped first) is done before
+            // the right child's children overwrite it.
             let (head, tail) = s.lists.split_at_mut(b);
-            let (right, left) = (&mut tail[..n], &mut s.left[..n]);
+            let (right, left) = tail[..2 * n].split_at_mut(n);
             let (nl, nr) = match &pool.ranks {
                 Some(ranks) => {
                     let cut = cuts[at as usize];
@@ -1184,13 +1187,11 @@ impl Tree {
                     (left, right),
                 ),
             };
-            let (r0, r1) = (b, b + nr);
-            s.lists[r1..r1 + nl].copy_from_slice(&s.left[..nl]);
             if nr > 0 {
-                s.stack.push((nd.next, r0, r1));
+                s.stack.push((nd.next, b, b + nr));
             }
             if nl > 0 {
-                s.stack.push((at + 1, r1, r1 + nl));
+                s.stack.push((at + 1, b + n, b + n + nl));
             }
         }
     }
@@ -1286,11 +1287,18 @@ impl Forest {
         let scale = 1.0 / self.trees.len() as f64;
         let mut out = vec![0.0; x.len() / d * k];
         let mut acc = vec![0.0; k];
+        let mut block = vec![0.0; k];
         let counted = self.votes_counted();
         for (row, o) in x.chunks(d).zip(out.chunks_mut(k)) {
             acc.iter_mut().for_each(|a| *a = 0.0);
             let mut votes = 0u32;
-            for t in &self.trees {
+            for (i, t) in self.trees.iter().enumerate() {
+                if i % self.tree_block() == 0 && i > 0 {
+                    acc.iter_mut()
+                        .zip(&mut block)
+                        .for_each(|(a, b)| *a += std::mem::take(b));
+                }
+                let acc = &mut block;
                 let mut at = 0usize;
                 loop {
                     let nd = t.nodes[at];
@@ -1318,6 +1326,9 @@ impl Forest {
                     };
                 }
             }
+            acc.iter_mut()
+                .zip(&mut block)
+                .for_each(|(a, b)| *a += std::mem::take(b));
             if k == 2 {
                 let p1 = (acc[1] + votes as f64) * scale;
                 o[0] = 1.0 - p1;
@@ -1332,6 +1343,13 @@ impl Forest {
     /// Whether p(class 1) of two classes is summed as whole votes of the pure class-1 leaves
     /// (counted in 16 bits, so at most 65,535 trees) plus the other leaves' fractions in tree
     /// order. Both walks sum that way, so they give the same bits.
+    /// Trees per block of the sums: p(class 1) is the sum over blocks of [`TREE_BLOCKS`]
+    /// consecutive parts of the forest, each summed in tree order, whatever the walk and the
+    /// number of threads.
+    fn tree_block(&self) -> usize {
+        self.trees.len().div_ceil(TREE_BLOCKS).max(1)
+    }
+
     fn votes_counted(&self) -> bool {
         self.n_classes == 2 && self.trees.len() <= u16::MAX as usize
     }
@@ -1349,25 +1367,40 @@ impl Forest {
         // Two classes: sum p(class 1) only, p(class 0) is its complement.
         let per_row = if k == 2 { 1 } else { k };
         let groups = pool.stride / GROUP;
-        let threads = rayon::current_num_threads().max(1);
-        let chunk = groups.div_ceil(2 * threads).max(64);
-        let mut acc = vec![0.0; pool.stride * per_row];
         let counted = self.votes_counted();
-        // Whole votes per row (unused, and passed empty, unless `counted`).
-        let mut votes = vec![0u16; pool.stride];
-        let cuts: Vec<Vec<u16>> = self.trees.par_iter().map(|t| t.cuts(pool)).collect();
-        acc.par_chunks_mut(chunk * GROUP * per_row)
-            .zip(votes.par_chunks_mut(chunk * GROUP))
-            .enumerate()
-            .for_each(|(c, (acc, votes))| {
-                let g0 = c * chunk;
-                let g1 = g0 + acc.len() / (GROUP * per_row);
-                let votes = if counted { votes } else { &mut votes[..0] };
+        // One task per block of trees, each over the whole pool (a node is visited once per
+        // tree, not once per part of the pool); the blocks' sums are added in block order.
+        let partials: Vec<(Vec<f64>, Vec<u16>)> = self
+            .trees
+            .par_chunks(self.tree_block())
+            .map(|trees| {
+                let mut acc = vec![0.0; pool.stride * per_row];
+                // Whole votes per row (unused, and passed empty, unless `counted`).
+                let mut votes = vec![0u16; if counted { pool.stride } else { 0 }];
                 let mut scratch = Scratch::default();
-                for (t, cuts) in self.trees.iter().zip(&cuts) {
-                    t.add_to(pool, cuts, (g0, g1), k, (acc, &mut *votes), &mut scratch);
+                for t in trees {
+                    let cuts = t.cuts(pool);
+                    t.add_to(
+                        pool,
+                        &cuts,
+                        (0, groups),
+                        k,
+                        (&mut acc, &mut votes),
+                        &mut scratch,
+                    );
                 }
-            });
+                (acc, votes)
+            })
+            .collect();
+        let mut partials = partials.into_iter();
+        let (mut acc, mut votes) = partials.next().expect("at least one tree");
+        for (a, v) in partials {
+            acc.iter_mut().zip(&a).for_each(|(s, a)| *s += a);
+            votes.iter_mut().zip(&v).for_each(|(s, v)| *s += v);
+        }
+        if !counted {
+            votes = vec![0; pool.stride];
+        }
         let scale = 1.0 / self.trees.len() as f64;
         let mut out = vec![0.0; pool.n_rows * k];
         for (i, &r) in pool.order.iter().enumerate() {
@@ -1702,13 +1735,25 @@ mod tests {
             assert!((g[1] - w[1]).abs() < 1e-12, "row {i}: {g:?} vs {w:?}");
         }
         // The portable build of the pool walk gives the same bits as the dispatched one.
+        // (In blocks of trees, each summed in tree order, as the forest sums them.)
         let mut acc = vec![0.0; prepared.stride];
         let mut votes = vec![0u16; prepared.stride];
         let mut s = Scratch::default();
         let groups = (0, prepared.stride / GROUP);
-        for t in &f.trees {
-            let cuts = t.cuts(&prepared);
-            t.add_to_any::<Portable>(&prepared, &cuts, groups, 2, (&mut acc, &mut votes), &mut s);
+        for block in f.trees.chunks(f.tree_block()) {
+            let mut part = vec![0.0; prepared.stride];
+            for t in block {
+                let cuts = t.cuts(&prepared);
+                t.add_to_any::<Portable>(
+                    &prepared,
+                    &cuts,
+                    groups,
+                    2,
+                    (&mut part, &mut votes),
+                    &mut s,
+                );
+            }
+            acc.iter_mut().zip(&part).for_each(|(a, p)| *a += p);
         }
         let scale = 1.0 / f.trees.len() as f64;
         let portable: Vec<f64> = (0..1001)

@@ -8,6 +8,9 @@
 //! identically (a test checks it). Query-by-committee needs a committee of forests and comes with
 //! the learning loop.
 
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
 use rayon::prelude::*;
 
 use super::rng::Rng;
@@ -15,6 +18,9 @@ use super::rng::Rng;
 /// Rows per task when scoring in parallel (each score is independent, so the split cannot
 /// change a bit).
 const SCORE_TASK: usize = 4096;
+
+/// Remembered (p₀, p₁) → score pairs per scoring task (a power of two).
+const SCORE_CACHE: usize = 1024;
 
 /// How the next queries are chosen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -50,19 +56,36 @@ impl Strategy {
     pub fn scores(self, proba: &[f64], k: usize) -> Vec<f64> {
         let k = k.max(1);
         if k == 2 {
+            let score = |p: &[f64]| {
+                let u = (p[0].min(p[1]).clamp(0.0, 0.5) * 1e9).round() / 1e9;
+                match self {
+                    Strategy::Random => 0.0,
+                    Strategy::Uncertainty => u,
+                    Strategy::Margin => -(1.0 - 2.0 * u),
+                    Strategy::Entropy if u > 0.0 => -(u * u.ln() + (1.0 - u) * (1.0 - u).ln()),
+                    Strategy::Entropy => 0.0,
+                }
+            };
+            // A forest's probabilities take few distinct values (mostly whole votes over the
+            // trees), so each task remembers recent ones: the same numbers, without most of
+            // the roundings and logarithms.
             return proba
                 .par_chunks(2)
                 .with_min_len(SCORE_TASK)
-                .map(|p| {
-                    let u = (p[0].min(p[1]).clamp(0.0, 0.5) * 1e9).round() / 1e9;
-                    match self {
-                        Strategy::Random => 0.0,
-                        Strategy::Uncertainty => u,
-                        Strategy::Margin => -(1.0 - 2.0 * u),
-                        Strategy::Entropy if u > 0.0 => -(u * u.ln() + (1.0 - u) * (1.0 - u).ln()),
-                        Strategy::Entropy => 0.0,
-                    }
-                })
+                .map_init(
+                    // Every slot starts as the right entry for (1, 0).
+                    || vec![(1f64.to_bits(), 0f64.to_bits(), score(&[1.0, 0.0])); SCORE_CACHE],
+                    |cache, p| {
+                        let (a, b) = (p[0].to_bits(), p[1].to_bits());
+                        let slot = (a ^ b.rotate_left(29)).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                            >> (64 - SCORE_CACHE.trailing_zeros());
+                        let e = &mut cache[slot as usize];
+                        if (e.0, e.1) != (a, b) {
+                            *e = (a, b, score(p));
+                        }
+                        e.2
+                    },
+                )
                 .collect();
         }
         proba
@@ -102,11 +125,21 @@ impl Strategy {
 pub fn select(scores: &[f64], batch: usize, rng: &mut Rng) -> Vec<usize> {
     let score = |s: f64| if s.is_nan() { f64::NEG_INFINITY } else { s };
     let batch = batch.min(scores.len());
-    // The batch-th highest score (any score when the whole pool is taken).
+    // The batch-th highest score (any score when the whole pool is taken), from the `batch`
+    // best kept in a min-heap during one pass (most rows fail the first comparison).
     let cut = if batch > 0 && batch < scores.len() {
-        let mut s: Vec<f64> = scores.iter().map(|&s| score(s)).collect();
-        let (_, &mut c, _) = s.select_nth_unstable_by(batch - 1, |a, b| b.total_cmp(a));
-        c
+        let mut top: BinaryHeap<Reverse<u64>> = BinaryHeap::with_capacity(batch + 1);
+        for &s in scores {
+            let k = order_key(score(s));
+            if top.len() < batch {
+                top.push(Reverse(k));
+            } else if top.peek().is_some_and(|m| k > m.0) {
+                top.pop();
+                top.push(Reverse(k));
+            }
+        }
+        top.peek()
+            .map_or(f64::NEG_INFINITY, |m| from_order_key(m.0))
     } else {
         f64::NEG_INFINITY
     };
@@ -120,6 +153,17 @@ pub fn select(scores: &[f64], batch: usize, rng: &mut Rng) -> Vec<usize> {
     }
     keyed.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
     keyed.into_iter().take(batch).map(|x| x.2).collect()
+}
+
+/// The bits of `s` as an integer that orders as [`f64::total_cmp`] does.
+fn order_key(s: f64) -> u64 {
+    let b = s.to_bits();
+    if b >> 63 == 1 { !b } else { b | 1 << 63 }
+}
+
+/// The inverse of [`order_key`].
+fn from_order_key(k: u64) -> f64 {
+    f64::from_bits(if k >> 63 == 1 { k & !(1 << 63) } else { !k })
 }
 
 #[cfg(test)]
@@ -168,6 +212,40 @@ mod tests {
     }
 
     #[test]
+    fn remembered_scores_are_the_computed_ones() {
+        // Repeated vote shares (hits), many distinct values (collisions), NaN and the slots'
+        // starting pair (1, 0), over several tasks.
+        let mut r = Rng::new(6, 0);
+        let mut proba: Vec<f64> = (0..20_000)
+            .flat_map(|i| {
+                let p1 = if i % 2 == 0 {
+                    r.below(101) as f64 * 0.01
+                } else {
+                    r.unit()
+                };
+                [1.0 - p1, p1]
+            })
+            .collect();
+        proba[10] = f64::NAN;
+        proba[11] = f64::from_bits(u64::MAX);
+        proba[20] = 1.0;
+        proba[21] = 0.0;
+        for s in [Strategy::Uncertainty, Strategy::Margin, Strategy::Entropy] {
+            let got = s.scores(&proba, 2);
+            for (i, p) in proba.chunks(2).enumerate() {
+                let u = (p[0].min(p[1]).clamp(0.0, 0.5) * 1e9).round() / 1e9;
+                let want = match s {
+                    Strategy::Uncertainty => u,
+                    Strategy::Margin => -(1.0 - 2.0 * u),
+                    _ if u > 0.0 => -(u * u.ln() + (1.0 - u) * (1.0 - u).ln()),
+                    _ => 0.0,
+                };
+                assert_eq!(got[i].to_bits(), want.to_bits(), "{} row {i}", s.name());
+            }
+        }
+    }
+
+    #[test]
     fn select_picks_what_sorting_the_whole_pool_picks() {
         // Many ties (101 distinct scores), NaN, and batches around the pool's size.
         let mut r = Rng::new(5, 0);
@@ -192,6 +270,27 @@ mod tests {
             assert_eq!(select(&scores, batch, &mut rng), want, "batch {batch}");
             // Every row drew its key, whatever the batch.
             assert_eq!(rng.next_u64(), keys.next_u64());
+        }
+    }
+
+    #[test]
+    fn order_keys_sort_scores_as_total_cmp_does() {
+        let v = [
+            f64::NEG_INFINITY,
+            -3.5,
+            -1e-300,
+            -0.0,
+            0.0,
+            1e-300,
+            0.25,
+            7.0,
+            f64::INFINITY,
+        ];
+        for (i, &a) in v.iter().enumerate() {
+            assert_eq!(from_order_key(order_key(a)).to_bits(), a.to_bits());
+            for &b in &v[i + 1..] {
+                assert!(order_key(a) < order_key(b), "{a} {b}");
+            }
         }
     }
 
