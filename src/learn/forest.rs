@@ -1052,7 +1052,7 @@ impl Tree {
         cuts: &[u16],
         groups: (usize, usize),
         k: usize,
-        (acc, votes): (&mut [f64], &mut [u16]),
+        (acc, votes): (&mut Vec<f64>, &mut [u16]),
         s: &mut Scratch,
     ) {
         #[cfg(target_arch = "x86_64")]
@@ -1079,7 +1079,7 @@ impl Tree {
         cuts: &[u16],
         groups: (usize, usize),
         k: usize,
-        (acc, votes): (&mut [f64], &mut [u16]),
+        (acc, votes): (&mut Vec<f64>, &mut [u16]),
         s: &mut Scratch,
     ) {
         self.add_to_any::<Avx512>(pool, cuts, groups, k, (acc, votes), s)
@@ -1093,7 +1093,7 @@ impl Tree {
         cuts: &[u16],
         groups: (usize, usize),
         k: usize,
-        (acc, votes): (&mut [f64], &mut [u16]),
+        (acc, votes): (&mut Vec<f64>, &mut [u16]),
         s: &mut Scratch,
     ) {
         self.add_to_any::<Portable>(pool, cuts, groups, k, (acc, votes), s)
@@ -1109,7 +1109,7 @@ impl Tree {
         cuts: &[u16],
         (g0, g1): (usize, usize),
         k: usize,
-        (acc, votes): (&mut [f64], &mut [u16]),
+        (acc, votes): (&mut Vec<f64>, &mut [u16]),
         s: &mut Scratch,
     ) {
         let stride = pool.stride;
@@ -1143,6 +1143,10 @@ impl Tree {
                             .expect("whole groups");
                         O::count_masked(out, m);
                     } else if k == 2 {
+                        if acc.is_empty() {
+                            // Allocated at the first leaf that is not pure (often never).
+                            acc.resize((g1 - g0) * GROUP, 0.0);
+                        }
                         let out: &mut [f64; GROUP] = (&mut acc[base..base + GROUP])
                             .try_into()
                             .expect("whole groups");
@@ -1374,7 +1378,13 @@ impl Forest {
             .trees
             .par_chunks(self.tree_block())
             .map(|trees| {
-                let mut acc = vec![0.0; pool.stride * per_row];
+                // Two classes: fractions only from leaves that are not pure, so allocated
+                // when one is met (see `add_to_any`).
+                let mut acc = if k == 2 {
+                    Vec::new()
+                } else {
+                    vec![0.0; pool.stride * per_row]
+                };
                 // Whole votes per row (unused, and passed empty, unless `counted`).
                 let mut votes = vec![0u16; if counted { pool.stride } else { 0 }];
                 let mut scratch = Scratch::default();
@@ -1392,10 +1402,16 @@ impl Forest {
                 (acc, votes)
             })
             .collect();
-        let mut partials = partials.into_iter();
-        let (mut acc, mut votes) = partials.next().expect("at least one tree");
+        // Blocks in order; an empty block adds zeros, which changes no sum (all are ≥ +0).
+        let mut acc: Vec<f64> = Vec::new();
+        let mut votes = vec![0u16; if counted { pool.stride } else { 0 }];
         for (a, v) in partials {
-            acc.iter_mut().zip(&a).for_each(|(s, a)| *s += a);
+            if !a.is_empty() {
+                if acc.is_empty() {
+                    acc = vec![0.0; pool.stride * per_row];
+                }
+                acc.iter_mut().zip(&a).for_each(|(s, a)| *s += a);
+            }
             votes.iter_mut().zip(&v).for_each(|(s, v)| *s += v);
         }
         if !counted {
@@ -1406,7 +1422,7 @@ impl Forest {
         for (i, &r) in pool.order.iter().enumerate() {
             let o = &mut out[r as usize * k..(r as usize + 1) * k];
             if k == 2 {
-                let p1 = (acc[i] + votes[i] as f64) * scale;
+                let p1 = (acc.get(i).copied().unwrap_or(0.0) + votes[i] as f64) * scale;
                 o[0] = 1.0 - p1;
                 o[1] = p1;
             } else {
