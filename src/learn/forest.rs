@@ -1296,8 +1296,9 @@ impl Forest {
         for (row, o) in x.chunks(d).zip(out.chunks_mut(k)) {
             acc.iter_mut().for_each(|a| *a = 0.0);
             let mut votes = 0u32;
+            let tree_block = self.tree_block();
             for (i, t) in self.trees.iter().enumerate() {
-                if i % self.tree_block() == 0 && i > 0 {
+                if i > 0 && i % tree_block == 0 {
                     acc.iter_mut()
                         .zip(&mut block)
                         .for_each(|(a, b)| *a += std::mem::take(b));
@@ -1404,7 +1405,7 @@ impl Forest {
             .collect();
         // Blocks in order; an empty block adds zeros, which changes no sum (all are ≥ +0).
         let mut acc: Vec<f64> = Vec::new();
-        let mut votes = vec![0u16; if counted { pool.stride } else { 0 }];
+        let mut votes = vec![0u16; pool.stride];
         for (a, v) in partials {
             if !a.is_empty() {
                 if acc.is_empty() {
@@ -1413,9 +1414,6 @@ impl Forest {
                 acc.iter_mut().zip(&a).for_each(|(s, a)| *s += a);
             }
             votes.iter_mut().zip(&v).for_each(|(s, v)| *s += v);
-        }
-        if !counted {
-            votes = vec![0; pool.stride];
         }
         let scale = 1.0 / self.trees.len() as f64;
         let mut out = vec![0.0; pool.n_rows * k];
