@@ -127,9 +127,9 @@ pub fn decode_rgb_compressed(format: &str, data: &[u8]) -> Result<RgbImage, Imag
 
 /// [`decode_rgb_compressed`], decoding a JPEG into `spare` (the pixels of an image no longer
 /// needed). A 1080p frame is 6 MB: a fresh buffer for every frame costs, once the allocator has
-/// given the memory back, the kernel's page faults and its clearing of the pages (with the
-/// zeroing, about 5 % of a frame pass before). `spare` may have any size; it is zeroed and
-/// resized, so nothing of the earlier image can show.
+/// given the memory back, the kernel's page faults and its clearing of the pages (about 5 % of
+/// a frame pass before). `spare` may have any size; it is resized and every byte overwritten,
+/// so nothing of the earlier image can show.
 pub fn decode_rgb_compressed_into(
     format: &str,
     data: &[u8],
@@ -173,10 +173,10 @@ fn decode_jpeg(data: &[u8], mut pixels: Vec<u8>) -> Result<RgbImage, ImageError>
     if size != w * h * 3 {
         return Err(corrupt("colour", "JPEG decoded to an unexpected size"));
     }
-    // Zeroed, as a fresh buffer would be: a truncated scan can end the decode early and leave
-    // rows unwritten, and they must not show an earlier frame. (Memory already mapped: the
-    // saving over a fresh buffer is the kernel's page faults.)
-    pixels.clear();
+    // Not zeroed: the decoder writes every byte of the output whenever it succeeds, also for a
+    // truncated or corrupt scan (it decodes the missing data as zeros), so nothing of an
+    // earlier frame can show. The test `every_byte_of_a_truncated_jpeg_is_written` holds the
+    // decoder to that; zeroing 6 MB a frame cost 3 % of the frame pass.
     pixels.resize(size, 0);
     dec.decode_into(&mut pixels).map_err(jpeg)?;
     Ok(RgbImage {
@@ -455,6 +455,42 @@ mod tests {
             height: h,
             data,
         }
+    }
+
+    #[test]
+    fn every_byte_of_a_truncated_jpeg_is_written() {
+        // decode_jpeg does not clear the reused buffer: whatever the decoder accepts, it must
+        // write in full. Baseline 4:2:0 and 4:4:4, progressive, odd sizes; cut everywhere.
+        let (w, h) = (67u32, 45u32);
+        let img = pattern(w, h);
+        let mut checked = 0;
+        for (progressive, sampling) in [
+            (false, jpeg_encoder::SamplingFactor::F_2_2),
+            (false, jpeg_encoder::SamplingFactor::F_1_1),
+            (true, jpeg_encoder::SamplingFactor::F_2_2),
+        ] {
+            let mut jpg = Vec::new();
+            let mut enc = jpeg_encoder::Encoder::new(&mut jpg, 90);
+            enc.set_progressive(progressive);
+            enc.set_sampling_factor(sampling);
+            enc.encode(&img.data, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+                .unwrap();
+            for cut in (2..jpg.len()).step_by(3) {
+                let data = &jpg[..cut];
+                let size = (w * h * 3) as usize;
+                let zeros = decode_jpeg(data, vec![0; size]);
+                let ones = decode_jpeg(data, vec![255; size]);
+                match (zeros, ones) {
+                    (Ok(a), Ok(b)) => {
+                        assert_eq!(a, b, "cut at {cut} of {}: unwritten bytes", jpg.len());
+                        checked += 1;
+                    }
+                    (Err(_), Err(_)) => {}
+                    (a, b) => panic!("cut at {cut}: {:?} vs {:?}", a.is_ok(), b.is_ok()),
+                }
+            }
+        }
+        assert!(checked > 100, "only {checked} truncated JPEGs decoded");
     }
 
     #[test]

@@ -279,6 +279,26 @@ fn merge_fragments(dets: &mut Vec<Detection>, p: &ColorParams, f: f32) {
 /// branches and no bounds checks, which the compiler turns into vector code (the one-pass loop
 /// was the detector's largest cost, about 27 cycles a reduced pixel).
 fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scratch) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: `classify_avx2` only requires AVX2, which the CPU has just reported.
+        return unsafe { classify_avx2(img, p, f, w, h, s) };
+    }
+    classify_any(img, p, f, w, h, s)
+}
+
+/// [`classify_any`] compiled for AVX2: the same code and the same bits (integer arithmetic
+/// only), with the block sums and the rules 8 or 32 lanes wide instead of the baseline's 4 or 16
+/// (the baseline has no 32-bit multiply, so the brightness division left the rules scalar).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn classify_avx2(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scratch) {
+    classify_any(img, p, f, w, h, s)
+}
+
+/// [`classify`] for any CPU; inlined into each compiled variant.
+#[inline(always)]
+fn classify_any(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scratch) {
     let Scratch {
         mask,
         loose,
@@ -314,6 +334,7 @@ fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scr
 
 /// The means of the `f × f` blocks of reduced row `y`: red, green and blue, `w` each, one after
 /// another in `out`. Sums are non-negative, so for the default factor 2 a shift is the division.
+#[inline(always)]
 fn block_means(img: &RgbImage, f: usize, y: usize, w: usize, out: &mut [i32]) {
     let stride = img.width as usize * 3;
     let (r, rest) = out.split_at_mut(w);
@@ -349,6 +370,7 @@ fn block_means(img: &RgbImage, f: usize, y: usize, w: usize, out: &mut [i32]) {
 }
 
 /// [`block_means`] for any factor, one block at a time, for the blocks `xs` of the row.
+#[inline(always)]
 fn block_means_any(
     img: &RgbImage,
     f: usize,
@@ -383,10 +405,12 @@ struct Rows<'a> {
 /// The colour rules (module docs, step 1) over one row of block means `(r, g, b)`: the strict
 /// mask, redness `r − g` and brightness, and the loose mask when asked for. Non-short-circuit
 /// `&`/`|` keep the loop branch-free.
-fn classify_row(p: &ColorParams, (r, g, b): (&[i32], &[i32], &[i32]), out: Rows<'_>) {
+#[inline(always)]
+fn classify_row(p: &ColorParams, rgb: (&[i32], &[i32], &[i32]), out: Rows<'_>) {
     // The thresholds as plain locals. Within ±4,096 (every sensible setting) the sums below
     // cannot overflow and plain arithmetic is the rule's saturating arithmetic exactly; a
     // setting beyond that takes the rule as defined, saturating, per pixel (slower, same bits).
+    // The choice is made once per row, outside the loops, so that the plain loops vectorise.
     let params = [
         p.red_min,
         p.brown_slope,
@@ -397,7 +421,21 @@ fn classify_row(p: &ColorParams, (r, g, b): (&[i32], &[i32], &[i32]), out: Rows<
         p.yellow_r_min,
         p.loose_rb_min.unwrap_or(0),
     ];
-    let plain = params.iter().all(|v| v.abs() <= 4096);
+    if params.iter().all(|v| v.abs() <= 4096) {
+        classify_row_with::<true>(params, rgb, out);
+    } else {
+        classify_row_with::<false>(params, rgb, out);
+    }
+}
+
+/// [`classify_row`] with the thresholds `params` (in its order), in plain (`PLAIN`) or
+/// saturating arithmetic.
+#[inline(always)]
+fn classify_row_with<const PLAIN: bool>(
+    params: [i32; 8],
+    (r, g, b): (&[i32], &[i32], &[i32]),
+    out: Rows<'_>,
+) {
     let [
         red_min,
         slope,
@@ -410,7 +448,7 @@ fn classify_row(p: &ColorParams, (r, g, b): (&[i32], &[i32], &[i32]), out: Rows<
     ] = params;
     let apple = move |r: i32, g: i32, b: i32| {
         let (rg, gb) = (r - g, g - b);
-        let brown = if plain {
+        let brown = if PLAIN {
             red_min + slope * gb.max(0)
         } else {
             red_min.saturating_add(slope.saturating_mul(gb.max(0)))
@@ -419,20 +457,31 @@ fn classify_row(p: &ColorParams, (r, g, b): (&[i32], &[i32], &[i32]), out: Rows<
             | (rg >= strong)
             | ((rg >= yellow_rg) & (r - b >= yellow_rb) & (r >= yellow_r))
     };
-    let px = r.iter().zip(g).zip(b);
-    let outs = out
-        .mask
-        .iter_mut()
-        .zip(out.red.iter_mut())
-        .zip(out.luma.iter_mut());
-    for (((&r, &g), &b), ((m, red), luma)) in px.clone().zip(outs) {
-        *red = (r - g).clamp(0, 255) as u8;
-        *luma = ((r + g + b) as u32 / 3).min(255) as u8;
-        *m = apple(r, g, b) as u8;
+    let n = [
+        r.len(),
+        g.len(),
+        b.len(),
+        out.mask.len(),
+        out.red.len(),
+        out.luma.len(),
+    ]
+    .into_iter()
+    .min()
+    .unwrap_or(0);
+    let (r, g, b) = (&r[..n], &g[..n], &b[..n]);
+    let (mask, red, luma) = (&mut out.mask[..n], &mut out.red[..n], &mut out.luma[..n]);
+    for i in 0..n {
+        let (r, g, b) = (r[i], g[i], b[i]);
+        red[i] = (r - g).clamp(0, 255) as u8;
+        luma[i] = ((r + g + b) as u32 / 3).min(255) as u8;
+        mask[i] = apple(r, g, b) as u8;
     }
     if let Some(loose) = out.loose {
-        for (((&r, &g), &b), l) in px.zip(loose.iter_mut()) {
-            *l = (apple(r, g, b) | ((r - g >= 0) & (r - b >= loose_rb))) as u8;
+        let n = n.min(loose.len());
+        let loose = &mut loose[..n];
+        for i in 0..n {
+            let (r, g, b) = (r[i], g[i], b[i]);
+            loose[i] = (apple(r, g, b) | ((r - g >= 0) & (r - b >= loose_rb))) as u8;
         }
     }
 }
@@ -476,6 +525,23 @@ fn close(mask: &mut [u8], tmp: &mut Vec<u8>, w: usize, h: usize) {
 /// One 3×3 dilation (`dilate`) or erosion of `mask`, separable; outside the image counts as
 /// background for the dilation and as foreground for the erosion.
 pub(super) fn morph(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: `morph_avx2` only requires AVX2, which the CPU has just reported.
+        return unsafe { morph_avx2(mask, tmp, w, h, dilate) };
+    }
+    morph_any(mask, tmp, w, h, dilate)
+}
+
+/// [`morph_any`] compiled for AVX2 (32 cells a step; the same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn morph_avx2(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate: bool) {
+    morph_any(mask, tmp, w, h, dilate)
+}
+
+#[inline(always)]
+fn morph_any(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate: bool) {
     if dilate {
         morph_op::<true>(mask, tmp, w, h);
     } else {
@@ -486,6 +552,7 @@ pub(super) fn morph(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate:
 /// [`morph`] for one operation, with the image edges handled apart so that the inner loops over
 /// whole rows have no branches (they vectorise; a check per pixel made this several times
 /// slower).
+#[inline(always)]
 fn morph_op<const DILATE: bool>(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize) {
     let op = |a: u8, b: u8| if DILATE { a | b } else { a & b };
     let edge = if DILATE { 0 } else { 1 };

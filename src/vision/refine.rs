@@ -166,6 +166,39 @@ pub fn register(
     depth_k: &Intrinsics,
     rgb_k: &Intrinsics,
     rgb_from_depth: &Pose,
+    grid: (usize, usize, u32),
+    s: &mut Scratch,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: `register_avx2` only requires AVX2, which the CPU has just reported.
+        return unsafe { register_avx2(depth, depth_k, rgb_k, rgb_from_depth, grid, s) };
+    }
+    register_any(depth, depth_k, rgb_k, rgb_from_depth, grid, s)
+}
+
+/// [`register_any`] compiled for AVX2: the landing points 8 pixels a step. The same bits: the
+/// arithmetic is the same IEEE operations in the same order (Rust never fuses a multiply and an
+/// add on its own, and FMA is not enabled).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn register_avx2(
+    depth: &DepthImage,
+    depth_k: &Intrinsics,
+    rgb_k: &Intrinsics,
+    rgb_from_depth: &Pose,
+    grid: (usize, usize, u32),
+    s: &mut Scratch,
+) {
+    register_any(depth, depth_k, rgb_k, rgb_from_depth, grid, s)
+}
+
+#[inline(always)]
+fn register_any(
+    depth: &DepthImage,
+    depth_k: &Intrinsics,
+    rgb_k: &Intrinsics,
+    rgb_from_depth: &Pose,
     (w, h, factor): (usize, usize, u32),
     s: &mut Scratch,
 ) {
