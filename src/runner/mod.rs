@@ -757,6 +757,130 @@ fn partition_size() -> usize {
     (rayon::current_num_threads() * 4).clamp(8, 64)
 }
 
+/// A frame stage of a frame group while it runs: its configuration, its writer (when its table
+/// is stale) and where its inputs are.
+struct Running<'n> {
+    ctx: crate::stages::StageContext,
+    node: &'n Node,
+    cfg: Box<dyn crate::stages::FrameStage>,
+    writer: Option<TableWriter>,
+    /// Positions in `running` of this stage's frame-stage inputs, in `inputs` order.
+    upstream: Vec<usize>,
+    /// Their ids.
+    upstream_ids: Vec<String>,
+}
+
+/// One partition of a session, decoded: per frame (in frame order) the decoded frame or why it
+/// could not be, with the record offsets of its colour and depth messages.
+struct Decoded {
+    frames: Vec<Result<Frame, frame::FrameError>>,
+    places: Vec<(u64, u64)>,
+}
+
+/// Decode the raw frames of one partition in parallel, in frame order, into colour buffers
+/// from `spare` where there are some.
+fn decode_partition(
+    session: &Arc<str>,
+    buf: &mut [RawFrame],
+    needs: Needs,
+    spare: &std::sync::Mutex<Vec<Vec<u8>>>,
+) -> Decoded {
+    buf.sort_by_key(|r| r.frame);
+    let reuse: Vec<Vec<u8>> = {
+        let mut pool = spare.lock().unwrap_or_else(|e| e.into_inner());
+        (0..buf.len())
+            .map(|_| pool.pop().unwrap_or_default())
+            .collect()
+    };
+    let frames = buf
+        .par_iter()
+        .zip(reuse)
+        .map(|(r, px)| frame::decode_reusing(session.clone(), r, needs, px))
+        .collect();
+    Decoded {
+        frames,
+        places: buf.iter().map(|r| r.offsets).collect(),
+    }
+}
+
+/// Run every stage of a frame group over one decoded partition and write the stale stages'
+/// rows. A frame that could not be decoded is skipped and recorded under `on_corrupt: recover`,
+/// and is an error otherwise. The colour buffers go back to `spare`.
+fn run_partition(
+    batch: Decoded,
+    (root, idx, opts): (&Node, &SessionIndex, &ReadOptions),
+    (session, calib): (&Arc<str>, &crate::geometry::SessionCalib),
+    running: &mut [Running<'_>],
+    (lost_frames, lost_places): (&mut u64, &mut Vec<LostPlace>),
+    spare: &std::sync::Mutex<Vec<Vec<u8>>>,
+) -> Result<(), RunError> {
+    let mut frames = Vec::with_capacity(batch.frames.len());
+    for (d, place) in batch.frames.into_iter().zip(batch.places) {
+        // The record of the image that failed (colour first, it is decoded first).
+        let offset = match &d {
+            Err(frame::FrameError::Cdr { role: "depth", .. }) => place.1,
+            Err(frame::FrameError::Image { source, .. })
+                if source.to_string().contains("depth") =>
+            {
+                place.1
+            }
+            _ => place.0,
+        };
+        match d {
+            Ok(f) => frames.push(f),
+            Err(e) if opts.mode == Mode::Recover => {
+                *lost_frames += 1;
+                lost_places.push(LostPlace {
+                    file: idx.file.display().to_string(),
+                    offset,
+                    bytes: 0,
+                    what: e.to_string(),
+                });
+            }
+            Err(e) => {
+                return Err(RunError::Read {
+                    id: root.id.clone(),
+                    source: ReadError::Corrupt {
+                        file: idx.file.clone(),
+                        offset,
+                        what: format!("{e} (set `on_corrupt: recover` to skip such frames)"),
+                    },
+                });
+            }
+        }
+    }
+    let mut outputs: Vec<datafusion::arrow::array::RecordBatch> =
+        Vec::with_capacity(running.len());
+    for r in running.iter_mut() {
+        let upstream: Vec<&datafusion::arrow::array::RecordBatch> =
+            r.upstream.iter().map(|&i| &outputs[i]).collect();
+        let part = crate::stages::Partition {
+            session,
+            frames: &frames,
+            upstream: &upstream,
+            upstream_ids: &r.upstream_ids,
+            calib,
+        };
+        let batch = r
+            .cfg
+            .run(&part, &r.node.outputs[0].schema, &r.ctx)
+            .map_err(|e| node_err(r.node, e))?;
+        if let Some(w) = r.writer.as_mut() {
+            w.write(&batch).map_err(|source| RunError::Table {
+                id: r.node.id.clone(),
+                source,
+            })?;
+        }
+        outputs.push(batch);
+    }
+    // The colour pixels go to the next partitions' decoding.
+    spare
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .extend(frames.into_iter().filter_map(|f| f.rgb.map(|i| i.data)));
+    Ok(())
+}
+
 fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<(), RunError> {
     let start = Instant::now();
     let stale: Vec<&Node> = group
@@ -800,16 +924,6 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
         if needed {
             compute.push(n);
         }
-    }
-    struct Running<'n> {
-        ctx: crate::stages::StageContext,
-        node: &'n Node,
-        cfg: Box<dyn crate::stages::FrameStage>,
-        writer: Option<TableWriter>,
-        /// Positions in `running` of this stage's frame-stage inputs, in `inputs` order.
-        upstream: Vec<usize>,
-        /// Their ids.
-        upstream_ids: Vec<String>,
     }
     let mut running: Vec<Running<'_>> = Vec::new();
     let mut needs = Needs::default();
@@ -878,109 +992,76 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
     let psize = partition_size();
     let mut lost_frames = 0u64;
     let mut lost_places = Vec::new();
-    // Colour buffers of decoded frames, reused partition after partition.
-    let mut spare: Vec<Vec<u8>> = Vec::new();
+    // Colour buffers of decoded frames, handed back by the stages to the decoding of the next
+    // partitions.
+    let spare: std::sync::Mutex<Vec<Vec<u8>>> = std::sync::Mutex::new(Vec::new());
     for idx in indexes.iter() {
         let session: Arc<str> = idx.session.as_str().into();
         let calib = idx.calib();
-        let mut buf: Vec<RawFrame> = Vec::with_capacity(psize);
+        // Reading and decoding run on a thread of their own, one partition ahead of the stages:
+        // the MCAP walk and its chunk decompression are serial, and on the main thread they
+        // left the cores idle for an eighth of the pass. `sync_channel(1)` bounds what is read
+        // ahead to one decoded partition (besides the one being decoded).
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Decoded>(1);
         let mut failure: Option<RunError> = None;
-        let mut process =
-            |buf: &mut Vec<RawFrame>, running: &mut Vec<Running<'_>>| -> Result<(), RunError> {
-                buf.sort_by_key(|r| r.frame);
-                let reuse: Vec<Vec<u8>> = (0..buf.len())
-                    .map(|_| spare.pop().unwrap_or_default())
-                    .collect();
-                let decoded: Vec<Result<Frame, frame::FrameError>> = buf
-                    .par_iter()
-                    .zip(reuse)
-                    .map(|(r, px)| frame::decode_reusing(session.clone(), r, needs, px))
-                    .collect();
-                let mut frames = Vec::with_capacity(decoded.len());
-                for (d, raw) in decoded.into_iter().zip(buf.iter()) {
-                    // The record of the image that failed (colour first, it is decoded first).
-                    let offset = match &d {
-                        Err(frame::FrameError::Cdr { role: "depth", .. }) => raw.offsets.1,
-                        Err(frame::FrameError::Image { source, .. })
-                            if source.to_string().contains("depth") =>
-                        {
-                            raw.offsets.1
-                        }
-                        _ => raw.offsets.0,
-                    };
-                    match d {
-                        Ok(f) => frames.push(f),
-                        Err(e) if opts.mode == Mode::Recover => {
-                            lost_frames += 1;
-                            lost_places.push(LostPlace {
-                                file: idx.file.display().to_string(),
-                                offset,
-                                bytes: 0,
-                                what: e.to_string(),
-                            });
-                        }
-                        Err(e) => {
-                            return Err(RunError::Read {
-                                id: root.id.clone(),
-                                source: ReadError::Corrupt {
-                                    file: idx.file.clone(),
-                                    offset,
-                                    what: format!(
-                                        "{e} (set `on_corrupt: recover` to skip such frames)"
-                                    ),
-                                },
-                            });
-                        }
+        let streamed = std::thread::scope(|scope| {
+            let reader = scope.spawn(|| {
+                // The sender moves into the reader, so that the stages' loop ends with it.
+                let tx = tx;
+                let mut buf: Vec<RawFrame> = Vec::with_capacity(psize);
+                let send = |buf: &mut Vec<RawFrame>| -> Result<(), String> {
+                    let batch = decode_partition(&session, buf, needs, &spare);
+                    buf.clear();
+                    tx.send(batch).map_err(|_| "stopped".to_string())
+                };
+                let streamed = mcap_reader::stream_frames(idx, opts.mode, &mut |raw| {
+                    buf.push(raw);
+                    if buf.len() >= psize {
+                        send(&mut buf)?;
                     }
+                    Ok(())
+                });
+                if streamed.is_ok() && !buf.is_empty() {
+                    // The stages stopped early only on an error, which is reported instead.
+                    let _ = send(&mut buf);
                 }
-                let mut outputs: Vec<datafusion::arrow::array::RecordBatch> =
-                    Vec::with_capacity(running.len());
-                for r in running.iter_mut() {
-                    let upstream: Vec<&datafusion::arrow::array::RecordBatch> =
-                        r.upstream.iter().map(|&i| &outputs[i]).collect();
-                    let part = crate::stages::Partition {
-                        session: &session,
-                        frames: &frames,
-                        upstream: &upstream,
-                        upstream_ids: &r.upstream_ids,
-                        calib: &calib,
-                    };
-                    let batch = r
-                        .cfg
-                        .run(&part, &r.node.outputs[0].schema, &r.ctx)
-                        .map_err(|e| node_err(r.node, e))?;
-                    if let Some(w) = r.writer.as_mut() {
-                        w.write(&batch).map_err(|source| RunError::Table {
-                            id: r.node.id.clone(),
-                            source,
-                        })?;
-                    }
-                    outputs.push(batch);
+                streamed
+            });
+            for batch in rx.iter() {
+                let n = batch.places.len() as u64;
+                let stepped = run_partition(
+                    batch,
+                    (root, idx, &opts),
+                    (&session, &calib),
+                    &mut running,
+                    (&mut lost_frames, &mut lost_places),
+                    &spare,
+                );
+                if let Err(e) = stepped {
+                    failure = Some(e);
+                    break;
                 }
-                task.inc(buf.len() as u64);
-                buf.clear();
-                // The colour pixels go to the next partition's decoding.
-                spare.extend(frames.into_iter().filter_map(|f| f.rgb.map(|i| i.data)));
-                Ok(())
-            };
-        let streamed = mcap_reader::stream_frames(idx, opts.mode, &mut |raw| {
-            buf.push(raw);
-            if buf.len() >= psize
-                && let Err(e) = process(&mut buf, &mut running)
-            {
-                failure = Some(e);
-                return Err("stopped".into());
+                task.inc(n);
             }
-            Ok(())
+            // Dropping the receiver (on an error) stops the reader at its next partition.
+            drop(rx);
+            reader.join()
         });
         if let Some(e) = failure {
             return Err(e);
         }
+        let streamed = streamed.map_err(|_| RunError::Read {
+            id: root.id.clone(),
+            source: ReadError::Corrupt {
+                file: idx.file.clone(),
+                offset: 0,
+                what: "the reading thread stopped unexpectedly".into(),
+            },
+        })?;
         streamed.map_err(|source| RunError::Read {
             id: root.id.clone(),
             source,
         })?;
-        process(&mut buf, &mut running)?;
     }
     task.finish(&format!("{total} frames"));
     let seconds = start.elapsed().as_secs_f64();
