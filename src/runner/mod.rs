@@ -849,8 +849,7 @@ fn run_partition(
             }
         }
     }
-    let mut outputs: Vec<datafusion::arrow::array::RecordBatch> =
-        Vec::with_capacity(running.len());
+    let mut outputs: Vec<datafusion::arrow::array::RecordBatch> = Vec::with_capacity(running.len());
     for r in running.iter_mut() {
         let upstream: Vec<&datafusion::arrow::array::RecordBatch> =
             r.upstream.iter().map(|&i| &outputs[i]).collect();

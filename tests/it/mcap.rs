@@ -501,3 +501,60 @@ fn a_missing_depth_topic_names_what_the_file_has() {
         out.stderr
     );
 }
+
+/// A bag (messages outside chunks, so nothing checks their bytes) whose colour message of
+/// frame `bad` is not a JPEG any more: its start-of-image marker is overwritten.
+fn bag_with_a_broken_jpeg(dir: &Path, frames: u32, bad: usize) -> std::path::PathBuf {
+    let mut spec = small_spec("broken", frames);
+    spec.writer.chunked = false;
+    let path = write_bag(dir, &spec);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let starts: Vec<usize> = bytes
+        .windows(3)
+        .enumerate()
+        .filter(|(_, w)| *w == [0xFF, 0xD8, 0xFF])
+        .map(|(i, _)| i)
+        .collect();
+    assert_eq!(starts.len(), frames as usize, "one JPEG per frame");
+    bytes[starts[bad]..starts[bad] + 3].copy_from_slice(b"bad");
+    std::fs::write(&path, bytes).unwrap();
+    path
+}
+
+#[test]
+fn a_frame_that_does_not_decode_stops_the_run_or_is_skipped_with_recover() {
+    // 40 frames: the broken one (30) is several partitions into the pass, so the stages have
+    // written rows before it and the reading thread has read beyond it.
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    bag_with_a_broken_jpeg(&bags, 40, 30);
+    let stages = "stages:\n  - id: quality\n    kind: frame_quality\n    inputs: [frames]\n    color_stats: true\n";
+    let p = pipeline(dir.path(), "", stages);
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
+    assert_eq!(out.code, 1, "{out:?}");
+    assert!(
+        out.stderr.contains("broken.mcap")
+            && out.stderr.contains("JPEG")
+            && out.stderr.contains("on_corrupt: recover"),
+        "{}",
+        out.stderr
+    );
+    assert!(!dir.path().join("run/quality").exists(), "no partial table");
+
+    let p = pipeline(dir.path(), "    on_corrupt: recover\n", stages);
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
+    assert_eq!(out.code, 3, "{out:?}");
+    assert!(out.stderr.contains("lost input"), "{}", out.stderr);
+    let rows = crate::common::sql_csv(
+        &dir.path().join("run"),
+        "SELECT count(*) AS n, sum(CASE WHEN frame = 30 THEN 1 ELSE 0 END) AS bad FROM quality",
+    );
+    assert_eq!(rows.lines().nth(1), Some("39,0"), "{rows}");
+}
