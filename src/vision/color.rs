@@ -1199,6 +1199,49 @@ mod tests {
     }
 
     #[test]
+    fn the_dispatched_classification_and_morphology_give_the_portable_bits() {
+        // `classify` and `morph` run their AVX2 builds on a CPU that has AVX2: noise (every
+        // colour, a width that is not a multiple of 64) must give the same masks, redness and
+        // brightness as the portable code, with and without the loose mask.
+        let (w, h) = (2 * 101 + 1, 2 * 37);
+        let mut seed = 99u32;
+        let data: Vec<u8> = (0..w * h * 3)
+            .map(|_| {
+                seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (seed >> 24) as u8
+            })
+            .collect();
+        let img = RgbImage {
+            width: w,
+            height: h,
+            data,
+        };
+        for loose in [None, Some(40)] {
+            let p = ColorParams {
+                loose_rb_min: loose,
+                ..ColorParams::default()
+            };
+            let (rw, rh) = (w / 2, h / 2);
+            let (mut a, mut b) = (Scratch::default(), Scratch::default());
+            classify(&img, &p, 2, rw, rh, &mut a);
+            classify_any(&img, &p, 2, rw, rh, &mut b);
+            assert_eq!(
+                (&a.mask, &a.red, &a.luma, &a.loose),
+                (&b.mask, &b.red, &b.luma, &b.loose)
+            );
+            assert!(a.mask.iter().any(|&m| m == 1) && a.mask.iter().any(|&m| m == 0));
+            let (rw, rh) = (rw as usize, rh as usize);
+            for dilate in [true, false] {
+                let (mut ma, mut mb) = (a.red.clone(), a.red.clone());
+                let (mut ta, mut tb) = (vec![0; rw * rh], vec![0; rw * rh]);
+                morph(&mut ma, &mut ta, rw, rh, dilate);
+                morph_any(&mut mb, &mut tb, rw, rh, dilate);
+                assert_eq!(ma, mb);
+            }
+        }
+    }
+
+    #[test]
     fn dilation_and_erosion_match_their_definition_at_every_pixel_and_edge() {
         let mut r = crate::learn::rng::Rng::new(12, 0);
         for (w, h) in [(1, 1), (1, 5), (5, 1), (2, 2), (17, 9), (64, 33)] {

@@ -1035,6 +1035,56 @@ mod tests {
     }
 
     #[test]
+    fn the_dispatched_registration_gives_the_portable_bits() {
+        // A tilted, shifted camera pair and a depth image with every kind of value (valid,
+        // 0, NaN, infinite, negative, behind the camera after the move): `register` (AVX2 on
+        // a CPU that has it) must fill the same cells with the same bits as `register_any`.
+        let depth_k = Intrinsics {
+            width: 61,
+            height: 47,
+            fx: 52.0,
+            fy: 51.0,
+            cx: 30.2,
+            cy: 22.9,
+        };
+        let rgb_k = Intrinsics {
+            width: 96,
+            height: 70,
+            fx: 70.0,
+            fy: 70.5,
+            cx: 47.3,
+            cy: 34.6,
+        };
+        let half = 0.1f64.sin();
+        let pose = Pose::from_tq([0.05, -0.02, 0.01], [0.0, half, 0.0, 0.1f64.cos()]).unwrap();
+        let mut seed = 12345u32;
+        let m: Vec<f32> = (0..61 * 47)
+            .map(|_| {
+                seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                match seed >> 28 {
+                    0 => 0.0,
+                    1 => f32::NAN,
+                    2 => f32::INFINITY,
+                    3 => -1.0,
+                    4 => 1e-4,
+                    _ => 0.5 + (seed >> 8) as f32 / (1u32 << 24) as f32 * 4.0,
+                }
+            })
+            .collect();
+        let img = DepthImage {
+            width: 61,
+            height: 47,
+            m,
+        };
+        let (mut a, mut b) = (Scratch::default(), Scratch::default());
+        register(&img, &depth_k, &rgb_k, &pose, (48, 35, 2), &mut a);
+        register_any(&img, &depth_k, &rgb_k, &pose, (48, 35, 2), &mut b);
+        let bits = |s: &Scratch| s.z.iter().map(|z| z.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a), bits(&b));
+        assert!(a.z.iter().filter(|&&z| z > 0.0).count() > 500);
+    }
+
+    #[test]
     fn boxes_outside_the_image_or_not_finite_and_bad_parameters_do_not_panic() {
         let (w, h, z) = (160, 120, 1.2);
         let (s, l, d) = scene(w, h, (80.0, 60.0, radius_at(z)), z as f32);
