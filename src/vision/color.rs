@@ -1229,7 +1229,7 @@ mod tests {
                 (&a.mask, &a.red, &a.luma, &a.loose),
                 (&b.mask, &b.red, &b.luma, &b.loose)
             );
-            assert!(a.mask.iter().any(|&m| m == 1) && a.mask.iter().any(|&m| m == 0));
+            assert!(a.mask.contains(&1) && a.mask.contains(&0));
             let (rw, rh) = (rw as usize, rh as usize);
             for dilate in [true, false] {
                 let (mut ma, mut mb) = (a.red.clone(), a.red.clone());
