@@ -174,8 +174,7 @@ fn decode_jpeg(data: &[u8], mut pixels: Vec<u8>) -> Result<RgbImage, ImageError>
         return Err(corrupt("colour", "JPEG decoded to an unexpected size"));
     }
     // Not zeroed: the decoder writes every byte of the output whenever it succeeds, also for a
-    // truncated or corrupt scan (it decodes the missing data as zeros), so nothing of an
-    // earlier frame can show. The test `every_byte_of_a_truncated_jpeg_is_written` holds the
+    // truncated scan, so nothing of an earlier frame can show. The test `every_byte_of_a_truncated_jpeg_is_written` holds the
     // decoder to that; zeroing 6 MB a frame cost 3 % of the frame pass.
     pixels.resize(size, 0);
     dec.decode_into(&mut pixels).map_err(jpeg)?;

@@ -288,8 +288,7 @@ fn classify(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scr
 }
 
 /// [`classify_any`] compiled for AVX2: the same code and the same bits (integer arithmetic
-/// only), with the block sums and the rules 8 or 32 lanes wide instead of the baseline's 4 or 16
-/// (the baseline has no 32-bit multiply, so the brightness division left the rules scalar).
+/// only), with the block sums and the rules twice as many lanes wide as the baseline's.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn classify_avx2(img: &RgbImage, p: &ColorParams, f: u32, w: u32, h: u32, s: &mut Scratch) {
