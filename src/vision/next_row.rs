@@ -14,8 +14,9 @@
 //!    pieces of front-row apples and leaves have depth, the next row has none).
 //! 2. **One apple** (longest side ≤ `single_max` cells, aspect ≤ `max_aspect`, filling at least
 //!    `min_fill` of its extent): the box is the extent, at full resolution, of the loose colour
-//!    component (strict, or `r − g ≥ 0` and `r − b ≥ loose_rb_min`, closed 3×3) holding most of
-//!    the candidate's pixels, in a window `margin_px` wider than the candidate.
+//!    component (strict, or `r − g ≥ 0` and `r − b ≥ loose_rb_min`; not closed, since a closing
+//!    grows the box into the red around it and joins it to a neighbour) holding most of the
+//!    candidate's pixels, in a window `margin_px` wider than the candidate.
 //! 3. **A cluster** (longer than `single_max`): the loose pixels of the candidate are split
 //!    among the peaks of their distance transform (local maxima of at least `peak_min_px`,
 //!    `peak_sep_px` apart, the largest first), each pixel going to the peak whose disc it is
@@ -33,11 +34,16 @@
 //! and 102 orchard frames, for the detector's default grid of 2 × 2 pixels (with another
 //! `downsample` the pass finds nothing). On the whole runs they take the recall of apples at
 //! least half visible, both rows, from 0.55 to 0.83 on quickstart (precision 0.913 before and
-//! after) and from 0.47 to 0.81 on the orchard (precision 0.915 → 0.904). Written here because
-//! no crate finds small objects this way; the labelling and morphology are the detector's own.
+//! after) and from 0.47 to 0.81 on the orchard (precision 0.915 → 0.904). A second study over
+//! all 2,519 orchard frames (every candidate's features dumped once, the checks replayed
+//! offline, the result confirmed by whole runs) looser on size, shape, cover, depth and
+//! red (`min_red` 105 → 80), tighter on area, with a looser and unclosed window mask
+//! (`loose_rb_min` 40 → 30), takes the orchard's recall to 0.839 (precision 0.903; front row
+//! 0.898 → 0.899). Written here because no crate finds small objects this way; the labelling is
+//! the detector's own.
 
 use super::Detection;
-use super::color::{ColorParams, Comp, components, morph};
+use super::color::{ColorParams, Comp, components};
 use super::refine::Grid;
 use crate::io::image::RgbImage;
 
@@ -95,15 +101,15 @@ pub struct NextRowParams {
 impl Default for NextRowParams {
     fn default() -> Self {
         NextRowParams {
-            min_area: 8,
-            min_side: 3,
+            min_area: 11,
+            min_side: 4,
             single_max: 10,
             split_max: 20,
-            max_aspect: 2.2,
-            min_fill: 0.45,
-            max_cover: 0.2,
+            max_aspect: 2.8,
+            min_fill: 0.4,
+            max_cover: 0.4,
             cover_ellipse: 0.9,
-            max_near: 0.3,
+            max_near: 0.4,
             near_m: 3.0,
             margin_px: 3,
             min_pixels: 9,
@@ -111,11 +117,11 @@ impl Default for NextRowParams {
             peak_sep_px: 8.0,
             region_min_px: 30,
             min_short_px: 10,
-            min_long_px: 12,
-            max_long_px: 26,
-            min_red: 105,
+            min_long_px: 13,
+            max_long_px: 27,
+            min_red: 80,
             min_red_std: 12.0,
-            loose_rb_min: 40,
+            loose_rb_min: 30,
             confidence: 0.5,
             nms_iou: 0.5,
         }
@@ -129,7 +135,6 @@ pub struct Scratch {
     labels: Vec<u32>,
     parent: Vec<u32>,
     win: Vec<u8>,
-    tmp: Vec<u8>,
     wlabels: Vec<u32>,
     wparent: Vec<u32>,
     dist: Vec<f32>,
@@ -320,7 +325,7 @@ fn cover(dets: &[Detection], g: &Grid<'_>, scale: f64, cover: &mut Vec<u8>) {
 }
 
 /// The window's loose colour mask (1 = strict, or `r − g ≥ 0` and `r − b ≥ loose_rb_min`),
-/// closed 3×3, into `s.win`.
+/// unclosed, into `s.win`.
 fn loose_window(
     win: Win,
     img: &RgbImage,
@@ -342,10 +347,6 @@ fn loose_window(
             *m = (colour.is_apple(r, g, b) || (r - g >= 0 && r - b >= p.loose_rb_min)) as u8;
         }
     }
-    s.tmp.clear();
-    s.tmp.resize(ww * wh, 0);
-    morph(&mut s.win, &mut s.tmp, ww, wh, true);
-    morph(&mut s.win, &mut s.tmp, ww, wh, false);
 }
 
 /// Step 2: the full-resolution box of a single apple's candidate, or `None` when its loose
