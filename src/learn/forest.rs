@@ -25,9 +25,10 @@
 //!   each side is written to scratch rather than in place (stores into the list being read
 //!   stall its loads). The split search reads prefix weights off the lists (two-class fast
 //!   path, no division) with the running best in registers and the threshold computed once per
-//!   feature. The tree builder is compiled a second time for AVX-512, chosen at run time, where
-//!   the split search scores 8 positions at a time and the lists are split 16 rows at a time by
-//!   masked compression ([`super::grow_avx512`]); both builds grow the same trees (tested).
+//!   feature. The tree builder is compiled twice more, for AVX-512 and for AVX2, chosen at run
+//!   time: the split search scores 8 positions at a time, and the lists are split 16 rows at a
+//!   time by masked compression ([`super::grow_avx512`]) or 8 at a time by a table of
+//!   permutations ([`super::grow_avx2`]); every build grows the same trees (tested).
 //! - Predicting pushes the whole pool down each tree at once, in groups of 64 rows: a node
 //!   compares a group's 32 values (column-major `f32`) with its threshold in one go and passes
 //!   each child a bit mask of the rows going there; a leaf adds its value to the rows of its
@@ -50,9 +51,9 @@ use std::path::Path;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-#[cfg(target_arch = "x86_64")]
-use super::grow_avx512;
 use super::rng::Rng;
+#[cfg(target_arch = "x86_64")]
+use super::{grow_avx2, grow_avx512};
 
 /// What can go wrong fitting or loading a forest.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -541,7 +542,7 @@ impl Grow<'_, '_> {
     /// The running best is kept in registers and its threshold computed once at the end: a
     /// candidate must still have values far enough apart to count, as in [`Grow::threshold`].
     #[inline(always)]
-    fn scan_binary<const AVX512: bool>(
+    fn scan_binary<const KERNELS: u8>(
         &self,
         f: usize,
         a: usize,
@@ -557,20 +558,35 @@ impl Grow<'_, '_> {
         let (pw, p1) = (self.counts[0] + self.counts[1], self.counts[1]);
         let len = list.len();
         #[cfg(target_arch = "x86_64")]
-        if AVX512 && len >= grow_avx512::SHORT && pw <= grow_avx512::EXACT_WEIGHT {
+        if KERNELS != PORTABLE && len >= grow_avx512::SHORT && pw <= grow_avx512::EXACT_WEIGHT {
             let incoming = best.map_or((-1.0, 1.0), |bs| (bs.num, bs.den));
-            // SAFETY: `AVX512` is only set by `grow_tree_avx512`, which has the features;
-            // the list holds rows of this fit; the node's weight is small enough.
+            let xv = &self.data.xv[f * n..(f + 1) * n];
+            let node = (pw, p1);
+            // SAFETY: `KERNELS` is only set by `grow_tree_avx2` and `grow_tree_avx512`, which
+            // have the features; the list holds rows of this fit; the node's weight is small
+            // enough.
             let found = unsafe {
-                grow_avx512::scan_binary(
-                    list,
-                    &self.wy,
-                    &self.data.xv[f * n..(f + 1) * n],
-                    (pw, p1),
-                    min_leaf,
-                    FEATURE_THRESHOLD,
-                    incoming,
-                )
+                if KERNELS == AVX512 {
+                    grow_avx512::scan_binary(
+                        list,
+                        &self.wy,
+                        xv,
+                        node,
+                        min_leaf,
+                        FEATURE_THRESHOLD,
+                        incoming,
+                    )
+                } else {
+                    grow_avx2::scan_binary(
+                        list,
+                        &self.wy,
+                        xv,
+                        node,
+                        min_leaf,
+                        FEATURE_THRESHOLD,
+                        incoming,
+                    )
+                }
             };
             if let Some(s) = found
                 && let Some(threshold) =
@@ -684,7 +700,7 @@ impl Grow<'_, '_> {
 
     /// The best split of the node at `[a, b)`, or `None`.
     #[inline(always)]
-    fn best_split<const AVX512: bool>(&mut self, a: usize, b: usize) -> Option<Best> {
+    fn best_split<const KERNELS: u8>(&mut self, a: usize, b: usize) -> Option<Best> {
         let d = self.data.d;
         let n = self.data.n;
         let mut best = None;
@@ -708,7 +724,7 @@ impl Grow<'_, '_> {
             }
             tried += 1;
             if self.n_classes == 2 {
-                self.scan_binary::<AVX512>(f, a, b, &mut best);
+                self.scan_binary::<KERNELS>(f, a, b, &mut best);
             } else {
                 self.scan_general(f, a, b, &mut best);
             }
@@ -730,7 +746,7 @@ impl Grow<'_, '_> {
     /// Only the children that may still be split need their lists (`need`: left, right); a
     /// child that will be a leaf never reads them.
     #[inline(always)]
-    fn partition<const AVX512: bool>(
+    fn partition<const KERNELS: u8>(
         &mut self,
         a: usize,
         b: usize,
@@ -751,10 +767,17 @@ impl Grow<'_, '_> {
         for g in (0..self.data.d).filter(|&g| g != f) {
             let list = &mut self.lists[g * m + a..g * m + b];
             #[cfg(target_arch = "x86_64")]
-            if AVX512 {
-                // SAFETY: `AVX512` is only set by `grow_tree_avx512`, which has the features;
-                // `goes_left` has a byte per row and 3 of slack; the scratch is long enough.
-                unsafe { grow_avx512::partition(list, goes_left, &mut self.scratch, split, need) };
+            if KERNELS != PORTABLE {
+                // SAFETY: `KERNELS` is only set by `grow_tree_avx2` and `grow_tree_avx512`,
+                // which have the features; `goes_left` has a byte per row and 3 of slack; the
+                // scratch is long enough.
+                unsafe {
+                    if KERNELS == AVX512 {
+                        grow_avx512::partition(list, goes_left, &mut self.scratch, split, need)
+                    } else {
+                        grow_avx2::partition(list, goes_left, &mut self.scratch, split, need)
+                    }
+                };
                 continue;
             }
             match need {
@@ -801,7 +824,7 @@ impl Grow<'_, '_> {
     }
 
     #[inline(always)]
-    fn grow<const AVX512: bool>(&mut self) {
+    fn grow<const KERNELS: u8>(&mut self) {
         let mut stack: Vec<Pending> = vec![(0, self.m, 0, None, None)];
         while let Some((a, b, depth, parent, known)) = stack.pop() {
             match known {
@@ -818,7 +841,7 @@ impl Grow<'_, '_> {
             {
                 None
             } else {
-                self.best_split::<AVX512>(a, b)
+                self.best_split::<KERNELS>(a, b)
             };
             let node = match split {
                 None => self.leaf(),
@@ -836,7 +859,7 @@ impl Grow<'_, '_> {
                         ),
                         None => (true, true),
                     };
-                    self.partition::<AVX512>(a, b, &best, need);
+                    self.partition::<KERNELS>(a, b, &best, need);
                     self.tree.nodes.push(Node {
                         feature: best.feature as u32,
                         threshold: best.threshold,
@@ -996,6 +1019,107 @@ impl GroupOps for Avx512 {
     }
 }
 
+/// AVX2: 8- or 16-lane comparisons packed into a byte mask, 4-lane adds of the leaf value or
+/// 0.0 (the portable loop adds 0.0 too, so the bits are the same). The compiler's own
+/// vectorisation of the portable bit loops widens every lane to 64 bits, and was 4× slower.
+#[cfg(target_arch = "x86_64")]
+struct Avx2;
+
+#[cfg(target_arch = "x86_64")]
+impl GroupOps for Avx2 {
+    #[inline(always)]
+    fn mask_le(values: &[f32; GROUP], threshold: f32) -> Mask {
+        use std::arch::x86_64::*;
+        // SAFETY: only called from `add_to_avx2`, which requires AVX2; the loads read 8 × 8
+        // values of a 64-value array.
+        unsafe {
+            let t = _mm256_set1_ps(threshold);
+            let mut m: Mask = 0;
+            for c in 0..GROUP / 8 {
+                let v = _mm256_loadu_ps(values.as_ptr().add(8 * c));
+                let le = _mm256_cmp_ps::<_CMP_LE_OQ>(v, t);
+                m |= (_mm256_movemask_ps(le) as u8 as Mask) << (8 * c);
+            }
+            m
+        }
+    }
+
+    #[inline(always)]
+    fn mask_lt(ranks: &[u16; GROUP], cut: u16) -> Mask {
+        use std::arch::x86_64::*;
+        // SAFETY: as above; four loads of 16 ranks of a 64-rank array.
+        unsafe {
+            // Unsigned order through the signed comparison: flip the top bit of both sides.
+            let flip = _mm256_set1_epi16(i16::MIN);
+            let c = _mm256_set1_epi16((cut ^ 0x8000) as i16);
+            // (A macro, not a closure, so that it is compiled with the caller's features.)
+            macro_rules! lt {
+                ($k:expr) => {{
+                    let r = _mm256_loadu_si256(ranks.as_ptr().add(16 * $k) as *const __m256i);
+                    _mm256_cmpgt_epi16(c, _mm256_xor_si256(r, flip))
+                }};
+            }
+            let mut m: Mask = 0;
+            for h in 0..2 {
+                // Packing interleaves the 128-bit halves; the permutation restores row order.
+                let packed = _mm256_packs_epi16(lt!(2 * h), lt!(2 * h + 1));
+                let ordered = _mm256_permute4x64_epi64::<0b11_01_10_00>(packed);
+                m |= (_mm256_movemask_epi8(ordered) as u32 as Mask) << (32 * h);
+            }
+            m
+        }
+    }
+
+    #[inline(always)]
+    fn add_masked(out: &mut [f64; GROUP], m: Mask, v: f64) {
+        use std::arch::x86_64::*;
+        // SAFETY: as above; the loads and stores cover 16 × 4 values of a 64-value array.
+        unsafe {
+            let v = _mm256_set1_pd(v);
+            let bits = _mm256_setr_epi64x(1, 2, 4, 8);
+            for c in 0..GROUP / 4 {
+                let p = out.as_mut_ptr().add(4 * c);
+                let sel = _mm256_and_si256(_mm256_set1_epi64x((m >> (4 * c)) as i64), bits);
+                let on = _mm256_castsi256_pd(_mm256_cmpeq_epi64(sel, bits));
+                _mm256_storeu_pd(p, _mm256_add_pd(_mm256_loadu_pd(p), _mm256_and_pd(on, v)));
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn count_masked(votes: &mut [u16; GROUP], m: Mask) {
+        use std::arch::x86_64::*;
+        // SAFETY: as above; four loads and stores of 16 of the 64 counts.
+        unsafe {
+            let bits = _mm256_setr_epi16(
+                1,
+                2,
+                4,
+                8,
+                16,
+                32,
+                64,
+                128,
+                256,
+                512,
+                1024,
+                2048,
+                4096,
+                8192,
+                16384,
+                i16::MIN,
+            );
+            for c in 0..GROUP / 16 {
+                let p = votes.as_mut_ptr().add(16 * c) as *mut __m256i;
+                let sel = _mm256_and_si256(_mm256_set1_epi16((m >> (16 * c)) as u16 as i16), bits);
+                // -1 in the lanes of the mask: subtracting it adds the vote.
+                let on = _mm256_cmpeq_epi16(sel, bits);
+                _mm256_storeu_si256(p, _mm256_sub_epi16(_mm256_loadu_si256(p), on));
+            }
+        }
+    }
+}
+
 /// Pass the groups `rows` down a node whose test is `goes_left` on a group's values of `col`:
 /// the groups with rows going left into `left`, those with rows going right into `right`, and
 /// how many of each.
@@ -1096,7 +1220,7 @@ impl Tree {
         (acc, votes): (&mut Vec<f64>, &mut [u16]),
         s: &mut Scratch,
     ) {
-        self.add_to_any::<Portable>(pool, cuts, groups, k, (acc, votes), s)
+        self.add_to_any::<Avx2>(pool, cuts, groups, k, (acc, votes), s)
     }
 
     /// Add this tree's leaf fractions to `acc` for groups `[g0, g1)` of `pool`: row-major, local
@@ -1505,8 +1629,14 @@ impl Tree {
     }
 }
 
-/// Grow tree `t` of the forest: [`grow_tree_any`], compiled for AVX-512 where the CPU has it
-/// (the same code and the same trees).
+/// Which kernels [`grow_tree_any`] is built with: the portable loops, or those of
+/// [`grow_avx2`] or [`grow_avx512`] (each only from the wrapper compiled for its features).
+const PORTABLE: u8 = 0;
+const AVX2: u8 = 1;
+const AVX512: u8 = 2;
+
+/// Grow tree `t` of the forest: [`grow_tree_any`], compiled for AVX-512 or AVX2 where the CPU
+/// has them (the same trees).
 fn grow_tree(
     ranked: &Ranked<'_>,
     n_classes: usize,
@@ -1523,7 +1653,25 @@ fn grow_tree(
         // SAFETY: `grow_tree_avx512` only requires these features, which the CPU has reported.
         return unsafe { grow_tree_avx512(ranked, n_classes, cfg, mtry, t) };
     }
-    grow_tree_any::<false>(ranked, n_classes, cfg, mtry, t)
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("popcnt")
+    {
+        // SAFETY: `grow_tree_avx2` only requires these features, which the CPU has reported.
+        return unsafe { grow_tree_avx2(ranked, n_classes, cfg, mtry, t) };
+    }
+    grow_tree_any::<PORTABLE>(ranked, n_classes, cfg, mtry, t)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,popcnt")]
+fn grow_tree_avx2(
+    ranked: &Ranked<'_>,
+    n_classes: usize,
+    cfg: &ForestConfig,
+    mtry: usize,
+    t: usize,
+) -> Tree {
+    grow_tree_any::<AVX2>(ranked, n_classes, cfg, mtry, t)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -1535,12 +1683,13 @@ fn grow_tree_avx512(
     mtry: usize,
     t: usize,
 ) -> Tree {
-    grow_tree_any::<true>(ranked, n_classes, cfg, mtry, t)
+    grow_tree_any::<AVX512>(ranked, n_classes, cfg, mtry, t)
 }
 
-/// `AVX512`: use the AVX-512 kernels (only from [`grow_tree_avx512`]).
+/// `KERNELS`: [`PORTABLE`], or the vector kernels of [`AVX2`] or [`AVX512`] (only from
+/// [`grow_tree_avx2`] and [`grow_tree_avx512`]).
 #[inline(always)]
-fn grow_tree_any<const AVX512: bool>(
+fn grow_tree_any<const KERNELS: u8>(
     ranked: &Ranked<'_>,
     n_classes: usize,
     cfg: &ForestConfig,
@@ -1569,26 +1718,28 @@ fn grow_tree_any<const AVX512: bool>(
         .collect();
     let m = weight.iter().filter(|&&w| w > 0.0).count();
     // Each feature's order restricted to the sample, compacted without branches (16 slots of
-    // slack for the last writes: one in the scalar loop, a full vector in the AVX-512 one).
+    // slack for the last writes: one in the scalar loop, a full vector in the vector ones).
     let mut lists = vec![0u32; d * m + 16];
     #[cfg(target_arch = "x86_64")]
-    if AVX512 {
+    if KERNELS != PORTABLE {
         let mut keep: Vec<u8> = weight.iter().map(|&w| (w > 0.0) as u8).collect();
         keep.extend([0; 3]);
         for f in 0..d {
-            // SAFETY: `AVX512` is only set by `grow_tree_avx512`, which has the features; the
-            // order holds rows below n, `keep` has 3 bytes of slack and `lists` 16 slots.
+            let (src, dst) = (&ranked.order[f * n..(f + 1) * n], &mut lists[f * m..]);
+            // SAFETY: `KERNELS` is only set by `grow_tree_avx2` and `grow_tree_avx512`, which
+            // have the features; the order holds rows below n, `keep` has 3 bytes of slack and
+            // `lists` 16 slots.
             let k = unsafe {
-                grow_avx512::compact(
-                    &ranked.order[f * n..(f + 1) * n],
-                    &keep,
-                    &mut lists[f * m..],
-                )
+                if KERNELS == AVX512 {
+                    grow_avx512::compact(src, &keep, dst)
+                } else {
+                    grow_avx2::compact(src, &keep, dst)
+                }
             };
             debug_assert_eq!(k, m);
         }
     }
-    for f in (0..d).filter(|_| !AVX512) {
+    for f in (0..d).filter(|_| KERNELS == PORTABLE) {
         let out = &mut lists[f * m..f * m + m + 1];
         let mut k = 0;
         for &i in &ranked.order[f * n..(f + 1) * n] {
@@ -1618,7 +1769,7 @@ fn grow_tree_any<const AVX512: bool>(
         counts: vec![0.0; n_classes],
         left_counts: vec![0.0; n_classes],
     };
-    g.grow::<AVX512>();
+    g.grow::<KERNELS>();
     g.tree
 }
 
@@ -1784,6 +1935,77 @@ mod tests {
     }
 
     #[test]
+    fn the_vector_group_steps_give_the_portable_bits() {
+        // Every vector build of the four group steps against the portable one, on values with
+        // ties at the threshold, NaN, ±0.0 and ranks at both ends of the 16-bit range.
+        let mut r = Rng::new(31, 0);
+        for round in 0..300 {
+            let values: [f32; GROUP] = std::array::from_fn(|j| match (round + j) % 13 {
+                0 => f32::NAN,
+                1 => 0.5,
+                2 => -0.0,
+                _ => r.unit() as f32,
+            });
+            let ranks: [u16; GROUP] = std::array::from_fn(|j| match (round + j) % 11 {
+                0 => 0,
+                1 => u16::MAX,
+                2 => 0x8000,
+                _ => r.below(65_536) as u16,
+            });
+            let cut = [0, 1, 0x7FFF, 0x8000, 0x8001, u16::MAX][round % 6];
+            let m = (r.unit() * u64::MAX as f64) as Mask ^ (round as Mask).rotate_left(37);
+            let threshold = [0.5, -0.0, 0.0, 0.25, f32::NAN][round % 5];
+            let v = [0.25, 1.0 / 3.0, 0.0][round % 3];
+            let start: [f64; GROUP] = std::array::from_fn(|j| (j % 4) as f64 * 0.125);
+            let votes0: [u16; GROUP] = std::array::from_fn(|j| (j * 7) as u16);
+            let portable = (
+                Portable::mask_le(&values, threshold),
+                Portable::mask_lt(&ranks, cut),
+                {
+                    let mut o = start;
+                    Portable::add_masked(&mut o, m, v);
+                    o.map(f64::to_bits)
+                },
+                {
+                    let mut o = votes0;
+                    Portable::count_masked(&mut o, m);
+                    o
+                },
+            );
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                fn avx2(
+                    (values, threshold, ranks, cut, m, v): (
+                        &[f32; GROUP],
+                        f32,
+                        &[u16; GROUP],
+                        u16,
+                        Mask,
+                        f64,
+                    ),
+                    (mut o, mut votes): ([f64; GROUP], [u16; GROUP]),
+                ) -> (Mask, Mask, [u64; GROUP], [u16; GROUP]) {
+                    Avx2::add_masked(&mut o, m, v);
+                    Avx2::count_masked(&mut votes, m);
+                    (
+                        Avx2::mask_le(values, threshold),
+                        Avx2::mask_lt(ranks, cut),
+                        o.map(f64::to_bits),
+                        votes,
+                    )
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    let args = (&values, threshold, &ranks, cut, m, v);
+                    // SAFETY: the CPU has reported AVX2.
+                    let got = unsafe { avx2(args, (start, votes0)) };
+                    assert_eq!(portable, got, "AVX2, round {round}");
+                }
+            }
+        }
+    }
+
+    #[test]
     fn the_portable_tree_builder_grows_the_dispatched_ones_trees() {
         // Continuous features; many ties (values on a coarse grid); and a root heavier than
         // the AVX-512 search's exact range, so that both searches run within one tree.
@@ -1819,11 +2041,33 @@ mod tests {
                 },
             ] {
                 for t in 0..5 {
+                    let portable = grow_tree_any::<PORTABLE>(&ranked, k, &cfg, 2, t);
                     assert_eq!(
-                        grow_tree_any::<false>(&ranked, k, &cfg, 2, t),
+                        portable,
                         grow_tree(&ranked, k, &cfg, 2, t),
                         "{k} classes, tree {t}"
                     );
+                    // Each vector build on its own, where this CPU has it (the dispatch above
+                    // takes only the widest).
+                    #[cfg(target_arch = "x86_64")]
+                    {
+                        if std::arch::is_x86_feature_detected!("avx2")
+                            && std::arch::is_x86_feature_detected!("popcnt")
+                        {
+                            // SAFETY: the CPU has reported the features.
+                            let t2 = unsafe { grow_tree_avx2(&ranked, k, &cfg, 2, t) };
+                            assert_eq!(portable, t2, "AVX2: {k} classes, tree {t}");
+                        }
+                        if std::arch::is_x86_feature_detected!("avx512f")
+                            && std::arch::is_x86_feature_detected!("avx512dq")
+                            && std::arch::is_x86_feature_detected!("avx512vl")
+                            && std::arch::is_x86_feature_detected!("popcnt")
+                        {
+                            // SAFETY: the CPU has reported the features.
+                            let t5 = unsafe { grow_tree_avx512(&ranked, k, &cfg, 2, t) };
+                            assert_eq!(portable, t5, "AVX-512: {k} classes, tree {t}");
+                        }
+                    }
                 }
             }
         }
