@@ -234,18 +234,19 @@ pub(super) unsafe fn scan_binary(
         };
         let (a, b) = (lanes(&ba), lanes(&bb));
         let mut best: Option<(f64, Split)> = None;
-        for o in [&a, &b] {
-            for j in 0..4 {
-                if o[2][j] <= 0.0 {
+        for [num, den, p, lw, l1] in [&a, &b] {
+            let lanes = num.iter().zip(den).zip(p).zip(lw).zip(l1);
+            for ((((&num, &den), &p), &lw), &l1) in lanes {
+                if p <= 0.0 {
                     continue;
                 }
-                let q = o[0][j] / o[1][j];
+                let q = num / den;
                 let s = Split {
-                    num: o[0][j],
-                    den: o[1][j],
-                    p: o[2][j] as usize,
-                    lw: o[3][j],
-                    l1: o[4][j],
+                    num,
+                    den,
+                    p: p as usize,
+                    lw,
+                    l1,
                 };
                 if best.is_none_or(|(bq, bs)| q > bq || (q == bq && s.p < bs.p)) {
                     best = Some((q, s));
