@@ -37,8 +37,9 @@
 //!   becomes a rank cut once per forest), so that a group's 64 values are two cache lines and two
 //!   comparisons; build it once and reuse it every round ([`Forest::predict_proba_prepared`]).
 //!   The loop is compiled for AVX-512 (two 32-lane comparisons straight into mask registers,
-//!   eight 8-lane masked adds per leaf) or AVX2, chosen at run time; every build gives the same
-//!   bits, and so does a pool with too many distinct values for 16 bits, kept in `f32`.
+//!   eight 8-lane masked adds per leaf) or AVX2 (four 16-lane comparisons packed into a byte
+//!   mask, sixteen 4-lane adds per leaf), chosen at run time; every build gives the same bits,
+//!   and so does a pool with too many distinct values for 16 bits, kept in `f32`.
 //!
 //! Determinism: tree `i` draws only from the stream (seed, i) of [`super::rng::Rng`], and every
 //! row's probabilities are summed the same way by every walk: over four fixed blocks of
