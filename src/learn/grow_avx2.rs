@@ -16,7 +16,7 @@
 
 use std::arch::x86_64::*;
 
-pub(super) use super::grow_avx512::{EXACT_WEIGHT, Split};
+use super::grow_avx512::{EXACT_WEIGHT, Split};
 
 /// For each 8-bit mask, the positions of its set bits in order, then those of its clear bits,
 /// as 3-bit fields of 4 bits each (lane `j` in bits `4j..4j + 3`): the permutation that moves
@@ -101,9 +101,9 @@ pub(super) unsafe fn scan_binary(
     unsafe {
         let (vpw, vp1) = (_mm256_set1_pd(pw), _mm256_set1_pd(p1));
         let vth = _mm256_set1_pd(threshold);
-        // Positions p with both sides of at least `min_leaf` rows, and before the list's end.
+        // Positions p with both sides of at least `min_leaf` rows (lo ≥ 1, so hi < len).
         let lo = min_leaf.max(1);
-        let hi = len.saturating_sub(lo).min(len - 1);
+        let hi = len.saturating_sub(lo);
         let (vlo, vhi) = (_mm256_set1_pd(lo as f64), _mm256_set1_pd(hi as f64));
         let zero = _mm256_setzero_pd();
         let izero = _mm_setzero_si128();
