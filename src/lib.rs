@@ -21,3 +21,8 @@ pub mod vision;
 
 /// reachflow's version, recorded in every manifest.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// This build's id: a hash of the sources compiled into it (see build.rs). Part of every
+/// stage's cache key, so that tables made by one build are not reused by another, and recorded
+/// in every manifest.
+pub const BUILD_ID: &str = env!("REACHFLOW_BUILD_ID");

@@ -28,7 +28,7 @@ pub const EXIT_INPUT_LOST: i32 = 3;
 #[derive(Parser, Debug)]
 #[command(
     name = "reachflow",
-    version,
+    version = concat!(env!("CARGO_PKG_VERSION"), " (build ", env!("REACHFLOW_BUILD_ID"), ")"),
     about = "Recorded orchard RGB-D sessions → columnar datasets → which apples an arm can reach",
     long_about = "reachflow turns recorded RGB-D sessions (ROS 2 MCAP) into Parquet tables through \
 declarative pipeline stages, and lets you query every table with SQL.\n\n\

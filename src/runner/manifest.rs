@@ -3,7 +3,7 @@
 //!
 //! Per stage: its kind, the config hash, the input hashes (files' content hashes for sources,
 //! upstream stage keys for stages), the combined cache key, each table's row count, layout and
-//! schema, timings, the reachflow version, and what input was lost. Written atomically after
+//! schema, timings, the reachflow version and build, and what input was lost. Written atomically after
 //! every stage.
 
 use std::collections::BTreeMap;
@@ -39,11 +39,15 @@ pub struct StageRecord {
     pub kind: String,
     /// reachflow version that ran it.
     pub version: String,
+    /// The build that ran it ([`crate::BUILD_ID`]; empty in manifests written before builds were
+    /// recorded).
+    #[serde(default)]
+    pub build: String,
     /// blake3 of kind + canonical config.
     pub config_hash: String,
     /// Input name → hash (file content hash, or upstream stage key).
     pub input_hashes: BTreeMap<String, String>,
-    /// blake3 of version, config hash and input hashes: equal keys mean the same tables.
+    /// blake3 of version, build, config hash and input hashes: equal keys mean the same tables.
     pub key: String,
     /// The tables it wrote.
     pub tables: BTreeMap<String, TableRecord>,

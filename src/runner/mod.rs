@@ -6,7 +6,7 @@
 //! partition is decoded once (in parallel) with the union of what the stages need, and each stage
 //! turns the partition into rows. Table stages (SQL) read finished tables through DataFusion.
 //! Every table goes through an atomic [`TableWriter`]; `manifest.json` is rewritten after every
-//! node, and a node whose cache key (version, config, inputs) is unchanged and whose tables exist
+//! node, and a node whose cache key (version and build, config, inputs) is unchanged and whose tables exist
 //! is skipped unless `force` is set.
 
 pub mod manifest;
@@ -148,8 +148,21 @@ fn config_hash(n: &Node) -> String {
     hash_json(&serde_json::json!({"kind": n.kind, "config": n.canonical, "outputs": schemas}))
 }
 
+/// The cache key of a stage run by this build: equal keys mean the same tables.
 fn combined_key(config_hash: &str, inputs: &BTreeMap<String, String>) -> String {
-    let v = serde_json::json!({"version": crate::VERSION, "config": config_hash, "inputs": inputs});
+    build_key(crate::BUILD_ID, config_hash, inputs)
+}
+
+/// The cache key of a stage run by `build`. It holds the build as well as the version, since a
+/// build's constants (a detector's defaults, say) shape the tables as much as the pipeline's
+/// config does.
+fn build_key(build: &str, config_hash: &str, inputs: &BTreeMap<String, String>) -> String {
+    let v = serde_json::json!({
+        "version": crate::VERSION,
+        "build": build,
+        "config": config_hash,
+        "inputs": inputs,
+    });
     hash_json(&v)
 }
 
@@ -225,6 +238,7 @@ impl Ctx<'_> {
             StageRecord {
                 kind: n.kind.clone(),
                 version: crate::VERSION.to_string(),
+                build: crate::BUILD_ID.to_string(),
                 config_hash: config_hash(n),
                 input_hashes: inputs,
                 key,
@@ -1287,4 +1301,22 @@ fn run_table(cx: &mut Ctx<'_>, n: &Node, job: TableJob<'_>) -> Result<(), RunErr
         out.insert(decl.name.clone(), TableRecord::of(decl, rows));
     }
     cx.record(n, key, inputs, out, start.elapsed().as_secs_f64(), None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn another_build_gets_another_cache_key() {
+        let inputs: BTreeMap<String, String> = [("frames".into(), "abc".into())].into();
+        let key = build_key("0123456789abcdef", "config", &inputs);
+        assert_eq!(key, build_key("0123456789abcdef", "config", &inputs));
+        assert_ne!(key, build_key("fedcba9876543210", "config", &inputs));
+        assert_eq!(
+            combined_key("config", &inputs),
+            build_key(crate::BUILD_ID, "config", &inputs)
+        );
+        assert_eq!(crate::BUILD_ID.len(), 16);
+    }
 }

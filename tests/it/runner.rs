@@ -76,6 +76,14 @@ fn tables_land_as_hive_partitioned_parquet_with_a_manifest() {
     assert_eq!(inputs.len(), 2);
     assert!(inputs.keys().all(|k| k.starts_with("file:")));
     assert_eq!(frames["config_hash"].as_str().unwrap().len(), 64);
+    // The build that made the tables, as `reachflow --version` names it.
+    let version = cli(dir.path(), &["--version"]);
+    let build = frames["build"].as_str().unwrap();
+    assert_eq!(build.len(), 16);
+    assert!(
+        version.stdout.contains(&format!("(build {build})")),
+        "{version:?}"
+    );
     let cols: Vec<&str> = frames["tables"]["frames"]["schema"]
         .as_array()
         .unwrap()
