@@ -13,14 +13,22 @@
 //!    depth (at most `max_near` of their cells with a registered depth below `near_m`: the
 //!    pieces of front-row apples and leaves have depth, the next row has none).
 //! 2. **One apple** (longest side ≤ `single_max` cells, aspect ≤ `max_aspect`, filling at least
-//!    `min_fill` of its extent): the box is the extent, at full resolution, of the loose colour
-//!    component (strict, or `r − g ≥ 0` and `r − b ≥ loose_rb_min`; not closed, since a closing
-//!    grows the box into the red around it and joins it to a neighbour) holding most of the
-//!    candidate's pixels, in a window `margin_px` wider than the candidate.
-//! 3. **A cluster** (longer than `single_max`): the loose pixels of the candidate are split
-//!    among the peaks of their distance transform (local maxima of at least `peak_min_px`,
-//!    `peak_sep_px` apart, the largest first), each pixel going to the peak whose disc it is
-//!    deepest in (a power diagram); each region of at least `region_min_px` pixels is an apple.
+//!    `min_fill` of its extent): in a window `margin_px` wider than the candidate, take the
+//!    extent, at full resolution, of the loose colour component (strict, or `r − g ≥ 0` and
+//!    `r − b ≥` a threshold; not closed, since a closing grows the box into the red around it
+//!    and joins it to a neighbour) holding most of the candidate's pixels, for each of the three
+//!    thresholds `single_rb_mins` (20, 30, 40); the box is their mean, side by side. On a 16 px
+//!    apple the JPEG's 4:2:0 chroma blurs the rim over 1–2 px, so that where one fixed threshold
+//!    puts the edge depends on the apple's colour and shading; the mean of three is a steadier
+//!    estimate of the edge than any one of them.
+//! 3. **A cluster** (longer than `single_max`): the loose pixels (`r − b ≥ loose_rb_min`) of
+//!    the candidate are split among the peaks of their distance transform (local maxima of at
+//!    least `peak_min_px`, `peak_sep_px` apart, the largest first), each pixel going to the peak
+//!    whose disc it is deepest in (a power diagram), but only when it lies within
+//!    `region_radius_scale` × the peak's radius + `region_margin_px` (1.4 r + 4 px) of the peak:
+//!    a piece too thin for a peak of its own (a sliver of another apple, a red leaf edge) would
+//!    otherwise stretch its neighbour's box past `max_long_px` or off the apple. Each region of
+//!    at least `region_min_px` pixels is an apple.
 //! 4. **Checks on every box**: at least `min_short_px` × `min_long_px` and at most
 //!    `max_long_px` long, a red channel that reaches `min_red` somewhere (an apple's lit side;
 //!    bark is dull) and varies by at least `min_red_std` (an apple is shaded; bark and posts
@@ -39,8 +47,17 @@
 //! offline, the result confirmed by whole runs) looser on size, shape, cover, depth and
 //! red (`min_red` 105 → 80), tighter on area, with a looser and unclosed window mask
 //! (`loose_rb_min` 40 → 30), takes the orchard's recall to 0.839 (precision 0.903; front row
-//! 0.898 → 0.899). Written here because no crate finds small objects this way; the labelling is
-//! the detector's own.
+//! 0.898 → 0.899). A third study (every next-row candidate of the orchard dumped with its pixels,
+//! the pass replayed offline in Python on every third frame, the result confirmed by whole runs)
+//! found that 30 % of the next-row misses lay on clusters, often one apple with a thin red piece
+//! beside it that stretched its box, and, as the second study had, that box placement rather
+//! than the checks limited single apples. The region limit of step 3 and the mean of three
+//! thresholds in step 2 take the orchard's recall to 0.851 (precision 0.903 → 0.904, front row
+//! 0.899 unchanged, pool 32,587 → 32,606) and quickstart's, not used for the choice, from 0.852
+//! to 0.867 (precision
+//! 0.905 → 0.909, front row 0.895 unchanged). Each alone: the region limit 0.839 → 0.850 on the
+//! orchard's third (0.852 → 0.863 on quickstart), the mean 0.852 → 0.855 on quickstart. Written
+//! here because no crate finds small objects this way; the labelling is the detector's own.
 
 use super::Detection;
 use super::color::{ColorParams, Comp, components};
@@ -80,6 +97,12 @@ pub struct NextRowParams {
     pub peak_sep_px: f32,
     /// Clusters: smallest region of a peak, pixels.
     pub region_min_px: usize,
+    /// Clusters: a pixel joins its peak's region only within `region_radius_scale` times the
+    /// peak's radius plus `region_margin_px` of the peak (a piece too thin for a peak of its
+    /// own stays out of its neighbour's box).
+    pub region_radius_scale: f32,
+    /// See `region_radius_scale`, pixels.
+    pub region_margin_px: f32,
     /// Smallest shorter and longer side of a box, full-resolution pixels.
     pub min_short_px: u32,
     pub min_long_px: u32,
@@ -90,8 +113,11 @@ pub struct NextRowParams {
     pub min_red: u8,
     /// …and have at least this standard deviation.
     pub min_red_std: f64,
-    /// Loose colour at full resolution: minimum `r − b` (with `r − g ≥ 0`).
+    /// Loose colour at full resolution: minimum `r − b` (with `r − g ≥ 0`), for clusters.
     pub loose_rb_min: i32,
+    /// Single apples: the minimum `r − b` of each loose mask whose component's extent is
+    /// averaged into the box.
+    pub single_rb_mins: [i32; 3],
     /// Confidence of the boxes found.
     pub confidence: f32,
     /// Boxes found overlapping more than this (IoU) are one apple.
@@ -116,12 +142,15 @@ impl Default for NextRowParams {
             peak_min_px: 4.0,
             peak_sep_px: 8.0,
             region_min_px: 30,
+            region_radius_scale: 1.4,
+            region_margin_px: 4.0,
             min_short_px: 10,
             min_long_px: 13,
             max_long_px: 27,
             min_red: 80,
             min_red_std: 12.0,
             loose_rb_min: 30,
+            single_rb_mins: [20, 30, 40],
             confidence: 0.5,
             nms_iou: 0.5,
         }
@@ -324,15 +353,9 @@ fn cover(dets: &[Detection], g: &Grid<'_>, scale: f64, cover: &mut Vec<u8>) {
     }
 }
 
-/// The window's loose colour mask (1 = strict, or `r − g ≥ 0` and `r − b ≥ loose_rb_min`),
+/// The window's loose colour mask (1 = strict, or `r − g ≥ 0` and `r − b ≥ rb_min`),
 /// unclosed, into `s.win`.
-fn loose_window(
-    win: Win,
-    img: &RgbImage,
-    colour: &ColorParams,
-    p: &NextRowParams,
-    s: &mut Scratch,
-) {
+fn loose_window(win: Win, img: &RgbImage, colour: &ColorParams, rb_min: i32, s: &mut Scratch) {
     let (ww, wh) = (win.w(), win.h());
     let stride = img.width as usize * 3;
     s.win.clear();
@@ -344,13 +367,13 @@ fn loose_window(
             .zip(row.chunks_exact(3))
         {
             let (r, g, b) = (px[0] as i32, px[1] as i32, px[2] as i32);
-            *m = (colour.is_apple(r, g, b) || (r - g >= 0 && r - b >= p.loose_rb_min)) as u8;
+            *m = (colour.is_apple(r, g, b) || (r - g >= 0 && r - b >= rb_min)) as u8;
         }
     }
 }
 
-/// Step 2: the full-resolution box of a single apple's candidate, or `None` when its loose
-/// component is too small.
+/// Step 2: the full-resolution box of a single apple's candidate, the mean (rounded) of the
+/// boxes of its loose masks, or `None` when the loose component is too small in all of them.
 fn single_apple(
     cand: Cand,
     labels: &[u32],
@@ -359,8 +382,39 @@ fn single_apple(
     p: &NextRowParams,
     s: &mut Scratch,
 ) -> Option<Win> {
+    let (mut sum, mut n) = ([0usize; 4], 0usize);
+    for &rb_min in &p.single_rb_mins {
+        if let Some(b) = loose_box(cand, labels, img, colour, rb_min, p, s) {
+            for (t, v) in sum.iter_mut().zip([b.x0, b.y0, b.x1, b.y1]) {
+                *t += v;
+            }
+            n += 1;
+        }
+    }
+    // Each side to the nearest pixel, halves up.
+    let mean = |t: usize| (2 * t + n) / (2 * n).max(1);
+    (n > 0).then(|| Win {
+        x0: mean(sum[0]),
+        y0: mean(sum[1]),
+        x1: mean(sum[2]),
+        y1: mean(sum[3]),
+    })
+}
+
+/// The box of a single apple's candidate in the loose mask of minimum `r − b` `rb_min`: the
+/// extent of the loose component holding most of the candidate's pixels, or `None` when that
+/// component is too small.
+fn loose_box(
+    cand: Cand,
+    labels: &[u32],
+    img: &RgbImage,
+    colour: &ColorParams,
+    rb_min: i32,
+    p: &NextRowParams,
+    s: &mut Scratch,
+) -> Option<Win> {
     let win = cand.window(p.margin_px, img);
-    loose_window(win, img, colour, p, s);
+    loose_window(win, img, colour, rb_min, s);
     let (ww, wh) = (win.w(), win.h());
     let comps = components(&s.win, ww, wh, &mut s.wlabels, &mut s.wparent);
     // The component holding most of the candidate's pixels (the first of equals).
@@ -408,7 +462,7 @@ fn cluster(
     s: &mut Scratch,
 ) -> Vec<Win> {
     let win = cand.window(2, img);
-    loose_window(win, img, colour, p, s);
+    loose_window(win, img, colour, p.loose_rb_min, s);
     let (ww, wh) = (win.w(), win.h());
     for y in 0..wh {
         for x in 0..ww {
@@ -463,20 +517,28 @@ fn cluster(
     if keep.is_empty() {
         return Vec::new();
     }
-    // Each pixel to the peak whose disc it is deepest in.
+    // Each pixel to the peak whose disc it is deepest in, when it is near enough to it.
+    let reach = |q: &(f32, usize, usize)| {
+        let r = p.region_radius_scale * q.0 + p.region_margin_px;
+        r * r
+    };
     let mut ext = vec![(usize::MAX, usize::MAX, 0usize, 0usize, 0usize); keep.len()];
     for y in 0..wh {
         for x in 0..ww {
             if s.win[y * ww + x] == 0 {
                 continue;
             }
-            let mut best = (f32::INFINITY, 0usize);
+            let mut best = (f32::INFINITY, 0usize, 0f32);
             for (k, q) in keep.iter().enumerate() {
                 let (dx, dy) = (x as f32 - q.1 as f32, y as f32 - q.2 as f32);
-                let v = dx * dx + dy * dy - q.0 * q.0;
+                let d2 = dx * dx + dy * dy;
+                let v = d2 - q.0 * q.0;
                 if v < best.0 {
-                    best = (v, k);
+                    best = (v, k, d2);
                 }
+            }
+            if best.2 > reach(&keep[best.1]) {
+                continue;
             }
             let e = &mut ext[best.1];
             *e = (e.0.min(x), e.1.min(y), e.2.max(x), e.3.max(y), e.4 + 1);
@@ -797,6 +859,100 @@ mod tests {
             d.x0 == 0.0 && d.x1 <= 13.0 && d.y0 >= 90.0 && d.y1 <= 110.0,
             "{d:?}"
         );
+    }
+
+    /// Boxes found in `img` without depth or detections, with the pass's constants `p`.
+    fn run_with(img: &RgbImage, p: &NextRowParams) -> Vec<Detection> {
+        let mask = strict_mask(img);
+        let z = no_depth();
+        let g = grid(&mask, &mask, &z);
+        next_row(
+            &[],
+            &g,
+            img,
+            &ColorParams::default(),
+            None,
+            p,
+            &mut Scratch::default(),
+        )
+    }
+
+    #[test]
+    fn a_thin_red_piece_beside_an_apple_stays_out_of_its_box() {
+        // An apple and a 3 px sliver of red (another apple seen through the leaves, too thin
+        // for a peak of its own) running 15 px on from its rim: one candidate, a cluster.
+        let disc = (150.0, 120.0, 8.5);
+        let mut img = image(&[disc]);
+        for y in 119..122u32 {
+            for x in 158..174u32 {
+                let i = ((y * W + x) * 3) as usize;
+                img.data[i..i + 3].copy_from_slice(&[170, 40, 40]);
+            }
+        }
+        let p = NextRowParams::default();
+        let found = run_with(&img, &p);
+        assert_eq!(found.len(), 1, "{found:?}");
+        let d = found[0];
+        // The box stops within 1.4 radii + 4 px of the apple's centre, not at the sliver's end.
+        assert!(d.x0 >= 141.0 && d.x1 <= 166.0, "{d:?}");
+        assert!(iou_disc(&d, disc) > 0.6, "{d:?}");
+        // Without the limit the region takes the whole sliver and its box is too long.
+        let loose = NextRowParams {
+            region_radius_scale: f32::INFINITY,
+            ..p
+        };
+        assert!(run_with(&img, &loose).is_empty());
+    }
+
+    #[test]
+    fn a_soft_edged_apple_gets_the_mean_box_of_its_three_loose_masks() {
+        // A small apple whose rim fades over 6 px into dull bark (the JPEG's chroma blur,
+        // exaggerated): each loose threshold puts the edge elsewhere on the ramp.
+        let (cx, cy, r, ramp) = (100.0, 80.0, 4.0, 6.0);
+        let mut data = Vec::with_capacity((W * H * 3) as usize);
+        for y in 0..H {
+            for x in 0..W {
+                let (px, py) = (x as f64 + 0.5, y as f64 + 0.5);
+                let d = ((px - cx).powi(2) + (py - cy).powi(2)).sqrt();
+                let rgb = if d <= r {
+                    [200.0 - 90.0 * d / r, 40.0, 40.0]
+                } else {
+                    let u = ((d - r) / ramp).min(1.0);
+                    [110.0 - 40.0 * u, 40.0 + 20.0 * u, 40.0 + 15.0 * u]
+                };
+                data.extend(rgb.map(|v| v as u8));
+            }
+        }
+        let img = RgbImage {
+            width: W,
+            height: H,
+            data,
+        };
+        let p = NextRowParams::default();
+        let one = |rb: i32| {
+            let found = run_with(
+                &img,
+                &NextRowParams {
+                    single_rb_mins: [rb; 3],
+                    ..p
+                },
+            );
+            assert_eq!(found.len(), 1, "r - b >= {rb}: {found:?}");
+            found[0]
+        };
+        let (wide, mid, tight) = (one(20), one(30), one(40));
+        assert!(
+            wide.x1 - wide.x0 > tight.x1 - tight.x0,
+            "{wide:?} {tight:?}"
+        );
+        let found = run_with(&img, &p);
+        assert_eq!(found.len(), 1, "{found:?}");
+        let mean = |a: f32, b: f32, c: f32| ((a + b + c) / 3.0).round();
+        let d = found[0];
+        assert_eq!(d.x0, mean(wide.x0, mid.x0, tight.x0), "{d:?}");
+        assert_eq!(d.y0, mean(wide.y0, mid.y0, tight.y0), "{d:?}");
+        assert_eq!(d.x1, mean(wide.x1, mid.x1, tight.x1), "{d:?}");
+        assert_eq!(d.y1, mean(wide.y1, mid.y1, tight.y1), "{d:?}");
     }
 
     #[test]
