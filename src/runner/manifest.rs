@@ -3,8 +3,8 @@
 //!
 //! Per stage: its kind, the config hash, the input hashes (files' content hashes for sources,
 //! upstream stage keys for stages), the combined cache key, each table's row count, layout and
-//! schema, timings, the reachflow version and build, and what input was lost. Written atomically after
-//! every stage.
+//! schema, timings, the reachflow version and build, and what input was lost. Written atomically
+//! after every stage.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

@@ -6,8 +6,8 @@
 //! partition is decoded once (in parallel) with the union of what the stages need, and each stage
 //! turns the partition into rows. Table stages (SQL) read finished tables through DataFusion.
 //! Every table goes through an atomic [`TableWriter`]; `manifest.json` is rewritten after every
-//! node, and a node whose cache key (version and build, config, inputs) is unchanged and whose tables exist
-//! is skipped unless `force` is set.
+//! node, and a node whose cache key (version and build, config, inputs) is unchanged and whose
+//! tables exist is skipped unless `force` is set.
 
 pub mod manifest;
 pub mod progress;
