@@ -687,18 +687,20 @@ mod tests {
     /// Boxes found in `img` with the registered depth `z` (metres per reduced cell) and the
     /// detections `dets`.
     fn run(img: &RgbImage, z: &[f32], dets: &[Detection]) -> Vec<Detection> {
+        run_params(img, z, dets, &NextRowParams::default())
+    }
+
+    /// [`run`] with the pass's constants `p`.
+    fn run_params(
+        img: &RgbImage,
+        z: &[f32],
+        dets: &[Detection],
+        p: &NextRowParams,
+    ) -> Vec<Detection> {
         let mask = strict_mask(img);
         let g = grid(&mask, &mask, z);
         let mut s = Scratch::default();
-        next_row(
-            dets,
-            &g,
-            img,
-            &ColorParams::default(),
-            None,
-            &NextRowParams::default(),
-            &mut s,
-        )
+        next_row(dets, &g, img, &ColorParams::default(), None, p, &mut s)
     }
 
     fn no_depth() -> Vec<f32> {
@@ -863,18 +865,7 @@ mod tests {
 
     /// Boxes found in `img` without depth or detections, with the pass's constants `p`.
     fn run_with(img: &RgbImage, p: &NextRowParams) -> Vec<Detection> {
-        let mask = strict_mask(img);
-        let z = no_depth();
-        let g = grid(&mask, &mask, &z);
-        next_row(
-            &[],
-            &g,
-            img,
-            &ColorParams::default(),
-            None,
-            p,
-            &mut Scratch::default(),
-        )
+        run_params(img, &no_depth(), &[], p)
     }
 
     #[test]
