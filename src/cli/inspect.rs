@@ -61,7 +61,7 @@ pub fn run(file: &Path) -> Result<i32> {
         }
         Ok(())
     };
-    let report = match mcap_scan::walk(&map, Mode::Recover, &mut visit) {
+    let report = match mcap_scan::walk_parallel(&map, Mode::Recover, &mut visit) {
         Ok(r) => r,
         Err(WalkError::Corrupt { offset, what }) => {
             anyhow::bail!("{}: corrupt at byte {offset}: {what}", file.display())

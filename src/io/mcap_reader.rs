@@ -472,7 +472,7 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
         Ok(())
     };
 
-    let walked = mcap_scan::walk(buf, opts.mode, &mut visit);
+    let walked = mcap_scan::walk_parallel(buf, opts.mode, &mut visit);
     if let Some(e) = fatal {
         return Err(e);
     }

@@ -5,6 +5,8 @@
 //! chunks (zstd and uncompressed here, lz4 through the `mcap` crate's chunk reader), checks chunk
 //! CRCs, and hands schemas, channels, messages and metadata to a visitor with the byte offset of
 //! the top-level record they came from. Record bodies are parsed with `mcap::parse_record`.
+//! [`walk_parallel`] is the same walk with the next chunks decompressed ahead on the rayon pool
+//! (a file's index: zstd was a serial tenth of a 120-frame run before any stage started).
 //!
 //! On damage the walk either stops with the offset ([`Mode::Fail`]) or ([`Mode::Recover`]) counts
 //! the damaged record as lost and continues: a bad chunk is skipped whole (its CRC can't vouch for
@@ -141,6 +143,27 @@ pub fn walk(
     mode: Mode,
     visit: &mut dyn FnMut(Event<'_>) -> Result<(), String>,
 ) -> Result<WalkReport, WalkError> {
+    walk_with(buf, mode, false, visit)
+}
+
+/// [`walk`], with the chunks ahead of the walk decompressed in parallel (on the rayon pool, a
+/// few at a time): the same events in the same order, the same report and the same errors,
+/// sooner on a large file. For a walk that nothing else overlaps, such as a file's index; a
+/// walk that feeds other work as it goes (the frame stream) gains nothing from it.
+pub fn walk_parallel(
+    buf: &[u8],
+    mode: Mode,
+    visit: &mut dyn FnMut(Event<'_>) -> Result<(), String>,
+) -> Result<WalkReport, WalkError> {
+    walk_with(buf, mode, true, visit)
+}
+
+fn walk_with(
+    buf: &[u8],
+    mode: Mode,
+    ahead: bool,
+    visit: &mut dyn FnMut(Event<'_>) -> Result<(), String>,
+) -> Result<WalkReport, WalkError> {
     let mut w = Walker {
         buf,
         mode,
@@ -148,10 +171,19 @@ pub fn walk(
         channels: HashMap::new(),
         report: WalkReport::default(),
         ordinal: 0,
+        ahead: ahead.then(std::collections::VecDeque::new),
     };
     w.run(visit)?;
     Ok(w.report)
 }
+
+/// Chunks opened ahead at most at once, and their most compressed bytes in all (at least one
+/// chunk is always opened, whatever its size).
+const AHEAD_CHUNKS: usize = 8;
+const AHEAD_BYTES: usize = 256 << 20;
+
+/// A chunk opened ahead of the walk: its record's offset and what [`chunk_records`] gave.
+type Opened = (usize, Result<ChunkBody<'static>, String>);
 
 struct Walker<'b> {
     buf: &'b [u8],
@@ -160,6 +192,8 @@ struct Walker<'b> {
     channels: HashMap<u16, Arc<ChannelInfo>>,
     report: WalkReport,
     ordinal: u64,
+    /// Chunks opened ahead, in file order (`None`: each chunk is opened when reached).
+    ahead: Option<std::collections::VecDeque<Opened>>,
 }
 
 /// A problem inside one record: the record is lost but framing is intact.
@@ -364,6 +398,54 @@ impl<'b> Walker<'b> {
         self.apply(rec, offset, visit)
     }
 
+    /// The chunk record at `offset` (body `body`) opened: taken from the chunks opened ahead
+    /// when walking in parallel, else opened now.
+    fn open_chunk(&mut self, body: &[u8], offset: usize) -> Result<ChunkBody<'static>, String> {
+        let buf = self.buf;
+        let Some(ahead) = self.ahead.as_mut() else {
+            return chunk_records(body);
+        };
+        if ahead.front().is_none_or(|(at, _)| *at != offset) {
+            // Open the next chunks from here on, as far as their framing is sound: the records
+            // (chunks, message indexes, ...) that follow each other by their lengths, up to the
+            // first that does not fit in the file, or the data's end. A chunk is the same bytes
+            // whether it is opened here or when the walk reaches it, so nothing changes but when.
+            ahead.clear();
+            let mut found: Vec<(usize, &[u8])> = Vec::new();
+            let (mut pos, mut bytes) = (offset, 0usize);
+            while found.len() < AHEAD_CHUNKS && pos + 9 <= buf.len() {
+                let op = buf[pos];
+                let Some(len) =
+                    read_u64(buf, pos + 1).filter(|&l| l <= (buf.len() - pos - 9) as u64)
+                else {
+                    break;
+                };
+                let len = len as usize;
+                if matches!(op, OP_FOOTER | OP_DATA_END) {
+                    break;
+                }
+                if op == OP_CHUNK {
+                    if !found.is_empty() && bytes + len > AHEAD_BYTES {
+                        break;
+                    }
+                    bytes += len;
+                    found.push((pos, &buf[pos + 9..pos + 9 + len]));
+                }
+                pos += 9 + len;
+            }
+            use rayon::prelude::*;
+            let opened: Vec<Opened> = found
+                .into_par_iter()
+                .map(|(at, body)| (at, chunk_records(body)))
+                .collect();
+            ahead.extend(opened);
+        }
+        match ahead.pop_front() {
+            Some((at, opened)) if at == offset => opened,
+            _ => chunk_records(body),
+        }
+    }
+
     fn chunk(
         &mut self,
         body: &[u8],
@@ -371,7 +453,7 @@ impl<'b> Walker<'b> {
         visit: &mut dyn FnMut(Event<'_>) -> Result<(), String>,
     ) -> Result<Result<(), RecordProblem>, WalkError> {
         let owned;
-        let records = match chunk_records(body) {
+        let records = match self.open_chunk(body, offset) {
             Ok(ChunkBody::Plain(data)) => {
                 owned = data;
                 match split_records(&owned) {

@@ -558,3 +558,68 @@ fn a_frame_that_does_not_decode_stops_the_run_or_is_skipped_with_recover() {
     );
     assert_eq!(rows.lines().nth(1), Some("39,0"), "{rows}");
 }
+
+/// A walk of a whole file ([`reachflow::io::mcap_scan::walk`] or its parallel twin).
+type Walk = fn(
+    &[u8],
+    Mode,
+    &mut dyn FnMut(reachflow::io::mcap_scan::Event<'_>) -> Result<(), String>,
+)
+    -> Result<reachflow::io::mcap_scan::WalkReport, reachflow::io::mcap_scan::WalkError>;
+
+/// Everything a walk hands out and reports, to compare two walks of one file.
+fn walk_record(buf: &[u8], mode: Mode, walk: Walk) -> (Vec<String>, String) {
+    use reachflow::io::mcap_scan::Event;
+    let mut seen = Vec::new();
+    let mut visit = |ev: Event<'_>| -> Result<(), String> {
+        seen.push(match ev {
+            Event::Message(m) => format!(
+                "{} {} {} {} {} {}",
+                m.ordinal,
+                m.offset,
+                m.channel.topic,
+                m.log_time,
+                m.data.len(),
+                blake3::hash(m.data)
+            ),
+            Event::Metadata { name, entries } => format!("{name} {entries:?}"),
+        });
+        Ok(())
+    };
+    let outcome = format!("{:?}", walk(buf, mode, &mut visit));
+    (seen, outcome)
+}
+
+#[test]
+fn the_parallel_walk_hands_out_and_reports_what_the_plain_walk_does() {
+    use reachflow::io::mcap_scan::{walk, walk_parallel};
+    let dir = tmp();
+    let (path, _) = chunky_bag(dir.path(), "ahead", 10);
+    let good = std::fs::read(&path).unwrap();
+    let mut x = 0x9E37_79B9_7F4A_7C15u64;
+    for round in 0..40 {
+        let mut b = good.clone();
+        if round > 0 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            if round % 4 == 0 {
+                b.truncate((x as usize) % b.len());
+            } else {
+                let at = (x as usize) % b.len();
+                b[at] = b[at].wrapping_add(1 + (x >> 40) as u8 % 255);
+            }
+        }
+        for mode in [Mode::Fail, Mode::Recover] {
+            let plain = walk_record(&b, mode, walk);
+            let ahead = walk_record(&b, mode, walk_parallel);
+            assert_eq!(plain, ahead, "round {round}, {mode:?}");
+            if round == 0 {
+                assert!(
+                    plain.0.len() >= 20 && plain.1.starts_with("Ok"),
+                    "{plain:?}"
+                );
+            }
+        }
+    }
+}
