@@ -177,10 +177,10 @@ fn walk_with(
     Ok(w.report)
 }
 
-/// Chunks opened ahead at most at once, and their most compressed bytes in all (at least one
-/// chunk is always opened, whatever its size).
+/// Chunks opened ahead at most at once, and the most bytes they may hold opened, by their
+/// headers' uncompressed sizes (at least one chunk is always opened, whatever its size).
 const AHEAD_CHUNKS: usize = 8;
-const AHEAD_BYTES: usize = 256 << 20;
+const AHEAD_BYTES: u64 = 256 << 20;
 
 /// A chunk opened ahead of the walk: its record's offset and what [`chunk_records`] gave.
 type Opened = (usize, Result<ChunkBody<'static>, String>);
@@ -412,7 +412,7 @@ impl<'b> Walker<'b> {
             // whether it is opened here or when the walk reaches it, so nothing changes but when.
             ahead.clear();
             let mut found: Vec<(usize, &[u8])> = Vec::new();
-            let (mut pos, mut bytes) = (offset, 0usize);
+            let (mut pos, mut bytes) = (offset, 0u64);
             while found.len() < AHEAD_CHUNKS && pos + 9 <= buf.len() {
                 let op = buf[pos];
                 let Some(len) =
@@ -425,11 +425,14 @@ impl<'b> Walker<'b> {
                     break;
                 }
                 if op == OP_CHUNK {
-                    if !found.is_empty() && bytes + len > AHEAD_BYTES {
+                    let body = &buf[pos + 9..pos + 9 + len];
+                    // The header's uncompressed size follows the start and end times.
+                    let opened = read_u64(body, 16).unwrap_or(0).max(len as u64);
+                    if !found.is_empty() && bytes.saturating_add(opened) > AHEAD_BYTES {
                         break;
                     }
-                    bytes += len;
-                    found.push((pos, &buf[pos + 9..pos + 9 + len]));
+                    bytes = bytes.saturating_add(opened);
+                    found.push((pos, body));
                 }
                 pos += 9 + len;
             }
