@@ -172,6 +172,7 @@ fn walk_with(
         report: WalkReport::default(),
         ordinal: 0,
         ahead: ahead.then(std::collections::VecDeque::new),
+        spare: Vec::new(),
     };
     w.run(visit)?;
     Ok(w.report)
@@ -194,6 +195,9 @@ struct Walker<'b> {
     ordinal: u64,
     /// Chunks opened ahead, in file order (`None`: each chunk is opened when reached).
     ahead: Option<std::collections::VecDeque<Opened>>,
+    /// Buffers of chunks already walked, for the next chunks' bytes: fresh buffers cost a page
+    /// fault per 4 KiB written, which made the parallel walk slower than the plain one.
+    spare: Vec<Vec<u8>>,
 }
 
 /// A problem inside one record: the record is lost but framing is intact.
@@ -355,7 +359,7 @@ impl<'b> Walker<'b> {
                             && read_u64(buf, next + 1)
                                 .is_some_and(|l| l <= (buf.len() - next - 9) as u64));
                     let ok = match op {
-                        OP_CHUNK => next_ok && chunk_records(body).is_ok(),
+                        OP_CHUNK => next_ok && chunk_records(body, Vec::new()).is_ok(),
                         OP_MESSAGE => {
                             next_ok
                                 && match mcap::parse_record(op, body) {
@@ -403,7 +407,7 @@ impl<'b> Walker<'b> {
     fn open_chunk(&mut self, body: &[u8], offset: usize) -> Result<ChunkBody<'static>, String> {
         let buf = self.buf;
         let Some(ahead) = self.ahead.as_mut() else {
-            return chunk_records(body);
+            return chunk_records(body, self.spare.pop().unwrap_or_default());
         };
         if ahead.front().is_none_or(|(at, _)| *at != offset) {
             // Open the next chunks from here on, as far as their framing is sound: the records
@@ -437,15 +441,19 @@ impl<'b> Walker<'b> {
                 pos += 9 + len;
             }
             use rayon::prelude::*;
+            let buffers: Vec<Vec<u8>> = (0..found.len())
+                .map(|_| self.spare.pop().unwrap_or_default())
+                .collect();
             let opened: Vec<Opened> = found
                 .into_par_iter()
-                .map(|(at, body)| (at, chunk_records(body)))
+                .zip(buffers)
+                .map(|((at, body), buf)| (at, chunk_records(body, buf)))
                 .collect();
             ahead.extend(opened);
         }
         match ahead.pop_front() {
             Some((at, opened)) if at == offset => opened,
-            _ => chunk_records(body),
+            _ => chunk_records(body, self.spare.pop().unwrap_or_default()),
         }
     }
 
@@ -455,24 +463,26 @@ impl<'b> Walker<'b> {
         offset: usize,
         visit: &mut dyn FnMut(Event<'_>) -> Result<(), String>,
     ) -> Result<Result<(), RecordProblem>, WalkError> {
-        let owned;
-        let records = match self.open_chunk(body, offset) {
-            Ok(ChunkBody::Plain(data)) => {
-                owned = data;
-                match split_records(&owned) {
-                    Ok(r) => r,
-                    Err(e) => {
-                        return Ok(Err(RecordProblem(format!("chunk: {e}"))));
-                    }
-                }
-            }
-            Ok(ChunkBody::Records(r)) => r,
+        let (plain, opened) = match self.open_chunk(body, offset) {
+            Ok(ChunkBody::Plain(data)) => (data, Vec::new()),
+            Ok(ChunkBody::Records(r)) => (Vec::new(), r),
             Err(e) => return Ok(Err(RecordProblem(format!("chunk: {e}")))),
+        };
+        let records = if plain.is_empty() {
+            opened
+        } else {
+            match split_records(&plain) {
+                Ok(r) => r,
+                Err(e) => return Ok(Err(RecordProblem(format!("chunk: {e}")))),
+            }
         };
         for rec in records {
             if let Err(p) = self.apply(rec, offset, visit)? {
                 return Ok(Err(p));
             }
+        }
+        if self.spare.len() <= AHEAD_CHUNKS {
+            self.spare.push(plain);
         }
         Ok(Ok(()))
     }
@@ -548,8 +558,9 @@ enum ChunkBody<'a> {
     Records(Vec<Record<'a>>),
 }
 
-/// Open a chunk record body: check its header, decompress and check the CRC.
-fn chunk_records(body: &[u8]) -> Result<ChunkBody<'static>, String> {
+/// Open a chunk record body: check its header, decompress (into `buf`'s memory, whatever it
+/// holds) and check the CRC.
+fn chunk_records(body: &[u8], mut buf: Vec<u8>) -> Result<ChunkBody<'static>, String> {
     let (header, data) = match mcap::parse_record(OP_CHUNK, body) {
         Ok(Record::Chunk { header, data }) => (header, data),
         Ok(_) => return Err("not a chunk".into()),
@@ -562,7 +573,11 @@ fn chunk_records(body: &[u8]) -> Result<ChunkBody<'static>, String> {
         ));
     }
     let plain: Vec<u8> = match header.compression.as_str() {
-        "" => data.to_vec(),
+        "" => {
+            buf.clear();
+            buf.extend_from_slice(&data);
+            buf
+        }
         "zstd" => {
             // Check the size the zstd frame itself declares before allocating what the chunk
             // header claims: a flipped bit there must not become a 4 GiB allocation.
@@ -583,8 +598,18 @@ fn chunk_records(body: &[u8]) -> Result<ChunkBody<'static>, String> {
                 Ok(None) => {}
                 Err(_) => return Err("zstd: not a zstd frame".into()),
             }
-            zstd::bulk::decompress(&data, header.uncompressed_size as usize)
-                .map_err(|e| format!("zstd: {e}"))?
+            let n = header.uncompressed_size as usize;
+            if n > buf.capacity() {
+                buf = Vec::new();
+            }
+            // Only bytes beyond the buffer's length are zeroed; zstd writes the first `got`,
+            // and the rest (an earlier chunk's) is cut off.
+            buf.resize(n, 0);
+            let got = zstd::bulk::Decompressor::new()
+                .and_then(|mut d| d.decompress_to_buffer(&data, &mut buf[..]))
+                .map_err(|e| format!("zstd: {e}"))?;
+            buf.truncate(got);
+            buf
         }
         _ => {
             let reader = mcap::read::ChunkReader::new(header, &data).map_err(|e| e.to_string())?;
