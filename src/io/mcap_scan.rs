@@ -581,24 +581,32 @@ fn chunk_records(body: &[u8], mut buf: Vec<u8>) -> Result<ChunkBody<'static>, St
         "zstd" => {
             // Check the size the zstd frame itself declares before allocating what the chunk
             // header claims: a flipped bit there must not become a 4 GiB allocation.
-            match zstd::zstd_safe::get_frame_content_size(&data) {
+            let sized = match zstd::zstd_safe::get_frame_content_size(&data) {
                 Ok(Some(n)) if n != header.uncompressed_size => {
                     return Err(format!(
                         "header says {} uncompressed bytes, the zstd frame says {n}",
                         header.uncompressed_size
                     ));
                 }
-                Ok(Some(_)) => {}
+                Ok(Some(_)) => true,
                 Ok(None) if header.uncompressed_size > (1 << 30) => {
                     return Err(format!(
                         "implausible uncompressed size {} for a zstd frame without a size",
                         header.uncompressed_size
                     ));
                 }
-                Ok(None) => {}
+                Ok(None) => false,
                 Err(_) => return Err("zstd: not a zstd frame".into()),
-            }
+            };
             let n = header.uncompressed_size as usize;
+            if !sized {
+                // No size in the frame: let zstd bound the buffer by the frame itself, so that a
+                // wrong size in the chunk header allocates nothing it claims.
+                return finish_chunk(
+                    &header,
+                    zstd::bulk::decompress(&data, n).map_err(|e| format!("zstd: {e}"))?,
+                );
+            }
             if n > buf.capacity() {
                 buf = Vec::new();
             }
@@ -620,6 +628,14 @@ fn chunk_records(body: &[u8], mut buf: Vec<u8>) -> Result<ChunkBody<'static>, St
             return Ok(ChunkBody::Records(out));
         }
     };
+    finish_chunk(&header, plain)
+}
+
+/// A chunk's decompressed bytes checked against its header's size and CRC.
+fn finish_chunk(
+    header: &mcap::records::ChunkHeader,
+    plain: Vec<u8>,
+) -> Result<ChunkBody<'static>, String> {
     if plain.len() as u64 != header.uncompressed_size {
         return Err(format!(
             "decompressed to {} bytes, header says {}",
@@ -662,4 +678,69 @@ fn split_records(plain: &[u8]) -> Result<Vec<Record<'_>>, String> {
         pos = start + len as usize;
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A chunk record body by the MCAP spec: start and end times, the uncompressed size and
+    /// CRC, the compression's name, then the (compressed) records.
+    fn chunk_body(compression: &str, size: u64, records: &[u8]) -> Vec<u8> {
+        let mut b = Vec::new();
+        b.extend(0u64.to_le_bytes());
+        b.extend(0u64.to_le_bytes());
+        b.extend(size.to_le_bytes());
+        b.extend(0u32.to_le_bytes()); // no CRC
+        b.extend((compression.len() as u32).to_le_bytes());
+        b.extend(compression.as_bytes());
+        b.extend((records.len() as u64).to_le_bytes());
+        b.extend(records);
+        b
+    }
+
+    fn plain(opened: Result<ChunkBody<'static>, String>) -> Result<Vec<u8>, String> {
+        match opened? {
+            ChunkBody::Plain(p) => Ok(p),
+            ChunkBody::Records(_) => Err("records".into()),
+        }
+    }
+
+    #[test]
+    fn a_reused_buffer_gives_exactly_the_chunks_bytes_whatever_it_held() {
+        let data: Vec<u8> = (0..5000u32).map(|i| (i * 7 % 251) as u8).collect();
+        let n = data.len() as u64;
+        let sized = zstd::bulk::compress(&data, 3).unwrap();
+        let no_size = {
+            use std::io::Write;
+            let mut e = zstd::stream::Encoder::new(Vec::new(), 3).unwrap();
+            e.include_contentsize(false).unwrap();
+            e.write_all(&data).unwrap();
+            e.finish().unwrap()
+        };
+        assert_eq!(
+            zstd::zstd_safe::get_frame_content_size(&no_size).ok(),
+            Some(None),
+            "the stream encoder was meant to leave the size out"
+        );
+        let stale = || vec![0xAB; 9000];
+        for body in [
+            chunk_body("zstd", n, &sized),
+            chunk_body("zstd", n, &no_size),
+            chunk_body("", n, &data),
+        ] {
+            assert_eq!(plain(chunk_records(&body, stale())).unwrap(), data);
+            assert_eq!(plain(chunk_records(&body, Vec::new())).unwrap(), data);
+            // A buffer smaller than the chunk grows.
+            assert_eq!(plain(chunk_records(&body, vec![1; 10])).unwrap(), data);
+        }
+        // A header that claims more than the frame holds is an error, with a stale buffer too.
+        for body in [
+            chunk_body("zstd", n + 10, &sized),
+            chunk_body("zstd", n + 10, &no_size),
+        ] {
+            let err = plain(chunk_records(&body, stale())).unwrap_err();
+            assert!(err.contains("says"), "{err}");
+        }
+    }
 }
