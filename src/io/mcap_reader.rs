@@ -319,10 +319,24 @@ fn image_header(t: MsgType, data: &[u8]) -> Result<ImageHeader, String> {
 
 /// Pass 1: index one session file.
 pub fn index_file(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadError> {
-    guarded(path, || index_inner(path, opts))
+    index_file_with(path, opts, true)
 }
 
-fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadError> {
+/// [`index_file`], with the file's chunks decompressed in parallel (`chunks_in_parallel`) or
+/// one after another (for one of several files indexed at once, which already use the cores).
+pub fn index_file_with(
+    path: &Path,
+    opts: &ReadOptions,
+    chunks_in_parallel: bool,
+) -> Result<SessionIndex, ReadError> {
+    guarded(path, || index_inner(path, opts, chunks_in_parallel))
+}
+
+fn index_inner(
+    path: &Path,
+    opts: &ReadOptions,
+    chunks_in_parallel: bool,
+) -> Result<SessionIndex, ReadError> {
     let map = map_file(path)?;
     let buf: &[u8] = &map;
     let file = path.to_path_buf();
@@ -472,7 +486,11 @@ fn index_inner(path: &Path, opts: &ReadOptions) -> Result<SessionIndex, ReadErro
         Ok(())
     };
 
-    let walked = mcap_scan::walk_parallel(buf, opts.mode, &mut visit);
+    let walked = if chunks_in_parallel {
+        mcap_scan::walk_parallel(buf, opts.mode, &mut visit)
+    } else {
+        mcap_scan::walk(buf, opts.mode, &mut visit)
+    };
     if let Some(e) = fatal {
         return Err(e);
     }

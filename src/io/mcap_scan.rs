@@ -148,8 +148,9 @@ pub fn walk(
 
 /// [`walk`], with the chunks ahead of the walk decompressed in parallel (on the rayon pool, a
 /// few at a time): the same events in the same order, the same report and the same errors,
-/// sooner on a large file. For a walk that nothing else overlaps, such as a file's index; a
-/// walk that feeds other work as it goes (the frame stream) gains nothing from it.
+/// sooner on a large file. For a walk that nothing else overlaps, such as the index of a
+/// single file; a walk that feeds other work as it goes (the frame stream), or one of several
+/// files indexed at once, gains nothing from it.
 pub fn walk_parallel(
     buf: &[u8],
     mode: Mode,
@@ -182,6 +183,8 @@ fn walk_with(
 /// headers' uncompressed sizes (at least one chunk is always opened, whatever its size).
 const AHEAD_CHUNKS: usize = 8;
 const AHEAD_BYTES: u64 = 256 << 20;
+/// The largest chunk buffer kept for reuse.
+const SPARE_MAX_BYTES: usize = (AHEAD_BYTES as usize) / (AHEAD_CHUNKS + 1);
 
 /// A chunk opened ahead of the walk: its record's offset and what [`chunk_records`] gave.
 type Opened = (usize, Result<ChunkBody<'static>, String>);
@@ -481,7 +484,9 @@ impl<'b> Walker<'b> {
                 return Ok(Err(p));
             }
         }
-        if self.spare.len() <= AHEAD_CHUNKS {
+        // Kept for the next chunks only up to a size, so that the buffers kept stay within
+        // about `AHEAD_BYTES` whatever the chunks' sizes.
+        if self.spare.len() <= AHEAD_CHUNKS && plain.capacity() <= SPARE_MAX_BYTES {
             self.spare.push(plain);
         }
         Ok(Ok(()))
@@ -599,16 +604,18 @@ fn chunk_records(body: &[u8], mut buf: Vec<u8>) -> Result<ChunkBody<'static>, St
                 Err(_) => return Err("zstd: not a zstd frame".into()),
             };
             let n = header.uncompressed_size as usize;
-            if !sized {
-                // No size in the frame: let zstd bound the buffer by the frame itself, so that a
-                // wrong size in the chunk header allocates nothing it claims.
+            // One frame, of the header's size, into a buffer that already holds that much: its
+            // memory is written already, so it costs no page faults. Anything else (a frame
+            // without its size, several frames, a buffer too small) takes zstd's own
+            // allocation, which reserves without touching, fails cleanly, and bounds a frame
+            // that records no size by what it says.
+            let one_frame =
+                zstd::zstd_safe::find_frame_compressed_size(&data).is_ok_and(|c| c == data.len());
+            if !(sized && one_frame && n <= buf.capacity()) {
                 return finish_chunk(
                     &header,
                     zstd::bulk::decompress(&data, n).map_err(|e| format!("zstd: {e}"))?,
                 );
-            }
-            if n > buf.capacity() {
-                buf = Vec::new();
             }
             // Only bytes beyond the buffer's length are zeroed; zstd writes the first `got`,
             // and the rest (an earlier chunk's) is cut off.
@@ -731,9 +738,25 @@ mod tests {
         ] {
             assert_eq!(plain(chunk_records(&body, stale())).unwrap(), data);
             assert_eq!(plain(chunk_records(&body, Vec::new())).unwrap(), data);
-            // A buffer smaller than the chunk grows.
+            // A buffer smaller than the chunk is not used; one with room but a shorter length
+            // is written past its length.
             assert_eq!(plain(chunk_records(&body, vec![1; 10])).unwrap(), data);
+            let mut short = Vec::with_capacity(9000);
+            short.extend([0xCD; 100]);
+            assert_eq!(plain(chunk_records(&body, short)).unwrap(), data);
         }
+        // Damaged compressed bytes are an error, not a partly stale result.
+        let mut bad = sized.clone();
+        let mid = bad.len() / 2;
+        bad[mid] ^= 0x55;
+        let mut body = chunk_body("zstd", n, &bad);
+        // With the chunk's CRC in its header (bytes 24..28), whatever zstd makes of it is caught.
+        body[24..28].copy_from_slice(&crc32fast::hash(&data).to_le_bytes());
+        let damaged = plain(chunk_records(&body, stale())).unwrap_err();
+        assert!(
+            damaged.starts_with("zstd") || damaged.starts_with("CRC mismatch"),
+            "{damaged}"
+        );
         // A header that claims more than the frame holds is an error, with a stale buffer too.
         for body in [
             chunk_body("zstd", n + 10, &sized),

@@ -578,7 +578,8 @@ fn index_all(
     let results: Vec<Result<SessionIndex, ReadError>> = files
         .par_iter()
         .map(|f| {
-            let r = mcap_reader::index_file(f, opts);
+            // One file: its chunks in parallel; several: a file per core already.
+            let r = mcap_reader::index_file_with(f, opts, files.len() == 1);
             task.inc(1);
             r
         })
