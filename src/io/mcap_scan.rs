@@ -607,8 +607,8 @@ fn chunk_records(body: &[u8], mut buf: Vec<u8>) -> Result<ChunkBody<'static>, St
             // One frame, of the header's size, into a buffer that already holds that much: its
             // memory is written already, so it costs no page faults. Anything else (a frame
             // without its size, several frames, a buffer too small) takes zstd's own
-            // allocation, which reserves without touching, fails cleanly, and bounds a frame
-            // that records no size by what it says.
+            // allocation, which reserves without touching (a wrong size in the header costs
+            // only the pages zstd writes), fails cleanly, and keeps zstd's messages.
             let one_frame =
                 zstd::zstd_safe::find_frame_compressed_size(&data).is_ok_and(|c| c == data.len());
             if !(sized && one_frame && n <= buf.capacity()) {
