@@ -646,6 +646,19 @@ fn cmd_export(
         ))
         .into());
     }
+    let folders: Vec<(String, PathBuf)> = tables
+        .iter()
+        .map(|(name, t)| (name.to_string(), run_dir.join(&t.path)))
+        .collect();
+    if let Some(holder) = crate::sql::table_folder_holding(out, &folders) {
+        return Err(UsageError(format!(
+            "--out {} is inside the folder of table `{holder}` of {}: the export would replace \
+             that table's files; export to a folder outside the run's tables",
+            out.display(),
+            run_dir.display()
+        ))
+        .into());
+    }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let dir = out
         .canonicalize()

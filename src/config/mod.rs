@@ -246,6 +246,17 @@ pub fn parse(path: &Path, text: &str) -> Result<Pipeline, ConfigError> {
         return Err(ConfigError::Invalid(diags.sorted()));
     }
     schema::check(&top_schema(), &doc, "", &pos, &mut diags);
+    if doc
+        .get("run_dir")
+        .and_then(Value::as_str)
+        .is_some_and(|d| d.trim().is_empty())
+    {
+        diags.push(
+            pos.value_pos("/run_dir"),
+            "run_dir",
+            "an empty path: name a folder of its own for the run's tables (left out, it is runs/<name>)",
+        );
+    }
 
     let mut items = Vec::new();
     let mut broken = Vec::new();

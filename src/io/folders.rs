@@ -300,6 +300,20 @@ pub fn import(
             spec.rgb, spec.depth
         ));
     }
+    // Two sessions whose names clean up alike ("a b" and "a_b") would be written into one file,
+    // the second replacing the first: refuse before writing anything.
+    let mut names: BTreeMap<String, &str> = BTreeMap::new();
+    for s in &list {
+        let name = crate::io::parquet::safe_partition_value(&s.name);
+        if let Some(earlier) = names.insert(name.clone(), &s.name) {
+            return Err(format!(
+                "sessions `{earlier}` and `{}` would both be written to {}: rename one of their \
+                 folders (session names keep only letters, digits, `-`, `_` and `.`)",
+                s.name,
+                out_dir.join(format!("{name}.mcap")).display()
+            ));
+        }
+    }
     std::fs::create_dir_all(out_dir)
         .map_err(|e| format!("cannot create {}: {e}", out_dir.display()))?;
     let mut out = Vec::new();

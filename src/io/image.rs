@@ -120,6 +120,25 @@ pub fn compressed_size(data: &[u8]) -> Option<(u32, u32)> {
     None
 }
 
+/// Whether the JPEG `data` has an end-of-image marker (FF D9) after the start of its first scan.
+/// Inside a scan a 0xFF byte is always followed by 0x00 or a restart marker, so an FF D9 there is
+/// the end of the image; one before the scan (an embedded thumbnail's) does not count.
+fn ends_its_scan(data: &[u8]) -> bool {
+    let mut i = 2usize;
+    let scan = loop {
+        if i + 4 > data.len() || data[i] != 0xFF {
+            return false;
+        }
+        match data[i + 1] {
+            0xFF => i += 1,
+            0xD0..=0xD9 | 0x01 => i += 2,
+            0xDA => break i,
+            _ => i += 2 + u16::from_be_bytes([data[i + 2], data[i + 3]]) as usize,
+        }
+    };
+    data[scan..].windows(2).rev().any(|w| w == [0xFF, 0xD9])
+}
+
 /// Decode a CompressedImage colour payload (JPEG or PNG) to RGB8.
 pub fn decode_rgb_compressed(format: &str, data: &[u8]) -> Result<RgbImage, ImageError> {
     decode_rgb_compressed_into(format, data, Vec::new())
@@ -161,6 +180,14 @@ fn decode_jpeg(data: &[u8], mut pixels: Vec<u8>) -> Result<RgbImage, ImageError>
         check_pixels("colour", w, h)?;
     }
     let jpeg = |e| corrupt("colour", format!("JPEG: {e:?}"));
+    // The decoder fills a scan that stops short with grey and reports nothing, so a message cut
+    // short would pass as a frame whose lower part is empty (no apples found there).
+    if !ends_its_scan(data) {
+        return Err(corrupt(
+            "colour",
+            "JPEG truncated: no end-of-image marker after its scan",
+        ));
+    }
     let mut dec = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(data), opts);
     dec.decode_headers().map_err(jpeg)?;
     let (w, h) = dec
@@ -174,8 +201,9 @@ fn decode_jpeg(data: &[u8], mut pixels: Vec<u8>) -> Result<RgbImage, ImageError>
         return Err(corrupt("colour", "JPEG decoded to an unexpected size"));
     }
     // Not zeroed: the decoder writes every byte of the output whenever it succeeds, also for a
-    // truncated scan, so nothing of an earlier frame can show. The test `every_byte_of_a_truncated_jpeg_is_written` holds the
-    // decoder to that; zeroing 6 MB a frame cost 3 % of the frame pass.
+    // damaged scan, so nothing of an earlier frame can show. The test
+    // `every_byte_of_a_damaged_jpeg_is_written_and_a_cut_one_is_refused` holds the decoder to
+    // that; zeroing 6 MB a frame cost 3 % of the frame pass.
     pixels.resize(size, 0);
     dec.decode_into(&mut pixels).map_err(jpeg)?;
     Ok(RgbImage {
@@ -457,9 +485,9 @@ mod tests {
     }
 
     #[test]
-    fn every_byte_of_a_truncated_jpeg_is_written() {
+    fn every_byte_of_a_damaged_jpeg_is_written_and_a_cut_one_is_refused() {
         // decode_jpeg does not clear the reused buffer: whatever the decoder accepts, it must
-        // write in full. Baseline 4:2:0 and 4:4:4, progressive, odd sizes; cut everywhere.
+        // write in full. Baseline 4:2:0 and 4:4:4, progressive, odd sizes; damaged everywhere.
         let (w, h) = (67u32, 45u32);
         let img = pattern(w, h);
         let mut checked = 0;
@@ -474,22 +502,29 @@ mod tests {
             enc.set_sampling_factor(sampling);
             enc.encode(&img.data, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
                 .unwrap();
-            for cut in (2..jpg.len()).step_by(3) {
-                let data = &jpg[..cut];
-                let size = (w * h * 3) as usize;
-                let zeros = decode_jpeg(data, vec![0; size]);
-                let ones = decode_jpeg(data, vec![255; size]);
+            let size = (w * h * 3) as usize;
+            assert!(decode_jpeg(&jpg, vec![0; size]).is_ok());
+            for cut in 2..jpg.len() {
+                let e = decode_jpeg(&jpg[..cut], vec![0; size]).unwrap_err();
+                assert!(e.to_string().contains("JPEG"), "cut at {cut}: {e}");
+            }
+            // Eight bytes zeroed at every third place, the end-of-image marker kept.
+            for at in (2..jpg.len() - 10).step_by(3) {
+                let mut data = jpg.clone();
+                data[at..at + 8].fill(0);
+                let zeros = decode_jpeg(&data, vec![0; size]);
+                let ones = decode_jpeg(&data, vec![255; size]);
                 match (zeros, ones) {
                     (Ok(a), Ok(b)) => {
-                        assert_eq!(a, b, "cut at {cut} of {}: unwritten bytes", jpg.len());
+                        assert_eq!(a, b, "damage at {at} of {}: unwritten bytes", jpg.len());
                         checked += 1;
                     }
                     (Err(_), Err(_)) => {}
-                    (a, b) => panic!("cut at {cut}: {:?} vs {:?}", a.is_ok(), b.is_ok()),
+                    (a, b) => panic!("damage at {at}: {:?} vs {:?}", a.is_ok(), b.is_ok()),
                 }
             }
         }
-        assert!(checked > 100, "only {checked} truncated JPEGs decoded");
+        assert!(checked > 100, "only {checked} damaged JPEGs decoded");
     }
 
     #[test]

@@ -460,6 +460,17 @@ fn index_inner(
                         cx: k[2],
                         cy: k[5],
                     };
+                    // Calibration that cannot place a pixel is damage here, where the place is
+                    // known, rather than a missing CameraInfo stages later.
+                    if !intr.is_valid() {
+                        lost_messages += 1;
+                        bad_messages.push(bad(format!(
+                            "invalid intrinsics ({}×{}, fx {}, fy {}, cx {}, cy {}): a camera \
+                             needs a size and positive, finite focal lengths and centre",
+                            intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy
+                        )));
+                        return Ok(());
+                    }
                     let slot = if role == RoleKind::RgbInfo {
                         &mut rgb_info
                     } else {

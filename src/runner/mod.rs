@@ -259,6 +259,29 @@ impl Ctx<'_> {
     }
 }
 
+/// Make the empty folder `dir` a run by writing an empty manifest into it (so that a run cut
+/// short after its first table still owns its folder); a folder that holds anything is refused.
+fn claim_run_dir(dir: &Path) -> Result<(), RunError> {
+    let refuse = |what: String| RunError::RunDir {
+        path: dir.to_path_buf(),
+        what,
+    };
+    let mut entries = std::fs::read_dir(dir).map_err(|e| refuse(format!("cannot list it: {e}")))?;
+    if let Some(first) = entries.next() {
+        let first = first.map_err(|e| refuse(format!("cannot list it: {e}")))?;
+        return Err(refuse(format!(
+            "it is not a reachflow run (no {}) and it is not empty (it holds `{}`): a run replaces \
+             the folders named after its tables, so give `run_dir` a new or empty folder",
+            manifest::FILE_NAME,
+            first.file_name().to_string_lossy()
+        )));
+    }
+    Manifest::default()
+        .write(dir)
+        .map(|_| ())
+        .map_err(|e| refuse(format!("cannot write {}: {e}", manifest::FILE_NAME)))
+}
+
 /// Run `p`.
 pub fn run(p: &Pipeline, opts: RunOptions) -> Result<RunSummary, RunError> {
     std::fs::create_dir_all(&p.run_dir).map_err(|e| RunError::RunDir {
@@ -266,7 +289,13 @@ pub fn run(p: &Pipeline, opts: RunOptions) -> Result<RunSummary, RunError> {
         what: format!("cannot create it: {e}"),
     })?;
     let mut manifest = match Manifest::read(&p.run_dir) {
-        Ok(m) => m.unwrap_or_default(),
+        Ok(Some(m)) => m,
+        // A folder without a manifest becomes a run only while it is empty: every table replaces
+        // the folder of its name, which in a user's folder (`run_dir: .`) could be their data.
+        Ok(None) => {
+            claim_run_dir(&p.run_dir)?;
+            Manifest::default()
+        }
         Err(e) => {
             eprintln!("warning: {e}; starting a fresh manifest (every stage re-runs)");
             Manifest::default()
@@ -610,6 +639,15 @@ fn index_all(
     }
     let frames: usize = out.iter().map(|i| i.frames.len()).sum();
     task.finish(&format!("{} sessions, {frames} frames", out.len()));
+    for idx in out.iter().filter(|i| i.frames.is_empty()) {
+        eprintln!(
+            "warning: {}: session `{}` has no colour image paired with a depth image (stamps \
+             within `sync_tolerance_ms`); its messages are listed in `{}_unpaired`",
+            idx.file.display(),
+            idx.session,
+            n.id
+        );
+    }
     Ok(out)
 }
 

@@ -10,9 +10,11 @@ use std::sync::Arc;
 
 use datafusion::arrow::array::RecordBatch;
 use datafusion::arrow::datatypes::{DataType, Schema, SchemaRef};
+use datafusion::common::tree_node::TreeNodeRecursion;
 use datafusion::datasource::MemTable;
 use datafusion::datasource::file_format::parquet::ParquetFormat;
-use datafusion::datasource::listing::ListingOptions;
+use datafusion::datasource::listing::{ListingOptions, ListingTable};
+use datafusion::logical_expr::LogicalPlan;
 use datafusion::prelude::SessionContext;
 use thiserror::Error;
 
@@ -97,15 +99,112 @@ pub async fn register(
         .map_err(q)
 }
 
-/// Run `sql` and collect the batches.
+/// Run `sql` and collect the batches. The run's tables are read-only here: `INSERT`, `CREATE`,
+/// `DROP` and the like are refused, and so is a `COPY` into a registered table's folder (it would
+/// add its files to the table); `COPY` anywhere else is how a query's result leaves as files.
 pub async fn collect(
     ctx: &SessionContext,
     sql: &str,
 ) -> Result<(SchemaRef, Vec<RecordBatch>), SqlError> {
-    let df = ctx.sql(sql).await.map_err(q)?;
+    let plan = ctx.state().create_logical_plan(sql).await.map_err(q)?;
+    check_read_only(ctx, &plan).await?;
+    let df = ctx.execute_logical_plan(plan).await.map_err(q)?;
     let schema: SchemaRef = Arc::new(df.schema().as_arrow().clone());
     let batches = df.collect().await.map_err(q)?;
     Ok((schema, batches))
+}
+
+async fn check_read_only(ctx: &SessionContext, plan: &LogicalPlan) -> Result<(), SqlError> {
+    let mut refused = None;
+    let mut targets = Vec::new();
+    plan.apply_with_subqueries(|node| {
+        match node {
+            LogicalPlan::Dml(d) => refused = Some(d.op.to_string()),
+            LogicalPlan::Ddl(d) => refused = Some(d.name().to_string()),
+            LogicalPlan::Copy(c) => targets.push(c.output_url.clone()),
+            _ => {}
+        }
+        Ok(TreeNodeRecursion::Continue)
+    })
+    .map_err(q)?;
+    if let Some(what) = refused {
+        return Err(SqlError::Query(format!(
+            "{what} is not run: reachflow's SQL reads a run's tables and never changes them \
+             (`reachflow run` writes them); SELECT what you need, or COPY it to files outside the \
+             run's table folders"
+        )));
+    }
+    if targets.is_empty() {
+        return Ok(());
+    }
+    let mut folders = Vec::new();
+    for name in ctx.catalog_names() {
+        let Some(catalog) = ctx.catalog(&name) else {
+            continue;
+        };
+        for schema in catalog.schema_names() {
+            let Some(schema) = catalog.schema(&schema) else {
+                continue;
+            };
+            for table in schema.table_names() {
+                let Ok(Some(provider)) = schema.table(&table).await else {
+                    continue;
+                };
+                if let Some(listing) = provider.as_ref().downcast_ref::<ListingTable>() {
+                    for url in listing.table_paths() {
+                        if let Ok(dir) = url.get_url().to_file_path() {
+                            folders.push((table.clone(), dir));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    for target in targets {
+        let local = target.strip_prefix("file://").unwrap_or(&target);
+        if let Some(table) = table_folder_holding(Path::new(local), &folders) {
+            return Err(SqlError::Query(format!(
+                "COPY to `{target}` would write into the folder of table `{table}` and change it; \
+                 COPY to a folder outside the run's tables"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The table (of `folders`: name and folder) whose folder holds `path`, or is `path`. `path`
+/// need not exist: its longest existing ancestor is resolved (links, `..`) and the rest added.
+pub fn table_folder_holding<'a>(path: &Path, folders: &'a [(String, PathBuf)]) -> Option<&'a str> {
+    let path = resolve_partly(path);
+    folders
+        .iter()
+        .find(|(_, dir)| {
+            let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.clone());
+            path.starts_with(dir)
+        })
+        .map(|(name, _)| name.as_str())
+}
+
+fn resolve_partly(path: &Path) -> PathBuf {
+    let abs = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+    let mut existing = abs.as_path();
+    let mut rest = Vec::new();
+    loop {
+        if let Ok(real) = std::fs::canonicalize(existing) {
+            let mut out = real;
+            for part in rest.iter().rev() {
+                out.push(part);
+            }
+            return out;
+        }
+        match (existing.parent(), existing.file_name()) {
+            (Some(parent), Some(name)) => {
+                rest.push(name.to_os_string());
+                existing = parent;
+            }
+            _ => return abs,
+        }
+    }
 }
 
 /// The output schema of `sql` over empty tables with the given schemas (no data read).

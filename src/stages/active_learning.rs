@@ -467,6 +467,16 @@ impl ActiveLearningConfig {
         if seen.len() != self.strategies.len() {
             return bad("strategies", "lists a strategy twice".into());
         }
+        let mut seen = self.protocols.clone();
+        seen.sort_unstable();
+        seen.dedup();
+        if seen.len() != self.protocols.len() {
+            return bad(
+                "protocols",
+                "lists a protocol twice (it would run its loops twice and count every seed twice)"
+                    .into(),
+            );
+        }
         Ok(())
     }
 

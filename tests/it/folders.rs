@@ -180,3 +180,20 @@ fn calibration_reads_ros_and_opencv_files() {
     let e = folders::read_calibration(&bad).unwrap_err();
     assert!(e.contains("bad.yaml") && e.contains("camera_matrix"), "{e}");
 }
+
+#[test]
+fn sessions_whose_names_clean_up_alike_are_refused_before_anything_is_written() {
+    let dir = tmp();
+    let sessions =
+        sim::write_folders(dir.path(), &small_spec("base", 0), &[2, 1], 4, &|_| {}).unwrap();
+    let parent = sessions[0].parent().unwrap();
+    std::fs::rename(&sessions[0], parent.join("a b")).unwrap();
+    std::fs::rename(&sessions[1], parent.join("a_b")).unwrap();
+    let out = dir.path().join("mcap");
+    let e = folders::import(&spec_for(dir.path()), &out, &|_| {}).unwrap_err();
+    assert!(
+        e.contains("`a b`") && e.contains("`a_b`") && e.contains("a_b.mcap"),
+        "{e}"
+    );
+    assert!(!out.join("a_b.mcap").exists(), "nothing is written");
+}

@@ -270,3 +270,63 @@ fn an_interrupted_or_reconfigured_recording_is_recorded_again() {
     let csv = sql_csv(&dir.path().join("run"), "SELECT count(*) AS n FROM frames");
     assert_eq!(csv, "n\n2\n");
 }
+
+#[test]
+fn a_run_never_takes_over_a_folder_that_is_not_a_run() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    let bag = write_bag(&bags, &small_spec("one", 3));
+    // `run_dir: .`: the working folder holds the recordings (and a folder named like a table).
+    std::fs::create_dir_all(dir.path().join("frames")).unwrap();
+    std::fs::write(dir.path().join("frames/notes.txt"), "mine").unwrap();
+    let p = dir.path().join("here.yaml");
+    std::fs::write(
+        &p,
+        "name: here\nrun_dir: .\nsources:\n  - id: frames\n    kind: mcap\n    paths: [\"bags/*.mcap\"]\n",
+    )
+    .unwrap();
+    let o = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
+    assert_eq!(o.code, 1, "{o:?}");
+    assert!(o.stderr.contains("not a reachflow run"), "{}", o.stderr);
+    assert!(bag.is_file());
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("frames/notes.txt")).unwrap(),
+        "mine"
+    );
+    assert!(!dir.path().join("manifest.json").exists());
+
+    // An empty folder made beforehand becomes a run, and stays one on the next run.
+    std::fs::create_dir_all(dir.path().join("made")).unwrap();
+    let p = pipeline(dir.path(), "", "");
+    let text = std::fs::read_to_string(&p).unwrap().replace(
+        &format!("run_dir: {}", dir.path().join("run").display()),
+        &format!("run_dir: {}", dir.path().join("made").display()),
+    );
+    std::fs::write(&p, text).unwrap();
+    for _ in 0..2 {
+        let o = cli(
+            dir.path(),
+            &["run", p.to_str().unwrap(), "--progress", "quiet"],
+        );
+        assert_eq!(o.code, 0, "{o:?}");
+    }
+    assert!(dir.path().join("made/manifest.json").is_file());
+
+    // An empty `run_dir` is a validation error at its place.
+    std::fs::write(
+        &p,
+        "name: empty\nrun_dir: \"\"\nsources:\n  - id: frames\n    kind: mcap\n    paths: [\"bags/*.mcap\"]\n",
+    )
+    .unwrap();
+    let o = cli(dir.path(), &["validate", p.to_str().unwrap()]);
+    assert_eq!(o.code, 2, "{o:?}");
+    assert!(
+        o.stderr.contains(":2:10: run_dir: an empty path"),
+        "{}",
+        o.stderr
+    );
+}

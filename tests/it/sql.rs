@@ -314,3 +314,91 @@ fn exports_read_back_with_independent_readers() {
         "{text}"
     );
 }
+
+#[test]
+fn sql_and_export_never_change_the_runs_tables() {
+    let (dir, run) = small_run();
+    let r = run.to_str().unwrap();
+    let count = || {
+        let o = cli(
+            dir.path(),
+            &[
+                "sql",
+                "--run",
+                r,
+                "--format",
+                "csv",
+                "SELECT count(*) AS n FROM frames",
+            ],
+        );
+        assert_eq!(o.code, 0, "{}", o.stderr);
+        o.stdout.lines().nth(1).unwrap().to_string()
+    };
+    let before = count();
+    for sql in [
+        "INSERT INTO frames SELECT * FROM frames",
+        "CREATE TABLE copy AS SELECT * FROM frames",
+        "DROP TABLE frames",
+    ] {
+        let o = cli(dir.path(), &["sql", "--run", r, sql]);
+        assert_eq!(o.code, 1, "{sql}: {o:?}");
+        assert!(
+            o.stderr.contains("never changes them"),
+            "{sql}: {}",
+            o.stderr
+        );
+    }
+    // COPY into a table's folder would add a file to the table; elsewhere it is an export.
+    let inside = run.join("frames").join("extra.parquet");
+    let o = cli(
+        dir.path(),
+        &[
+            "sql",
+            "--run",
+            r,
+            &format!(
+                "COPY (SELECT * FROM frames) TO '{}' STORED AS PARQUET",
+                inside.display()
+            ),
+        ],
+    );
+    assert_eq!(o.code, 1, "{o:?}");
+    assert!(o.stderr.contains("table `frames`"), "{}", o.stderr);
+    assert!(!inside.exists());
+    let outside = dir.path().join("copied.parquet");
+    let o = cli(
+        dir.path(),
+        &[
+            "sql",
+            "--run",
+            r,
+            &format!(
+                "COPY (SELECT * FROM frames) TO '{}' STORED AS PARQUET",
+                outside.display()
+            ),
+        ],
+    );
+    assert_eq!(o.code, 0, "{}", o.stderr);
+    assert!(outside.is_file());
+    // An export into the table's own folder would first clear it.
+    let o = cli(
+        dir.path(),
+        &[
+            "export",
+            r,
+            "--table",
+            "frames",
+            "--partition-by",
+            "session",
+            "--out",
+            run.join("frames").to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.code, 2, "{o:?}");
+    assert!(
+        o.stderr.contains("inside the folder of table `frames`"),
+        "{}",
+        o.stderr
+    );
+    assert_eq!(count(), before);
+}
