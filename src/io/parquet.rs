@@ -20,6 +20,41 @@ use thiserror::Error;
 
 use crate::stages::TableDecl;
 
+/// Check a written table's folder against the row count its manifest records: every `.parquet`
+/// file under `dir` must have a readable footer, and their rows must add up to `rows`. Only the
+/// footers are read. The error names the file and what is wrong with it.
+pub fn check_table(dir: &Path, rows: u64) -> Result<(), String> {
+    fn files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), String> {
+        let list = std::fs::read_dir(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        for e in list {
+            let path = e.map_err(|e| format!("{}: {e}", dir.display()))?.path();
+            if path.is_dir() {
+                files(&path, out)?;
+            } else if path.extension().is_some_and(|x| x == "parquet") {
+                out.push(path);
+            }
+        }
+        Ok(())
+    }
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+    let mut list = Vec::new();
+    files(dir, &mut list)?;
+    let mut found = 0u64;
+    for path in list {
+        let file = File::open(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let reader = SerializedFileReader::new(file)
+            .map_err(|e| format!("{}: not a readable Parquet file ({e})", path.display()))?;
+        found += reader.metadata().file_metadata().num_rows().max(0) as u64;
+    }
+    if found != rows {
+        return Err(format!(
+            "{}: its files hold {found} rows, the run's manifest says {rows}",
+            dir.display()
+        ));
+    }
+    Ok(())
+}
+
 /// Why a table could not be written.
 #[derive(Debug, Error)]
 pub enum TableError {

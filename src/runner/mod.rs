@@ -189,7 +189,21 @@ impl Ctx<'_> {
             Some(rec) => {
                 rec.key == key
                     && n.outputs.iter().all(|t| {
-                        rec.tables.contains_key(&t.name) && self.run_dir().join(&t.name).is_dir()
+                        let Some(table) = rec.tables.get(&t.name) else {
+                            return false;
+                        };
+                        let dir = self.run_dir().join(&table.path);
+                        // A table changed on disk since it was written is made again.
+                        match crate::io::parquet::check_table(&dir, table.rows) {
+                            Ok(()) => true,
+                            Err(e) => {
+                                eprintln!(
+                                    "warning: table `{}`: {e}; stage `{}` runs again",
+                                    t.name, n.id
+                                );
+                                false
+                            }
+                        }
                     })
             }
             None => false,

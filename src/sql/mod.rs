@@ -78,6 +78,11 @@ pub async fn register(
             dir.display()
         ))
     })?;
+    crate::io::parquet::check_table(&dir, t.rows).map_err(|e| {
+        SqlError::Run(format!(
+            "table `{name}` is damaged: {e}; re-run the pipeline to write it again"
+        ))
+    })?;
     let schema = t.arrow_schema().map_err(SqlError::Run)?;
     let mut opts =
         ListingOptions::new(Arc::new(ParquetFormat::default())).with_file_extension(".parquet");

@@ -330,3 +330,50 @@ fn a_run_never_takes_over_a_folder_that_is_not_a_run() {
         o.stderr
     );
 }
+
+#[test]
+fn a_table_damaged_on_disk_is_reported_by_sql_and_made_again_by_the_next_run() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    write_bag(&bags, &small_spec("one", 4));
+    let p = pipeline(dir.path(), "", STAGES);
+    let run = || {
+        cli(
+            dir.path(),
+            &["run", p.to_str().unwrap(), "--progress", "quiet"],
+        )
+    };
+    assert_eq!(run().code, 0);
+    let part = dir
+        .path()
+        .join("run/quality/session=one/part-00000.parquet");
+    assert!(part.is_file());
+    // Emptied (as a full disk or a careless copy leaves it).
+    std::fs::write(&part, b"").unwrap();
+    let r = dir.path().join("run");
+    let o = cli(
+        dir.path(),
+        &[
+            "sql",
+            "--run",
+            r.to_str().unwrap(),
+            "SELECT count(*) FROM quality",
+        ],
+    );
+    assert_ne!(o.code, 0, "{o:?}");
+    assert!(
+        o.stderr.contains("table `quality` is damaged") && o.stderr.contains("part-00000.parquet"),
+        "{}",
+        o.stderr
+    );
+    let o = run();
+    assert_eq!(o.code, 0, "{o:?}");
+    assert!(
+        o.stderr.contains("stage `quality` runs again"),
+        "{}",
+        o.stderr
+    );
+    assert_eq!(statuses(&o.stdout)[1], ("quality".into(), true));
+    assert_eq!(sql_csv(&r, "SELECT count(*) AS n FROM quality"), "n\n4\n");
+}
