@@ -536,12 +536,23 @@ fn index_inner(
         } else {
             ("depth", &opts.topics.depth)
         };
+        let has = if seen_topics.is_empty() {
+            "no messages on channels it defines".to_string()
+        } else {
+            seen_topics.iter().cloned().collect::<Vec<_>>().join(", ")
+        };
+        let orphans = match report.orphan_messages {
+            0 => String::new(),
+            n => format!(
+                "; {n} messages refer to channels the file never defines (a damaged or unknown \
+                 record where their channel should be; see `reachflow inspect`)"
+            ),
+        };
         return Err(ReadError::Content {
             file,
             what: format!(
-                "no {role} messages on {}; the file has {} (set `topics:` in the source)",
+                "no {role} messages on {}; the file has {has} (set `topics:` in the source){orphans}",
                 list.join(", "),
-                seen_topics.iter().cloned().collect::<Vec<_>>().join(", ")
             ),
         });
     }

@@ -471,18 +471,29 @@ impl<'b> Walker<'b> {
             Ok(ChunkBody::Records(r)) => (Vec::new(), r),
             Err(e) => return Ok(Err(RecordProblem(format!("chunk: {e}")))),
         };
-        let records = if plain.is_empty() {
-            opened
+        let (records, problems) = if plain.is_empty() {
+            (opened, Vec::new())
         } else {
-            match split_records(&plain) {
-                Ok(r) => r,
-                Err(e) => return Ok(Err(RecordProblem(format!("chunk: {e}")))),
-            }
+            split_records(&plain)
         };
+        if let Some((_, _, what)) = problems.first()
+            && self.mode == Mode::Fail
+        {
+            return Ok(Err(RecordProblem(format!("chunk: {what}"))));
+        }
         for rec in records {
             if let Err(p) = self.apply(rec, offset, visit)? {
                 return Ok(Err(p));
             }
+        }
+        // Damaged records inside a sound chunk cost only themselves (and what follows an
+        // overrun); the chunk's other records have been handed out.
+        for (_, bytes, what) in problems {
+            self.damage(
+                offset,
+                bytes,
+                format!("chunk at byte {offset}: {what} (its other records were kept)"),
+            )?;
         }
         // Kept for the next chunks only up to a size, so that the buffers kept stay within
         // about `AHEAD_BYTES` whatever the chunks' sizes.
@@ -662,29 +673,47 @@ fn finish_chunk(
     Ok(ChunkBody::Plain(plain))
 }
 
-/// Split decompressed chunk bytes into records, borrowing from `plain`.
-fn split_records(plain: &[u8]) -> Result<Vec<Record<'_>>, String> {
+/// Split decompressed chunk bytes into records, borrowing from `plain`. A record that does not
+/// parse is left out and the split goes on (its length framed it, and the chunk's CRC held); a
+/// record that overruns the chunk ends the split. Either way the records before stay, and each
+/// problem comes back as (chunk byte, bytes given up, what).
+fn split_records(plain: &[u8]) -> (Vec<Record<'_>>, Vec<(usize, usize, String)>) {
     let mut out = Vec::new();
+    let mut problems = Vec::new();
     let mut pos = 0usize;
     while pos < plain.len() {
         let op = plain[pos];
-        let len = read_u64(plain, pos + 1).ok_or("record header cut short")?;
+        let Some(len) = read_u64(plain, pos + 1) else {
+            let what = format!("record header cut short at chunk byte {pos}");
+            problems.push((pos, plain.len() - pos, what));
+            break;
+        };
         let start = pos + 9;
         if len > (plain.len() - start) as u64 {
-            return Err(format!(
+            let what = format!(
                 "inner {} record at chunk byte {pos} overruns the chunk",
                 op_name(op)
-            ));
+            );
+            problems.push((pos, plain.len() - pos, what));
+            break;
         }
         let body = &plain[start..start + len as usize];
         if matches!(op, OP_SCHEMA | OP_CHANNEL | OP_MESSAGE) {
-            let rec = mcap::parse_record(op, body)
-                .map_err(|e| format!("inner {} record does not parse: {e}", op_name(op)))?;
-            out.push(rec);
+            match mcap::parse_record(op, body) {
+                Ok(rec) => out.push(rec),
+                Err(e) => problems.push((
+                    pos,
+                    9 + len as usize,
+                    format!(
+                        "inner {} record at chunk byte {pos} does not parse: {e}",
+                        op_name(op)
+                    ),
+                )),
+            }
         }
         pos = start + len as usize;
     }
-    Ok(out)
+    (out, problems)
 }
 
 #[cfg(test)]
@@ -710,6 +739,72 @@ mod tests {
         match opened? {
             ChunkBody::Plain(p) => Ok(p),
             ChunkBody::Records(_) => Err("records".into()),
+        }
+    }
+
+    fn record(op: u8, body: &[u8]) -> Vec<u8> {
+        let mut r = vec![op];
+        r.extend((body.len() as u64).to_le_bytes());
+        r.extend(body);
+        r
+    }
+
+    fn string(s: &str) -> Vec<u8> {
+        let mut b = (s.len() as u32).to_le_bytes().to_vec();
+        b.extend(s.as_bytes());
+        b
+    }
+
+    fn message(seq: u32, data: &[u8]) -> Vec<u8> {
+        let mut b = 1u16.to_le_bytes().to_vec();
+        b.extend(seq.to_le_bytes());
+        b.extend((seq as u64).to_le_bytes());
+        b.extend((seq as u64).to_le_bytes());
+        b.extend(data);
+        record(OP_MESSAGE, &b)
+    }
+
+    #[test]
+    fn a_record_that_does_not_parse_costs_only_itself_not_its_chunk() {
+        let mut schema = 1u16.to_le_bytes().to_vec();
+        schema.extend(string("s"));
+        schema.extend(string("ros2msg"));
+        schema.extend(0u32.to_le_bytes());
+        let mut channel = 1u16.to_le_bytes().to_vec();
+        channel.extend(1u16.to_le_bytes());
+        channel.extend(string("/t"));
+        channel.extend(string("cdr"));
+        channel.extend(0u32.to_le_bytes());
+        let mut records = record(OP_SCHEMA, &schema);
+        records.extend(record(OP_CHANNEL, &channel));
+        records.extend(message(1, b"one"));
+        records.extend(record(OP_MESSAGE, &[0; 10])); // too short for a message header
+        records.extend(message(3, b"three"));
+        let mut file = MAGIC.to_vec();
+        file.extend(record(OP_HEADER, &[string(""), string("")].concat()));
+        let chunk_at = file.len();
+        file.extend(record(
+            OP_CHUNK,
+            &chunk_body("", records.len() as u64, &records),
+        ));
+        file.extend(record(OP_DATA_END, &0u32.to_le_bytes()));
+        for parallel in [false, true] {
+            let mut got = Vec::new();
+            let report = walk_with(&file, Mode::Recover, parallel, &mut |e| {
+                if let Event::Message(m) = e {
+                    got.push(m.data.to_vec());
+                }
+                Ok(())
+            })
+            .unwrap();
+            assert_eq!(got, [b"one".to_vec(), b"three".to_vec()]);
+            assert_eq!(report.lost_chunks, 0);
+            assert_eq!(report.damage.len(), 1, "{:?}", report.damage);
+            assert_eq!(report.damage[0].offset, chunk_at as u64);
+            assert_eq!(report.damage[0].bytes, 19);
+            assert!(report.damage[0].what.contains("does not parse"));
+            let e = walk_with(&file, Mode::Fail, parallel, &mut |_| Ok(())).unwrap_err();
+            assert!(matches!(e, WalkError::Corrupt { offset, .. } if offset == chunk_at as u64));
         }
     }
 
