@@ -224,6 +224,16 @@ struct Item {
     config: NodeConfig,
 }
 
+/// Why `path`, which is not a file, cannot be read as one: "is a folder, not a file" or "does not
+/// exist", for messages about a file a pipeline names.
+pub fn not_a_file(path: &str) -> &'static str {
+    if Path::new(path).is_dir() {
+        "is a folder, not a file"
+    } else {
+        "does not exist"
+    }
+}
+
 /// Validate pipeline `text` (from `path`, used in messages and for nothing else).
 pub fn parse(path: &Path, text: &str) -> Result<Pipeline, ConfigError> {
     let mut diags = Diagnostics::new(path);

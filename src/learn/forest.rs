@@ -1603,6 +1603,16 @@ impl Forest {
             if !t.well_formed(f.n_features, f.n_classes) {
                 return Err(err(format!("tree {ti} is malformed")));
             }
+            // Leaves hold class fractions: each in [0, 1], adding up to 1.
+            if let Some(leaf) = t.values.chunks(f.n_classes).position(|v| {
+                let sum: f64 = v.iter().sum();
+                v.iter().any(|&x| !(0.0..=1.0).contains(&x)) || (sum - 1.0).abs() > 1e-3
+            }) {
+                return Err(err(format!(
+                    "tree {ti}, leaf {leaf}: its values are not class fractions (each in [0, 1], \
+                     adding up to 1)"
+                )));
+            }
         }
         Ok(f)
     }
@@ -2289,6 +2299,16 @@ mod tests {
         empty.trees.clear();
         let e = load_err(serde_json::to_string(&empty).unwrap());
         assert!(e.contains("no trees"), "{e}");
+        // Leaf values that are not class fractions would give p_reachable outside [0, 1].
+        for v in [-1e28, 1e38, 0.7] {
+            let mut bad = f.clone();
+            bad.trees[1].values[0] = v;
+            let e = load_err(serde_json::to_string(&bad).unwrap());
+            assert!(
+                e.contains("tree 1, leaf 0") && e.contains("class fractions"),
+                "{v}: {e}"
+            );
+        }
     }
 
     #[test]

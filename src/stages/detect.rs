@@ -326,8 +326,9 @@ impl DetectConfig {
                 return Err(SchemaProblem {
                     field: Some("model"),
                     message: format!(
-                        "model file `{model}` does not exist (paths are relative to the \
-                         working directory)"
+                        "model file `{model}` {} (paths are relative to the \
+                         working directory)",
+                        crate::config::not_a_file(model)
                     ),
                 });
             }
@@ -619,6 +620,27 @@ impl FrameStage for DetectStage {
                 let Some(img) = &f.rgb else {
                     return Ok(Vec::new());
                 };
+                // Boxes are placed through the CameraInfo: an image of another size would put
+                // every box (and, with `depth_refine`, every depth pixel) in the wrong place.
+                let sizes = [
+                    ("colour", Some((img.width, img.height)), part.calib.rgb),
+                    (
+                        "depth",
+                        f.depth.as_ref().map(|d| (d.width, d.height)),
+                        part.calib.depth.filter(|_| self.refine.is_some()),
+                    ),
+                ];
+                for (what, image, info) in sizes {
+                    if let (Some((w, h)), Some(k)) = (image, info)
+                        && (w, h) != (k.width, k.height)
+                    {
+                        return Err(format!(
+                            "session `{}` frame {}: the {what} image is {w}×{h} but its \
+                             CameraInfo says {}×{}",
+                            part.session, f.frame, k.width, k.height
+                        ));
+                    }
+                }
                 let mut dets = match &self.detector {
                     Detector::Color(p) => SCRATCH.with(|s| {
                         let s = &mut *s.borrow_mut();

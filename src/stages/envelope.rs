@@ -107,8 +107,9 @@ impl EnvelopeConfig {
     fn arm(&self) -> Result<Pprrr, String> {
         if !Path::new(&self.urdf).is_file() {
             return Err(format!(
-                "URDF file `{}` does not exist (paths are relative to the working directory)",
-                self.urdf
+                "URDF file `{}` {} (paths are relative to the working directory)",
+                self.urdf,
+                crate::config::not_a_file(&self.urdf)
             ));
         }
         let chain = Chain::from_urdf_file(Path::new(&self.urdf)).map_err(|e| e.to_string())?;

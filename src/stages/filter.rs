@@ -53,9 +53,10 @@ impl FilterConfig {
     pub fn load(&self) -> Result<Forest, String> {
         if !Path::new(&self.model).is_file() {
             return Err(format!(
-                "model file `{}` does not exist (paths are relative to the working directory; a \
+                "model file `{}` {} (paths are relative to the working directory; a \
                  filter_eval experiment writes <run>/_models/<id>.json)",
-                self.model
+                self.model,
+                crate::config::not_a_file(&self.model)
             ));
         }
         let f = Forest::load(Path::new(&self.model)).map_err(|e| e.to_string())?;

@@ -199,9 +199,10 @@ impl LabelConfig {
             return Err(SchemaProblem {
                 field: Some("urdf"),
                 message: format!(
-                    "URDF file `{}` does not exist (paths are relative to the working \
+                    "URDF file `{}` {} (paths are relative to the working \
                      directory; the reference arm is {DEFAULT_URDF})",
-                    self.urdf
+                    self.urdf,
+                    crate::config::not_a_file(&self.urdf)
                 ),
             });
         }
