@@ -200,8 +200,9 @@ pub fn pipeline_schema() -> Value {
         p.insert("experiments".into(), experiments);
         p["name"]["description"] =
             json!("Pipeline name; the default run directory is runs/<name>.");
-        p["run_dir"]["description"] =
-            json!("Where tables and manifest.json go, relative to the working directory.");
+        p["run_dir"]["description"] = json!(
+            "Where tables and manifest.json go, relative to the working directory: a new or empty folder, or the folder of an earlier run (a run replaces the folders named after its tables)."
+        );
     }
     if let Some(o) = top.as_object_mut() {
         o.insert(
