@@ -67,6 +67,16 @@ pub fn check_inputs(
             message: "lists no feature column".into(),
         });
     }
+    if let Some((i, f)) = features
+        .iter()
+        .enumerate()
+        .find(|(i, f)| features[..*i].contains(f))
+    {
+        return Err(SchemaProblem {
+            field: Some("features"),
+            message: format!("lists `{f}` twice (again at position {i})"),
+        });
+    }
     let [a, b] = inputs else {
         return Err(problem(format!(
             "needs two inputs, a featurize table and a label table, got {}",

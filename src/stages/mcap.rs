@@ -24,6 +24,7 @@ compressed`, both CameraInfo and /tf_static. Colour and depth are paired by head
 pub struct McapSourceConfig {
     /// Glob patterns of the MCAP files to read, relative to the working directory. Each file is
     /// one session, named by its `session` metadata record or else its file stem.
+    #[schemars(length(min = 1))]
     pub paths: Vec<String>,
     /// Topic names for each role; the first listed topic present in a file is used.
     #[serde(default)]
@@ -62,8 +63,10 @@ pub enum OnCorrupt {
 #[serde(deny_unknown_fields, default)]
 pub struct Topics {
     /// Colour images: sensor_msgs/CompressedImage (JPEG/PNG) or sensor_msgs/Image (bgr8/rgb8).
+    #[schemars(length(min = 1))]
     pub rgb: Vec<String>,
     /// Depth images: sensor_msgs/Image 16UC1 (mm), 32FC1 (m), or CompressedImage `16UC1; png compressed`.
+    #[schemars(length(min = 1))]
     pub depth: Vec<String>,
     /// Colour camera calibration (sensor_msgs/CameraInfo).
     pub rgb_info: Vec<String>,
@@ -100,12 +103,15 @@ impl Default for Topics {
 #[serde(deny_unknown_fields)]
 pub struct Generate {
     /// Number of sessions (files) to record.
+    #[schemars(range(min = 1))]
     pub sessions: u32,
     /// Frames per session.
+    #[schemars(range(min = 1))]
     pub frames_per_session: u32,
     /// Total frames instead, split over the sessions as evenly as possible (the paper's
     /// dataset: 2,519 frames in 6 sessions).
     #[serde(default)]
+    #[schemars(range(min = 1))]
     pub total_frames: Option<u32>,
     /// Seed; the same seed gives byte-identical files.
     #[serde(default)]
