@@ -1,6 +1,6 @@
 //! `reachflow sql` over a run: formats, shipped queries, errors, and a snapshot of frames.
 
-use crate::common::{cli, pipeline, small_spec, tmp, write_bag};
+use crate::common::{cli, pipeline, small_spec, sql_csv, tmp, write_bag};
 
 fn small_run() -> (tempfile::TempDir, std::path::PathBuf) {
     let dir = tmp();
@@ -319,21 +319,7 @@ fn exports_read_back_with_independent_readers() {
 fn sql_and_export_never_change_the_runs_tables() {
     let (dir, run) = small_run();
     let r = run.to_str().unwrap();
-    let count = || {
-        let o = cli(
-            dir.path(),
-            &[
-                "sql",
-                "--run",
-                r,
-                "--format",
-                "csv",
-                "SELECT count(*) AS n FROM frames",
-            ],
-        );
-        assert_eq!(o.code, 0, "{}", o.stderr);
-        o.stdout.lines().nth(1).unwrap().to_string()
-    };
+    let count = || sql_csv(&run, "SELECT count(*) AS n FROM frames");
     let before = count();
     for sql in [
         "INSERT INTO frames SELECT * FROM frames",
@@ -349,35 +335,20 @@ fn sql_and_export_never_change_the_runs_tables() {
         );
     }
     // COPY into a table's folder would add a file to the table; elsewhere it is an export.
+    let copy_to = |target: &std::path::Path| {
+        let sql = format!(
+            "COPY (SELECT * FROM frames) TO '{}' STORED AS PARQUET",
+            target.display()
+        );
+        cli(dir.path(), &["sql", "--run", r, &sql])
+    };
     let inside = run.join("frames").join("extra.parquet");
-    let o = cli(
-        dir.path(),
-        &[
-            "sql",
-            "--run",
-            r,
-            &format!(
-                "COPY (SELECT * FROM frames) TO '{}' STORED AS PARQUET",
-                inside.display()
-            ),
-        ],
-    );
+    let o = copy_to(&inside);
     assert_eq!(o.code, 1, "{o:?}");
     assert!(o.stderr.contains("table `frames`"), "{}", o.stderr);
     assert!(!inside.exists());
     let outside = dir.path().join("copied.parquet");
-    let o = cli(
-        dir.path(),
-        &[
-            "sql",
-            "--run",
-            r,
-            &format!(
-                "COPY (SELECT * FROM frames) TO '{}' STORED AS PARQUET",
-                outside.display()
-            ),
-        ],
-    );
+    let o = copy_to(&outside);
     assert_eq!(o.code, 0, "{}", o.stderr);
     assert!(outside.is_file());
     // An export into the table's own folder would first clear it.
