@@ -72,7 +72,19 @@ pub fn read_calibration(path: &Path) -> Result<Calibration, String> {
                 path.display()
             )
         })?;
-    let nums: Vec<f64> = matrix.iter().filter_map(|x| x.as_f64()).collect();
+    let nums: Vec<f64> = matrix
+        .iter()
+        .filter_map(|x| x.as_f64())
+        .filter(|x| x.is_finite())
+        .collect();
+    if nums.len() != matrix.len() {
+        return Err(format!(
+            "{}: {} of the camera matrix's {} entries are not finite numbers",
+            path.display(),
+            matrix.len() - nums.len(),
+            matrix.len()
+        ));
+    }
     let k: [f64; 9] = nums.as_slice().try_into().map_err(|_| {
         format!(
             "{}: the camera matrix has {} numbers, 9 needed",
@@ -80,6 +92,14 @@ pub fn read_calibration(path: &Path) -> Result<Calibration, String> {
             nums.len()
         )
     })?;
+    if !(k[0] > 0.0 && k[4] > 0.0) {
+        return Err(format!(
+            "{}: the camera matrix's focal lengths (fx {}, fy {}) must be positive",
+            path.display(),
+            k[0],
+            k[4]
+        ));
+    }
     let mut d = [0.0; 5];
     if let Some(arr) = get(&["distortion_coefficients", "distortionCoefficients", "D"])
         .and_then(|m| m.get("data").or(Some(m)))
@@ -89,13 +109,32 @@ pub fn read_calibration(path: &Path) -> Result<Calibration, String> {
             *slot = x;
         }
     }
-    let dim = |keys: &[&str]| {
-        get(keys)
-            .and_then(|x| x.as_u64())
+    // A size that is given must be a positive whole number; one left out is taken from the
+    // principal point (the image centre).
+    let dim = |keys: &[&str], centre: f64| match get(keys) {
+        None => Ok(((centre + 0.5) * 2.0) as u32),
+        Some(x) => x
+            .as_u64()
             .and_then(|x| u32::try_from(x).ok())
+            .filter(|&x| x > 0)
+            .ok_or_else(|| {
+                format!(
+                    "{}: `{}` is {x}; an image size is a positive whole number",
+                    path.display(),
+                    keys[0]
+                )
+            }),
     };
-    let width = dim(&["image_width", "width"]).unwrap_or(((k[2] + 0.5) * 2.0) as u32);
-    let height = dim(&["image_height", "height"]).unwrap_or(((k[5] + 0.5) * 2.0) as u32);
+    let width = dim(&["image_width", "width"], k[2])?;
+    let height = dim(&["image_height", "height"], k[5])?;
+    if width == 0 || height == 0 {
+        return Err(format!(
+            "{}: no image size, and the principal point ({}, {}) gives none",
+            path.display(),
+            k[2],
+            k[5]
+        ));
+    }
     Ok(Calibration {
         width,
         height,

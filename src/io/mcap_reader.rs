@@ -290,13 +290,25 @@ struct ImageHeader {
     bytes: u64,
 }
 
+/// A stamp whose nanoseconds are out of their range is a damaged header, not a time: it would
+/// leave the image unpaired, and no later table could say why.
+fn checked_stamp(stamp: ros2::Time) -> Result<i64, String> {
+    if stamp.nanosec >= 1_000_000_000 {
+        return Err(format!(
+            "header stamp has nanosec {}, beyond 999999999",
+            stamp.nanosec
+        ));
+    }
+    Ok(stamp.to_ns())
+}
+
 fn image_header(t: MsgType, data: &[u8]) -> Result<ImageHeader, String> {
     match t {
         MsgType::CompressedImage => {
             let m = ros2::CompressedImage::decode(data).map_err(|e| e.to_string())?;
             let size = super::image::compressed_size(m.data);
             Ok(ImageHeader {
-                stamp_ns: m.header.stamp.to_ns(),
+                stamp_ns: checked_stamp(m.header.stamp)?,
                 encoding: m.format.clone(),
                 width: size.map(|s| s.0),
                 height: size.map(|s| s.1),
@@ -306,7 +318,7 @@ fn image_header(t: MsgType, data: &[u8]) -> Result<ImageHeader, String> {
         MsgType::Image => {
             let m = ros2::Image::decode(data).map_err(|e| e.to_string())?;
             Ok(ImageHeader {
-                stamp_ns: m.header.stamp.to_ns(),
+                stamp_ns: checked_stamp(m.header.stamp)?,
                 encoding: m.encoding.clone(),
                 width: Some(m.width),
                 height: Some(m.height),
@@ -486,7 +498,32 @@ fn index_inner(
                 }
             },
             RoleKind::Tf => match ros2::TfMessage::decode(m.data) {
-                Ok(tf) => transforms.extend(tf.transforms),
+                Ok(tf) => {
+                    // A transform that is no rotation (a zero or non-finite quaternion) or no
+                    // place is damage here, where its byte is known.
+                    let mut not_poses = Vec::new();
+                    for t in tf.transforms {
+                        let (v, q) = (&t.transform.translation, &t.transform.rotation);
+                        let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
+                        let finite = [v.x, v.y, v.z].iter().all(|x| x.is_finite());
+                        if finite && norm.is_finite() && norm > 1e-9 {
+                            transforms.push(t);
+                        } else {
+                            not_poses.push(format!(
+                                "transform {} → {} is not a pose (translation {:?}, \
+                                 quaternion {:?})",
+                                t.header.frame_id,
+                                t.child_frame_id,
+                                [v.x, v.y, v.z],
+                                [q.x, q.y, q.z, q.w]
+                            ));
+                        }
+                    }
+                    if !not_poses.is_empty() {
+                        lost_messages += 1;
+                        bad_messages.push(bad(not_poses.join("; ")));
+                    }
+                }
                 Err(e) => {
                     lost_messages += 1;
                     bad_messages.push(bad(e.to_string()));

@@ -179,6 +179,21 @@ fn calibration_reads_ros_and_opencv_files() {
     std::fs::write(&bad, "image_width: 3\n").unwrap();
     let e = folders::read_calibration(&bad).unwrap_err();
     assert!(e.contains("bad.yaml") && e.contains("camera_matrix"), "{e}");
+    // Calibration that cannot place a pixel is refused, naming the file and the value.
+    let k = "camera_matrix:\n  data: [1081.37, 0, 959.5, 0, 1081.37, 539.5, 0, 0, 1]\n";
+    for (text, says) in [
+        (k.replace("[1081.37, 0,", "[0, 0,"), "focal lengths (fx 0"),
+        (
+            k.replace("959.5", ".nan"),
+            "1 of the camera matrix's 9 entries",
+        ),
+        (format!("image_width: -1920\n{k}"), "`image_width` is -1920"),
+        (format!("image_height: 0\n{k}"), "`image_height` is 0"),
+    ] {
+        std::fs::write(&bad, text).unwrap();
+        let e = folders::read_calibration(&bad).unwrap_err();
+        assert!(e.contains("bad.yaml") && e.contains(says), "{says}: {e}");
+    }
 }
 
 #[test]

@@ -623,3 +623,38 @@ fn the_parallel_walk_hands_out_and_reports_what_the_plain_walk_does() {
         }
     }
 }
+
+#[test]
+fn calibration_that_cannot_place_a_pixel_is_damage_at_its_byte() {
+    let dir = tmp();
+    let mut spec = small_spec("calib", 3);
+    spec.writer.chunked = false;
+    let path = write_bag(dir.path(), &spec);
+    // The colour CameraInfo's fx (K[0] and P[0]) set to 0: messages outside chunks, no CRC.
+    let mut bytes = std::fs::read(&path).unwrap();
+    let fx = reachflow::sim::RGB_K[0].to_le_bytes();
+    let at: Vec<usize> = bytes
+        .windows(8)
+        .enumerate()
+        .filter(|(_, w)| *w == fx)
+        .map(|(i, _)| i)
+        .collect();
+    assert!(!at.is_empty());
+    for i in at {
+        bytes[i..i + 8].copy_from_slice(&0f64.to_le_bytes());
+    }
+    std::fs::write(&path, &bytes).unwrap();
+    let e = mcap_reader::index_file(&path, &opts(Mode::Fail)).unwrap_err();
+    assert!(matches!(e, ReadError::Corrupt { .. }), "{e}");
+    let text = e.to_string();
+    assert!(
+        text.contains("calib.mcap") && text.contains("invalid intrinsics") && text.contains("fx 0"),
+        "{text}"
+    );
+    let idx = mcap_reader::index_file(&path, &opts(Mode::Recover)).unwrap();
+    assert_eq!(idx.frames.len(), 3, "the frames themselves are kept");
+    assert!(idx.rgb_info.is_none());
+    assert_eq!(idx.lost().2, 1, "one message lost");
+    let out = cli(dir.path(), &["inspect", path.to_str().unwrap()]);
+    assert!(out.stdout.contains("invalid intrinsics"), "{}", out.stdout);
+}
