@@ -663,6 +663,17 @@ fn cmd_export(
     let dir = out
         .canonicalize()
         .with_context(|| format!("cannot resolve {}", out.display()))?;
+    // Again as the system resolved it (links, `..` after a folder that did not exist), before
+    // anything in it is replaced.
+    if let Some(holder) = crate::sql::table_folder_holding(&dir, &folders) {
+        return Err(UsageError(format!(
+            "--out {} is the folder {} of table `{holder}`: the export would replace that \
+             table's files; export to a folder outside the run's tables",
+            out.display(),
+            dir.display()
+        ))
+        .into());
+    }
     let quoted = |p: &Path| p.display().to_string().replace('\'', "''");
     let target = match partition_by {
         // A folder: DataFusion names the files inside each partition, so an earlier export's

@@ -22,9 +22,9 @@ use super::ros2_writer::{Ros2Writer, Ros2WriterOptions};
 /// Pinhole calibration of one camera.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Calibration {
-    /// Image width.
+    /// Image width; 0 when the file gives none (import then takes the images' size).
     pub width: u32,
-    /// Image height.
+    /// Image height; 0 when the file gives none.
     pub height: u32,
     /// K, row-major 3×3.
     pub k: [f64; 9],
@@ -109,10 +109,10 @@ pub fn read_calibration(path: &Path) -> Result<Calibration, String> {
             *slot = x;
         }
     }
-    // A size that is given must be a positive whole number; one left out is taken from the
-    // principal point (the image centre).
-    let dim = |keys: &[&str], centre: f64| match get(keys) {
-        None => Ok(((centre + 0.5) * 2.0) as u32),
+    // A size that is given must be a positive whole number; one left out (OpenCV files give
+    // none) is 0 here, and import takes the images' own size.
+    let dim = |keys: &[&str]| match get(keys) {
+        None => Ok(0),
         Some(x) => x
             .as_u64()
             .and_then(|x| u32::try_from(x).ok())
@@ -125,16 +125,8 @@ pub fn read_calibration(path: &Path) -> Result<Calibration, String> {
                 )
             }),
     };
-    let width = dim(&["image_width", "width"], k[2])?;
-    let height = dim(&["image_height", "height"], k[5])?;
-    if width == 0 || height == 0 {
-        return Err(format!(
-            "{}: no image size, and the principal point ({}, {}) gives none",
-            path.display(),
-            k[2],
-            k[5]
-        ));
-    }
+    let width = dim(&["image_width", "width"])?;
+    let height = dim(&["image_height", "height"])?;
     Ok(Calibration {
         width,
         height,
@@ -412,18 +404,34 @@ fn import_session(
     };
     let t0u = t0_ns as u64;
     w.write(tf, t0u, t0u, &tfm.encode(end)).map_err(e)?;
+    // A calibration without an image size gets the size of the session's first pair.
+    let (mut rgb_cal, mut depth_cal) = (*rgb_cal, *depth_cal);
+    if let Some((rgb, depth)) = s
+        .frames
+        .values()
+        .find_map(|(r, d)| r.as_ref().zip(d.as_ref()))
+    {
+        if rgb_cal.width == 0 || rgb_cal.height == 0 {
+            let c = read_bmp(rgb)?;
+            (rgb_cal.width, rgb_cal.height) = (c.width, c.height);
+        }
+        if depth_cal.width == 0 || depth_cal.height == 0 {
+            let d = read_depth_png(depth)?;
+            (depth_cal.width, depth_cal.height) = (d.width, d.height);
+        }
+    }
     w.write(
         ri,
         t0u,
         t0u,
-        &camera_info(t0, "kinect2_rgb_optical_frame", rgb_cal).encode(end),
+        &camera_info(t0, "kinect2_rgb_optical_frame", &rgb_cal).encode(end),
     )
     .map_err(e)?;
     w.write(
         di,
         t0u,
         t0u,
-        &camera_info(t0, "kinect2_ir_optical_frame", depth_cal).encode(end),
+        &camera_info(t0, "kinect2_ir_optical_frame", &depth_cal).encode(end),
     )
     .map_err(e)?;
     let (mut frames, mut unpaired) = (0u64, 0u64);

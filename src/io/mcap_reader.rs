@@ -472,15 +472,10 @@ fn index_inner(
                         cx: k[2],
                         cy: k[5],
                     };
-                    // Calibration that cannot place a pixel is damage here, where the place is
-                    // known, rather than a missing CameraInfo stages later.
+                    // Calibration that cannot place a pixel is passed over: ROS drivers publish
+                    // K all zero for an uncalibrated camera, which is no damage, and a valid
+                    // message of a lower-ranked topic may follow.
                     if !intr.is_valid() {
-                        lost_messages += 1;
-                        bad_messages.push(bad(format!(
-                            "invalid intrinsics ({}×{}, fx {}, fy {}, cx {}, cy {}): a camera \
-                             needs a size and positive, finite focal lengths and centre",
-                            intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy
-                        )));
                         return Ok(());
                     }
                     let slot = if role == RoleKind::RgbInfo {
@@ -506,9 +501,9 @@ fn index_inner(
                         let (v, q) = (&t.transform.translation, &t.transform.rotation);
                         let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
                         let finite = [v.x, v.y, v.z].iter().all(|x| x.is_finite());
-                        if finite && norm.is_finite() && norm > 1e-9 {
-                            transforms.push(t);
-                        } else {
+                        // Kept either way, so that the transform chosen is the same; a broken
+                        // one then gives no pose, as before.
+                        if !(finite && norm.is_finite() && norm > 1e-9) {
                             not_poses.push(format!(
                                 "transform {} → {} is not a pose (translation {:?}, \
                                  quaternion {:?})",
@@ -518,6 +513,7 @@ fn index_inner(
                                 [q.x, q.y, q.z, q.w]
                             ));
                         }
+                        transforms.push(t);
                     }
                     if !not_poses.is_empty() {
                         lost_messages += 1;

@@ -311,8 +311,16 @@ pub fn run(p: &Pipeline, opts: RunOptions) -> Result<RunSummary, RunError> {
             Manifest::default()
         }
         Err(e) => {
-            eprintln!("warning: {e}; starting a fresh manifest (every stage re-runs)");
-            Manifest::default()
+            // Not necessarily reachflow's: the folder may be someone else's, so nothing in it
+            // is replaced.
+            return Err(RunError::RunDir {
+                path: p.run_dir.clone(),
+                what: format!(
+                    "{e}; if this folder is a reachflow run, delete its {} (every stage then \
+                     runs again), else give `run_dir` a new or empty folder",
+                    manifest::FILE_NAME
+                ),
+            });
         }
     };
     manifest.reachflow_version = crate::VERSION.to_string();

@@ -13,7 +13,7 @@ use datafusion::arrow::datatypes::{DataType, Schema, SchemaRef};
 use datafusion::common::tree_node::TreeNodeRecursion;
 use datafusion::datasource::MemTable;
 use datafusion::datasource::file_format::parquet::ParquetFormat;
-use datafusion::datasource::listing::{ListingOptions, ListingTable};
+use datafusion::datasource::listing::{ListingOptions, ListingTable, ListingTableUrl};
 use datafusion::logical_expr::LogicalPlan;
 use datafusion::prelude::SessionContext;
 use thiserror::Error;
@@ -166,8 +166,12 @@ async fn check_read_only(ctx: &SessionContext, plan: &LogicalPlan) -> Result<(),
         }
     }
     for target in targets {
-        let local = target.strip_prefix("file://").unwrap_or(&target);
-        if let Some(table) = table_folder_holding(Path::new(local), &folders) {
+        // Where DataFusion will write: its own parse of the target (URL escapes, `file:` forms).
+        let local = ListingTableUrl::parse(&target)
+            .ok()
+            .and_then(|u| u.get_url().to_file_path().ok())
+            .unwrap_or_else(|| PathBuf::from(&target));
+        if let Some(table) = table_folder_holding(&local, &folders) {
             return Err(SqlError::Query(format!(
                 "COPY to `{target}` would write into the folder of table `{table}` and change it; \
                  COPY to a folder outside the run's tables"
@@ -191,7 +195,21 @@ pub fn table_folder_holding<'a>(path: &Path, folders: &'a [(String, PathBuf)]) -
 }
 
 fn resolve_partly(path: &Path) -> PathBuf {
-    let abs = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+    use std::path::Component;
+    // `..` taken by the text, as a URL is (a COPY target is one).
+    let mut abs = PathBuf::new();
+    for c in std::path::absolute(path)
+        .unwrap_or_else(|_| path.to_path_buf())
+        .components()
+    {
+        match c {
+            Component::ParentDir => {
+                abs.pop();
+            }
+            Component::CurDir => {}
+            other => abs.push(other),
+        }
+    }
     let mut existing = abs.as_path();
     let mut rest = Vec::new();
     loop {

@@ -262,17 +262,18 @@ impl FrameStage for DepthConfig {
                         }
                     )
                 };
-                let rgb = part.calib.rgb.ok_or_else(|| missing("colour CameraInfo"))?;
-                let depth = part
-                    .calib
-                    .depth
-                    .ok_or_else(|| missing("depth CameraInfo"))?;
+                let rgb = part.calib.rgb.ok_or_else(|| {
+                    missing("usable colour CameraInfo (K all zero or no size counts as none)")
+                })?;
+                let depth = part.calib.depth.ok_or_else(|| {
+                    missing("usable depth CameraInfo (K all zero or no size counts as none)")
+                })?;
                 let rgb_from_depth = match self.depth_translation_m {
                     Some(t) => Pose::from_translation(t),
                     None => part
                         .calib
                         .rgb_from_depth
-                        .ok_or_else(|| missing("colour–depth transform on /tf_static"))?,
+                        .ok_or_else(|| missing("usable colour–depth transform on /tf_static"))?,
                 };
                 Mapping::Registered {
                     rgb,

@@ -128,7 +128,7 @@ impl FrameStage for FeaturizeConfig {
             None if pts.num_rows() == 0 => 1.0,
             None => {
                 return Err(format!(
-                    "session `{}` has no colour CameraInfo; A_bbox needs the image size",
+                    "session `{}` has no usable colour CameraInfo (none, or only uncalibrated ones: K all zero or no size); A_bbox needs the image size",
                     part.session
                 ));
             }

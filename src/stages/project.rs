@@ -195,7 +195,7 @@ impl FrameStage for ProjectConfig {
         let k = part.calib.rgb;
         if k.is_none() && n > 0 {
             return Err(format!(
-                "session `{}` has no colour CameraInfo; back-projection needs the intrinsics",
+                "session `{}` has no usable colour CameraInfo (none, or only uncalibrated ones: K all zero or no size); back-projection needs the intrinsics",
                 part.session
             ));
         }

@@ -172,8 +172,8 @@ fn calibration_reads_ros_and_opencv_files() {
     assert_eq!(got.d[4], 0.02);
     assert_eq!(
         (got.width, got.height),
-        (1901, 1061),
-        "size from the principal point when absent"
+        (0, 0),
+        "no size in the file: import takes the images' size"
     );
     let bad = dir.path().join("bad.yaml");
     std::fs::write(&bad, "image_width: 3\n").unwrap();
@@ -211,4 +211,30 @@ fn sessions_whose_names_clean_up_alike_are_refused_before_anything_is_written() 
         "{e}"
     );
     assert!(!out.join("a_b.mcap").exists(), "nothing is written");
+}
+
+#[test]
+fn a_calibration_without_a_size_gets_the_images_size() {
+    let dir = tmp();
+    let base = small_spec("base", 0);
+    sim::write_folders(dir.path(), &base, &[2], 4, &|_| {}).unwrap();
+    let s = spec_for(dir.path());
+    for cal in [&s.rgb_calibration, &s.depth_calibration] {
+        let text = std::fs::read_to_string(cal).unwrap();
+        let kept: Vec<&str> = text
+            .lines()
+            .filter(|l| !l.starts_with("image_width") && !l.starts_with("image_height"))
+            .collect();
+        std::fs::write(cal, kept.join("\n")).unwrap();
+    }
+    let done = folders::import(&s, &dir.path().join("mcap"), &|_| {}).unwrap();
+    let opts = ReadOptions {
+        topics: Topics::default(),
+        mode: Mode::Fail,
+        sync_tolerance_ms: 1.0,
+    };
+    let idx = mcap_reader::index_file(&done[0].0, &opts).unwrap();
+    let (rgb, depth) = (idx.rgb_info.unwrap(), idx.depth_info.unwrap());
+    assert_eq!((rgb.width, rgb.height), base.rgb_size);
+    assert_eq!((depth.width, depth.height), base.depth_size);
 }

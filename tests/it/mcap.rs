@@ -625,7 +625,7 @@ fn the_parallel_walk_hands_out_and_reports_what_the_plain_walk_does() {
 }
 
 #[test]
-fn calibration_that_cannot_place_a_pixel_is_damage_at_its_byte() {
+fn an_uncalibrated_camera_info_is_passed_over_not_taken_as_damage() {
     let dir = tmp();
     let mut spec = small_spec("calib", 3);
     spec.writer.chunked = false;
@@ -644,17 +644,9 @@ fn calibration_that_cannot_place_a_pixel_is_damage_at_its_byte() {
         bytes[i..i + 8].copy_from_slice(&0f64.to_le_bytes());
     }
     std::fs::write(&path, &bytes).unwrap();
-    let e = mcap_reader::index_file(&path, &opts(Mode::Fail)).unwrap_err();
-    assert!(matches!(e, ReadError::Corrupt { .. }), "{e}");
-    let text = e.to_string();
-    assert!(
-        text.contains("calib.mcap") && text.contains("invalid intrinsics") && text.contains("fx 0"),
-        "{text}"
-    );
-    let idx = mcap_reader::index_file(&path, &opts(Mode::Recover)).unwrap();
-    assert_eq!(idx.frames.len(), 3, "the frames themselves are kept");
-    assert!(idx.rgb_info.is_none());
-    assert_eq!(idx.lost().2, 1, "one message lost");
-    let out = cli(dir.path(), &["inspect", path.to_str().unwrap()]);
-    assert!(out.stdout.contains("invalid intrinsics"), "{}", out.stdout);
+    // No damage (drivers publish K all zero for an uncalibrated camera): passed over.
+    let idx = mcap_reader::index_file(&path, &opts(Mode::Fail)).unwrap();
+    assert_eq!(idx.frames.len(), 3);
+    assert!(idx.rgb_info.is_none() && idx.depth_info.is_some());
+    assert!(idx.report.damage.is_empty());
 }

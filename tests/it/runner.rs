@@ -298,6 +298,23 @@ fn a_run_never_takes_over_a_folder_that_is_not_a_run() {
         "mine"
     );
     assert!(!dir.path().join("manifest.json").exists());
+    // Nor one whose manifest.json is someone else's.
+    std::fs::write(dir.path().join("manifest.json"), "{\"name\": \"webapp\"}").unwrap();
+    let o = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
+    assert_eq!(o.code, 1, "{o:?}");
+    assert!(
+        o.stderr.contains("not a reachflow manifest"),
+        "{}",
+        o.stderr
+    );
+    assert!(bag.is_file());
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("manifest.json")).unwrap(),
+        "{\"name\": \"webapp\"}"
+    );
 
     // An empty folder made beforehand becomes a run, and stays one on the next run.
     std::fs::create_dir_all(dir.path().join("made")).unwrap();

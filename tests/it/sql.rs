@@ -343,33 +343,40 @@ fn sql_and_export_never_change_the_runs_tables() {
         cli(dir.path(), &["sql", "--run", r, &sql])
     };
     let inside = run.join("frames").join("extra.parquet");
-    let o = copy_to(&inside);
-    assert_eq!(o.code, 1, "{o:?}");
-    assert!(o.stderr.contains("table `frames`"), "{}", o.stderr);
+    let roundabout = run
+        .join("nope")
+        .join("..")
+        .join("frames")
+        .join("extra.parquet");
+    for target in [&inside, &roundabout] {
+        let o = copy_to(target);
+        assert_eq!(o.code, 1, "{o:?}");
+        assert!(o.stderr.contains("table `frames`"), "{}", o.stderr);
+    }
     assert!(!inside.exists());
     let outside = dir.path().join("copied.parquet");
     let o = copy_to(&outside);
     assert_eq!(o.code, 0, "{}", o.stderr);
     assert!(outside.is_file());
-    // An export into the table's own folder would first clear it.
-    let o = cli(
-        dir.path(),
-        &[
-            "export",
-            r,
-            "--table",
-            "frames",
-            "--partition-by",
-            "session",
-            "--out",
-            run.join("frames").to_str().unwrap(),
-        ],
-    );
-    assert_eq!(o.code, 2, "{o:?}");
-    assert!(
-        o.stderr.contains("inside the folder of table `frames`"),
-        "{}",
-        o.stderr
-    );
+    // An export into the table's own folder would first clear it, however the path is spelt.
+    let frames = run.join("frames");
+    let roundabout = run.join("nope").join("..").join("frames");
+    for out in [&frames, &roundabout] {
+        let o = cli(
+            dir.path(),
+            &[
+                "export",
+                r,
+                "--table",
+                "frames",
+                "--partition-by",
+                "session",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        );
+        assert_eq!(o.code, 2, "{o:?}");
+        assert!(o.stderr.contains("of table `frames`"), "{}", o.stderr);
+    }
     assert_eq!(count(), before);
 }
