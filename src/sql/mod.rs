@@ -119,6 +119,8 @@ pub async fn collect(
     Ok((schema, batches))
 }
 
+/// Refuse a plan that would change a run's tables: any DML or DDL node, or a `COPY` whose target
+/// lies inside the folder of a listing table registered in `ctx`.
 async fn check_read_only(ctx: &SessionContext, plan: &LogicalPlan) -> Result<(), SqlError> {
     let mut refused = None;
     let mut targets = Vec::new();
@@ -182,7 +184,8 @@ async fn check_read_only(ctx: &SessionContext, plan: &LogicalPlan) -> Result<(),
 }
 
 /// The table (of `folders`: name and folder) whose folder holds `path`, or is `path`. `path`
-/// need not exist: its longest existing ancestor is resolved (links, `..`) and the rest added.
+/// need not exist: `..` is taken by the text, then its longest existing ancestor is resolved
+/// (links) and the rest added.
 pub fn table_folder_holding<'a>(path: &Path, folders: &'a [(String, PathBuf)]) -> Option<&'a str> {
     let path = resolve_partly(path);
     folders
