@@ -27,8 +27,10 @@ pub fn check_table(dir: &Path, rows: u64) -> Result<(), String> {
     fn files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), String> {
         let list = std::fs::read_dir(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
         for e in list {
-            let path = e.map_err(|e| format!("{}: {e}", dir.display()))?.path();
-            if path.is_dir() {
+            let e = e.map_err(|e| format!("{}: {e}", dir.display()))?;
+            let path = e.path();
+            // The entry's own type: a link to a folder is not followed (a loop would recurse).
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
                 files(&path, out)?;
             } else if path.extension().is_some_and(|x| x == "parquet") {
                 out.push(path);
