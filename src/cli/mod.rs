@@ -650,30 +650,26 @@ fn cmd_export(
         .iter()
         .map(|(name, t)| (name.to_string(), run_dir.join(&t.path)))
         .collect();
-    if let Some(holder) = crate::sql::table_folder_holding(out, &folders) {
-        return Err(UsageError(format!(
-            "--out {} is inside the folder of table `{holder}` of {}: the export would replace \
-             that table's files; export to a folder outside the run's tables",
-            out.display(),
-            run_dir.display()
-        ))
-        .into());
-    }
+    // Checked as written (before a folder is made inside a table), then as the system resolved
+    // it (links, `..` after a folder that did not exist), before anything in it is replaced.
+    let refuse_inside_a_table = |path: &Path| -> Result<()> {
+        match crate::sql::table_folder_holding(path, &folders) {
+            Some(holder) => Err(UsageError(format!(
+                "--out {} is inside the folder of table `{holder}` of {}: the export would \
+                 replace that table's files; export to a folder outside the run's tables",
+                out.display(),
+                run_dir.display()
+            ))
+            .into()),
+            None => Ok(()),
+        }
+    };
+    refuse_inside_a_table(out)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let dir = out
         .canonicalize()
         .with_context(|| format!("cannot resolve {}", out.display()))?;
-    // Again as the system resolved it (links, `..` after a folder that did not exist), before
-    // anything in it is replaced.
-    if let Some(holder) = crate::sql::table_folder_holding(&dir, &folders) {
-        return Err(UsageError(format!(
-            "--out {} is the folder {} of table `{holder}`: the export would replace that \
-             table's files; export to a folder outside the run's tables",
-            out.display(),
-            dir.display()
-        ))
-        .into());
-    }
+    refuse_inside_a_table(&dir)?;
     let quoted = |p: &Path| p.display().to_string().replace('\'', "''");
     let target = match partition_by {
         // A folder: DataFusion names the files inside each partition, so an earlier export's

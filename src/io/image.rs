@@ -92,7 +92,18 @@ pub fn compressed_size(data: &[u8]) -> Option<(u32, u32)> {
     if !data.starts_with(&[0xFF, 0xD8]) {
         return None;
     }
-    // Walk JPEG markers to the first start-of-frame.
+    let i = jpeg_segment(data, |m| {
+        matches!(m, 0xC0..=0xCF) && !matches!(m, 0xC4 | 0xC8 | 0xCC)
+    })?;
+    let s = data.get(i + 5..i + 9)?;
+    let h = u16::from_be_bytes([s[0], s[1]]) as u32;
+    let w = u16::from_be_bytes([s[2], s[3]]) as u32;
+    Some((w, h))
+}
+
+/// The offset of the first JPEG marker after SOI for which `want` holds, walking the segments
+/// by their lengths; `None` when the walk leaves the markers or the data ends first.
+fn jpeg_segment(data: &[u8], want: impl Fn(u8) -> bool) -> Option<usize> {
     let mut i = 2usize;
     while i + 4 <= data.len() {
         if data[i] != 0xFF {
@@ -103,19 +114,14 @@ pub fn compressed_size(data: &[u8]) -> Option<(u32, u32)> {
             i += 1;
             continue;
         }
+        if want(marker) {
+            return Some(i);
+        }
         if (0xD0..=0xD9).contains(&marker) || marker == 0x01 {
             i += 2;
             continue;
         }
-        let len = u16::from_be_bytes([data[i + 2], data[i + 3]]) as usize;
-        let is_sof = matches!(marker, 0xC0..=0xCF) && !matches!(marker, 0xC4 | 0xC8 | 0xCC);
-        if is_sof {
-            let s = data.get(i + 5..i + 9)?;
-            let h = u16::from_be_bytes([s[0], s[1]]) as u32;
-            let w = u16::from_be_bytes([s[2], s[3]]) as u32;
-            return Some((w, h));
-        }
-        i += 2 + len;
+        i += 2 + u16::from_be_bytes([data[i + 2], data[i + 3]]) as usize;
     }
     None
 }
@@ -124,19 +130,8 @@ pub fn compressed_size(data: &[u8]) -> Option<(u32, u32)> {
 /// Inside a scan a 0xFF byte is always followed by 0x00 or a restart marker, so an FF D9 there is
 /// the end of the image; one before the scan (an embedded thumbnail's) does not count.
 fn ends_its_scan(data: &[u8]) -> bool {
-    let mut i = 2usize;
-    let scan = loop {
-        if i + 4 > data.len() || data[i] != 0xFF {
-            return false;
-        }
-        match data[i + 1] {
-            0xFF => i += 1,
-            0xD0..=0xD9 | 0x01 => i += 2,
-            0xDA => break i,
-            _ => i += 2 + u16::from_be_bytes([data[i + 2], data[i + 3]]) as usize,
-        }
-    };
-    data[scan..].windows(2).rev().any(|w| w == [0xFF, 0xD9])
+    jpeg_segment(data, |m| m == 0xDA)
+        .is_some_and(|scan| data[scan..].windows(2).rev().any(|w| w == [0xFF, 0xD9]))
 }
 
 /// Decode a CompressedImage colour payload (JPEG or PNG) to RGB8.

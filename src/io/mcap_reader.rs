@@ -499,18 +499,14 @@ fn index_inner(
                     let mut not_poses = Vec::new();
                     for t in tf.transforms {
                         let (v, q) = (&t.transform.translation, &t.transform.rotation);
-                        let norm = (q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w).sqrt();
-                        let finite = [v.x, v.y, v.z].iter().all(|x| x.is_finite());
-                        // Kept either way, so that the transform chosen is the same; a broken
-                        // one then gives no pose, as before.
-                        if !(finite && norm.is_finite() && norm > 1e-9) {
+                        let (tv, qv) = ([v.x, v.y, v.z], [q.x, q.y, q.z, q.w]);
+                        // The test the calibration itself applies later; the transform is kept
+                        // either way, so that the one chosen is the same (and gives no pose).
+                        if crate::geometry::Pose::from_tq(tv, qv).is_none() {
                             not_poses.push(format!(
-                                "transform {} → {} is not a pose (translation {:?}, \
-                                 quaternion {:?})",
-                                t.header.frame_id,
-                                t.child_frame_id,
-                                [v.x, v.y, v.z],
-                                [q.x, q.y, q.z, q.w]
+                                "transform {} → {} is not a pose (translation {tv:?}, \
+                                 quaternion {qv:?})",
+                                t.header.frame_id, t.child_frame_id,
                             ));
                         }
                         transforms.push(t);
