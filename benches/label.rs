@@ -25,7 +25,8 @@ use reachflow::geometry::{Intrinsics, Pose};
 use reachflow::io::image::DepthImage;
 use reachflow::sim::render::render_frame;
 use reachflow::sim::scene::{DEPTH_INTRINSICS, DEPTH_OFFSET_M, session_scene};
-use reachflow::stages::label::{LabelOracle, OracleKind, label_one, obstacle_grid};
+use reachflow::arm::margin::MarginConfig;
+use reachflow::stages::label::{Collision, LabelOracle, OracleKind, label_one, obstacle_grid};
 
 const ARM_T: [f64; 3] = [0.76, 0.44, 0.485];
 
@@ -65,8 +66,18 @@ fn workload() -> Vec<Work> {
 
 fn bench(c: &mut Criterion) {
     let urdf = concat!(env!("CARGO_MANIFEST_DIR"), "/data/arms/orchard_pprrr.urdf");
-    let oracle =
-        LabelOracle::load(urdf, OracleKind::Analytic, &NumericConfig::default()).expect("arm");
+    let load = |collision| {
+        LabelOracle::load(
+            urdf,
+            OracleKind::Analytic,
+            &NumericConfig::default(),
+            collision,
+            &MarginConfig::default(),
+        )
+        .expect("arm")
+    };
+    let oracle = load(Collision::Corridor);
+    let margin = load(Collision::Margin);
     let work = workload();
     let k = Intrinsics {
         width: DEPTH_INTRINSICS.width,
@@ -96,7 +107,22 @@ fn bench(c: &mut Criterion) {
             let mut ok = 0usize;
             for w in &work {
                 for t in &w.targets {
-                    ok += oracle.oracle().solve(*t).is_ok() as usize;
+                    ok += oracle.limits().solve(*t).is_ok() as usize;
+                }
+            }
+            ok
+        })
+    });
+    // The paper's oracle: within the margins, with the untimed diagnosis of failures.
+    g.bench_function("margin verdict", |b| {
+        b.iter(|| {
+            let mut ok = 0usize;
+            for w in &work {
+                for t in &w.targets {
+                    ok += matches!(
+                        margin.solve_timed(*t).0,
+                        reachflow::stages::label::Verdict::Reachable(_)
+                    ) as usize;
                 }
             }
             ok
@@ -151,7 +177,7 @@ fn bench(c: &mut Criterion) {
     g.finish();
 
     // Numeric: reachable and unreachable targets apart (by the analytic verdict).
-    let chain = oracle.oracle().chain().clone();
+    let chain = oracle.limits().chain().clone();
     let numeric = Dls::new(chain.clone(), &NumericConfig::default());
     let analytic = Pprrr::new(chain).expect("family");
     let all: Vec<[f64; 3]> = work

@@ -34,10 +34,25 @@ stages:
     kind: featurize
     inputs: [points]
   # The IK oracle's verdict on every accepted candidate, and the arm's workspace with them.
+  # The paper's oracle (a function of the point and the arm alone): joint limits, travel, and a
+  # collision-avoidance margin (every joint 5° / 2 cm inside its limits, the wrist 0.10 m in
+  # front of the shoulder).
   - id: labels
     kind: label
     inputs: [points]
     oracle: analytic
+    collision: margin
+    margin:
+      joint_margin_deg: 5
+      travel_margin_m: 0.02
+      wrist_clearance_m: 0.10
+  # Beyond the paper: the arm's own limits, then the approach corridor clear of the scene
+  # (other apples, leaves and wood in the frame's depth points).
+  - id: labels_corridor
+    kind: label
+    inputs: [points]
+    oracle: analytic
+    collision: corridor
   - id: envelope
     kind: envelope
     inputs: [labels]
@@ -86,10 +101,12 @@ stages:
              max(abs(f.sync_dt_ms)) AS max_sync_dt_ms
       FROM frames f JOIN frame_quality q ON f.session = q.session AND f.frame = q.frame
       GROUP BY f.session
-# The paper's experiments (DESIGN.md §7) with the label stage as the oracle: protocols A and B,
-# all five strategies, 30 paired seeds; then the classifier as a filter in front of IK.
-# Tables: al_curves, al_queries, al_summary, al_splits, filter_eval, filter_eval_sweep
-# (queries/table1.sql lays al_summary out as the paper's Table 1).
+# The paper's experiments with the label stage as the oracle: protocols A and B, all five
+# strategies, 30 paired seeds; then the classifier as a filter in front of IK. Both oracles:
+# `al` / `filter_eval` on the paper's labels, `al_corridor` / `filter_eval_corridor` on the
+# corridor's. Tables: al_curves, al_queries, al_summary, al_splits, al_claims (the paper's
+# claims tested one by one), filter_eval, filter_eval_sweep, and the same for *_corridor
+# (queries/table1.sql lays al_summary out as the paper's Table 1; queries/claims.sql the claims).
 experiments:
   - id: al
     kind: active_learning
@@ -99,6 +116,16 @@ experiments:
     kind: filter_eval
     inputs: [features, labels]
     repetitions: 30
+  - id: al_corridor
+    kind: active_learning
+    inputs: [features, labels_corridor]
+    repetitions: 30
+    protocols: [A]            # Table 1 and the claims; protocol B runs on the paper's labels
+  - id: filter_eval_corridor
+    kind: filter_eval
+    inputs: [features, labels_corridor]
+    repetitions: 30
+    collision: corridor
 # After the run, RUN/report/index.html: learning curves, Table 1 (with the paper's numbers), the
 # envelope, a qualitative frame, perception, label reasons and the filter sweep, PNG and SVG.
 report:

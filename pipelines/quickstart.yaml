@@ -32,10 +32,25 @@ stages:
     kind: featurize
     inputs: [points]
   # The IK oracle's verdict on every accepted candidate, and the arm's workspace with them.
+  # The paper's oracle (a function of the point and the arm alone): joint limits, travel, and a
+  # collision-avoidance margin (every joint 5° / 2 cm inside its limits, the wrist 0.10 m in
+  # front of the shoulder).
   - id: labels
     kind: label
     inputs: [points]
     oracle: analytic
+    collision: margin
+    margin:
+      joint_margin_deg: 5
+      travel_margin_m: 0.02
+      wrist_clearance_m: 0.10
+  # Beyond the paper: the arm's own limits, then the approach corridor clear of the scene
+  # (other apples, leaves and wood in the frame's depth points).
+  - id: labels_corridor
+    kind: label
+    inputs: [points]
+    oracle: analytic
+    collision: corridor
   - id: envelope
     kind: envelope
     inputs: [labels]
@@ -107,6 +122,28 @@ experiments:
     labelled: 300
     heldout: 300
     cost_sample: 100
+  # The same on the corridor oracle's labels (an extension beyond the paper).
+  - id: al_corridor
+    kind: active_learning
+    inputs: [features, labels_corridor]
+    repetitions: 5
+    labelled: 300
+    heldout: 300
+    protocol_a:
+      initial_sizes: [10, 30, 50]
+      budgets: [50, 100]
+    protocol_b:
+      pool: null
+      batch: 50
+      rounds: 5
+  - id: filter_eval_corridor
+    kind: filter_eval
+    inputs: [features, labels_corridor]
+    repetitions: 5
+    labelled: 300
+    heldout: 300
+    cost_sample: 100
+    collision: corridor
 # After the run, RUN/report/index.html: learning curves, Table 1 (with the paper's numbers), the
 # envelope, a qualitative frame, perception, label reasons and the filter sweep, PNG and SVG.
 report:

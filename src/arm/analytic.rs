@@ -33,6 +33,9 @@ pub struct Pprrr {
     l2: f64,
     g: f64,
     lim: [(f64, f64); 5],
+    /// The smallest r (the wrist's offset in front of the shoulder) a solution may have:
+    /// −∞ for the arm itself, the wrist clearance under `collision: margin`.
+    r_min: f64,
 }
 
 fn near(a: f64, b: f64) -> bool {
@@ -126,6 +129,7 @@ impl Pprrr {
             l2,
             g,
             lim,
+            r_min: f64::NEG_INFINITY,
         };
         // The formula must agree with the URDF's own kinematics everywhere; check a spread of q.
         for k in 0..32 {
@@ -144,6 +148,26 @@ impl Pprrr {
             }
         }
         Ok(arm)
+    }
+
+    /// The same arm under the margins of `collision: margin` (DESIGN.md §5): every joint range
+    /// narrowed by the joint margin and, with `clearance`, the wrist at least the clearance in
+    /// front of the shoulder. Both stay exact: the narrowed ranges are limits like the arm's
+    /// own, and the wrist's offset is r, so the clearance only shortens the d2 interval.
+    pub fn with_margins(
+        &self,
+        m: &crate::arm::margin::MarginConfig,
+        clearance: bool,
+    ) -> Result<Self, String> {
+        let narrowed = m.narrowed(&self.chain)?;
+        let mut out = self.clone();
+        for (l, j) in out.lim.iter_mut().zip(&narrowed.joints) {
+            *l = (j.lower, j.upper);
+        }
+        if clearance {
+            out.r_min = m.wrist_clearance_m;
+        }
+        Ok(out)
     }
 
     /// The tip by the family formula (any θ5).
@@ -254,8 +278,11 @@ impl Oracle for Pprrr {
         let h = sy - y;
         let (lo2, hi2) = self.lim[1];
         // r = z − sz − g − d2 over the d2 travel.
-        let r_lo = z - sz - self.g - hi2;
+        let r_lo = (z - sz - self.g - hi2).max(self.r_min);
         let r_hi = z - sz - self.g - lo2;
+        if r_lo > r_hi + TOL {
+            return Err(Reason::ArmClearance);
+        }
         // Reach without revolute limits: (L1 − L2)² ≤ r² + h² ≤ (L1 + L2)².
         let (rmax, rmin) = (self.l1 + self.l2, (self.l1 - self.l2).abs());
         if h.abs() > rmax + TOL {
@@ -329,5 +356,41 @@ mod tests {
         // travel): within L1 + L2 for r ≥ −0.126, but the elevation > 90° needs θ3 past 80°.
         assert_eq!(a.solve([0.7, 0.45 - 0.79, 0.52]), Err(Reason::JointLimit));
         assert_eq!(a.solve([f64::NAN, 0.0, 1.0]), Err(Reason::OutOfReach));
+    }
+
+    #[test]
+    fn margins_narrow_the_solutions() {
+        use crate::arm::margin::{MarginConfig, wrist_forward_m};
+        let a = Pprrr::new(reference()).unwrap();
+        let m = MarginConfig::default();
+        let tight = a.with_margins(&m, true).unwrap();
+        // d1 = 0.01 is inside the travel but within its 2 cm margin.
+        assert!(a.solve([0.01, 0.45, 1.5]).is_ok());
+        assert!(tight.solve([0.01, 0.45, 1.5]).is_err());
+        // A target needing d2 at the end of its travel (r = L1 + L2 straight ahead).
+        let far = [0.7, 0.45, 0.35 + 0.55 + 0.8 + 0.22 - 0.005];
+        assert!(a.solve(far).is_ok());
+        assert!(tight.solve(far).is_err());
+        // Wherever the margins allow a q, it keeps them.
+        let mut n = 0;
+        for i in 0..40 {
+            for k in 0..40 {
+                let t = [0.75, -0.4 + 0.03 * i as f64, 0.9 + 0.03 * k as f64];
+                if let Ok(q) = tight.solve(t) {
+                    n += 1;
+                    let (d, _) = super::super::tip_error(a.chain(), &q, t);
+                    assert!(d < 1e-9, "{t:?}");
+                    assert!(m.narrowed(a.chain()).unwrap().within_limits(&q, 1e-9), "{t:?}");
+                    assert!(wrist_forward_m(a.chain(), &q).unwrap() >= 0.1 - 1e-9, "{t:?}");
+                    assert!(a.solve(t).is_ok(), "{t:?}");
+                }
+            }
+        }
+        assert!(n > 400, "{n}");
+        // High and close (r ≤ 0.05 over the d2 travel, h = 0.75): within the joint margins,
+        // but the wrist would be under 0.1 m in front of the shoulder.
+        let near = [0.7, 0.45 - 0.75, 0.35 + 0.22 + 0.05];
+        assert!(a.with_margins(&m, false).unwrap().solve(near).is_ok());
+        assert!(tight.solve(near).is_err());
     }
 }

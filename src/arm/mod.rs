@@ -5,19 +5,25 @@
 //!   the URDF's own kinematics at load time).
 //! - [`numeric`]: damped least squares with joint limits from several seeds, for any chain; the
 //!   realistic "expensive" IK a learned filter saves calls to.
+//! - [`margin`]: the collision-avoidance margin of the paper's oracle (`collision: margin`): every
+//!   joint a margin inside its limits and the wrist clear of the arm's own carriage.
 //! - [`corridor`]: the approach-corridor check against the frame's other candidates and depth
 //!   points, with a per-frame grid index.
 //! - [`envelope`]: the reachable workspace sampled over the joint space, drawn in three views.
 //!
 //! An oracle answers one question: is there a q within all limits that puts the tool tip on the
 //! target (≤ 1 mm) with the gripper horizontal (its approach axis, the tip's +z, along the arm
-//! frame's +z)? It returns that q or the reason there is none. The corridor check comes after and
-//! can only turn a reachable target into `blocked_fruit` or `blocked_canopy`.
+//! frame's +z)? It returns that q or the reason there is none. The label stage asks it twice:
+//! with the arm's own limits (the kinematic verdict) and with the limits narrowed by the margins
+//! of [`margin`] (the paper's collision-avoidance margin, the default). The corridor check
+//! (`collision: corridor`) comes instead of the margins and can only turn a kinematically
+//! reachable target into `blocked_fruit` or `blocked_canopy`.
 
 pub mod analytic;
 pub mod chain;
 pub mod corridor;
 pub mod envelope;
+pub mod margin;
 pub mod numeric;
 
 pub use chain::{ArmError, Chain};
@@ -33,6 +39,12 @@ pub enum Reason {
     OutOfReach,
     /// The target is within reach, but only with a joint beyond its limits.
     JointLimit,
+    /// Reachable within the joint limits, but only with some joint closer to a limit than the
+    /// margin (`collision: margin`).
+    JointMargin,
+    /// Reachable within the margins only with the wrist folded back toward the arm's carriage
+    /// (closer to the shoulder plane than the clearance; `collision: margin`).
+    ArmClearance,
     /// Another candidate apple is in the approach corridor.
     BlockedFruit,
     /// Too many depth points (leaves, wood) are in the approach corridor.
@@ -41,14 +53,25 @@ pub enum Reason {
 
 impl Reason {
     /// Every reason, in table order.
-    pub const ALL: [Reason; 6] = [
+    pub const ALL: [Reason; 8] = [
         Reason::Reachable,
         Reason::XTravel,
         Reason::OutOfReach,
         Reason::JointLimit,
+        Reason::JointMargin,
+        Reason::ArmClearance,
         Reason::BlockedFruit,
         Reason::BlockedCanopy,
     ];
+
+    /// Whether the arm alone rules the target out (the reasons of the paper's oracle), as
+    /// opposed to reachable or blocked by the scene.
+    pub fn is_kinematic(self) -> bool {
+        !matches!(
+            self,
+            Reason::Reachable | Reason::BlockedFruit | Reason::BlockedCanopy
+        )
+    }
 
     /// The word in the labels table.
     pub fn as_str(self) -> &'static str {
@@ -57,6 +80,8 @@ impl Reason {
             Reason::XTravel => "x_travel",
             Reason::OutOfReach => "out_of_reach",
             Reason::JointLimit => "joint_limit",
+            Reason::JointMargin => "joint_margin",
+            Reason::ArmClearance => "arm_clearance",
             Reason::BlockedFruit => "blocked_fruit",
             Reason::BlockedCanopy => "blocked_canopy",
         }

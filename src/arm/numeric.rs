@@ -72,6 +72,9 @@ pub struct Dls {
     seeds: Vec<Vec<f64>>,
     max_iterations: u32,
     damping: f64,
+    /// A converged q counts only with the wrist at least this far in front of the shoulder
+    /// (`collision: margin`'s clearance; see [`crate::arm::margin`]).
+    wrist_clearance_m: Option<f64>,
 }
 
 /// The best a descent got: its q and residuals.
@@ -109,6 +112,32 @@ impl Dls {
             seeds,
             max_iterations: cfg.max_iterations.max(1),
             damping: cfg.damping.max(0.0),
+            wrist_clearance_m: None,
+        }
+    }
+
+    /// The oracle for `chain` under the margins of `collision: margin`: the joint ranges
+    /// narrowed by the joint margin, and with `clearance` a converged q that folds the wrist
+    /// back within the clearance is passed over for the next seed's.
+    pub fn with_margins(
+        chain: &Chain,
+        cfg: &NumericConfig,
+        m: &crate::arm::margin::MarginConfig,
+        clearance: bool,
+    ) -> Result<Self, String> {
+        let mut out = Dls::new(m.narrowed(chain)?, cfg);
+        if clearance {
+            out.wrist_clearance_m = Some(m.wrist_clearance_m);
+        }
+        Ok(out)
+    }
+
+    /// Whether `q` keeps the wrist clearance (always, without one).
+    fn clear(&self, q: &[f64]) -> bool {
+        match self.wrist_clearance_m {
+            None => true,
+            Some(c) => crate::arm::margin::wrist_forward_m(&self.chain, q)
+                .is_none_or(|w| w >= c - 1e-9),
         }
     }
 
@@ -240,7 +269,9 @@ impl Oracle for Dls {
         }
         let t = Vector3::from(target);
         for s in &self.seeds {
-            if let Ok(q) = self.descend(s, t, true) {
+            if let Ok(q) = self.descend(s, t, true)
+                && self.clear(&q)
+            {
                 return Ok(q);
             }
         }

@@ -19,6 +19,8 @@ pub struct Metrics {
     /// Area under the ROC curve of p(positive), ties counted half; NaN when the rows hold only
     /// one class.
     pub auc: f64,
+    /// Share of rows predicted negative (p1 ≤ threshold): what a filter would reject.
+    pub rejected: f64,
 }
 
 /// Metrics of `p1` (probability of class 1 per row) against `truth` (0 or 1), predicting
@@ -48,6 +50,7 @@ pub fn binary(p1: &[f64], truth: &[u32], threshold: f64) -> Metrics {
         recall,
         f1,
         auc: roc_auc(p1, truth),
+        rejected: (tn + fne) as f64 / n,
     }
 }
 

@@ -184,6 +184,17 @@ pub fn write(
             add(&what, learning_curves(&data, id, &out).map(Some));
             add(&what, table_one(&data, id, &out).map(Some));
         }
+        let claims = format!("{id}_claims");
+        if data.has_table(&claims, &["claim", "verdict"]) && data.rows(&claims) > 0 {
+            add(
+                &format!("The paper's claims on `{id}`"),
+                claims_section(&data, id).map(Some),
+            );
+        }
+    }
+    if !experiments.is_empty() {
+        let ids: Vec<&str> = experiments.iter().map(|(id, _)| *id).collect();
+        add("Table 1 side by side", side_by_side(&data, &ids));
     }
     let no_experiment = experiments.is_empty();
     for (id, _) in data.stages_of("envelope") {
@@ -374,6 +385,155 @@ fn table_one(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, String
             },
         ],
     })
+}
+
+fn claims_section(data: &RunData<'_>, id: &str) -> Result<Section, String> {
+    let stages = &data.manifest.stages;
+    let labels = stages
+        .get(id)
+        .and_then(|s| {
+            s.input_hashes
+                .keys()
+                .find(|k| stages.get(*k).is_some_and(|i| i.kind == "label"))
+        })
+        .map_or("its label table".to_string(), |l| format!("`{l}`"));
+    let table = data.text_table(
+        &format!("the claims of `{id}`"),
+        &format!(
+            "SELECT claim, paper, round(ours_mean, 1) AS ours, round(ours_ci_lo, 1) AS ci_lo, \
+             round(ours_ci_hi, 1) AS ci_hi, n_seeds, wilcoxon_p, holm_p, verdict, note \
+             FROM \"{id}_claims\""
+        ),
+    )?;
+    Ok(Section {
+        title: format!("Claims of the paper (`{id}`, labels {labels})"),
+        intro: "Each claim of the paper tested on protocol A's held-out accuracy (2,000 \
+                candidates outside every pool), in points: our mean with its 95 % t interval \
+                over the paired seeds, the paired Wilcoxon signed-rank p and Holm's adjustment \
+                over the table's tests, and the verdict."
+            .into(),
+        items: vec![Item::Table {
+            caption: format!("From `{id}_claims` (queries/claims.sql shows both oracles)."),
+            table,
+        }],
+    })
+}
+
+/// Table 1 of every experiment beside the paper's: random, entropy and QBC test accuracy per
+/// cell, and the majority-class baseline of each experiment's labels.
+fn side_by_side(data: &RunData<'_>, ids: &[&str]) -> Result<Option<Section>, String> {
+    use crate::stages::cols::col;
+    type Cell = BTreeMap<(u32, u32), BTreeMap<String, (f64, f64)>>;
+    let mut per: Vec<(String, Cell, Option<f64>)> = Vec::new();
+    for id in ids {
+        let batches = data.query(
+            &format!("Table 1 of `{id}`"),
+            &format!(
+                "SELECT init_size, budget, strategy, accuracy_mean, accuracy_ci_hi \
+                 FROM \"{id}_summary\" WHERE protocol = 'A'"
+            ),
+        )?;
+        let mut cells: Cell = BTreeMap::new();
+        for b in &batches {
+            let init = col::<UInt32Array>(b, "init_size")?;
+            let budget = col::<UInt32Array>(b, "budget")?;
+            let strategy = col::<StringArray>(b, "strategy")?;
+            let mean = col::<Float64Array>(b, "accuracy_mean")?;
+            let hi = col::<Float64Array>(b, "accuracy_ci_hi")?;
+            for i in 0..b.num_rows() {
+                if mean.is_null(i) {
+                    continue;
+                }
+                let half = if hi.is_null(i) {
+                    f64::NAN
+                } else {
+                    hi.value(i) - mean.value(i)
+                };
+                cells
+                    .entry((budget.value(i), init.value(i)))
+                    .or_default()
+                    .insert(strategy.value(i).to_string(), (mean.value(i), half));
+            }
+        }
+        let majority = if data.has_table(&format!("{id}_claims"), &["claim"]) {
+            data.query(
+                "the majority baseline",
+                &format!(
+                    "SELECT ours_mean FROM \"{id}_claims\" WHERE claim = 'majority_baseline'"
+                ),
+            )?
+            .iter()
+            .find(|b| b.num_rows() > 0)
+            .and_then(|b| col::<Float64Array>(b, "ours_mean").ok().map(|c| c.value(0)))
+        } else {
+            None
+        };
+        if !cells.is_empty() {
+            per.push((id.to_string(), cells, majority));
+        }
+    }
+    if per.is_empty() {
+        return Ok(None);
+    }
+    let shown = ["random", "entropy", "qbc"];
+    let mut header = vec![
+        "queries".to_string(),
+        "initial".to_string(),
+        "paper entropy".to_string(),
+        "paper QBC".to_string(),
+    ];
+    for (id, _, _) in &per {
+        header.extend(shown.iter().map(|s| format!("{id} {s}")));
+    }
+    let keys: std::collections::BTreeSet<(u32, u32)> =
+        per.iter().flat_map(|(_, c, _)| c.keys().copied()).collect();
+    let pct = |v: Option<&(f64, f64)>| match v {
+        Some((m, h)) if h.is_finite() => format!("{:.1} ± {:.1}", 100.0 * m, 100.0 * h),
+        Some((m, _)) => format!("{:.1}", 100.0 * m),
+        None => String::new(),
+    };
+    let mut rows = Vec::new();
+    for (budget, init) in keys {
+        let paper = table1::PAPER
+            .iter()
+            .find(|p| p.0 == u64::from(budget) && p.1 == u64::from(init));
+        let mut row = vec![
+            budget.to_string(),
+            init.to_string(),
+            paper.map_or(String::new(), |p| format!("{:.1}", p.2[1])),
+            paper.map_or(String::new(), |p| format!("{:.1}", p.2[0])),
+        ];
+        for (_, cells, _) in &per {
+            let c = cells.get(&(budget, init));
+            row.extend(shown.iter().map(|s| pct(c.and_then(|c| c.get(*s)))));
+        }
+        rows.push(row);
+    }
+    let mut last = vec![
+        "majority class".to_string(),
+        String::new(),
+        String::new(),
+        String::new(),
+    ];
+    for (_, _, m) in &per {
+        last.push(m.map_or(String::new(), |m| format!("{m:.1} (held-out)")));
+        last.extend([String::new(), String::new()]);
+    }
+    rows.push(last);
+    Ok(Some(Section {
+        title: "Table 1 on every oracle, beside the paper".into(),
+        intro: "Protocol A's test accuracy (%) after the queries, mean ± half-width of the 95 % \
+                CI over the paired seeds, for each experiment (each reads its own label table: \
+                the paper's oracle and, where the pipeline has it, the corridor extension), \
+                with the paper's single-run entropy and QBC numbers. The last row is the \
+                accuracy of always predicting the majority class of each experiment's labels: \
+                the floor a classifier must clear."
+            .into(),
+        items: vec![Item::Table {
+            caption: "From every `<id>_summary` and `<id>_claims`.".into(),
+            table: TextTable { header, rows },
+        }],
+    }))
 }
 
 /// (protocol, initial size) → strategy → labelled → accuracies over seeds.

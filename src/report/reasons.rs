@@ -65,8 +65,9 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
     Ok(Section {
         title: format!("Reachability labels (`{id}`)"),
         intro: "Every accepted candidate is labelled by the IK check; `reachable` means a joint \
-                solution exists with a free approach corridor, every other reason says what \
-                stopped it."
+                solution exists within the stage's constraints (the paper's oracle: the joint \
+                limits and the collision-avoidance margin; the corridor extension: the joint \
+                limits and a free approach corridor), every other reason says what stopped it."
             .into(),
         items: vec![
             Item::Figure(Figure::new(

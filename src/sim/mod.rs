@@ -13,7 +13,7 @@ pub mod scene;
 
 /// Bumped whenever the simulator's output changes for the same seed and config, so that data
 /// recorded by `generate:` with an older simulator is recorded again.
-pub const SIMULATOR_VERSION: u32 = 4;
+pub const SIMULATOR_VERSION: u32 = 5;
 
 use std::collections::BTreeMap;
 use std::fs::File;

@@ -621,7 +621,10 @@ impl Renderer {
     fn gather(&mut self, scene: &Scene, cam_x: f64) {
         self.refs.clear();
         let half = |z: f64| z * (COLOR_INTRINSICS.cx + 1.0) / COLOR_INTRINSICS.fx + 0.06;
-        let (fz, nz) = (scene.wall_z_m + 0.45, scene.next_row_z_m + 0.45);
+        let (fz, nz) = (
+            scene.wall_z_m + scene.wall_drift_m + 0.45,
+            scene.next_row_z_m + 0.45,
+        );
         let ext = scene.half_extent_x;
         let front = (cam_x - half(fz), cam_x + half(fz));
         let back = (cam_x - half(nz) - 0.06, cam_x + half(nz) + 0.06);

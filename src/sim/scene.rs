@@ -8,17 +8,20 @@
 //!   camera has the same orientation and its optical centre at colour + [`DEPTH_OFFSET_M`].
 //! * **Cameras.** Ideal pinholes with the Kinect v2 intrinsics [`COLOR_INTRINSICS`] and
 //!   [`DEPTH_INTRINSICS`] (pixel centres at integer coordinates, no distortion).
-//! * **Front row.** A fruiting wall whose plane lies at z = 0.85–1.2 m (drawn per session),
-//!   leaning slightly (z changes with y) and undulating along x. Tall spindle trees every
+//! * **Front row.** A fruiting wall whose mean plane lies at z = 1.08–1.36 m (drawn per
+//!   session), leaning slightly (z changes with y), undulating along x and drifting ±0.14–0.24 m
+//!   over 4–8 m of row: the platform's distance to the wall varies along and between sessions,
+//!   so part of the wall lies beyond the arm's reach toward the wall (d2), and the wider view of a
+//!   farther wall reaches past the aisle axis's travel (d1), as the paper's Fig. 3 shows. Tall spindle trees every
 //!   0.8–1.0 m: a trunk (vertical cylinder, r 4–6 cm, from the ground up) continued by a thinner
 //!   leader, roughly horizontal branches (r 1–2 cm, tips ±0.2 m in z about the wall), leaves as
 //!   oriented elliptic discs (5–10 cm long, normals biased toward the camera, dark to light
 //!   green, a few yellowish) clustered along branches and the leader (a little behind them) and
 //!   scattered through the canopy (mostly behind the fruiting face), and apples as spheres
 //!   (r 35–45 mm, red to blush-yellow with a per-apple blush) hanging below the branches as a
-//!   thinned crop: singles, a touching pair one time in four, 12 cm between clusters. The wall
-//!   distance, leaf placement and thinning were tuned (simulator v3) so that 55–70 % of accepted
-//!   candidates are reachable for the reference arm (DESIGN.md §5: tune the scene, not the arm). Trellis posts (r 5 cm) every 8–10 m carry 2–3 horizontal wires (r 2 mm).
+//!   thinned crop: singles, a touching pair one time in four, 12 cm between clusters. The canopy
+//!   (up to 2.0–2.45 m above the ground) is taller than the arm's vertical reach. Trellis posts
+//!   (r 5 cm) every 8–10 m carry 2–3 horizontal wires (r 2 mm).
 //! * **Next row.** A second wall at z = 4.7–5.2 m (rows 3.5–4.35 m apart; beyond the depth range) with its own trees, leaves and apples (coarser
 //!   leaves: it is only ever seen small). Its apples are real apples of the ground truth.
 //! * **Ground and sky.** The ground is the plane y = 1.0–1.2 m (grass/soil texture); the sky is
@@ -366,6 +369,9 @@ pub struct Scene {
     pub wobble_m: f64,
     /// Mean z of the front wall plane (m).
     pub wall_z_m: f64,
+    /// Amplitude of the front wall's drift along the row (m): its plane lies within
+    /// `wall_z_m ± (wall_drift_m + undulation + lean)`.
+    pub wall_drift_m: f64,
     /// Mean z of the next row's wall plane (m).
     pub next_row_z_m: f64,
     /// The ground plane is y = `ground_y_m` (m).
@@ -442,6 +448,9 @@ struct RowSpec {
     undulation_amp: f64,
     undulation_len: f64,
     undulation_phase: f64,
+    drift_amp: f64,
+    drift_len: f64,
+    drift_phase: f64,
     lean: f64,
     spacing: f64,
     top_y: f64,
@@ -456,6 +465,8 @@ impl RowSpec {
         self.z0
             + self.undulation_amp
                 * (std::f64::consts::TAU * x / self.undulation_len + self.undulation_phase).sin()
+            + self.drift_amp
+                * (std::f64::consts::TAU * x / self.drift_len + self.drift_phase).sin()
             + self.lean * y
     }
 }
@@ -875,7 +886,7 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         ambient: 0.3 + 0.35 * (1.0 - strength),
         exposure_ev: d.range(-0.3, 0.3),
     };
-    let wall_z = d.range(0.85, 1.2);
+    let wall_z = d.range(1.08, 1.36);
     // Rows 3.5–4.35 m apart: the next row's wall lies beyond the Kinect's 4.5 m depth range (its
     // apples are seen in colour, without depth).
     let next_z = d.range(4.7, 5.2);
@@ -886,9 +897,12 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         undulation_amp: d.range(0.0, 0.06),
         undulation_len: d.range(6.0, 15.0),
         undulation_phase: d.range(0.0, std::f64::consts::TAU),
+        drift_amp: 0.0,
+        drift_len: 1.0,
+        drift_phase: 0.0,
         lean: d.range(-0.06, 0.06),
         spacing: d.range(0.8, 1.0),
-        top_y: d.range(-1.0, -0.85),
+        top_y: d.range(-1.25, -1.0),
         leaf_scale: 1.0,
         leaf_density: d.range(1.0, 1.3),
         apples_per_tree: d.range(12.0, 18.0),
@@ -900,15 +914,23 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         undulation_amp: d.range(0.0, 0.03),
         undulation_len: d.range(6.0, 15.0),
         undulation_phase: d.range(0.0, std::f64::consts::TAU),
+        drift_amp: 0.0,
+        drift_len: 1.0,
+        drift_phase: 0.0,
         lean: d.range(-0.03, 0.03),
         spacing: d.range(0.8, 1.0),
-        top_y: d.range(-1.0, -0.85),
+        top_y: d.range(-1.25, -1.0),
         leaf_scale: 2.2,
         leaf_density: d.range(1.7, 2.3) / 2.5,
         apples_per_tree: d.range(14.0, 20.0),
         next_row: true,
     };
     let red_share = d.range(0.35, 0.95);
+    // The platform's distance to the wall drifts along the row (simulator v5).
+    let mut front = front;
+    front.drift_amp = d.range(0.14, 0.24);
+    front.drift_len = d.range(4.0, 8.0);
+    front.drift_phase = d.range(0.0, std::f64::consts::TAU);
     let mut b = Builder {
         seed,
         session,
@@ -978,6 +1000,7 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         station_step_m: DEFAULT_STATION_STEP_M,
         wobble_m: 0.01,
         wall_z_m: wall_z,
+        wall_drift_m: front.drift_amp,
         next_row_z_m: next_z,
         ground_y_m: ground_y,
         light,
@@ -1000,7 +1023,8 @@ mod tests {
         assert_eq!(a.leaves, b.leaves);
         assert_eq!(a.apples, b.apples);
         assert_eq!(a.cylinders, b.cylinders);
-        assert!((0.85..=1.2).contains(&a.wall_z_m));
+        assert!((1.08..=1.36).contains(&a.wall_z_m));
+        assert!((0.14..=0.24).contains(&a.wall_drift_m));
         assert!((4.7..=5.2).contains(&a.next_row_z_m));
         let el = a.light.sun_elevation_deg;
         assert!((20.0..=70.0).contains(&el));
@@ -1009,7 +1033,7 @@ mod tests {
             if ap.next_row {
                 assert!((4.48..5.42).contains(&ap.centre[2]), "{:?}", ap.centre);
             } else {
-                assert!((0.6..1.7).contains(&ap.centre[2]), "{:?}", ap.centre);
+                assert!((0.6..2.1).contains(&ap.centre[2]), "{:?}", ap.centre);
             }
         }
         let mut ids: Vec<u64> = a.apples.iter().map(|a| a.id).collect();

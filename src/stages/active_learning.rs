@@ -14,7 +14,8 @@
 //! `<id>_summary` (per protocol, strategy, initial size and budget: mean, std and 95 % CI of the
 //! test metrics and of held-out accuracy, normalised area under the curve, labels to reach the
 //! target accuracy, paired Wilcoxon against random with Holm's correction), `<id>_splits` (every
-//! repetition's sets, for tools that re-run the protocols — `benches/modal_baseline.py`).
+//! repetition's sets, for tools that re-run the protocols — `benches/modal_baseline.py`),
+//! `<id>_claims` (the paper's claims tested one by one: [`super::claims`]).
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -45,11 +46,14 @@ pub const SUMMARY: &str = "Pool-based active learning with the label stage as or
 round) and protocol B (800 initial, the other candidates as the pool, batches of 50), for \
 random, uncertainty, margin, entropy and query-by-committee, over paired seeds. Tables \
 <id>_curves, <id>_queries, <id>_summary (mean, std, 95 % CI, normalised AULC, labels to the \
-target accuracy, Wilcoxon vs random with Holm) and <id>_splits. Inputs: a featurize table and \
+target accuracy, Wilcoxon vs random with Holm), <id>_splits and <id>_claims (the paper's claims, \
+each with our mean, 95 % CI, paired test, Holm and a verdict). Inputs: a featurize table and \
 a label table.";
 
 /// A strategy as pipeline files name it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize, JsonSchema,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum StrategyName {
     /// Uniform random queries (the baseline every other strategy is tested against).
@@ -65,6 +69,17 @@ pub enum StrategyName {
 }
 
 impl StrategyName {
+    /// The name in pipeline files.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StrategyName::Random => "random",
+            StrategyName::Uncertainty => "uncertainty",
+            StrategyName::Margin => "margin",
+            StrategyName::Entropy => "entropy",
+            StrategyName::Qbc => "qbc",
+        }
+    }
+
     /// The loop's query for this strategy.
     pub fn query(self, committee: &CommitteeConfig) -> Query {
         match self {
@@ -234,7 +249,7 @@ fn default_pool() -> Option<u32> {
 fn default_protocols() -> Vec<ProtocolName> {
     vec![ProtocolName::A, ProtocolName::B]
 }
-fn default_strategies() -> Vec<StrategyName> {
+pub(crate) fn default_strategies() -> Vec<StrategyName> {
     vec![
         StrategyName::Random,
         StrategyName::Uncertainty,
@@ -249,7 +264,7 @@ fn default_target() -> f64 {
 
 /// The table names of experiment `id`.
 pub fn table_names(id: &str) -> Vec<String> {
-    ["curves", "queries", "summary", "splits"]
+    ["curves", "queries", "summary", "splits", "claims"]
         .iter()
         .map(|s| format!("{id}_{s}"))
         .collect()
@@ -494,6 +509,7 @@ impl ActiveLearningConfig {
             decl(n[1].clone(), queries_fields()),
             decl(n[2].clone(), summary_fields()),
             decl(n[3].clone(), splits_fields()),
+            decl(n[4].clone(), super::claims::fields()),
         ])
     }
 
@@ -626,14 +642,15 @@ impl ActiveLearningConfig {
         let batch = |schema: &SchemaRef, cols: Vec<ArrayRef>| {
             RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
         };
-        let [c, q, s, sp] = schemas else {
-            return Err("active_learning declares four tables".into());
+        let [c, q, s, sp, cl] = schemas else {
+            return Err("active_learning declares five tables".into());
         };
         Ok(vec![
             batch(c, self.curves(&done))?,
             batch(q, self.queries(&done, data))?,
             batch(s, self.summary(&done))?,
             batch(sp, self.splits(&splits, data))?,
+            batch(cl, self.claims(&done, &splits, data))?,
         ])
     }
 
@@ -673,6 +690,39 @@ impl ActiveLearningConfig {
             f64s(&rows, |(_, p)| p.fit_s * 1e3),
             f64s(&rows, |(_, p)| p.score_s * 1e3),
         ]
+    }
+
+    /// The paper's claims ([`super::claims`]) from protocol A's held-out results at each
+    /// budget.
+    fn claims(&self, done: &[Done], splits: &[Split], data: &Candidates) -> Vec<ArrayRef> {
+        let mut cells = super::claims::Cells::new();
+        for d in done.iter().filter(|d| d.task.protocol == ProtocolName::A) {
+            let held = &splits[d.task.rep].heldout;
+            let positive =
+                held.iter().filter(|&&i| data.y[i] == 1).count() as f64 / held.len().max(1) as f64;
+            for &b in &self.protocol_a.budgets {
+                let b = b as usize;
+                let at = d
+                    .curve
+                    .iter()
+                    .filter(|p| p.queries <= b && p.heldout.is_some())
+                    .next_back();
+                if let Some(m) = at.and_then(|p| p.heldout) {
+                    cells
+                        .entry((d.task.strategy, d.task.init, b))
+                        .or_default()
+                        .insert(
+                            d.task.rep,
+                            super::claims::RepValues {
+                                accuracy: m.accuracy,
+                                rejected: m.rejected,
+                                positive,
+                            },
+                        );
+                }
+            }
+        }
+        super::claims::table(&cells, &self.strategies)
     }
 
     fn queries(&self, done: &[Done], data: &Candidates) -> Vec<ArrayRef> {

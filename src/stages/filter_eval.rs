@@ -29,7 +29,8 @@ use serde::{Deserialize, Serialize};
 
 use super::active_learning::StrategyName;
 use super::cols::{f64_opt, strs, u32s};
-use super::label::{DEFAULT_URDF, LabelOracle, OracleKind};
+use super::label::{Collision, DEFAULT_URDF, LabelOracle, OracleKind};
+use crate::arm::margin::MarginConfig;
 use super::learn_input::{
     Candidates, check_inputs, default_features, default_heldout, default_labelled,
     default_repetitions, default_seed, default_test_fraction, default_trees,
@@ -109,6 +110,13 @@ pub struct FilterEvalConfig {
     /// The numeric oracle's settings.
     #[serde(default)]
     pub numeric: NumericConfig,
+    /// The collision rule of the timed oracles; give the label stage's (`margin`, the
+    /// default, or `corridor`, whose corridor check is not timed).
+    #[serde(default)]
+    pub collision: Collision,
+    /// The margins of `collision: margin`; give the label stage's.
+    #[serde(default)]
+    pub margin: MarginConfig,
     /// How many held-out candidates each oracle is timed on (each call three times; the median
     /// counts).
     #[serde(default = "default_cost_sample")]
@@ -266,11 +274,16 @@ impl FilterEvalConfig {
             });
         }
         for kind in [OracleKind::Analytic, OracleKind::Numeric] {
-            LabelOracle::load(&self.urdf, kind, &self.numeric).map_err(|message| {
-                SchemaProblem {
-                    field: Some("urdf"),
-                    message,
-                }
+            LabelOracle::load(
+                &self.urdf,
+                kind,
+                &self.numeric,
+                self.collision,
+                &self.margin,
+            )
+            .map_err(|message| SchemaProblem {
+                field: Some("urdf"),
+                message,
             })?;
         }
         let names = table_names(id);
@@ -383,7 +396,13 @@ impl FilterEvalConfig {
     }
 
     fn cost(&self, kind: OracleKind, data: &Candidates, rows: &[usize]) -> Result<Cost, String> {
-        let oracle = LabelOracle::load(&self.urdf, kind, &self.numeric)?;
+        let oracle = LabelOracle::load(
+            &self.urdf,
+            kind,
+            &self.numeric,
+            self.collision,
+            &self.margin,
+        )?;
         // Grouped by the label (what the filter decides on), not by the IK verdict: a candidate
         // blocked by fruit still costs a successful IK call.
         let (mut sum, mut n) = ([0.0f64; 2], [0usize; 2]);

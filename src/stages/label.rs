@@ -2,13 +2,24 @@
 //!
 //! A frame stage over a project stage's points: for each candidate with `status = ok` the
 //! oracle (`analytic` or `numeric`, see [`crate::arm`]) looks for a q that puts the gripper tip on
-//! p_arm with the gripper horizontal; if one exists, the approach corridor is checked against the
-//! frame's other candidates and the frame's depth points (moved into the arm frame with the depth
-//! intrinsics, the colour ← depth transform of /tf_static and this stage's arm transform, which
-//! must be the one the points were projected with — checked on every row). One row per accepted
-//! candidate: `reachable`, `reason`, q1..q5 (d1, d2 in metres; θ3, θ4, θ5 in radians; null when
-//! no q exists), the corridor counts, `oracle` and `oracle_ns` (the wall time of the IK call
-//! alone; the numeric oracle's reason diagnosis is not timed).
+//! p_arm with the gripper horizontal. What else decides the label is `collision`:
+//!
+//! - `margin` (the default, the paper's oracle): a function of the point and the arm alone. The
+//!   q must keep the collision-avoidance margin of [`crate::arm::margin`] (every joint a margin
+//!   inside its limits, the wrist clear of the carriage). Reasons: reachable | x_travel |
+//!   out_of_reach | joint_limit (from the arm's own limits) | joint_margin | arm_clearance.
+//! - `corridor` (an extension beyond the paper): the arm's own limits, then the approach
+//!   corridor is checked against the frame's other candidates and the frame's depth points
+//!   (moved into the arm frame with the depth intrinsics, the colour ← depth transform of
+//!   /tf_static and this stage's arm transform). Reasons: reachable | x_travel | out_of_reach |
+//!   joint_limit | blocked_fruit | blocked_canopy.
+//!
+//! The stage's arm transform must be the one the points were projected with (checked on every
+//! row). One row per accepted candidate: `reachable`, `reason`, q1..q5 (d1, d2 in metres; θ3, θ4,
+//! θ5 in radians; null when no q exists within the arm's limits; for the margin reasons the q
+//! within the limits), the corridor counts (under `margin` what the corridor would see, not
+//! part of the verdict), `oracle` and `oracle_ns` (the wall time of the deciding IK call alone;
+//! the search for a finer reason is not timed).
 
 use std::path::Path;
 use std::time::Instant;
@@ -23,6 +34,7 @@ use super::project::{ArmTransform, identity_q, paper_t};
 use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, TableDecl};
 use crate::arm::analytic::Pprrr;
 use crate::arm::corridor::{CorridorConfig, ObstacleGrid, fruit_in_corridor};
+use crate::arm::margin::MarginConfig;
 use crate::arm::numeric::{Dls, NumericConfig};
 use crate::arm::{Chain, Oracle, Reason};
 use crate::geometry::Pose;
@@ -31,9 +43,12 @@ use crate::io::frame::Needs;
 /// One line for `reachflow stages`.
 pub const SUMMARY: &str = "Labels each accepted candidate of a project stage's points with the \
 IK oracle (`analytic`: exact, for the PPRRR horizontal-gripper family; `numeric`: damped least \
-squares from several seeds, any URDF chain) and the approach-corridor check against the frame's \
-other candidates and depth points: reachable, reason (reachable | x_travel | out_of_reach | \
-joint_limit | blocked_fruit | blocked_canopy), q1..q5, corridor counts, oracle and oracle_ns.";
+squares from several seeds, any URDF chain) under `collision: margin` (the paper's oracle, the \
+default: every joint a margin inside its limits, the wrist clear of the carriage) or \
+`collision: corridor` (the arm's limits, then the approach corridor against the frame's other \
+candidates and depth points): reachable, reason (reachable | x_travel | out_of_reach | \
+joint_limit | joint_margin | arm_clearance | blocked_fruit | blocked_canopy), q1..q5, corridor \
+counts, oracle and oracle_ns.";
 
 /// Which IK oracle labels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
@@ -44,6 +59,19 @@ pub enum OracleKind {
     Analytic,
     /// Damped least squares with joint limits from several seeds (any chain).
     Numeric,
+}
+
+/// What besides the arm's joint limits decides a label.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Collision {
+    /// The paper's oracle: the collision-avoidance margin of `margin` (a function of the point
+    /// and the arm alone).
+    #[default]
+    Margin,
+    /// An extension beyond the paper: the arm's own limits, then the approach corridor clear of
+    /// the scene (the frame's other candidates and depth points; settings in `corridor`).
+    Corridor,
 }
 
 /// The reference arm.
@@ -69,7 +97,13 @@ pub struct LabelConfig {
     /// Settings of the numeric oracle.
     #[serde(default)]
     pub numeric: NumericConfig,
-    /// The approach corridor's margins.
+    /// `margin` (default: the paper's oracle) or `corridor` (the scene's approach corridor).
+    #[serde(default)]
+    pub collision: Collision,
+    /// The collision-avoidance margin of `collision: margin`.
+    #[serde(default)]
+    pub margin: MarginConfig,
+    /// The approach corridor of `collision: corridor`.
     #[serde(default)]
     pub corridor: CorridorConfig,
     /// Use every n-th depth pixel (in both directions) as a corridor obstacle point; each then
@@ -131,18 +165,60 @@ pub fn fields() -> Vec<Field> {
     ]
 }
 
-/// The oracle a label stage runs.
+/// One IK solver.
 #[derive(Debug)]
-pub enum LabelOracle {
+pub enum Solver {
     /// The exact one.
     Analytic(Pprrr),
     /// Damped least squares.
     Numeric(Dls),
 }
 
+impl Solver {
+    /// The solver as the trait.
+    pub fn oracle(&self) -> &dyn Oracle {
+        match self {
+            Solver::Analytic(a) => a,
+            Solver::Numeric(n) => n,
+        }
+    }
+
+    /// The finest reason this solver can give for a failed solve (the numeric one's untimed
+    /// diagnosis; the analytic one's own reason is exact).
+    fn diagnose(&self, target: [f64; 3], r: Reason) -> Reason {
+        match self {
+            Solver::Numeric(n) => n.diagnose(target),
+            Solver::Analytic(_) => r,
+        }
+    }
+
+    /// The solve with the finest reason.
+    fn solve_diagnosed(&self, target: [f64; 3]) -> Result<Vec<f64>, Reason> {
+        self.oracle()
+            .solve(target)
+            .map_err(|r| self.diagnose(target, r))
+    }
+}
+
+/// The oracle a label stage runs: the arm's own limits, and under `collision: margin` the same
+/// solver within the margins.
+#[derive(Debug)]
+pub struct LabelOracle {
+    /// Within the arm's own limits (the corridor oracle's kinematics, and the diagnosis).
+    limits: Solver,
+    /// Under `margin`: (within the joint margins only, within the margins and the clearance).
+    margins: Option<(Solver, Solver)>,
+}
+
 impl LabelOracle {
     /// Load the URDF and build the oracle, or say what is wrong with it.
-    pub fn load(urdf: &str, kind: OracleKind, numeric: &NumericConfig) -> Result<Self, String> {
+    pub fn load(
+        urdf: &str,
+        kind: OracleKind,
+        numeric: &NumericConfig,
+        collision: Collision,
+        margin: &MarginConfig,
+    ) -> Result<Self, String> {
         let chain = Chain::from_urdf_file(Path::new(urdf)).map_err(|e| e.to_string())?;
         if chain.dof() != 5 {
             return Err(format!(
@@ -151,32 +227,120 @@ impl LabelOracle {
                 chain.dof()
             ));
         }
+        if !margin.is_finite() {
+            return Err("every margin must be a finite number".into());
+        }
+        let at = |e: String| format!("{urdf}: {e}");
         Ok(match kind {
             OracleKind::Analytic => {
-                LabelOracle::Analytic(Pprrr::new(chain).map_err(|e| format!("{urdf}: {e}"))?)
+                let a = Pprrr::new(chain).map_err(at)?;
+                let margins = match collision {
+                    Collision::Corridor => None,
+                    Collision::Margin => Some((
+                        Solver::Analytic(a.with_margins(margin, false).map_err(at)?),
+                        Solver::Analytic(a.with_margins(margin, true).map_err(at)?),
+                    )),
+                };
+                LabelOracle {
+                    limits: Solver::Analytic(a),
+                    margins,
+                }
             }
-            OracleKind::Numeric => LabelOracle::Numeric(Dls::new(chain, numeric)),
+            OracleKind::Numeric => {
+                let margins = match collision {
+                    Collision::Corridor => None,
+                    Collision::Margin => Some((
+                        Solver::Numeric(
+                            Dls::with_margins(&chain, numeric, margin, false).map_err(at)?,
+                        ),
+                        Solver::Numeric(
+                            Dls::with_margins(&chain, numeric, margin, true).map_err(at)?,
+                        ),
+                    )),
+                };
+                LabelOracle {
+                    limits: Solver::Numeric(Dls::new(chain, numeric)),
+                    margins,
+                }
+            }
         })
     }
 
-    /// The oracle as the trait.
-    pub fn oracle(&self) -> &dyn Oracle {
-        match self {
-            LabelOracle::Analytic(a) => a,
-            LabelOracle::Numeric(n) => n,
+    /// The solver within the arm's own limits.
+    pub fn limits(&self) -> &dyn Oracle {
+        self.limits.oracle()
+    }
+
+    /// `analytic` or `numeric`.
+    pub fn name(&self) -> &'static str {
+        self.limits.oracle().name()
+    }
+
+    /// Which collision rule it applies.
+    pub fn collision(&self) -> Collision {
+        if self.margins.is_some() {
+            Collision::Margin
+        } else {
+            Collision::Corridor
         }
     }
 
-    /// The kinematic verdict and the time of the IK call alone.
-    pub fn solve_timed(&self, target: [f64; 3]) -> (Result<Vec<f64>, Reason>, u64) {
-        let t0 = Instant::now();
-        let r = self.oracle().solve(target);
-        let ns = t0.elapsed().as_nanos() as u64;
-        let r = match (self, r) {
-            (LabelOracle::Numeric(n), Err(_)) => Err(n.diagnose(target)),
-            (_, r) => r,
+    /// The kinematic verdict and the time of the deciding IK call alone: under `margin` the
+    /// solve within the margins (a failure is then diagnosed, untimed, against the plain
+    /// limits and the joint margins alone); under `corridor` the solve within the limits.
+    /// Under `margin` a failure within the margins that the plain limits allow is
+    /// `Err(JointMargin | ArmClearance)` with that q beside it.
+    pub fn solve_timed(&self, target: [f64; 3]) -> (Verdict, u64) {
+        let Some((joints_only, strict)) = &self.margins else {
+            let t0 = Instant::now();
+            let r = self.limits.oracle().solve(target);
+            let ns = t0.elapsed().as_nanos() as u64;
+            let v = match r {
+                Ok(q) => Verdict::Reachable(q),
+                Err(r) => Verdict::Unreachable(self.limits.diagnose(target, r)),
+            };
+            return (v, ns);
         };
-        (r, ns)
+        let t0 = Instant::now();
+        let r = strict.oracle().solve(target);
+        let ns = t0.elapsed().as_nanos() as u64;
+        if let Ok(q) = r {
+            return (Verdict::Reachable(q), ns);
+        }
+        let v = match self.limits.solve_diagnosed(target) {
+            Err(r) => Verdict::Unreachable(r),
+            Ok(q) => {
+                let reason = if joints_only.oracle().solve(target).is_err() {
+                    Reason::JointMargin
+                } else {
+                    Reason::ArmClearance
+                };
+                Verdict::WithinLimitsOnly(reason, q)
+            }
+        };
+        (v, ns)
+    }
+}
+
+/// What an oracle says of one target.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Verdict {
+    /// A q within every constraint of the oracle.
+    Reachable(Vec<f64>),
+    /// A q within the arm's limits, but not within the margins (the reason says which).
+    WithinLimitsOnly(Reason, Vec<f64>),
+    /// No q within the arm's limits.
+    Unreachable(Reason),
+}
+
+impl Verdict {
+    /// The reason before any corridor check, and the q within the arm's limits.
+    pub fn into_parts(self) -> (Reason, Option<Vec<f64>>) {
+        match self {
+            Verdict::Reachable(q) => (Reason::Reachable, Some(q)),
+            Verdict::WithinLimitsOnly(r, q) => (r, Some(q)),
+            Verdict::Unreachable(r) => (r, None),
+        }
     }
 }
 
@@ -206,11 +370,20 @@ impl LabelConfig {
                 ),
             });
         }
-        LabelOracle::load(&self.urdf, self.oracle, &self.numeric).map_err(|message| {
-            SchemaProblem {
-                field: Some("urdf"),
-                message,
-            }
+        LabelOracle::load(
+            &self.urdf,
+            self.oracle,
+            &self.numeric,
+            self.collision,
+            &self.margin,
+        )
+        .map_err(|message| SchemaProblem {
+            field: Some(if message.contains("margin") {
+                "margin"
+            } else {
+                "urdf"
+            }),
+            message,
         })?;
         Ok(vec![TableDecl::by_session(id, fields())])
     }
@@ -224,7 +397,13 @@ impl LabelConfig {
     pub fn build(&self) -> Result<LabelStage, String> {
         Ok(LabelStage {
             cfg: self.clone(),
-            oracle: LabelOracle::load(&self.urdf, self.oracle, &self.numeric)?,
+            oracle: LabelOracle::load(
+                &self.urdf,
+                self.oracle,
+                &self.numeric,
+                self.collision,
+                &self.margin,
+            )?,
         })
     }
 }
@@ -251,9 +430,10 @@ struct Row {
     ns: u64,
 }
 
-/// The label of one target given its frame's obstacles: kinematics, then the corridor.
-/// `point_weight` is the number of depth pixels each grid point stands for (stride²), so the
-/// blocking count is always in full-resolution depth points.
+/// The label of one target given its frame's obstacles: kinematics (with the margins under
+/// `collision: margin`), then under `collision: corridor` the corridor. The corridor counts are
+/// returned under both. `point_weight` is the number of depth pixels each grid point stands
+/// for (stride²), so the blocking count is always in full-resolution depth points.
 pub fn label_one(
     oracle: &LabelOracle,
     corridor: &CorridorConfig,
@@ -263,14 +443,14 @@ pub fn label_one(
     point_weight: u32,
 ) -> (Reason, Option<Vec<f64>>, u32, u32, u64) {
     let t = targets[me];
-    let (kin, ns) = oracle.solve_timed(t);
+    let (verdict, ns) = oracle.solve_timed(t);
     let fruit = fruit_in_corridor(t, targets, me, corridor);
     let points = grid
         .count_in_corridor(t, corridor)
         .saturating_mul(point_weight.max(1));
-    match kin {
-        Err(r) => (r, None, fruit, points, ns),
-        Ok(q) => {
+    let (reason, q) = verdict.into_parts();
+    match (reason, oracle.collision()) {
+        (Reason::Reachable, Collision::Corridor) => {
             let reason = if fruit > 0 {
                 Reason::BlockedFruit
             } else if points > corridor.max_blocking_points {
@@ -278,8 +458,9 @@ pub fn label_one(
             } else {
                 Reason::Reachable
             };
-            (reason, Some(q), fruit, points, ns)
+            (reason, q, fruit, points, ns)
         }
+        (reason, _) => (reason, q, fruit, points, ns),
     }
 }
 
@@ -607,7 +788,7 @@ impl FrameStage for LabelStage {
                 }
             }
         }
-        let name = self.oracle.oracle().name();
+        let name = self.oracle.name();
         let mut cols: Vec<ArrayRef> = vec![
             u32s(&rows, |r| r.frame),
             u32s(&rows, |r| r.det),

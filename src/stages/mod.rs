@@ -6,6 +6,7 @@
 //! its input schemas, so `reachflow validate` can check a whole pipeline before reading a byte.
 
 pub mod active_learning;
+pub mod claims;
 pub mod cols;
 pub mod depth;
 pub mod detect;

@@ -36,6 +36,11 @@ fn stages(urdf: &Path) -> String {
     inputs: [points]
     oracle: numeric
     urdf: {u}
+  - id: labels_corridor
+    kind: label
+    inputs: [points]
+    collision: corridor
+    urdf: {u}
   - id: envelope
     kind: envelope
     inputs: [labels]
@@ -70,21 +75,27 @@ fn labels_follow_the_arm_and_the_oracles_agree() {
     assert_eq!(o.code, 0, "{}\n{}", o.stdout, o.stderr);
     let run = d.path().join("run");
 
-    // One label per accepted candidate (the features table), every reason a known word, the
-    // reachable flag the same as the reason, q present exactly when kinematics found one.
+    // One label per accepted candidate (the features table), every reason a known word (the
+    // paper's oracle never blames the scene), the reachable flag the same as the reason, q
+    // present exactly when the arm's limits allow one; under the corridor oracle a blocked
+    // candidate has something in its corridor.
     let c = sql_csv(
         &run,
         "SELECT (SELECT count(*) FROM labels) = (SELECT count(*) FROM features) AS c0, \
          (SELECT count(*) FROM labels) AS c1, \
          (SELECT count(*) FROM labels WHERE reason NOT IN ('reachable','x_travel','out_of_reach',\
-            'joint_limit','blocked_fruit','blocked_canopy')) AS c2, \
+            'joint_limit','joint_margin','arm_clearance')) AS c2, \
          (SELECT count(*) FROM labels WHERE reachable <> (reason = 'reachable')) AS c3, \
          (SELECT count(*) FROM labels WHERE (q1 IS NULL) <> (reason IN ('x_travel','out_of_reach','joint_limit'))) AS c4, \
          (SELECT count(*) FROM labels WHERE oracle <> 'analytic' OR oracle_ns = 0) AS c5, \
          (SELECT count(*) FROM labels WHERE reason = 'x_travel' AND p_arm_x BETWEEN 0 AND 1.5) AS c6, \
-         (SELECT count(*) FROM labels WHERE reason = 'blocked_fruit' AND blocking_fruit = 0) AS c7, \
-         (SELECT count(*) FROM labels WHERE reason = 'blocked_canopy' AND blocking_points <= 25) AS c8, \
-         (SELECT count(*) FROM labels WHERE reachable) AS c9",
+         (SELECT count(*) FROM labels_corridor WHERE reason = 'blocked_fruit' AND blocking_fruit = 0) AS c7, \
+         (SELECT count(*) FROM labels_corridor WHERE reason = 'blocked_canopy' AND blocking_points <= 25) AS c8, \
+         (SELECT count(*) FROM labels WHERE reachable) AS c9, \
+         (SELECT count(*) FROM labels_corridor WHERE reason NOT IN ('reachable','x_travel',\
+            'out_of_reach','joint_limit','blocked_fruit','blocked_canopy')) AS c10, \
+         (SELECT count(*) FROM labels a JOIN labels_corridor b ON a.candidate_id = b.candidate_id \
+            WHERE a.reason <> b.reason AND b.reason IN ('x_travel','out_of_reach','joint_limit')) AS c11",
     );
     let r = &rows(&c)[0];
     assert_eq!(r[0], "true", "{c}");
@@ -93,6 +104,8 @@ fn labels_follow_the_arm_and_the_oracles_agree() {
     assert_eq!(&r[2..9], &["0", "0", "0", "0", "0", "0", "0"], "{c}");
     let reachable: usize = r[9].parse().unwrap();
     assert!(reachable > 0 && reachable < n, "{c}");
+    // The two oracles share the arm's limits: what one finds beyond them, so does the other.
+    assert_eq!(&r[10..12], &["0", "0"], "{c}");
 
     // Every stored q is within the URDF's limits and puts the tip on the candidate with the
     // gripper horizontal.
@@ -111,10 +124,11 @@ fn labels_follow_the_arm_and_the_oracles_agree() {
         assert!(d <= 1e-3 && pitch <= 1e-3, "{row:?}: {d} m, {pitch} rad");
     }
 
-    // The numeric oracle agrees with the analytic one on (almost) every candidate.
+    // The numeric oracle agrees with the analytic one on (almost) every candidate, margins
+    // included.
     let agree = sql_csv(
         &run,
-        "SELECT count(*), sum(CASE WHEN (a.q1 IS NULL) = (b.q1 IS NULL) THEN 1 ELSE 0 END), \
+        "SELECT count(*), sum(CASE WHEN a.reachable = b.reachable THEN 1 ELSE 0 END), \
          sum(CASE WHEN b.oracle = 'numeric' THEN 1 ELSE 0 END) \
          FROM labels a JOIN labels_numeric b ON a.candidate_id = b.candidate_id",
     );
@@ -166,5 +180,9 @@ fn labels_follow_the_arm_and_the_oracles_agree() {
         .filter(|l| l.contains(" ran in "))
         .filter_map(|l| l.split_whitespace().next())
         .collect();
-    assert_eq!(ran, ["labels", "labels_numeric", "envelope"], "{out}");
+    assert_eq!(
+        ran,
+        ["labels", "labels_numeric", "labels_corridor", "envelope"],
+        "{out}"
+    );
 }

@@ -171,6 +171,44 @@ fn active_learning_experiments_keep_their_books_and_the_filter_applies_the_model
     ));
     assert_eq!(c, ["true"]);
 
+    // The paper's claims, one row each: entropy = uncertainty on a binary label is not
+    // testable; every tested claim has a Holm p no lower than its own; the filtered share and
+    // the majority baseline are percentages.
+    let c = sql_csv(
+        &run,
+        "SELECT claim, verdict, n_seeds, \
+           CASE WHEN wilcoxon_p IS NULL THEN 'none' \
+                WHEN holm_p >= wilcoxon_p AND holm_p <= 1 THEN 'ok' ELSE 'bad' END, \
+           ours_mean BETWEEN 0 AND 100 OR claim LIKE '%vs%' OR claim LIKE 'c_%' \
+         FROM al_claims ORDER BY claim",
+    );
+    let claims: Vec<Vec<&str>> = c.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    let names: Vec<&str> = claims.iter().map(|r| r[0]).collect();
+    assert_eq!(
+        names,
+        [
+            "a_active_vs_random",
+            "b_entropy_vs_qbc",
+            "b_entropy_vs_uncertainty",
+            "c_convergence",
+            "d_filtered_share",
+            "e_accuracy_level",
+            "majority_baseline"
+        ],
+        "{c}"
+    );
+    for r in &claims {
+        assert_eq!(r[2], "4", "{c}");
+        assert_ne!(r[3], "bad", "{c}");
+        assert_eq!(r[4], "true", "{c}");
+        assert!(
+            ["holds", "does not hold", "not testable", "reference"].contains(&r[1]),
+            "{c}"
+        );
+    }
+    assert_eq!(claims[2][1], "not testable", "{c}");
+    assert_eq!(claims[6][1], "reference", "{c}");
+
     // The paper's Table 1 layout: one row per initial size and budget, a cell per strategy.
     let q = concat!(env!("CARGO_MANIFEST_DIR"), "/queries/table1.sql");
     let t = cli(

@@ -137,6 +137,8 @@ fn the_report_shows_every_section_and_every_image_loads_in_a_browser() {
     for section in [
         "Learning curves (<code>al</code>)",
         "Table 1 (<code>al</code>)",
+        "Claims of the paper (<code>al</code>, labels <code>labels</code>)",
+        "Table 1 on every oracle, beside the paper",
         "Workspace envelope (<code>envelope</code>)",
         "A qualitative frame",
         "Perception against ground truth (<code>perception_eval</code>)",
