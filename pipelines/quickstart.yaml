@@ -10,7 +10,7 @@ sources:
     on_corrupt: fail
     generate:
       sessions: 2
-      frames_per_session: 30
+      frames_per_session: 60
       seed: 7
       out_dir: data/quickstart
 stages:

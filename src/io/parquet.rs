@@ -113,6 +113,8 @@ pub struct TableWriter {
     tmp_dir: PathBuf,
     final_dir: PathBuf,
     writers: BTreeMap<String, ArrowWriter<File>>,
+    /// Sessions whose file is complete ([`TableWriter::close_session`]).
+    closed: std::collections::BTreeSet<String>,
     rows: u64,
 }
 
@@ -150,6 +152,7 @@ impl TableWriter {
             file_schema,
             tmp_dir,
             writers: BTreeMap::new(),
+            closed: Default::default(),
             rows: 0,
         })
     }
@@ -163,6 +166,11 @@ impl TableWriter {
 
     fn writer(&mut self, session: Option<&str>) -> Result<&mut ArrowWriter<File>, TableError> {
         let key = session.map(safe_partition_value).unwrap_or_default();
+        if self.closed.contains(&key) {
+            return Err(self.data_err(format!(
+                "rows for session `{key}` arrived after its file was closed"
+            )));
+        }
         if !self.writers.contains_key(&key) {
             let dir = match session {
                 Some(_) => self.tmp_dir.join(format!("session={key}")),
@@ -199,13 +207,14 @@ impl TableWriter {
                 self.decl.schema
             )));
         }
-        self.rows += batch.num_rows() as u64;
         if !self.decl.by_session {
             let b = batch.clone();
-            return self.writer(None)?.write(&b).map_err(|e| TableError::Data {
+            self.writer(None)?.write(&b).map_err(|e| TableError::Data {
                 table: self.decl.name.clone(),
                 what: e.to_string(),
-            });
+            })?;
+            self.rows += batch.num_rows() as u64;
+            return Ok(());
         }
         let idx = batch
             .schema()
@@ -245,6 +254,25 @@ impl TableWriter {
                     table: name,
                     what: e.to_string(),
                 })?;
+            self.rows += file_batch.num_rows() as u64;
+        }
+        Ok(())
+    }
+
+    /// Close the file of `session` now (its rows are complete): an open file keeps its row
+    /// group's encoded pages in memory until it is closed, so a run closes each session's files
+    /// when it moves to the next session instead of holding every session's until the end.
+    /// Writing rows of that session afterwards is an error.
+    pub fn close_session(&mut self, session: &str) -> Result<(), TableError> {
+        let key = safe_partition_value(session);
+        if let Some(w) = self.writers.remove(&key) {
+            w.close().map_err(|e| TableError::Data {
+                table: self.decl.name.clone(),
+                what: e.to_string(),
+            })?;
+        }
+        if self.decl.by_session {
+            self.closed.insert(key);
         }
         Ok(())
     }
@@ -299,4 +327,42 @@ impl Drop for TableWriter {
 /// Number of rows in a column that are null (used by tests and summaries).
 pub fn null_count(a: &dyn Array) -> usize {
     a.null_count()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use datafusion::arrow::array::{StringArray, UInt32Array};
+    use datafusion::arrow::datatypes::{DataType, Field};
+
+    fn batch(decl: &TableDecl, session: &str, values: &[u32]) -> RecordBatch {
+        RecordBatch::try_new(
+            decl.schema.clone(),
+            vec![
+                Arc::new(UInt32Array::from(values.to_vec())),
+                Arc::new(StringArray::from(vec![session; values.len()])),
+            ],
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn a_closed_session_is_complete_and_takes_no_more_rows() {
+        let dir = tempfile::tempdir().unwrap();
+        let decl = TableDecl::by_session("t", vec![Field::new("v", DataType::UInt32, false)]);
+        let mut w = TableWriter::create(dir.path(), &decl).unwrap();
+        w.write(&batch(&decl, "a", &[1, 2, 3])).unwrap();
+        w.close_session("a").unwrap();
+        // Its file already has its footer: readable before the table is finished.
+        let tmp = w.tmp_dir.join("session=a/part-00000.parquet");
+        let bytes = std::fs::read(&tmp).unwrap();
+        assert_eq!(&bytes[bytes.len() - 4..], b"PAR1");
+        w.write(&batch(&decl, "b", &[4])).unwrap();
+        let e = w.write(&batch(&decl, "a", &[5])).unwrap_err().to_string();
+        assert!(e.contains("after its file was closed"), "{e}");
+        assert_eq!(w.finish().unwrap(), 4);
+        for s in ["a", "b"] {
+            assert!(dir.path().join(format!("t/session={s}/part-00000.parquet")).is_file());
+        }
+    }
 }

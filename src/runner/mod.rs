@@ -1136,6 +1136,16 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
             id: root.id.clone(),
             source,
         })?;
+        // The session is complete: write its files' footers now, so that their buffered row
+        // groups do not stay in memory for the rest of the pass.
+        for r in running.iter_mut() {
+            if let Some(w) = r.writer.as_mut() {
+                w.close_session(&session).map_err(|source| RunError::Table {
+                    id: r.node.id.clone(),
+                    source,
+                })?;
+            }
+        }
     }
     task.finish(&format!("{total} frames"));
     let seconds = start.elapsed().as_secs_f64();

@@ -8,7 +8,7 @@
 //!   camera has the same orientation and its optical centre at colour + [`DEPTH_OFFSET_M`].
 //! * **Cameras.** Ideal pinholes with the Kinect v2 intrinsics [`COLOR_INTRINSICS`] and
 //!   [`DEPTH_INTRINSICS`] (pixel centres at integer coordinates, no distortion).
-//! * **Front row.** A fruiting wall whose mean plane lies at z = 1.08–1.36 m (drawn per
+//! * **Front row.** A fruiting wall whose mean plane lies at z = 1.19–1.31 m (drawn per
 //!   session), leaning slightly (z changes with y), undulating along x and drifting ±0.14–0.24 m
 //!   over 4–8 m of row: the platform's distance to the wall varies along and between sessions,
 //!   so part of the wall lies beyond the arm's reach toward the wall (d2), and the wider view of a
@@ -886,7 +886,7 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         ambient: 0.3 + 0.35 * (1.0 - strength),
         exposure_ev: d.range(-0.3, 0.3),
     };
-    let wall_z = d.range(1.08, 1.36);
+    let wall_z = d.range(1.19, 1.31);
     // Rows 3.5–4.35 m apart: the next row's wall lies beyond the Kinect's 4.5 m depth range (its
     // apples are seen in colour, without depth).
     let next_z = d.range(4.7, 5.2);
@@ -1023,7 +1023,7 @@ mod tests {
         assert_eq!(a.leaves, b.leaves);
         assert_eq!(a.apples, b.apples);
         assert_eq!(a.cylinders, b.cylinders);
-        assert!((1.08..=1.36).contains(&a.wall_z_m));
+        assert!((1.19..=1.31).contains(&a.wall_z_m));
         assert!((0.14..=0.24).contains(&a.wall_drift_m));
         assert!((4.7..=5.2).contains(&a.next_row_z_m));
         let el = a.light.sun_elevation_deg;
