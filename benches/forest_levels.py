@@ -7,7 +7,8 @@ What it does
     features: the defaults reachflow's forest follows) on
 
     * the 800 train candidates (protocol B's starting set), and
-    * every candidate but the test and held-out ones (train + pool: "all the labels"),
+    * every candidate but the test and held-out ones ("all the labels": train, pool and the
+      candidates no split uses),
 
     and scores both on the held-out set (2,000 candidates outside every pool) and the test set.
     Beside them: reachflow's own forest on the same 800 rows (protocol B's round 0 in
@@ -98,7 +99,8 @@ def main() -> None:
         h, te = role["heldout"], role["test"]
         p = y[h].mean()
         out["majority"].append(max(p, 1 - p))
-        for name, rows in (("sk800", role["train"]), ("all", np.concatenate([role["train"], role["pool"]]))):
+        rest = np.setdiff1d(np.arange(len(y)), np.concatenate([h, te]))
+        for name, rows in (("sk800", role["train"]), ("all", rest)):
             rf = RandomForestClassifier(n_estimators=100, random_state=seed, n_jobs=a.n_jobs)
             rf.fit(x[rows], y[rows])
             out[f"{name}_h"].append((rf.predict(x[h]) == y[h]).mean())
@@ -111,7 +113,7 @@ def main() -> None:
             diffs.append(out["ours800_h"][-1] - out["sk800_h"][-1])
         print(f"rep {rep}: {k + 1}/{len(reps)} in {time.time() - t0:.0f} s", file=sys.stderr)
 
-    n_all = len(role["train"]) + len(role["pool"])
+    n_all = len(rest)
     print(f"# Forest levels on `{a.labels}` ({a.run}, {len(reps)} repetitions; mean ± 95 % CI, %)\n")
     print("| model | labels | held-out accuracy | test accuracy |")
     print("|---|---|---|---|")

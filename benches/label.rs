@@ -20,12 +20,12 @@ use rayon::prelude::*;
 use reachflow::arm::Oracle;
 use reachflow::arm::analytic::Pprrr;
 use reachflow::arm::corridor::{CorridorConfig, ObstacleGrid};
+use reachflow::arm::margin::MarginConfig;
 use reachflow::arm::numeric::{Dls, NumericConfig};
 use reachflow::geometry::{Intrinsics, Pose};
 use reachflow::io::image::DepthImage;
 use reachflow::sim::render::render_frame;
 use reachflow::sim::scene::{DEPTH_INTRINSICS, DEPTH_OFFSET_M, session_scene};
-use reachflow::arm::margin::MarginConfig;
 use reachflow::stages::label::{Collision, LabelOracle, OracleKind, label_one, obstacle_grid};
 
 const ARM_T: [f64; 3] = [0.76, 0.44, 0.485];

@@ -380,8 +380,14 @@ mod tests {
                     n += 1;
                     let (d, _) = super::super::tip_error(a.chain(), &q, t);
                     assert!(d < 1e-9, "{t:?}");
-                    assert!(m.narrowed(a.chain()).unwrap().within_limits(&q, 1e-9), "{t:?}");
-                    assert!(wrist_forward_m(a.chain(), &q).unwrap() >= 0.1 - 1e-9, "{t:?}");
+                    assert!(
+                        m.narrowed(a.chain()).unwrap().within_limits(&q, 1e-9),
+                        "{t:?}"
+                    );
+                    assert!(
+                        wrist_forward_m(a.chain(), &q).unwrap() >= 0.1 - 1e-9,
+                        "{t:?}"
+                    );
                     assert!(a.solve(t).is_ok(), "{t:?}");
                 }
             }

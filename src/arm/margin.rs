@@ -138,7 +138,13 @@ mod tests {
         let w = wrist_forward_m(&arm, &[0.3, 0.2, 0.0, 0.0, 0.0]).unwrap();
         assert!((w - 0.80).abs() < 1e-12, "{w}");
         // Link 1 up at 80°, link 2 folded back to 170°: the wrist is behind the shoulder.
-        let q = [0.3, 0.2, 80f64.to_radians(), 90f64.to_radians(), -170f64.to_radians()];
+        let q = [
+            0.3,
+            0.2,
+            80f64.to_radians(),
+            90f64.to_radians(),
+            -170f64.to_radians(),
+        ];
         let w = wrist_forward_m(&arm, &q).unwrap();
         let want = 0.42 * 80f64.to_radians().cos() + 0.38 * 170f64.to_radians().cos();
         assert!((w - want).abs() < 1e-12 && w < 0.0, "{w} {want}");

@@ -136,8 +136,9 @@ impl Dls {
     fn clear(&self, q: &[f64]) -> bool {
         match self.wrist_clearance_m {
             None => true,
-            Some(c) => crate::arm::margin::wrist_forward_m(&self.chain, q)
-                .is_none_or(|w| w >= c - 1e-9),
+            Some(c) => {
+                crate::arm::margin::wrist_forward_m(&self.chain, q).is_none_or(|w| w >= c - 1e-9)
+            }
         }
     }
 

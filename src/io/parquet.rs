@@ -362,7 +362,11 @@ mod tests {
         assert!(e.contains("after its file was closed"), "{e}");
         assert_eq!(w.finish().unwrap(), 4);
         for s in ["a", "b"] {
-            assert!(dir.path().join(format!("t/session={s}/part-00000.parquet")).is_file());
+            assert!(
+                dir.path()
+                    .join(format!("t/session={s}/part-00000.parquet"))
+                    .is_file()
+            );
         }
     }
 }

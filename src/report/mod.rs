@@ -458,9 +458,7 @@ fn side_by_side(data: &RunData<'_>, ids: &[&str]) -> Result<Option<Section>, Str
         let majority = if data.has_table(&format!("{id}_claims"), &["claim"]) {
             data.query(
                 "the majority baseline",
-                &format!(
-                    "SELECT ours_mean FROM \"{id}_claims\" WHERE claim = 'majority_baseline'"
-                ),
+                &format!("SELECT ours_mean FROM \"{id}_claims\" WHERE claim = 'majority_baseline'"),
             )?
             .iter()
             .find(|b| b.num_rows() > 0)

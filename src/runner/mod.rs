@@ -1140,10 +1140,11 @@ fn run_frame_group(cx: &mut Ctx<'_>, first: &Node, group: Vec<&Node>) -> Result<
         // groups do not stay in memory for the rest of the pass.
         for r in running.iter_mut() {
             if let Some(w) = r.writer.as_mut() {
-                w.close_session(&session).map_err(|source| RunError::Table {
-                    id: r.node.id.clone(),
-                    source,
-                })?;
+                w.close_session(&session)
+                    .map_err(|source| RunError::Table {
+                        id: r.node.id.clone(),
+                        source,
+                    })?;
             }
         }
     }

@@ -465,8 +465,7 @@ impl RowSpec {
         self.z0
             + self.undulation_amp
                 * (std::f64::consts::TAU * x / self.undulation_len + self.undulation_phase).sin()
-            + self.drift_amp
-                * (std::f64::consts::TAU * x / self.drift_len + self.drift_phase).sin()
+            + self.drift_amp * (std::f64::consts::TAU * x / self.drift_len + self.drift_phase).sin()
             + self.lean * y
     }
 }

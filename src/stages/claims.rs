@@ -422,7 +422,11 @@ mod tests {
         let cols = table(&cells(0.02), &all);
         let verdicts = column(&cols, 10);
         assert_eq!(verdicts[0], "does not hold");
-        assert!(column(&cols, 11)[0].starts_with("ours 2.0"), "{:?}", column(&cols, 11));
+        assert!(
+            column(&cols, 11)[0].starts_with("ours 2.0"),
+            "{:?}",
+            column(&cols, 11)
+        );
         // No protocol A: no rows.
         assert_eq!(table(&Cells::new(), &all)[0].len(), 0);
     }

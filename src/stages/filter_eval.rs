@@ -30,12 +30,12 @@ use serde::{Deserialize, Serialize};
 use super::active_learning::StrategyName;
 use super::cols::{f64_opt, strs, u32s};
 use super::label::{Collision, DEFAULT_URDF, LabelOracle, OracleKind};
-use crate::arm::margin::MarginConfig;
 use super::learn_input::{
     Candidates, check_inputs, default_features, default_heldout, default_labelled,
     default_repetitions, default_seed, default_test_fraction, default_trees,
 };
 use super::{InputTable, SchemaProblem, TableDecl};
+use crate::arm::margin::MarginConfig;
 use crate::arm::numeric::NumericConfig;
 use crate::learn::committee::CommitteeConfig;
 use crate::learn::forest::{Forest, ForestConfig};
