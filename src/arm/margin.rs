@@ -75,14 +75,22 @@ impl MarginConfig {
     pub fn narrowed(&self, chain: &Chain) -> Result<Chain, String> {
         let mut out = chain.clone();
         for j in &mut out.joints {
-            let m = match j.kind {
-                JointKind::Revolute => self.joint_margin_deg.to_radians(),
-                JointKind::Prismatic => self.travel_margin_m,
+            let (m, key, shown) = match j.kind {
+                JointKind::Revolute => (
+                    self.joint_margin_deg.to_radians(),
+                    "joint_margin_deg",
+                    format!("{}°", self.joint_margin_deg),
+                ),
+                JointKind::Prismatic => (
+                    self.travel_margin_m,
+                    "travel_margin_m",
+                    format!("{} m", self.travel_margin_m),
+                ),
             };
-            if !(j.upper - j.lower > 2.0 * m) {
+            if !m.is_finite() || j.upper - j.lower <= 2.0 * m {
                 return Err(format!(
-                    "joint `{}` ranges over [{}, {}]: a margin of {m} on both sides leaves \
-                     nothing (lower `margin.joint_margin_deg` / `margin.travel_margin_m`)",
+                    "joint `{}` ranges over [{}, {}]: a margin of {shown} on both sides leaves \
+                     nothing (lower `margin.{key}`)",
                     j.name, j.lower, j.upper
                 ));
             }

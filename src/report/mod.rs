@@ -407,9 +407,9 @@ fn claims_section(data: &RunData<'_>, id: &str) -> Result<Section, String> {
     )?;
     Ok(Section {
         title: format!("Claims of the paper (`{id}`, labels {labels})"),
-        intro: "Each claim of the paper tested on protocol A's held-out accuracy (2,000 \
-                candidates outside every pool), in points: our mean with its 95 % t interval \
-                over the paired seeds, the paired Wilcoxon signed-rank p and Holm's adjustment \
+        intro: "Each claim of the paper tested on protocol A's held-out set (candidates \
+                outside every pool), in points of accuracy or in %: our mean with its 95 % t \
+                interval over the paired seeds, the paired Wilcoxon signed-rank p and Holm's adjustment \
                 over the table's tests, and the verdict."
             .into(),
         items: vec![Item::Table {

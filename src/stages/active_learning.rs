@@ -705,8 +705,7 @@ impl ActiveLearningConfig {
                 let at = d
                     .curve
                     .iter()
-                    .filter(|p| p.queries <= b && p.heldout.is_some())
-                    .next_back();
+                    .rfind(|p| p.queries <= b && p.heldout.is_some());
                 if let Some(m) = at.and_then(|p| p.heldout) {
                     cells
                         .entry((d.task.strategy, d.task.init, b))

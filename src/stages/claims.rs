@@ -1,8 +1,9 @@
 //! `<id>_claims` of an `active_learning` experiment: the paper's claims, tested one by one.
 //!
 //! One row per claim of the paper (PAKDD 2026) that the experiment can test, on **held-out
-//! accuracy** (2,000 candidates outside every pool, so differences are not 0.5-point steps of a
-//! 200-row test set) of protocol A, in percentage points:
+//! accuracy** of protocol A (the held-out candidates lie outside every pool; orchard.yaml has
+//! 2,000, so differences are not the 0.5-point steps of a 200-row test set), in percentage
+//! points or in %:
 //!
 //! | claim | the paper | ours |
 //! |---|---|---|

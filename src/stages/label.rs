@@ -370,6 +370,20 @@ impl LabelConfig {
                 ),
             });
         }
+        // The arm alone first, so that a bad URDF is reported at `urdf` and a margin that
+        // leaves a joint no range at `margin`.
+        let plain = MarginConfig::default();
+        LabelOracle::load(
+            &self.urdf,
+            self.oracle,
+            &self.numeric,
+            Collision::Corridor,
+            &plain,
+        )
+        .map_err(|message| SchemaProblem {
+            field: Some("urdf"),
+            message,
+        })?;
         LabelOracle::load(
             &self.urdf,
             self.oracle,
@@ -378,11 +392,7 @@ impl LabelConfig {
             &self.margin,
         )
         .map_err(|message| SchemaProblem {
-            field: Some(if message.contains("margin") {
-                "margin"
-            } else {
-                "urdf"
-            }),
+            field: Some("margin"),
             message,
         })?;
         Ok(vec![TableDecl::by_session(id, fields())])
