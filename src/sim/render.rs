@@ -1449,8 +1449,9 @@ mod tests {
              partly occluded {occluded}; next-row GT {next}"
         );
         assert!(ok as f64 >= 0.9 * tested as f64, "{ok}/{tested}");
-        // Scene v3 (thinned fruit on the fruiting face): about 30–40 a frame.
-        assert!((15.0..=45.0).contains(&mean), "{mean}");
+        // Thinned fruit on the fruiting face, the wall 1.0–1.5 m away (its view wider the
+        // farther it is): about 35–50 a frame.
+        assert!((20.0..=60.0).contains(&mean), "{mean}");
         assert!(occluded > 10);
         assert!(next > 0);
     }

@@ -12,6 +12,7 @@ const STAGES: &str = "stages:
   - {id: points, kind: project, inputs: [candidates]}
   - {id: features, kind: featurize, inputs: [points]}
   - {id: labels, kind: label, inputs: [points], urdf: URDF}
+  - {id: labels_corridor, kind: label, inputs: [points], urdf: URDF, collision: corridor}
 ";
 
 const EXPERIMENTS: &str = "experiments:
@@ -38,6 +39,17 @@ const EXPERIMENTS: &str = "experiments:
     queries: 10
     cost_sample: 10
     urdf: URDF
+  - id: al_corridor
+    kind: active_learning
+    inputs: [features, labels_corridor]
+    repetitions: 2
+    labelled: 60
+    test_fraction: 0.25
+    heldout: 20
+    trees: 20
+    strategies: [random, entropy]
+    protocols: [A]
+    protocol_a: {initial_sizes: [4, 8], budgets: [5, 10], heldout_every: 5}
 ";
 
 fn one(csv: &str) -> Vec<String> {
@@ -208,6 +220,35 @@ fn active_learning_experiments_keep_their_books_and_the_filter_applies_the_model
     }
     assert_eq!(claims[2][1], "not testable", "{c}");
     assert_eq!(claims[6][1], "reference", "{c}");
+
+    // queries/claims.sql lays both oracles' claims side by side; the corridor experiment ran
+    // two strategies only, so the comparisons with QBC and uncertainty are absent there.
+    let q = concat!(env!("CARGO_MANIFEST_DIR"), "/queries/claims.sql");
+    let t = cli(
+        d.path(),
+        &[
+            "sql",
+            "--run",
+            &run.display().to_string(),
+            "--format",
+            "csv",
+            "-f",
+            q,
+        ],
+    );
+    assert_eq!(t.code, 0, "{}", t.stderr);
+    assert!(
+        t.stdout
+            .starts_with("oracle,claim,paper,ours,ci_lo,ci_hi,holm_p,verdict")
+    );
+    let rows: Vec<&str> = t.stdout.lines().skip(1).collect();
+    let of = |o: &str| rows.iter().filter(|r| r.starts_with(o)).count();
+    assert_eq!(
+        (of("labels (margin),"), of("labels_corridor,")),
+        (7, 5),
+        "{}",
+        t.stdout
+    );
 
     // The paper's Table 1 layout: one row per initial size and budget, a cell per strategy.
     let q = concat!(env!("CARGO_MANIFEST_DIR"), "/queries/table1.sql");
