@@ -221,22 +221,20 @@ fn active_learning_experiments_keep_their_books_and_the_filter_applies_the_model
     assert_eq!(claims[2][1], "not testable", "{c}");
     assert_eq!(claims[6][1], "reference", "{c}");
 
+    // A shipped query file over this run, as CSV.
+    let shipped = |name: &str| {
+        let q = format!("{}/queries/{name}", env!("CARGO_MANIFEST_DIR"));
+        let run = run.display().to_string();
+        let t = cli(
+            d.path(),
+            &["sql", "--run", &run, "--format", "csv", "-f", &q],
+        );
+        assert_eq!(t.code, 0, "{name}: {}", t.stderr);
+        t
+    };
     // queries/claims.sql lays both oracles' claims side by side; the corridor experiment ran
     // two strategies only, so the comparisons with QBC and uncertainty are absent there.
-    let q = concat!(env!("CARGO_MANIFEST_DIR"), "/queries/claims.sql");
-    let t = cli(
-        d.path(),
-        &[
-            "sql",
-            "--run",
-            &run.display().to_string(),
-            "--format",
-            "csv",
-            "-f",
-            q,
-        ],
-    );
-    assert_eq!(t.code, 0, "{}", t.stderr);
+    let t = shipped("claims.sql");
     assert!(
         t.stdout
             .starts_with("oracle,claim,paper,ours,ci_lo,ci_hi,holm_p,verdict")
@@ -251,20 +249,7 @@ fn active_learning_experiments_keep_their_books_and_the_filter_applies_the_model
     );
 
     // The paper's Table 1 layout: one row per initial size and budget, a cell per strategy.
-    let q = concat!(env!("CARGO_MANIFEST_DIR"), "/queries/table1.sql");
-    let t = cli(
-        d.path(),
-        &[
-            "sql",
-            "--run",
-            &run.display().to_string(),
-            "--format",
-            "csv",
-            "-f",
-            q,
-        ],
-    );
-    assert_eq!(t.code, 0, "{}", t.stderr);
+    let t = shipped("table1.sql");
     let lines: Vec<&str> = t.stdout.lines().collect();
     assert_eq!(
         lines[0],
