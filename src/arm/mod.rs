@@ -64,15 +64,6 @@ impl Reason {
         Reason::BlockedCanopy,
     ];
 
-    /// Whether the arm alone rules the target out (the reasons of the paper's oracle), as
-    /// opposed to reachable or blocked by the scene.
-    pub fn is_kinematic(self) -> bool {
-        !matches!(
-            self,
-            Reason::Reachable | Reason::BlockedFruit | Reason::BlockedCanopy
-        )
-    }
-
     /// The word in the labels table.
     pub fn as_str(self) -> &'static str {
         match self {

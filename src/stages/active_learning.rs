@@ -695,11 +695,17 @@ impl ActiveLearningConfig {
     /// The paper's claims ([`super::claims`]) from protocol A's held-out results at each
     /// budget.
     fn claims(&self, done: &[Done], splits: &[Split], data: &Candidates) -> Vec<ArrayRef> {
+        // Each repetition's share of reachable held-out candidates, once.
+        let positive: Vec<f64> = splits
+            .iter()
+            .map(|s| {
+                let n = s.heldout.iter().filter(|&&i| data.y[i] == 1).count();
+                n as f64 / s.heldout.len().max(1) as f64
+            })
+            .collect();
         let mut cells = super::claims::Cells::new();
         for d in done.iter().filter(|d| d.task.protocol == ProtocolName::A) {
-            let held = &splits[d.task.rep].heldout;
-            let positive =
-                held.iter().filter(|&&i| data.y[i] == 1).count() as f64 / held.len().max(1) as f64;
+            let positive = positive[d.task.rep];
             for &b in &self.protocol_a.budgets {
                 let b = b as usize;
                 let at = d

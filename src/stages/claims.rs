@@ -311,45 +311,28 @@ pub fn table(cells: &Cells, strategies: &[StrategyName]) -> Vec<ArrayRef> {
             k += 1;
         }
     }
-    let verdict = |r: &Row| -> String {
+    let verdict = |r: &Row| -> &'static str {
         let meets = |lo: f64, hi: f64| r.s.ci_hi >= lo && r.s.ci_lo <= hi;
-        match &r.judge {
-            Judge::Fixed(v) => (*v).into(),
+        let holds = match &r.judge {
+            Judge::Fixed(v) => return v,
             Judge::Positive(range) => {
-                let sig = r.holm.is_some_and(|p| p < 0.05) && r.s.mean > 0.0;
-                if sig && range.is_none_or(|(lo, hi)| meets(lo, hi)) {
-                    "holds".into()
-                } else {
-                    "does not hold".into()
-                }
+                r.holm.is_some_and(|p| p < 0.05)
+                    && r.s.mean > 0.0
+                    && range.is_none_or(|(lo, hi)| meets(lo, hi))
             }
-            Judge::Level(lo, hi) => if meets(*lo, *hi) {
-                "holds"
-            } else {
-                "does not hold"
-            }
-            .into(),
-            Judge::AllWithin(lo, hi, means) => if means.iter().all(|m| m >= lo && m <= hi) {
-                "holds"
-            } else {
-                "does not hold"
-            }
-            .into(),
-        }
+            Judge::Level(lo, hi) => meets(*lo, *hi),
+            Judge::AllWithin(lo, hi, means) => means.iter().all(|m| m >= lo && m <= hi),
+        };
+        if holds { "holds" } else { "does not hold" }
     };
-    let verdicts: Vec<String> = rows.iter().map(verdict).collect();
-    let notes: Vec<String> = rows
-        .iter()
-        .map(|r| {
-            let ours = fmt_ci(&r.s);
-            if r.note.is_empty() {
-                format!("ours {ours}")
-            } else {
-                format!("ours {ours}; {}", r.note)
-            }
-        })
-        .collect();
-    let idx: Vec<usize> = (0..rows.len()).collect();
+    for r in rows.iter_mut() {
+        let ours = format!("ours {}", fmt_ci(&r.s));
+        r.note = if r.note.is_empty() {
+            ours
+        } else {
+            format!("{ours}; {}", r.note)
+        };
+    }
     vec![
         strs(&rows, |r| r.claim),
         strs(&rows, |r| r.statement),
@@ -361,8 +344,8 @@ pub fn table(cells: &Cells, strategies: &[StrategyName]) -> Vec<ArrayRef> {
         u32s(&rows, |r| r.s.n as u32),
         f64_opt(&rows, |r| r.p),
         f64_opt(&rows, |r| r.holm),
-        strs(&idx, |i| verdicts[*i].as_str()),
-        strs(&idx, |i| notes[*i].as_str()),
+        strs(&rows, |r| verdict(r)),
+        strs(&rows, |r| r.note.as_str()),
     ]
 }
 
