@@ -23,7 +23,7 @@ use reachflow::arm::corridor::{CorridorConfig, ObstacleGrid};
 use reachflow::arm::margin::MarginConfig;
 use reachflow::arm::numeric::{Dls, NumericConfig};
 use reachflow::geometry::{Intrinsics, Pose};
-use reachflow::io::image::DepthImage;
+use reachflow::image::DepthImage;
 use reachflow::sim::render::render_frame;
 use reachflow::sim::scene::{DEPTH_INTRINSICS, DEPTH_OFFSET_M, session_scene};
 use reachflow::stages::label::{Collision, LabelOracle, OracleKind, label_one, obstacle_grid};

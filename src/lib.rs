@@ -10,13 +10,17 @@ pub mod arm;
 pub mod cli;
 pub mod config;
 pub mod geometry;
+pub mod image;
 pub mod io;
 pub mod learn;
+pub mod plot;
 pub mod report;
 pub mod runner;
 pub mod sim;
 pub mod sql;
 pub mod stages;
+pub mod store;
+pub mod table;
 pub mod vision;
 
 /// reachflow's version, recorded in every manifest.

@@ -273,7 +273,7 @@ pub fn draw(
     title: &str,
     dir: &Path,
 ) -> Result<(), String> {
-    crate::report::ensure_font();
+    crate::plot::ensure_font();
     let png = dir.join(format!("{}.png", view.name));
     let svg = dir.join(format!("{}.svg", view.name));
     draw_on(

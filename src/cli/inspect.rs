@@ -71,7 +71,7 @@ pub fn run(file: &Path) -> Result<i32> {
     // Message-level damage (a colour, depth, calibration or tf message whose CDR does not
     // decode) is only visible to the ROS 2 reader: ask it too, with the default topics.
     let opts = crate::io::mcap_reader::ReadOptions {
-        topics: crate::stages::mcap::Topics::default(),
+        topics: crate::io::mcap_reader::Topics::default(),
         mode: Mode::Recover,
         sync_tolerance_ms: 20.0,
     };

@@ -545,7 +545,7 @@ fn default_run_dir() -> Result<PathBuf> {
     let mut best: Option<(std::time::SystemTime, PathBuf)> = None;
     if let Ok(rd) = std::fs::read_dir("runs") {
         for e in rd.flatten() {
-            let m = e.path().join(crate::runner::manifest::FILE_NAME);
+            let m = e.path().join(crate::store::manifest::FILE_NAME);
             if let Ok(t) = std::fs::metadata(&m).and_then(|md| md.modified())
                 && best.as_ref().is_none_or(|(bt, _)| t > *bt)
             {
@@ -603,8 +603,8 @@ fn run_dir_of(run: &Path) -> Result<PathBuf> {
     )
 }
 
-fn read_manifest(run_dir: &Path) -> Result<crate::runner::manifest::Manifest> {
-    crate::runner::manifest::Manifest::read(run_dir)
+fn read_manifest(run_dir: &Path) -> Result<crate::store::manifest::Manifest> {
+    crate::store::manifest::Manifest::read(run_dir)
         .map_err(|e| anyhow!(e))?
         .ok_or_else(|| {
             UsageError(format!(

@@ -1,7 +1,7 @@
 //! Pipeline files: parse, check and resolve a `pipelines/*.yaml` into a [`Pipeline`].
 //!
 //! A pipeline file has `name`, `run_dir`, `sources`, `stages`, `experiments` and an optional
-//! `report` section ([`crate::report::ReportConfig`]). Loading never
+//! `report` section ([`report::ReportConfig`]). Loading never
 //! stops at the first problem: YAML positions come from [`yaml`], field checks from JSON Schemas
 //! generated from the config structs ([`schema`]), then ids, inputs, cycles and the column
 //! schemas each stage declares from its inputs are checked. Every problem carries
@@ -9,6 +9,7 @@
 //! ready to run: typed configs, topological order, declared output tables.
 
 pub mod diag;
+pub mod report;
 pub mod schema;
 pub mod yaml;
 
@@ -85,7 +86,7 @@ pub struct Pipeline {
     /// Sources and stages, every node after its inputs.
     pub nodes: Vec<Node>,
     /// The `report:` section, if the file has one.
-    pub report: Option<crate::report::ReportConfig>,
+    pub report: Option<report::ReportConfig>,
 }
 
 impl Pipeline {
@@ -129,7 +130,7 @@ fn top_schema() -> Value {
             "sources": {"type": "array", "items": {"type": "object"}},
             "stages": {"type": "array", "items": {"type": "object"}},
             "experiments": {"type": "array", "items": {"type": "object"}},
-            "report": crate::report::config::schema(),
+            "report": report::schema(),
         }
     })
 }
@@ -225,16 +226,6 @@ struct Item {
     config: NodeConfig,
 }
 
-/// Why `path`, which is not a file, cannot be read as one: "is a folder, not a file" or "does not
-/// exist", for messages about a file a pipeline names.
-pub fn not_a_file(path: &str) -> &'static str {
-    if Path::new(path).is_dir() {
-        "is a folder, not a file"
-    } else {
-        "does not exist"
-    }
-}
-
 /// Validate pipeline `text` (from `path`, used in messages and for nothing else).
 pub fn parse(path: &Path, text: &str) -> Result<Pipeline, ConfigError> {
     let mut diags = Diagnostics::new(path);
@@ -308,7 +299,7 @@ pub fn parse(path: &Path, text: &str) -> Result<Pipeline, ConfigError> {
     // The schema check above has already reported any problem with `report:`.
     let report = doc
         .get("report")
-        .and_then(|v| serde_json::from_value::<crate::report::ReportConfig>(v.clone()).ok());
+        .and_then(|v| serde_json::from_value::<report::ReportConfig>(v.clone()).ok());
     if !diags.is_empty() {
         return Err(ConfigError::Invalid(diags.sorted()));
     }

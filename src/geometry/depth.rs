@@ -5,7 +5,7 @@
 //! the convention of CameraInfo's `cx`, `cy`.
 
 use super::{Intrinsics, Pose};
-use crate::io::image::DepthImage;
+use crate::image::DepthImage;
 
 /// How a colour pixel is mapped to a depth pixel.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use regex::Regex;
 
-use super::image::{DepthImage, RgbImage};
+use crate::image::{DepthImage, RgbImage};
 use super::ros2::{CameraInfo, Header, Image, MsgType, TfMessage, Time, TransformStamped};
 use super::ros2_writer::{Ros2Writer, Ros2WriterOptions};
 
@@ -289,7 +289,7 @@ pub fn write_bmp(path: &Path, img: &RgbImage) -> Result<(), String> {
 /// Read a 16-bit greyscale depth PNG (mm).
 pub fn read_depth_png(path: &Path) -> Result<DepthImage, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-    super::image::decode_depth_compressed("16UC1; png", &bytes)
+    crate::image::decode_depth_compressed("16UC1; png", &bytes)
         .map_err(|e| format!("{}: {e}", path.display()))
 }
 
@@ -335,7 +335,7 @@ pub fn import(
     // the second replacing the first: refuse before writing anything.
     let mut names: BTreeMap<String, &str> = BTreeMap::new();
     for s in &list {
-        let name = crate::io::parquet::safe_partition_value(&s.name);
+        let name = crate::table::safe_partition_value(&s.name);
         if let Some(earlier) = names.insert(name.clone(), &s.name) {
             return Err(format!(
                 "sessions `{earlier}` and `{}` would both be written to {}: rename one of their \
@@ -349,7 +349,7 @@ pub fn import(
         .map_err(|e| format!("cannot create {}: {e}", out_dir.display()))?;
     let mut out = Vec::new();
     for s in list {
-        let name = crate::io::parquet::safe_partition_value(&s.name);
+        let name = crate::table::safe_partition_value(&s.name);
         let path = out_dir.join(format!("{name}.mcap"));
         let tmp = out_dir.join(format!(".{name}.mcap.tmp"));
         let (frames, unpaired) =

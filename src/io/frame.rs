@@ -7,7 +7,7 @@
 use std::sync::Arc;
 
 use super::cdr::CdrError;
-use super::image::{self, DepthImage, ImageError, RgbImage};
+use crate::image::{self, DepthImage, ImageError, RgbImage};
 use super::mcap_reader::RawFrame;
 use super::ros2::{self, MsgType};
 

@@ -15,7 +15,8 @@ use thiserror::Error;
 
 use super::mcap_scan::{self, Event, Mode, WalkError, WalkReport};
 use super::ros2::{self, MsgType};
-use crate::stages::mcap::Topics;
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
 
 /// How to read a session.
 #[derive(Debug, Clone)]
@@ -121,6 +122,46 @@ pub struct MsgMeta {
     pub bytes: u64,
     /// The ROS message type.
     pub msg_type: MsgType,
+}
+
+/// Topics per role. Each role lists accepted topics in order of preference.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct Topics {
+    /// Colour images: sensor_msgs/CompressedImage (JPEG/PNG) or sensor_msgs/Image (bgr8/rgb8).
+    #[schemars(length(min = 1))]
+    pub rgb: Vec<String>,
+    /// Depth images: sensor_msgs/Image 16UC1 (mm), 32FC1 (m), or CompressedImage `16UC1; png compressed`.
+    #[schemars(length(min = 1))]
+    pub depth: Vec<String>,
+    /// Colour camera calibration (sensor_msgs/CameraInfo).
+    pub rgb_info: Vec<String>,
+    /// Depth camera calibration (sensor_msgs/CameraInfo).
+    pub depth_info: Vec<String>,
+    /// Static transforms (tf2_msgs/TFMessage), for `arm_base` → colour optical frame.
+    pub tf: Vec<String>,
+    /// Simulator ground truth (JSON, one message per colour frame); absent in real bags.
+    pub ground_truth: Vec<String>,
+}
+
+impl Default for Topics {
+    fn default() -> Self {
+        let v = |s: &[&str]| s.iter().map(|t| t.to_string()).collect();
+        Self {
+            rgb: v(&[
+                "/kinect2/hd/image_color/compressed",
+                "/kinect2/hd/image_color",
+            ]),
+            depth: v(&[
+                "/kinect2/sd/image_depth",
+                "/kinect2/sd/image_depth/compressed",
+            ]),
+            rgb_info: v(&["/kinect2/hd/camera_info"]),
+            depth_info: v(&["/kinect2/sd/camera_info"]),
+            tf: v(&["/tf_static"]),
+            ground_truth: v(&[crate::io::ground_truth::TOPIC]),
+        }
+    }
 }
 
 pub use crate::geometry::Intrinsics;
@@ -306,7 +347,7 @@ fn image_header(t: MsgType, data: &[u8]) -> Result<ImageHeader, String> {
     match t {
         MsgType::CompressedImage => {
             let m = ros2::CompressedImage::decode(data).map_err(|e| e.to_string())?;
-            let size = super::image::compressed_size(m.data);
+            let size = crate::image::compressed_size(m.data);
             Ok(ImageHeader {
                 stamp_ns: checked_stamp(m.header.stamp)?,
                 encoding: m.format.clone(),

@@ -81,7 +81,7 @@ pub fn draw(
     marks: &[(f64, String)],
     stem: &Path,
 ) -> Result<(), String> {
-    super::ensure_font();
+    crate::plot::ensure_font();
     let png = stem.with_extension("png");
     let svg = stem.with_extension("svg");
     draw_on(

@@ -8,7 +8,7 @@ use datafusion::arrow::compute::cast;
 use datafusion::arrow::datatypes::DataType;
 use datafusion::prelude::SessionContext;
 
-use crate::runner::manifest::{Manifest, StageRecord};
+use crate::store::manifest::{Manifest, StageRecord};
 
 /// The run's tables, open for queries.
 pub struct RunData<'a> {

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use plotters::prelude::SeriesLabelPosition;
 
-use super::charts::{self, Line, Lines};
+use crate::plot::charts::{self, Line, Lines};
 use super::data::RunData;
 use super::{Figure, Item, Section};
 

@@ -11,12 +11,9 @@
 //! - `label`: the oracle's reasons ([`reasons`]);
 //! - `filter_eval`: the filter's threshold sweep and savings ([`filter`]).
 //!
-//! plotters draws text through ab_glyph, which loads no system fonts; [`ensure_font`] registers
-//! DejaVu Sans (src/report/DejaVuSans.ttf, licence beside it) as `sans-serif` once per process,
-//! so figures render the same on every machine.
+//! Figures are drawn with [`crate::plot`] (the shipped font, bars and lines).
 
-pub mod charts;
-pub mod config;
+
 pub mod curves;
 pub mod data;
 pub mod dataframe;
@@ -29,30 +26,11 @@ pub mod table1;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Once;
 
 use datafusion::arrow::array::{Array, Float64Array, StringArray, UInt32Array};
 
-pub use config::ReportConfig;
+pub use crate::config::report::ReportConfig;
 use data::{RunData, TextTable};
-
-static FONT: Once = Once::new();
-
-/// The font's bytes.
-const DEJAVU_SANS: &[u8] = include_bytes!("DejaVuSans.ttf");
-
-/// Register the shipped font as `sans-serif` (idempotent; call before drawing any text).
-pub fn ensure_font() {
-    FONT.call_once(|| {
-        // The bytes are a valid TrueType file checked into the repo; a failure would only mean
-        // text is not drawn, which the figure tests would catch.
-        let _ = plotters::style::register_font(
-            "sans-serif",
-            plotters::style::FontStyle::Normal,
-            DEJAVU_SANS,
-        );
-    });
-}
 
 /// A figure of the report: files relative to the report directory.
 #[derive(Debug, Clone, PartialEq)]
@@ -141,7 +119,7 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), String> {
 /// `run_dir/report/`, titled `title` (default `reachflow report: <pipeline>`).
 pub fn write(
     run_dir: &Path,
-    manifest: &crate::runner::manifest::Manifest,
+    manifest: &crate::store::manifest::Manifest,
     title: Option<&str>,
 ) -> Result<Written, String> {
     let out = run_dir.join("report");
@@ -422,7 +400,7 @@ fn claims_section(data: &RunData<'_>, id: &str) -> Result<Section, String> {
 /// Table 1 of every experiment beside the paper's: random, entropy and QBC test accuracy per
 /// cell, and the majority-class baseline of each experiment's labels.
 fn side_by_side(data: &RunData<'_>, ids: &[&str]) -> Result<Option<Section>, String> {
-    use crate::stages::cols::col;
+    use crate::table::cols::col;
     type Cell = BTreeMap<(u32, u32), BTreeMap<String, (f64, f64)>>;
     let mut per: Vec<(String, Cell, Option<f64>)> = Vec::new();
     for id in ids {
@@ -553,7 +531,7 @@ fn curve_figures(
     out: &Path,
     metric: Metric,
 ) -> Result<Vec<Item>, String> {
-    use crate::stages::cols::col;
+    use crate::table::cols::col;
     let mut cells: Cells = BTreeMap::new();
     for b in rows {
         let text = |name: &str| -> Result<StringArray, String> {

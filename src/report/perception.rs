@@ -9,7 +9,7 @@ use datafusion::arrow::compute::cast;
 use datafusion::arrow::datatypes::DataType;
 use plotters::prelude::SeriesLabelPosition;
 
-use super::charts::{self, Bars, Line, Lines};
+use crate::plot::charts::{self, Bars, Line, Lines};
 use super::data::RunData;
 use super::{Figure, Item, Section};
 

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use super::charts::{self, Bars};
+use crate::plot::charts::{self, Bars};
 use super::data::RunData;
 use super::{Figure, Item, Section};
 

@@ -9,7 +9,7 @@
 //! node, and a node whose cache key (version and build, config, inputs) is unchanged and whose
 //! tables exist is skipped unless `force` is set.
 
-pub mod manifest;
+
 pub mod progress;
 
 use std::collections::{BTreeMap, HashMap};
@@ -24,10 +24,10 @@ use crate::config::{Node, NodeConfig, Pipeline};
 use crate::io::frame::{self, Frame, Needs};
 use crate::io::mcap_reader::{self, RawFrame, ReadError, ReadOptions, SessionIndex};
 use crate::io::mcap_scan::Mode;
-use crate::io::parquet::{TableError, TableWriter};
+use crate::store::parquet::{TableError, TableWriter};
 use crate::stages::mcap::{FoldersSourceConfig, McapSourceConfig, OnCorrupt};
 use crate::stages::{Role, SourceConfig, StageConfig, TableDecl};
-use manifest::{Lost, LostPlace, Manifest, StageRecord, TableRecord};
+use crate::store::manifest::{self, Lost, LostPlace, Manifest, StageRecord, TableRecord};
 pub use progress::ProgressMode;
 use progress::Task;
 
@@ -194,7 +194,7 @@ impl Ctx<'_> {
                         };
                         let dir = self.run_dir().join(&table.path);
                         // A table changed on disk since it was written is made again.
-                        match crate::io::parquet::check_table(&dir, table.rows) {
+                        match crate::store::parquet::check_table(&dir, table.rows) {
                             Ok(()) => true,
                             Err(e) => {
                                 eprintln!(
@@ -644,7 +644,7 @@ fn index_all(
     }
     let mut seen: HashMap<String, &Path> = HashMap::new();
     for idx in &mut out {
-        idx.session = crate::io::parquet::safe_partition_value(&idx.session);
+        idx.session = crate::table::safe_partition_value(&idx.session);
     }
     for idx in &out {
         if let Some(prev) = seen.insert(idx.session.clone(), &idx.file) {
@@ -1199,7 +1199,7 @@ enum TableJob<'a> {
 /// The joined candidates of a learning experiment's two inputs.
 async fn learn_candidates(
     ctx: &datafusion::prelude::SessionContext,
-    inputs: &[crate::stages::InputTable],
+    inputs: &[crate::table::InputTable],
     features: &[String],
 ) -> Result<crate::stages::learn_input::Candidates, String> {
     use crate::stages::learn_input::{Candidates, check_inputs, query};
@@ -1256,13 +1256,13 @@ fn run_table(cx: &mut Ctx<'_>, n: &Node, job: TableJob<'_>) -> Result<(), RunErr
                 .map(|t| (name.clone(), (*t).clone()))
         })
         .collect();
-    let input_tables: Vec<crate::stages::InputTable> = n
+    let input_tables: Vec<crate::table::InputTable> = n
         .inputs
         .iter()
         .filter_map(|name| {
             cx.p.tables()
                 .get(name)
-                .map(|(_, t)| crate::stages::InputTable {
+                .map(|(_, t)| crate::table::InputTable {
                     name: name.clone(),
                     schema: t.schema.clone(),
                     frame_aligned: t.by_session,

@@ -25,7 +25,7 @@ use rayon::prelude::*;
 use crate::io::cdr::Endianness;
 use crate::io::folders::{Calibration, camera_info};
 use crate::io::ground_truth::{GtApple, GtFrame};
-use crate::io::image::{self, RgbImage};
+use crate::image::{self, RgbImage};
 use crate::io::ros2::{CompressedImage, Header, Image, MsgType, TfMessage, Time, TransformStamped};
 use crate::io::ros2_writer::{Ros2Writer, Ros2WriterOptions};
 

@@ -2,7 +2,7 @@
 //! drift sideways from frame to frame (the platform moving along the row), a sky band with no
 //! depth, and sparse depth dropouts. Cheap to render, so recording is bounded by JPEG encoding.
 
-use crate::io::image::RgbImage;
+use crate::image::RgbImage;
 
 struct Target {
     /// Centre in normalised image coordinates at frame 0.

@@ -18,7 +18,7 @@ use datafusion::logical_expr::LogicalPlan;
 use datafusion::prelude::SessionContext;
 use thiserror::Error;
 
-use crate::runner::manifest::{Manifest, TableRecord};
+use crate::store::manifest::{Manifest, TableRecord};
 
 /// Why a query failed.
 #[derive(Debug, Error)]
@@ -78,7 +78,7 @@ pub async fn register(
             dir.display()
         ))
     })?;
-    crate::io::parquet::check_table(&dir, t.rows).map_err(|e| {
+    crate::store::parquet::check_table(&dir, t.rows).map_err(|e| {
         SqlError::Run(format!(
             "table `{name}` is damaged: {e}; re-run the pipeline to write it again"
         ))

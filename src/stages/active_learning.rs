@@ -26,7 +26,7 @@ use rayon::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::cols::{bools, f64_opt, f64s, strs, u32_opt, u32s, u64s};
+use crate::table::cols::{bools, f64_opt, f64s, strs, u32_opt, u32s, u64s};
 use super::learn_input::{
     Candidates, check_inputs, default_features, default_heldout, default_labelled,
     default_repetitions, default_seed, default_test_fraction, default_trees,

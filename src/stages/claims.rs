@@ -26,7 +26,7 @@ use datafusion::arrow::array::ArrayRef;
 use datafusion::arrow::datatypes::{DataType, Field};
 
 use super::active_learning::StrategyName;
-use super::cols::{f64_opt, strs, u32s};
+use crate::table::cols::{f64_opt, strs, u32s};
 use crate::learn::stats;
 
 /// The claims table's columns.

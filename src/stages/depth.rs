@@ -13,7 +13,7 @@ use datafusion::arrow::datatypes::{DataType, Field, SchemaRef};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::cols::{candidate_id, col, f64_opt, f64s, strs, u32s, u64s};
+use crate::table::cols::{candidate_id, col, f64_opt, f64s, strs, u32s, u64s};
 use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, TableDecl};
 use crate::geometry::Pose;
 use crate::geometry::depth::{self, Mapping, PatchParams};
@@ -285,7 +285,7 @@ impl FrameStage for DepthConfig {
         let p = self.params();
         let frame = col::<UInt32Array>(dets, "frame")?;
         let det = col::<UInt32Array>(dets, "det")?;
-        let bx = super::cols::box_columns(dets)?;
+        let bx = crate::table::cols::box_columns(dets)?;
         let conf = col::<Float64Array>(dets, "confidence")?;
         let class = col::<StringArray>(dets, "class")?;
         let mut rows = Vec::with_capacity(dets.num_rows());

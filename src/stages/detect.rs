@@ -18,7 +18,7 @@ use rayon::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::cols::{f64s, strs, u32s};
+use crate::table::cols::{f64s, strs, u32s};
 use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, TableDecl};
 use crate::io::frame::Needs;
 use crate::vision::Detection;
@@ -328,7 +328,7 @@ impl DetectConfig {
                     message: format!(
                         "model file `{model}` {} (paths are relative to the \
                          working directory)",
-                        crate::config::not_a_file(model)
+                        crate::stages::not_a_file(model)
                     ),
                 });
             }
@@ -539,7 +539,7 @@ struct Scratches {
 /// (a resized stream would misregister).
 fn depth_passes(
     dets: Vec<Detection>,
-    (img, depth): (&crate::io::image::RgbImage, &crate::io::image::DepthImage),
+    (img, depth): (&crate::image::RgbImage, &crate::image::DepthImage),
     calib: &crate::geometry::SessionCalib,
     p: &ColorParams,
     passes: &DepthPasses<'_>,

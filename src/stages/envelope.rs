@@ -109,7 +109,7 @@ impl EnvelopeConfig {
             return Err(format!(
                 "URDF file `{}` {} (paths are relative to the working directory)",
                 self.urdf,
-                crate::config::not_a_file(&self.urdf)
+                crate::stages::not_a_file(&self.urdf)
             ));
         }
         let chain = Chain::from_urdf_file(Path::new(&self.urdf)).map_err(|e| e.to_string())?;

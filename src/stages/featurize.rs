@@ -14,7 +14,7 @@ use datafusion::arrow::datatypes::{DataType, Field, SchemaRef};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::cols::{col, f64s, opt_f64, strs, u32s, u64s};
+use crate::table::cols::{col, f64s, opt_f64, strs, u32s, u64s};
 use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, TableDecl};
 use crate::io::frame::Needs;
 
@@ -137,7 +137,7 @@ impl FrameStage for FeaturizeConfig {
         let det = col::<UInt32Array>(pts, "det")?;
         let id = col::<UInt64Array>(pts, "candidate_id")?;
         let conf = col::<Float64Array>(pts, "confidence")?;
-        let b = super::cols::box_columns(pts)?;
+        let b = crate::table::cols::box_columns(pts)?;
         let sigma = col::<Float64Array>(pts, "sigma_z_m2")?;
         let dl = col::<Float64Array>(pts, "d_local")?;
         let status = col::<StringArray>(pts, "status")?;

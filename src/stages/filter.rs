@@ -18,7 +18,7 @@ use datafusion::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::cols::col;
+use crate::table::cols::col;
 use super::learn_input::default_features;
 use super::{InputTable, SchemaProblem, TableDecl};
 use crate::learn::forest::Forest;
@@ -56,7 +56,7 @@ impl FilterConfig {
                 "model file `{}` {} (paths are relative to the working directory; a \
                  filter_eval experiment writes <run>/_models/<id>.json)",
                 self.model,
-                crate::config::not_a_file(&self.model)
+                crate::stages::not_a_file(&self.model)
             ));
         }
         let f = Forest::load(Path::new(&self.model)).map_err(|e| e.to_string())?;

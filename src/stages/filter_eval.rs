@@ -28,7 +28,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use super::active_learning::StrategyName;
-use super::cols::{f64_opt, strs, u32s};
+use crate::table::cols::{f64_opt, strs, u32s};
 use super::label::{Collision, DEFAULT_URDF, LabelOracle, OracleKind};
 use super::learn_input::{
     Candidates, check_inputs, default_features, default_heldout, default_labelled,

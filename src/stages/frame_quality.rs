@@ -190,7 +190,7 @@ struct Row {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::image::DepthImage;
+    use crate::image::DepthImage;
 
     #[test]
     fn counts_valid_depth_and_takes_the_median() {

@@ -29,7 +29,7 @@ use datafusion::arrow::datatypes::{DataType, Field, SchemaRef};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::cols::{bools, col, f64_opt, f64s, opt_f64, strs, u32s, u64s};
+use crate::table::cols::{bools, col, f64_opt, f64s, opt_f64, strs, u32s, u64s};
 use super::project::{ArmTransform, identity_q, paper_t};
 use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, TableDecl};
 use crate::arm::analytic::Pprrr;
@@ -366,7 +366,7 @@ impl LabelConfig {
                     "URDF file `{}` {} (paths are relative to the working \
                      directory; the reference arm is {DEFAULT_URDF})",
                     self.urdf,
-                    crate::config::not_a_file(&self.urdf)
+                    crate::stages::not_a_file(&self.urdf)
                 ),
             });
         }
@@ -551,7 +551,7 @@ fn corridor_rects(
 /// every `stride`-th valid depth pixel, back-projected with the depth intrinsics `k` and moved by
 /// `arm_from_depth`, kept when inside the box spanned by the targets' corridors.
 pub fn obstacle_grid(
-    depth: &crate::io::image::DepthImage,
+    depth: &crate::image::DepthImage,
     arm_from_depth: &Pose,
     k: &crate::geometry::Intrinsics,
     targets: &[[f64; 3]],
@@ -827,7 +827,7 @@ impl FrameStage for LabelStage {
 mod tests {
     use super::*;
     use crate::geometry::Intrinsics;
-    use crate::io::image::DepthImage;
+    use crate::image::DepthImage;
 
     #[test]
     fn the_fast_depth_transform_matches_the_pose() {

@@ -12,7 +12,7 @@ use std::collections::HashSet;
 use datafusion::arrow::array::{Array, BooleanArray, Float64Array, RecordBatch, UInt64Array};
 use datafusion::arrow::datatypes::DataType;
 
-use super::cols::col;
+use crate::table::cols::col;
 use super::{InputTable, SchemaProblem};
 
 /// The default `features` list of a learning config: the featurize stage's 9 columns.

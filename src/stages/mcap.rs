@@ -6,6 +6,7 @@
 //! `<id>_unpaired` (every colour or depth message left without a partner). Reading lives in
 //! [`crate::io::mcap_reader`]; this file owns the config and the table schemas.
 
+pub use crate::io::mcap_reader::Topics;
 use datafusion::arrow::datatypes::{DataType, Field};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -56,46 +57,6 @@ pub enum OnCorrupt {
     Fail,
     /// Keep every intact message, count what was lost, finish with exit code 3.
     Recover,
-}
-
-/// Topics per role. Each role lists accepted topics in order of preference.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields, default)]
-pub struct Topics {
-    /// Colour images: sensor_msgs/CompressedImage (JPEG/PNG) or sensor_msgs/Image (bgr8/rgb8).
-    #[schemars(length(min = 1))]
-    pub rgb: Vec<String>,
-    /// Depth images: sensor_msgs/Image 16UC1 (mm), 32FC1 (m), or CompressedImage `16UC1; png compressed`.
-    #[schemars(length(min = 1))]
-    pub depth: Vec<String>,
-    /// Colour camera calibration (sensor_msgs/CameraInfo).
-    pub rgb_info: Vec<String>,
-    /// Depth camera calibration (sensor_msgs/CameraInfo).
-    pub depth_info: Vec<String>,
-    /// Static transforms (tf2_msgs/TFMessage), for `arm_base` → colour optical frame.
-    pub tf: Vec<String>,
-    /// Simulator ground truth (JSON, one message per colour frame); absent in real bags.
-    pub ground_truth: Vec<String>,
-}
-
-impl Default for Topics {
-    fn default() -> Self {
-        let v = |s: &[&str]| s.iter().map(|t| t.to_string()).collect();
-        Self {
-            rgb: v(&[
-                "/kinect2/hd/image_color/compressed",
-                "/kinect2/hd/image_color",
-            ]),
-            depth: v(&[
-                "/kinect2/sd/image_depth",
-                "/kinect2/sd/image_depth/compressed",
-            ]),
-            rgb_info: v(&["/kinect2/hd/camera_info"]),
-            depth_info: v(&["/kinect2/sd/camera_info"]),
-            tf: v(&["/tf_static"]),
-            ground_truth: v(&[crate::io::ground_truth::TOPIC]),
-        }
-    }
 }
 
 /// Built-in data: sessions recorded by reachflow itself when the `paths` match no file.

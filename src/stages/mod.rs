@@ -7,7 +7,6 @@
 
 pub mod active_learning;
 pub mod claims;
-pub mod cols;
 pub mod depth;
 pub mod detect;
 pub mod envelope;
@@ -25,9 +24,10 @@ pub mod previews;
 pub mod project;
 pub mod sql;
 
-use std::sync::Arc;
 
-use datafusion::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use datafusion::arrow::datatypes::SchemaRef;
+
+pub use crate::table::{InputTable, SchemaProblem, TableDecl, cols, frames_input, require_columns};
 use serde_json::Value;
 
 /// Which section of a pipeline file a kind belongs to, and how the runner drives it.
@@ -234,39 +234,14 @@ fn add_integer_bounds(v: &mut Value) {
     }
 }
 
-/// A table a node writes: its name (queryable in SQL), Arrow schema and layout.
-#[derive(Debug, Clone)]
-pub struct TableDecl {
-    /// Table name: the node id, or `<id>_<suffix>` for a node's extra tables.
-    pub name: String,
-    /// Full schema, including the `session` column (last) when `by_session`.
-    pub schema: SchemaRef,
-    /// Hive-partitioned by `session` (rows belong to frames of a session).
-    pub by_session: bool,
-}
-
-impl TableDecl {
-    /// A session-partitioned table whose other columns are `fields`. `session` comes last, as
-    /// DataFusion lists Hive partition columns after the file columns, so the declared schema is
-    /// exactly the schema SQL sees.
-    pub fn by_session(name: impl Into<String>, fields: Vec<Field>) -> Self {
-        let mut all = fields;
-        all.push(Field::new("session", DataType::Utf8, false));
-        Self {
-            name: name.into(),
-            schema: Arc::new(Schema::new(all)),
-            by_session: true,
-        }
+/// Why `path`, which is not a file, cannot be read as one: "is a folder, not a file" or "does not
+/// exist", for messages about a file a pipeline names.
+pub fn not_a_file(path: &str) -> &'static str {
+    if std::path::Path::new(path).is_dir() {
+        "is a folder, not a file"
+    } else {
+        "does not exist"
     }
-}
-
-/// A config problem found while declaring output schemas: which field, and what is wrong.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SchemaProblem {
-    /// The config key at fault (`query`), or `None` for the stage as a whole.
-    pub field: Option<&'static str>,
-    /// What is wrong and how to fix it.
-    pub message: String,
 }
 
 /// The tables a source of `kind` with `id` writes (known from the kind alone, so problems in
@@ -324,17 +299,6 @@ impl SourceConfig {
             SourceConfig::Mcap(_) | SourceConfig::Folders(_) => mcap::outputs(id),
         }
     }
-}
-
-/// The schema of one input table as a stage sees it.
-#[derive(Debug, Clone)]
-pub struct InputTable {
-    /// Table name.
-    pub name: String,
-    /// Its schema.
-    pub schema: SchemaRef,
-    /// Whether the producing node is a source or frame stage (frame-aligned rows).
-    pub frame_aligned: bool,
 }
 
 /// A parsed stage config.
@@ -537,73 +501,6 @@ impl StageConfig {
             | StageConfig::FilterEval(_) => return Ok(None),
         }))
     }
-}
-
-/// The one input of a frame stage: a frames table (from a source or another frame stage) with
-/// `session` and `frame`.
-pub fn frames_input(inputs: &[InputTable]) -> Result<&InputTable, SchemaProblem> {
-    let [input] = inputs else {
-        return Err(SchemaProblem {
-            field: Some("inputs"),
-            message: format!(
-                "needs exactly one input (a frames table), got {}",
-                inputs.len()
-            ),
-        });
-    };
-    if !input.frame_aligned {
-        return Err(SchemaProblem {
-            field: Some("inputs"),
-            message: format!(
-                "input `{}` is not a frames table; a frame stage reads a source or another frame stage",
-                input.name
-            ),
-        });
-    }
-    require_columns(
-        input,
-        &[("session", DataType::Utf8), ("frame", DataType::UInt32)],
-    )?;
-    Ok(input)
-}
-
-/// Check that `input` has each `(column, type)`; the message lists what it does have.
-pub fn require_columns(
-    input: &InputTable,
-    needed: &[(&str, DataType)],
-) -> Result<(), SchemaProblem> {
-    for (name, ty) in needed {
-        match input.schema.field_with_name(name) {
-            Ok(f) if f.data_type() == ty => {}
-            Ok(f) => {
-                return Err(SchemaProblem {
-                    field: Some("inputs"),
-                    message: format!(
-                        "input `{}` has column `{name}` of type {}, but {ty} is needed",
-                        input.name,
-                        f.data_type()
-                    ),
-                });
-            }
-            Err(_) => {
-                let have: Vec<&str> = input
-                    .schema
-                    .fields()
-                    .iter()
-                    .map(|f| f.name().as_str())
-                    .collect();
-                return Err(SchemaProblem {
-                    field: Some("inputs"),
-                    message: format!(
-                        "input `{}` has no column `{name}` ({ty}); its columns are {}",
-                        input.name,
-                        have.join(", ")
-                    ),
-                });
-            }
-        }
-    }
-    Ok(())
 }
 
 /// The text `reachflow stages` prints for one kind: role, summary and every config field with

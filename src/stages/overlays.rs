@@ -18,10 +18,10 @@ use rayon::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::cols::{col, strs, u32s};
+use crate::table::cols::{col, strs, u32s};
 use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, TableDecl};
 use crate::io::frame::{Frame, Needs};
-use crate::io::image::RgbImage;
+use crate::image::RgbImage;
 
 /// One line for `reachflow stages`.
 pub const SUMMARY: &str = "Draws the input's boxes with their confidences on sampled colour \
@@ -256,7 +256,7 @@ impl FrameStage for OverlaysConfig {
             None => None,
         };
         let frame = col::<UInt32Array>(input, "frame")?;
-        let b = super::cols::box_columns(input)?;
+        let b = crate::table::cols::box_columns(input)?;
         let conf = col::<Float64Array>(input, "confidence")?;
         let status = col::<StringArray>(input, "status").ok();
         let picked: Vec<&Frame> = part

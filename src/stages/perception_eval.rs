@@ -19,7 +19,7 @@ use datafusion::arrow::datatypes::{DataType, Field, SchemaRef};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::cols::{col, f64_opt, strs, u32_opt, u32s, u64_opt};
+use crate::table::cols::{col, f64_opt, strs, u32_opt, u32s, u64_opt};
 use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, TableDecl};
 use crate::io::frame::Needs;
 use crate::io::ground_truth::GtApple;
@@ -254,7 +254,7 @@ fn eval_table(
     let frame = col::<UInt32Array>(pts, "frame")?;
     let det = col::<UInt32Array>(pts, "det")?;
     let cid = col::<UInt64Array>(pts, "candidate_id")?;
-    let b = super::cols::box_columns(pts)?;
+    let b = crate::table::cols::box_columns(pts)?;
     let conf = col::<Float64Array>(pts, "confidence")?;
     let mapping = col::<StringArray>(pts, "mapping")?;
     let status = col::<StringArray>(pts, "status")?;

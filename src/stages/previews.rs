@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{FrameStage, InputTable, SchemaProblem, StageContext, TableDecl};
 use crate::io::frame::{Frame, Needs};
-use crate::io::image::{DepthImage, RgbImage};
+use crate::image::{DepthImage, RgbImage};
 
 /// One line for `reachflow stages`.
 pub const SUMMARY: &str = "Writes PNG previews of sampled frames (colour, and depth as a colour \

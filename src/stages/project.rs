@@ -14,7 +14,7 @@ use datafusion::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::cols::{col, opt_f64};
+use crate::table::cols::{col, opt_f64};
 use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, TableDecl};
 use crate::geometry::Pose;
 use crate::io::frame::Needs;

@@ -28,7 +28,7 @@
 //! frame at `factor` 2 takes a few milliseconds of one core.
 
 use super::Detection;
-use crate::io::image::RgbImage;
+use crate::image::RgbImage;
 
 /// The colour detector's parameters (see the module docs for what each does).
 #[derive(Debug, Clone, Copy, PartialEq)]

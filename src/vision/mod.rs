@@ -1,6 +1,6 @@
 //! Finding apples in colour images: the detectors behind the `detect` stage.
 //!
-//! A detector turns one [`RgbImage`](crate::io::image::RgbImage) into [`Detection`]s in colour
+//! A detector turns one [`RgbImage`](crate::image::RgbImage) into [`Detection`]s in colour
 //! pixels. `color` segments apple colours at reduced resolution and splits touching apples (its
 //! [`refine`] and [`next_row`] passes use the depth image); `onnx`
 //! runs a YOLOv8/YOLO11-format model with tract. Both share [`boxes`] (IoU, NMS).

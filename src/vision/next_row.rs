@@ -62,7 +62,7 @@
 use super::Detection;
 use super::color::{ColorParams, Comp, components};
 use super::refine::Grid;
-use crate::io::image::RgbImage;
+use crate::image::RgbImage;
 
 /// The pass's constants (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq)]

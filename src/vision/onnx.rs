@@ -26,7 +26,7 @@ use std::sync::Arc;
 use thiserror::Error;
 use tract_onnx::prelude::*;
 
-use crate::io::image::RgbImage;
+use crate::image::RgbImage;
 use crate::vision::boxes::{Detection, nms};
 
 /// The value padded pixels get in the model input: Ultralytics' grey 114, scaled to 0..1.

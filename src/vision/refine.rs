@@ -37,7 +37,7 @@
 use super::Detection;
 use super::color::{Comp, components, morph};
 use crate::geometry::{Intrinsics, Pose};
-use crate::io::image::DepthImage;
+use crate::image::DepthImage;
 
 /// The refinement's constants (see the module docs).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -4,6 +4,7 @@ mod arm;
 mod common;
 mod config;
 mod folders;
+mod layers;
 mod learning;
 mod mcap;
 mod perception;

@@ -18,7 +18,7 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
 use thiserror::Error;
 
-use crate::stages::TableDecl;
+use crate::table::{TableDecl, safe_partition_value};
 
 /// Check a written table's folder against the row count its manifest records: every `.parquet`
 /// file under `dir` must have a readable footer, and their rows must add up to `rows`. Only the
@@ -78,25 +78,6 @@ pub enum TableError {
         /// What went wrong.
         what: String,
     },
-}
-
-/// Characters kept as they are in a partition value; anything else becomes `_`.
-pub fn safe_partition_value(s: &str) -> String {
-    let v: String = s
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.') {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
-    if v.is_empty() || v.starts_with('.') {
-        format!("_{v}")
-    } else {
-        v
-    }
 }
 
 fn props() -> WriterProperties {

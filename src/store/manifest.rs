@@ -14,7 +14,7 @@ use std::sync::Arc;
 use datafusion::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use serde::{Deserialize, Serialize};
 
-use crate::stages::TableDecl;
+use crate::table::TableDecl;
 
 /// The file name inside a run directory.
 pub const FILE_NAME: &str = "manifest.json";

@@ -1,0 +1,8 @@
+//! A run directory on disk: its tables and the manifest that says what produced them.
+//!
+//! - [`parquet`]: atomic, Hive-partitioned Parquet tables (written under `.tmp/`, renamed into
+//!   place) and the check that a table on disk still holds what the manifest recorded.
+//! - [`manifest`]: `manifest.json` — per node its kind, cache key, input keys and tables.
+
+pub mod manifest;
+pub mod parquet;
