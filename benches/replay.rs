@@ -9,9 +9,9 @@ use std::path::PathBuf;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use reachflow::io::mcap_reader::{self, ReadOptions};
 use reachflow::io::mcap_scan::Mode;
-use reachflow::store::parquet::TableWriter;
 use reachflow::sim::{SessionSpec, write_session};
 use reachflow::stages::mcap::{Topics, batches, outputs};
+use reachflow::store::parquet::TableWriter;
 
 const FRAMES: u32 = 300;
 

@@ -532,12 +532,6 @@ fn cmd_stages(kind: Option<&str>, json_schema: bool) -> Result<i32> {
     for d in kinds.iter().filter(|d| kind.is_none_or(|k| k == d.name)) {
         write!(out, "{}", crate::stages::describe(d))?;
     }
-    if kind.is_none() && stages::EXPERIMENT_KINDS.is_empty() {
-        writeln!(
-            out,
-            "experiments: no kinds in this version (the section may be empty or omitted)"
-        )?;
-    }
     Ok(EXIT_OK)
 }
 

@@ -19,10 +19,8 @@ use std::path::{Path, PathBuf};
 use serde_json::{Value, json};
 use thiserror::Error;
 
-use crate::stages::{
-    self, EXPERIMENT_KINDS, InputTable, Role, SOURCE_KINDS, STAGE_KINDS, SourceConfig, StageConfig,
-    TableDecl,
-};
+use crate::stages::{self, KindConfig, Role};
+use crate::table::{InputTable, TableDecl};
 pub use diag::{Diagnostic, Diagnostics};
 use yaml::{Pos, PosMap, key_path};
 
@@ -42,15 +40,6 @@ pub enum ConfigError {
     Invalid(Diagnostics),
 }
 
-/// A node's config, by section.
-#[derive(Debug, Clone)]
-pub enum NodeConfig {
-    /// An entry of `sources:`.
-    Source(SourceConfig),
-    /// An entry of `stages:`.
-    Stage(StageConfig),
-}
-
 /// One source or stage, resolved.
 #[derive(Debug, Clone)]
 pub struct Node {
@@ -65,7 +54,7 @@ pub struct Node {
     /// Ids of the nodes producing those inputs (deduplicated, in input order).
     pub upstream: Vec<String>,
     /// The typed config.
-    pub config: NodeConfig,
+    pub config: KindConfig,
     /// Canonical config with defaults, as hashed for caching.
     pub canonical: Value,
     /// The tables it writes.
@@ -191,9 +180,9 @@ pub fn pipeline_schema() -> Value {
         }
         json!({"type": "array", "items": {"oneOf": variants}})
     };
-    let sources = section("sources", SOURCE_KINDS);
-    let stages = section("stages", STAGE_KINDS);
-    let experiments = section("experiments", EXPERIMENT_KINDS);
+    let sources = section("sources", &stages::section_kinds("sources"));
+    let stages = section("stages", &stages::section_kinds("stages"));
+    let experiments = section("experiments", &stages::section_kinds("experiments"));
     let mut top = top_schema();
     if let Some(p) = top.get_mut("properties").and_then(Value::as_object_mut) {
         p.insert("sources".into(), sources);
@@ -223,7 +212,7 @@ struct Item {
     id: String,
     kind: String,
     inputs: Vec<String>,
-    config: NodeConfig,
+    config: KindConfig,
 }
 
 /// Validate pipeline `text` (from `path`, used in messages and for nothing else).
@@ -262,22 +251,16 @@ pub fn parse(path: &Path, text: &str) -> Result<Pipeline, ConfigError> {
 
     let mut items = Vec::new();
     let mut broken = Vec::new();
-    for (section, kinds) in [
-        ("sources", SOURCE_KINDS),
-        ("stages", STAGE_KINDS),
-        ("experiments", EXPERIMENT_KINDS),
-    ] {
+    for section in ["sources", "stages", "experiments"] {
+        let kinds = stages::section_kinds(section);
         if let Some(Value::Array(list)) = doc.get(section) {
             for (i, v) in list.iter().enumerate() {
-                match check_item(section, kinds, i, v, &pos, &mut diags) {
+                match check_item(section, &kinds, i, v, &pos, &mut diags) {
                     Some(item) => items.push(item),
                     None => {
                         if let Some(id) = v.get("id").and_then(Value::as_str) {
                             let kind = v.get("kind").and_then(Value::as_str).unwrap_or("");
-                            let tables = match section {
-                                "sources" => stages::source_table_names(kind, id),
-                                _ => stages::node_table_names(kind, id),
-                            };
+                            let tables = stages::table_names(kind, id);
                             broken.push(Broken { tables });
                         }
                     }
@@ -372,10 +355,7 @@ fn check_item(
         .remove("inputs")
         .and_then(|v| serde_json::from_value(v).ok())
         .unwrap_or_default();
-    let parsed = match section {
-        "sources" => SourceConfig::parse(&kind, Value::Object(fields)).map(NodeConfig::Source),
-        _ => StageConfig::parse(&kind, Value::Object(fields)).map(NodeConfig::Stage),
-    };
+    let parsed = KindConfig::parse(&kind, Value::Object(fields));
     match parsed {
         Ok(config) => Some(Item {
             section,
@@ -434,9 +414,10 @@ fn resolve(
         } else {
             first_pos.insert(it.id.clone(), pos.value_pos(&id_ptr));
         }
-        let outs = match &it.config {
-            NodeConfig::Source(s) => s.outputs(&it.id),
-            NodeConfig::Stage(_) => Vec::new(), // declared below, in dependency order
+        // A source's tables are known now; the others' are declared below, in dependency order.
+        let outs = match it.config.role() {
+            Role::Source => it.config.outputs(&it.id, &[]).unwrap_or_default(),
+            _ => Vec::new(),
         };
         for t in &outs {
             if let Some(&other) = table_owner.get(&t.name) {
@@ -455,10 +436,8 @@ fn resolve(
                 table_owner.insert(t.name.clone(), n);
             }
         }
-        if let NodeConfig::Stage(_) = it.config
-            && ok[n]
-        {
-            for name in stages::node_table_names(&it.kind, &it.id) {
+        if it.config.role() != Role::Source && ok[n] {
+            for name in stages::table_names(&it.kind, &it.id) {
                 if let Some(&other) = table_owner.get(&name) {
                     let what = if name == it.id {
                         String::new()
@@ -558,9 +537,10 @@ fn resolve(
             ok[n] = false;
             continue;
         }
-        let (role, outputs, canonical) = match &it.config {
-            NodeConfig::Source(s) => (Role::Source, declared[n].clone(), s.canonical()),
-            NodeConfig::Stage(s) => {
+        let s = &it.config;
+        let (role, outputs, canonical) = match s.role() {
+            Role::Source => (Role::Source, declared[n].clone(), s.canonical()),
+            _ => {
                 let inputs: Vec<InputTable> = it
                     .inputs
                     .iter()

@@ -15,9 +15,9 @@ use std::path::{Path, PathBuf};
 
 use regex::Regex;
 
-use crate::image::{DepthImage, RgbImage};
 use super::ros2::{CameraInfo, Header, Image, MsgType, TfMessage, Time, TransformStamped};
 use super::ros2_writer::{Ros2Writer, Ros2WriterOptions};
+use crate::image::{DepthImage, RgbImage};
 
 /// Pinhole calibration of one camera.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -7,9 +7,9 @@
 use std::sync::Arc;
 
 use super::cdr::CdrError;
-use crate::image::{self, DepthImage, ImageError, RgbImage};
 use super::mcap_reader::RawFrame;
 use super::ros2::{self, MsgType};
+use crate::image::{self, DepthImage, ImageError, RgbImage};
 
 /// Which images a frame stage needs decoded.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]

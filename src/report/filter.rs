@@ -7,9 +7,9 @@ use std::path::Path;
 
 use plotters::prelude::SeriesLabelPosition;
 
-use crate::plot::charts::{self, Line, Lines};
 use super::data::RunData;
 use super::{Figure, Item, Section};
+use crate::plot::charts::{self, Line, Lines};
 
 /// The paper's share of candidates filtered before IK.
 const PAPER_REJECTED_PCT: f64 = 38.0;

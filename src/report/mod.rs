@@ -13,7 +13,6 @@
 //!
 //! Figures are drawn with [`crate::plot`] (the shipped font, bars and lines).
 
-
 pub mod curves;
 pub mod data;
 pub mod dataframe;

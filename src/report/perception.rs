@@ -9,9 +9,9 @@ use datafusion::arrow::compute::cast;
 use datafusion::arrow::datatypes::DataType;
 use plotters::prelude::SeriesLabelPosition;
 
-use crate::plot::charts::{self, Bars, Line, Lines};
 use super::data::RunData;
 use super::{Figure, Item, Section};
+use crate::plot::charts::{self, Bars, Line, Lines};
 
 /// The shipped summary query; its `FROM perception_eval` is pointed at the stage's table.
 const SUMMARY_SQL: &str = include_str!("../../queries/perception_summary.sql");

@@ -3,9 +3,9 @@
 
 use std::path::Path;
 
-use crate::plot::charts::{self, Bars};
 use super::data::RunData;
 use super::{Figure, Item, Section};
+use crate::plot::charts::{self, Bars};
 
 /// The shipped reasons query; its `FROM labels` is pointed at the stage's table.
 const REASONS_SQL: &str = include_str!("../../queries/label_reasons.sql");

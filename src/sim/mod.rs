@@ -22,10 +22,10 @@ use std::path::{Path, PathBuf};
 
 use rayon::prelude::*;
 
+use crate::image::{self, RgbImage};
 use crate::io::cdr::Endianness;
 use crate::io::folders::{Calibration, camera_info};
 use crate::io::ground_truth::{GtApple, GtFrame};
-use crate::image::{self, RgbImage};
 use crate::io::ros2::{CompressedImage, Header, Image, MsgType, TfMessage, Time, TransformStamped};
 use crate::io::ros2_writer::{Ros2Writer, Ros2WriterOptions};
 

@@ -17,6 +17,7 @@
 //! repetition's sets, for tools that re-run the protocols — `benches/modal_baseline.py`),
 //! `<id>_claims` (the paper's claims tested one by one: [`super::claims`]).
 
+use super::{Kind, Operator, Role, TableInput, TableOutput, TableStage};
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
@@ -495,23 +496,6 @@ impl ActiveLearningConfig {
         Ok(())
     }
 
-    /// The tables, from the inputs' schemas.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        check_inputs(inputs, &self.features)?;
-        self.check()?;
-        let n = table_names(id);
-        Ok(vec![
-            decl(n[0].clone(), curves_fields()),
-            decl(n[1].clone(), queries_fields()),
-            decl(n[2].clone(), summary_fields()),
-            decl(n[3].clone(), splits_fields()),
-            decl(n[4].clone(), super::claims::fields()),
-        ])
-    }
 
     fn spec(&self, t: &Task, seed: u64) -> Spec {
         let forest = ForestConfig {
@@ -1071,5 +1055,49 @@ impl CellValues {
                 stats::summary(&asked).mean
             },
         }
+    }
+}
+
+impl Kind for ActiveLearningConfig {
+    const NAME: &'static str = "active_learning";
+    const ROLE: Role = Role::Experiment;
+    const SUMMARY: &'static str = SUMMARY;
+
+    fn table_names(id: &str) -> Vec<String> {
+        table_names(id)
+    }
+
+    /// The tables, from the inputs' schemas.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        check_inputs(inputs, &self.features)?;
+        self.check()?;
+        let n = table_names(id);
+        Ok(vec![
+            decl(n[0].clone(), curves_fields()),
+            decl(n[1].clone(), queries_fields()),
+            decl(n[2].clone(), summary_fields()),
+            decl(n[3].clone(), splits_fields()),
+            decl(n[4].clone(), super::claims::fields()),
+        ])
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Table(Box::new(self.clone())))
+    }
+}
+
+impl TableStage for ActiveLearningConfig {
+    fn progress(&self) -> Option<(u64, &'static str)> {
+        Some((self.loop_count() as u64, "loops"))
+    }
+
+    fn run(&self, input: &TableInput<'_>) -> Result<TableOutput, String> {
+        let data = super::learn_input::candidates(input, &self.features)?;
+        let out = ActiveLearningConfig::run(self, &data, &input.schemas(), input.tick)?;
+        Ok(TableOutput::one_each(out, format!("{} candidates", data.len())))
     }
 }

@@ -26,8 +26,8 @@ use datafusion::arrow::array::ArrayRef;
 use datafusion::arrow::datatypes::{DataType, Field};
 
 use super::active_learning::StrategyName;
-use crate::table::cols::{f64_opt, strs, u32s};
 use crate::learn::stats;
+use crate::table::cols::{f64_opt, strs, u32s};
 
 /// The claims table's columns.
 pub fn fields() -> Vec<Field> {

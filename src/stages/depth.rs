@@ -8,6 +8,7 @@
 //! than an apple at that depth: the depth is something in front of it). Each row gets its
 //! stable `candidate_id`.
 
+use super::{Kind, Operator, Role};
 use datafusion::arrow::array::{ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array};
 use datafusion::arrow::datatypes::{DataType, Field, SchemaRef};
 use schemars::JsonSchema;
@@ -165,36 +166,6 @@ pub fn fields() -> Vec<Field> {
 }
 
 impl DepthConfig {
-    /// One input: a detections table.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        let input = super::frames_input(inputs)?;
-        super::require_columns(input, &DETECTION_COLUMNS)?;
-        if self.max_range_m.partial_cmp(&self.min_range_m) != Some(std::cmp::Ordering::Greater) {
-            return Err(SchemaProblem {
-                field: Some("max_range_m"),
-                message: "max_range_m must be above min_range_m".into(),
-            });
-        }
-        let cells = self.patch_cells();
-        if let Some(v) = self.min_valid_px
-            && v > cells
-        {
-            return Err(SchemaProblem {
-                field: Some("min_valid_px"),
-                message: format!(
-                    "min_valid_px {v} is more than the patch holds ({cells} values for \
-                     patch_px {}); lower it or widen patch_px",
-                    self.patch_px
-                ),
-            });
-        }
-        Ok(vec![TableDecl::by_session(id, fields())])
-    }
-
     /// Values in the patch: `patch_px` rounded to odd (the patch is centred on a pixel), squared.
     fn patch_cells(&self) -> u32 {
         let side = 2 * (self.patch_px / 2) + 1;
@@ -365,5 +336,45 @@ impl FrameStage for DepthConfig {
             strs(&rows, |_| part.session),
         ];
         RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
+
+impl Kind for DepthConfig {
+    const NAME: &'static str = "depth";
+    const ROLE: Role = Role::Frame;
+    const SUMMARY: &'static str = SUMMARY;
+
+    /// One input: a detections table.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        let input = super::frames_input(inputs)?;
+        super::require_columns(input, &DETECTION_COLUMNS)?;
+        if self.max_range_m.partial_cmp(&self.min_range_m) != Some(std::cmp::Ordering::Greater) {
+            return Err(SchemaProblem {
+                field: Some("max_range_m"),
+                message: "max_range_m must be above min_range_m".into(),
+            });
+        }
+        let cells = self.patch_cells();
+        if let Some(v) = self.min_valid_px
+            && v > cells
+        {
+            return Err(SchemaProblem {
+                field: Some("min_valid_px"),
+                message: format!(
+                    "min_valid_px {v} is more than the patch holds ({cells} values for \
+                     patch_px {}); lower it or widen patch_px",
+                    self.patch_px
+                ),
+            });
+        }
+        Ok(vec![TableDecl::by_session(id, fields())])
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Frame(Box::new(self.clone())))
     }
 }

@@ -8,6 +8,7 @@
 //! coordinates: a box over pixels 10..=19 has x0 = 10, x1 = 20), the confidence, the class and the
 //! detector. `det` numbers the detections of a frame from 0, highest confidence first.
 
+use super::{Kind, Operator, Role};
 use std::cell::RefCell;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -306,36 +307,6 @@ pub fn fields() -> Vec<Field> {
 }
 
 impl DetectConfig {
-    /// One input, a frames table.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        super::frames_input(inputs)?;
-        if self.detector == DetectorKind::Onnx {
-            let Some(model) = &self.model else {
-                return Err(SchemaProblem {
-                    field: Some("model"),
-                    message: "`detector: onnx` needs `model:`, the path of a YOLOv8/YOLO11 \
-                              .onnx file"
-                        .into(),
-                });
-            };
-            if !std::path::Path::new(model).is_file() {
-                return Err(SchemaProblem {
-                    field: Some("model"),
-                    message: format!(
-                        "model file `{model}` {} (paths are relative to the \
-                         working directory)",
-                        crate::stages::not_a_file(model)
-                    ),
-                });
-            }
-        }
-        Ok(vec![TableDecl::by_session(id, fields())])
-    }
-
     fn color_params(&self) -> ColorParams {
         let c = &self.color;
         ColorParams {
@@ -707,5 +678,45 @@ impl FrameStage for DetectStage {
             strs(&rows, |_| part.session),
         ];
         RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
+
+impl Kind for DetectConfig {
+    const NAME: &'static str = "detect";
+    const ROLE: Role = Role::Frame;
+    const SUMMARY: &'static str = SUMMARY;
+
+    /// One input, a frames table.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        super::frames_input(inputs)?;
+        if self.detector == DetectorKind::Onnx {
+            let Some(model) = &self.model else {
+                return Err(SchemaProblem {
+                    field: Some("model"),
+                    message: "`detector: onnx` needs `model:`, the path of a YOLOv8/YOLO11 \
+                              .onnx file"
+                        .into(),
+                });
+            };
+            if !std::path::Path::new(model).is_file() {
+                return Err(SchemaProblem {
+                    field: Some("model"),
+                    message: format!(
+                        "model file `{model}` {} (paths are relative to the \
+                         working directory)",
+                        crate::stages::not_a_file(model)
+                    ),
+                });
+            }
+        }
+        Ok(vec![TableDecl::by_session(id, fields())])
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Frame(Box::new(self.build()?)))
     }
 }

@@ -6,6 +6,7 @@
 //! cell corner h_m / v_m, cell_m) so the envelope itself is queryable. The input is a label
 //! stage's table (p_arm_x/y/z and reason), or none for the bare envelope.
 
+use super::{Kind, Operator, Role, TableInput, TableOutput, TableStage};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -61,49 +62,6 @@ fn default_max_markers() -> u32 {
 }
 
 impl EnvelopeConfig {
-    /// Zero inputs or one with p_arm_x/y/z and reason.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        match inputs {
-            [] => {}
-            [one] => super::require_columns(
-                one,
-                &[
-                    ("p_arm_x", DataType::Float64),
-                    ("p_arm_y", DataType::Float64),
-                    ("p_arm_z", DataType::Float64),
-                    ("reason", DataType::Utf8),
-                ],
-            )?,
-            _ => {
-                return Err(SchemaProblem {
-                    field: Some("inputs"),
-                    message: format!(
-                        "takes at most one input (a label stage), got {}",
-                        inputs.len()
-                    ),
-                });
-            }
-        }
-        self.arm().map_err(|message| SchemaProblem {
-            field: Some("urdf"),
-            message,
-        })?;
-        Ok(vec![TableDecl {
-            name: id.to_string(),
-            schema: Arc::new(Schema::new(vec![
-                Field::new("view", DataType::Utf8, false),
-                Field::new("h_m", DataType::Float64, false),
-                Field::new("v_m", DataType::Float64, false),
-                Field::new("cell_m", DataType::Float64, false),
-            ])),
-            by_session: false,
-        }])
-    }
-
     fn arm(&self) -> Result<Pprrr, String> {
         if !Path::new(&self.urdf).is_file() {
             return Err(format!(
@@ -192,5 +150,76 @@ impl EnvelopeConfig {
             Arc::new(Float64Array::from(vec![env.cell_m; n])),
         ];
         RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
+
+impl Kind for EnvelopeConfig {
+    const NAME: &'static str = "envelope";
+    const ROLE: Role = Role::Table;
+    const SUMMARY: &'static str = SUMMARY;
+
+    /// Zero inputs or one with p_arm_x/y/z and reason.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        match inputs {
+            [] => {}
+            [one] => super::require_columns(
+                one,
+                &[
+                    ("p_arm_x", DataType::Float64),
+                    ("p_arm_y", DataType::Float64),
+                    ("p_arm_z", DataType::Float64),
+                    ("reason", DataType::Utf8),
+                ],
+            )?,
+            _ => {
+                return Err(SchemaProblem {
+                    field: Some("inputs"),
+                    message: format!(
+                        "takes at most one input (a label stage), got {}",
+                        inputs.len()
+                    ),
+                });
+            }
+        }
+        self.arm().map_err(|message| SchemaProblem {
+            field: Some("urdf"),
+            message,
+        })?;
+        Ok(vec![TableDecl {
+            name: id.to_string(),
+            schema: Arc::new(Schema::new(vec![
+                Field::new("view", DataType::Utf8, false),
+                Field::new("h_m", DataType::Float64, false),
+                Field::new("v_m", DataType::Float64, false),
+                Field::new("cell_m", DataType::Float64, false),
+            ])),
+            by_session: false,
+        }])
+    }
+
+    fn hashed_files(&self) -> Vec<(&'static str, &str)> {
+        vec![("urdf_blake3", &self.urdf)]
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Table(Box::new(self.clone())))
+    }
+}
+
+impl TableStage for EnvelopeConfig {
+    fn run(&self, input: &TableInput<'_>) -> Result<TableOutput, String> {
+        let rows = match input.inputs.first() {
+            Some(t) => (input.query)(&self.input_query(&t.name))
+                .map_err(|e| format!("reading `{}` failed: {e}", t.name))?,
+            None => Vec::new(),
+        };
+        let dir = input.ctx.run_dir.join("_envelope").join(&input.ctx.id);
+        let schema = &input.outputs[0].schema;
+        let batch = EnvelopeConfig::run(self, &rows, schema, &dir)?;
+        Ok(TableOutput::one_each(vec![batch], ""))
     }
 }

@@ -7,6 +7,7 @@
 //! no point — so this table is the pool active learning draws from. Columns are `f_`-prefixed;
 //! `session`, `frame`, `det` and `candidate_id` key them.
 
+use super::{Kind, Operator, Role};
 use datafusion::arrow::array::{
     ArrayRef, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array,
 };
@@ -71,20 +72,6 @@ pub fn fields() -> Vec<Field> {
             .map(|n| Field::new(*n, DataType::Float64, false)),
     );
     v
-}
-
-impl FeaturizeConfig {
-    /// One input: a project stage's points.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        let input = super::frames_input(inputs)?;
-        super::require_columns(input, &INPUT_COLUMNS)?;
-        super::require_columns(input, &[("p_arm_z", DataType::Float64)])?;
-        Ok(vec![TableDecl::by_session(id, fields())])
-    }
 }
 
 struct Row {
@@ -181,6 +168,29 @@ impl FrameStage for FeaturizeConfig {
         }
         cols.push(strs(&rows, |_| part.session));
         RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
+
+
+impl Kind for FeaturizeConfig {
+    const NAME: &'static str = "featurize";
+    const ROLE: Role = Role::Frame;
+    const SUMMARY: &'static str = SUMMARY;
+
+    /// One input: a project stage's points.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        let input = super::frames_input(inputs)?;
+        super::require_columns(input, &INPUT_COLUMNS)?;
+        super::require_columns(input, &[("p_arm_z", DataType::Float64)])?;
+        Ok(vec![TableDecl::by_session(id, fields())])
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Frame(Box::new(self.clone())))
     }
 }
 

@@ -8,6 +8,7 @@
 //! own run is about to write. A candidate with a missing or non-finite feature cannot be judged: its p_reachable
 //! is null and it is kept (the IK check decides), so the filter never loses fruit silently.
 
+use super::{Kind, Operator, Role, TableInput, TableOutput, TableStage};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -78,48 +79,6 @@ impl FilterConfig {
         Ok(f)
     }
 
-    /// One input with the key and feature columns; the model is loaded here, so `validate`
-    /// reports a missing or broken file.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        let [input] = inputs else {
-            return Err(SchemaProblem {
-                field: Some("inputs"),
-                message: format!("needs one input (a featurize table), got {}", inputs.len()),
-            });
-        };
-        let mut needed = vec![
-            ("session", DataType::Utf8),
-            ("frame", DataType::UInt32),
-            ("det", DataType::UInt32),
-            ("candidate_id", DataType::UInt64),
-        ];
-        needed.extend(
-            self.features
-                .iter()
-                .map(|c| (c.as_str(), DataType::Float64)),
-        );
-        super::require_columns(input, &needed)?;
-        self.load().map_err(|message| SchemaProblem {
-            field: Some("model"),
-            message,
-        })?;
-        Ok(vec![TableDecl {
-            name: id.to_string(),
-            schema: Arc::new(Schema::new(vec![
-                Field::new("session", DataType::Utf8, false),
-                Field::new("frame", DataType::UInt32, false),
-                Field::new("det", DataType::UInt32, false),
-                Field::new("candidate_id", DataType::UInt64, false),
-                Field::new("p_reachable", DataType::Float64, true),
-                Field::new("keep", DataType::Boolean, false),
-            ])),
-            by_session: false,
-        }])
-    }
 
     /// The query reading input table `t`.
     pub fn input_query(&self, t: &str) -> String {
@@ -182,5 +141,72 @@ impl FilterConfig {
             Arc::new(BooleanArray::from(keep)),
         ];
         RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
+
+impl Kind for FilterConfig {
+    const NAME: &'static str = "filter";
+    const ROLE: Role = Role::Table;
+    const SUMMARY: &'static str = SUMMARY;
+
+    /// One input with the key and feature columns; the model is loaded here, so `validate`
+    /// reports a missing or broken file.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        let [input] = inputs else {
+            return Err(SchemaProblem {
+                field: Some("inputs"),
+                message: format!("needs one input (a featurize table), got {}", inputs.len()),
+            });
+        };
+        let mut needed = vec![
+            ("session", DataType::Utf8),
+            ("frame", DataType::UInt32),
+            ("det", DataType::UInt32),
+            ("candidate_id", DataType::UInt64),
+        ];
+        needed.extend(
+            self.features
+                .iter()
+                .map(|c| (c.as_str(), DataType::Float64)),
+        );
+        super::require_columns(input, &needed)?;
+        self.load().map_err(|message| SchemaProblem {
+            field: Some("model"),
+            message,
+        })?;
+        Ok(vec![TableDecl {
+            name: id.to_string(),
+            schema: Arc::new(Schema::new(vec![
+                Field::new("session", DataType::Utf8, false),
+                Field::new("frame", DataType::UInt32, false),
+                Field::new("det", DataType::UInt32, false),
+                Field::new("candidate_id", DataType::UInt64, false),
+                Field::new("p_reachable", DataType::Float64, true),
+                Field::new("keep", DataType::Boolean, false),
+            ])),
+            by_session: false,
+        }])
+    }
+
+    fn hashed_files(&self) -> Vec<(&'static str, &str)> {
+        vec![("model_blake3", &self.model)]
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Table(Box::new(self.clone())))
+    }
+}
+
+impl TableStage for FilterConfig {
+    fn run(&self, input: &TableInput<'_>) -> Result<TableOutput, String> {
+        let t = input.first_input()?;
+        let rows = (input.query)(&self.input_query(t))
+            .map_err(|e| format!("reading `{t}` failed: {e}"))?;
+        let batch = FilterConfig::run(self, &rows, &input.outputs[0].schema)?;
+        Ok(TableOutput::one_each(vec![batch], ""))
     }
 }

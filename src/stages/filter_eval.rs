@@ -17,6 +17,7 @@
 //! saved per frame). The first repetition's model is written to `<run>/_models/<id>.json` for
 //! the `filter` stage.
 
+use super::{Kind, Operator, Role, StageContext, TableInput, TableOutput, TableStage};
 use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
@@ -255,49 +256,6 @@ struct Cost {
 }
 
 impl FilterEvalConfig {
-    /// The tables, from the inputs' schemas; the URDF is checked here.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        check_inputs(inputs, &self.features)?;
-        let train =
-            self.labelled as usize - (self.labelled as f64 * self.test_fraction).round() as usize;
-        if (self.initial + self.queries) as usize > train {
-            return Err(SchemaProblem {
-                field: Some("queries"),
-                message: format!(
-                    "initial {} + queries {} exceeds the {train} train candidates",
-                    self.initial, self.queries
-                ),
-            });
-        }
-        for kind in [OracleKind::Analytic, OracleKind::Numeric] {
-            LabelOracle::load(
-                &self.urdf,
-                kind,
-                &self.numeric,
-                self.collision,
-                &self.margin,
-            )
-            .map_err(|message| SchemaProblem {
-                field: Some("urdf"),
-                message,
-            })?;
-        }
-        let names = table_names(id);
-        let d = |name: &String, fields| TableDecl {
-            name: name.clone(),
-            schema: Arc::new(Schema::new(fields)),
-            by_session: false,
-        };
-        Ok(vec![
-            d(&names[0], summary_fields()),
-            d(&names[1], sweep_fields()),
-        ])
-    }
-
     /// Train, evaluate, time; write the first model to `model_path`.
     pub fn run(
         &self,
@@ -591,4 +549,90 @@ fn sweep(reps: &[Rep], per_frame: f64, analytic: Cost, numeric: Cost) -> Vec<Arr
         f64_opt(&rows, |r| Some(ms(&r.1, analytic))),
         f64_opt(&rows, |r| Some(ms(&r.1, numeric))),
     ]
+}
+
+impl Kind for FilterEvalConfig {
+    const NAME: &'static str = "filter_eval";
+    const ROLE: Role = Role::Experiment;
+    const SUMMARY: &'static str = SUMMARY;
+
+    fn table_names(id: &str) -> Vec<String> {
+        table_names(id)
+    }
+
+    /// The tables, from the inputs' schemas; the URDF is checked here.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        check_inputs(inputs, &self.features)?;
+        let train =
+            self.labelled as usize - (self.labelled as f64 * self.test_fraction).round() as usize;
+        if (self.initial + self.queries) as usize > train {
+            return Err(SchemaProblem {
+                field: Some("queries"),
+                message: format!(
+                    "initial {} + queries {} exceeds the {train} train candidates",
+                    self.initial, self.queries
+                ),
+            });
+        }
+        for kind in [OracleKind::Analytic, OracleKind::Numeric] {
+            LabelOracle::load(
+                &self.urdf,
+                kind,
+                &self.numeric,
+                self.collision,
+                &self.margin,
+            )
+            .map_err(|message| SchemaProblem {
+                field: Some("urdf"),
+                message,
+            })?;
+        }
+        let names = table_names(id);
+        let d = |name: &String, fields| TableDecl {
+            name: name.clone(),
+            schema: Arc::new(Schema::new(fields)),
+            by_session: false,
+        };
+        Ok(vec![
+            d(&names[0], summary_fields()),
+            d(&names[1], sweep_fields()),
+        ])
+    }
+
+    fn hashed_files(&self) -> Vec<(&'static str, &str)> {
+        vec![("urdf_blake3", &self.urdf)]
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Table(Box::new(self.clone())))
+    }
+}
+
+impl TableStage for FilterEvalConfig {
+    fn progress(&self) -> Option<(u64, &'static str)> {
+        Some((u64::from(self.repetitions), "repetitions"))
+    }
+
+    fn side_files(&self, ctx: &StageContext) -> Vec<std::path::PathBuf> {
+        vec![model_path(ctx)]
+    }
+
+    fn run(&self, input: &TableInput<'_>) -> Result<TableOutput, String> {
+        let data = super::learn_input::candidates(input, &self.features)?;
+        let model = model_path(input.ctx);
+        let out = FilterEvalConfig::run(self, &data, &input.schemas(), &model, input.tick)?;
+        Ok(TableOutput::one_each(
+            out,
+            format!("model written to {}", model.display()),
+        ))
+    }
+}
+
+/// Where the experiment saves its model: `<run>/_models/<id>.json`.
+pub fn model_path(ctx: &StageContext) -> std::path::PathBuf {
+    ctx.run_dir.join("_models").join(format!("{}.json", ctx.id))
 }

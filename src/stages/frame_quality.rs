@@ -5,6 +5,7 @@
 //! find sunlit frames with depth dropouts before perception, and the smallest example of a frame
 //! stage: it declares what it needs decoded, runs per frame in parallel and returns one row each.
 
+use super::{Kind, Operator, Role};
 use std::sync::Arc;
 
 use datafusion::arrow::array::{
@@ -68,25 +69,6 @@ fn fields() -> Vec<Field> {
 }
 
 impl FrameQualityConfig {
-    /// One input, a frames table (frame-aligned, with `session` and `frame`).
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        super::frames_input(inputs)?;
-        if !(self.min_depth_m >= 0.0 && self.max_depth_m > self.min_depth_m) {
-            return Err(SchemaProblem {
-                field: Some("max_depth_m"),
-                message: format!(
-                    "max_depth_m ({}) must be above min_depth_m ({}) and both non-negative",
-                    self.max_depth_m, self.min_depth_m
-                ),
-            });
-        }
-        Ok(vec![TableDecl::by_session(id, fields())])
-    }
-
     fn row(&self, f: &Frame) -> Row {
         let (lo, hi) = (self.min_depth_m as f32, self.max_depth_m as f32);
         let mut vals: Vec<f32> = match &f.depth {
@@ -185,6 +167,36 @@ struct Row {
     median: Option<f64>,
     max: Option<f64>,
     luma: Option<f64>,
+}
+
+
+impl Kind for FrameQualityConfig {
+    const NAME: &'static str = "frame_quality";
+    const ROLE: Role = Role::Frame;
+    const SUMMARY: &'static str = SUMMARY;
+
+    /// One input, a frames table (frame-aligned, with `session` and `frame`).
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        super::frames_input(inputs)?;
+        if !(self.min_depth_m >= 0.0 && self.max_depth_m > self.min_depth_m) {
+            return Err(SchemaProblem {
+                field: Some("max_depth_m"),
+                message: format!(
+                    "max_depth_m ({}) must be above min_depth_m ({}) and both non-negative",
+                    self.max_depth_m, self.min_depth_m
+                ),
+            });
+        }
+        Ok(vec![TableDecl::by_session(id, fields())])
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Frame(Box::new(self.clone())))
+    }
 }
 
 #[cfg(test)]

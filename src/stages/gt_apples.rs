@@ -4,6 +4,7 @@
 //! camera frame, radius, visible fraction, the full and the visible box. Frames without ground
 //! truth (every real bag) give no rows, so the stage is harmless on real data.
 
+use super::{Kind, Operator, Role};
 use std::sync::Arc;
 
 use datafusion::arrow::array::{
@@ -48,18 +49,6 @@ fn fields() -> Vec<Field> {
         o("vis_y1"),
         Field::new("next_row", DataType::Boolean, false),
     ]
-}
-
-impl GtApplesConfig {
-    /// One input, a frames table.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        super::frames_input(inputs)?;
-        Ok(vec![TableDecl::by_session(id, fields())])
-    }
 }
 
 impl FrameStage for GtApplesConfig {
@@ -123,5 +112,25 @@ impl FrameStage for GtApplesConfig {
         cols.push(Arc::new(next.finish()));
         cols.push(Arc::new(session.finish()));
         RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
+
+impl Kind for GtApplesConfig {
+    const NAME: &'static str = "gt_apples";
+    const ROLE: Role = Role::Frame;
+    const SUMMARY: &'static str = SUMMARY;
+
+    /// One input, a frames table.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        super::frames_input(inputs)?;
+        Ok(vec![TableDecl::by_session(id, fields())])
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Frame(Box::new(self.clone())))
     }
 }

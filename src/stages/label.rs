@@ -21,6 +21,7 @@
 //! part of the verdict), `oracle` and `oracle_ns` (the wall time of the deciding IK call alone;
 //! the search for a finer reason is not timed).
 
+use super::{Kind, Operator, Role};
 use std::path::Path;
 use std::time::Instant;
 
@@ -345,59 +346,6 @@ impl Verdict {
 }
 
 impl LabelConfig {
-    /// One input: a project stage's points. The URDF is loaded (and checked for the analytic
-    /// family) here, so `validate` reports a bad arm.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        let input = super::frames_input(inputs)?;
-        super::require_columns(input, &INPUT_COLUMNS)?;
-        super::project::check_arm_transform(
-            self.arm_transform,
-            self.translation_m,
-            self.rotation_xyzw,
-        )?;
-        if !Path::new(&self.urdf).is_file() {
-            return Err(SchemaProblem {
-                field: Some("urdf"),
-                message: format!(
-                    "URDF file `{}` {} (paths are relative to the working \
-                     directory; the reference arm is {DEFAULT_URDF})",
-                    self.urdf,
-                    crate::stages::not_a_file(&self.urdf)
-                ),
-            });
-        }
-        // The arm alone first, so that a bad URDF is reported at `urdf` and a margin that
-        // leaves a joint no range at `margin`.
-        let plain = MarginConfig::default();
-        LabelOracle::load(
-            &self.urdf,
-            self.oracle,
-            &self.numeric,
-            Collision::Corridor,
-            &plain,
-        )
-        .map_err(|message| SchemaProblem {
-            field: Some("urdf"),
-            message,
-        })?;
-        LabelOracle::load(
-            &self.urdf,
-            self.oracle,
-            &self.numeric,
-            self.collision,
-            &self.margin,
-        )
-        .map_err(|message| SchemaProblem {
-            field: Some("margin"),
-            message,
-        })?;
-        Ok(vec![TableDecl::by_session(id, fields())])
-    }
-
     /// The blake3 of the URDF's bytes, for the cache key.
     pub fn urdf_hash(&self) -> String {
         urdf_blake3(&self.urdf)
@@ -820,6 +768,74 @@ impl FrameStage for LabelStage {
         cols.push(u64s(&rows, |r| r.ns));
         cols.push(strs(&rows, |_| part.session));
         RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
+
+
+impl Kind for LabelConfig {
+    const NAME: &'static str = "label";
+    const ROLE: Role = Role::Frame;
+    const SUMMARY: &'static str = SUMMARY;
+
+    /// One input: a project stage's points. The URDF is loaded (and checked for the analytic
+    /// family) here, so `validate` reports a bad arm.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        let input = super::frames_input(inputs)?;
+        super::require_columns(input, &INPUT_COLUMNS)?;
+        super::project::check_arm_transform(
+            self.arm_transform,
+            self.translation_m,
+            self.rotation_xyzw,
+        )?;
+        if !Path::new(&self.urdf).is_file() {
+            return Err(SchemaProblem {
+                field: Some("urdf"),
+                message: format!(
+                    "URDF file `{}` {} (paths are relative to the working \
+                     directory; the reference arm is {DEFAULT_URDF})",
+                    self.urdf,
+                    crate::stages::not_a_file(&self.urdf)
+                ),
+            });
+        }
+        // The arm alone first, so that a bad URDF is reported at `urdf` and a margin that
+        // leaves a joint no range at `margin`.
+        let plain = MarginConfig::default();
+        LabelOracle::load(
+            &self.urdf,
+            self.oracle,
+            &self.numeric,
+            Collision::Corridor,
+            &plain,
+        )
+        .map_err(|message| SchemaProblem {
+            field: Some("urdf"),
+            message,
+        })?;
+        LabelOracle::load(
+            &self.urdf,
+            self.oracle,
+            &self.numeric,
+            self.collision,
+            &self.margin,
+        )
+        .map_err(|message| SchemaProblem {
+            field: Some("margin"),
+            message,
+        })?;
+        Ok(vec![TableDecl::by_session(id, fields())])
+    }
+
+    fn hashed_files(&self) -> Vec<(&'static str, &str)> {
+        vec![("urdf_blake3", &self.urdf)]
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Frame(Box::new(self.build()?)))
     }
 }
 

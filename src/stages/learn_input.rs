@@ -12,8 +12,8 @@ use std::collections::HashSet;
 use datafusion::arrow::array::{Array, BooleanArray, Float64Array, RecordBatch, UInt64Array};
 use datafusion::arrow::datatypes::DataType;
 
+use super::{InputTable, SchemaProblem, TableInput};
 use crate::table::cols::col;
-use super::{InputTable, SchemaProblem};
 
 /// The default `features` list of a learning config: the featurize stage's 9 columns.
 pub fn default_features() -> Vec<String> {
@@ -210,4 +210,20 @@ impl Candidates {
     pub fn is_empty(&self) -> bool {
         self.y.is_empty()
     }
+}
+
+/// The joined candidates of a learning experiment's two inputs (features ⋈ labels), read with
+/// one query; candidates with a missing or non-finite feature are left out, with a note.
+pub fn candidates(input: &TableInput<'_>, features: &[String]) -> Result<Candidates, String> {
+    let (f, l) = check_inputs(input.inputs, features).map_err(|p| p.message)?;
+    let rows = (input.query)(&query(&f, &l, features))
+        .map_err(|e| format!("reading `{f}` joined with `{l}` failed: {e}"))?;
+    let c = Candidates::from_batches(&rows, features.len())?;
+    if c.dropped > 0 {
+        eprintln!(
+            "note: {} candidates of `{f}` have a missing or non-finite feature and are left out",
+            c.dropped
+        );
+    }
+    Ok(c)
 }

@@ -11,7 +11,7 @@ use datafusion::arrow::datatypes::{DataType, Field};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::TableDecl;
+use super::{InputTable, Kind, Operator, Role, SchemaProblem, SourceSpec, TableDecl};
 
 /// One line for `reachflow stages`.
 pub const SUMMARY: &str = "Reads ROS 2 MCAP bags (one file per session): colour as CompressedImage \
@@ -372,39 +372,20 @@ pub fn batches(
     Ok(vec![frames, sessions, unpaired])
 }
 
-/// Config of a `folders` source: Kinect image folders (colour BMP + depth PNG pairs), recorded
-/// into ROS 2 MCAP under the run directory and then read like an `mcap` source.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
-pub struct FoldersSourceConfig {
-    /// Colour files with `{session}` and `{frame}` captures, e.g.
-    /// `data/kinect/{session}/rgb_{frame}.bmp` (relative to the working directory).
-    pub rgb: String,
-    /// Depth files (16-bit PNG, mm) with the same captures, e.g. `data/kinect/{session}/depth_{frame}.png`.
-    pub depth: String,
-    /// Colour camera calibration (ROS camera_calibration or OpenCV YAML).
-    pub rgb_calibration: String,
-    /// Depth camera calibration (ROS camera_calibration or OpenCV YAML).
-    pub depth_calibration: String,
-    /// Time between frames in milliseconds (image folders carry no stamps).
-    #[serde(default = "default_frame_period_ms")]
-    #[schemars(range(min = 0.001, max = 1000000.0))]
-    pub frame_period_ms: f64,
-    /// `arm_base` → colour optical frame translation in metres (rotation identity; paper value).
-    #[serde(default = "default_arm_translation_m")]
-    pub arm_translation_m: [f64; 3],
-}
+impl Kind for McapSourceConfig {
+    const NAME: &'static str = "mcap";
+    const ROLE: Role = Role::Source;
+    const SUMMARY: &'static str = SUMMARY;
 
-fn default_frame_period_ms() -> f64 {
-    1000.0 / 15.0
-}
+    fn table_names(id: &str) -> Vec<String> {
+        outputs(id).into_iter().map(|t| t.name).collect()
+    }
 
-fn default_arm_translation_m() -> [f64; 3] {
-    [0.76, 0.44, 0.485]
-}
+    fn outputs(&self, id: &str, _: &[InputTable]) -> Result<Vec<TableDecl>, SchemaProblem> {
+        Ok(outputs(id))
+    }
 
-/// One line for `reachflow stages` (folders).
-pub const FOLDERS_SUMMARY: &str = "Reads Kinect image folders (the paper's layout): colour BMP and \
-16-bit depth PNG pairs selected by `{session}`/`{frame}` patterns, with camera-calibration YAML. \
-They are recorded (losslessly) into ROS 2 MCAP under the run directory once, then read like the \
-`mcap` source; the same tables result.";
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Source(SourceSpec::Mcap(self.clone())))
+    }
+}

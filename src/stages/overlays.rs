@@ -8,6 +8,7 @@
 //! verdict instead (paper Fig. 5): reachable cyan, unreachable purple, unlabelled orange. The
 //! table lists the files written, with the counts of reachable and unreachable boxes.
 
+use super::{Kind, Operator, Role};
 use std::sync::Arc;
 
 use datafusion::arrow::array::{
@@ -63,45 +64,6 @@ const BOX_COLUMNS: [(&str, DataType); 6] = [
 ];
 
 impl OverlaysConfig {
-    /// One input with boxes, optionally a labels table (frame, det, reachable) second.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        let (boxes, labels) = match inputs {
-            [one] => (one, None),
-            [b, l] => (b, Some(l)),
-            _ => {
-                return Err(SchemaProblem {
-                    field: Some("inputs"),
-                    message: format!(
-                        "needs a table with boxes, optionally followed by a labels table; got \
-                         {} inputs",
-                        inputs.len()
-                    ),
-                });
-            }
-        };
-        super::frames_input(std::slice::from_ref(boxes))?;
-        super::require_columns(boxes, &BOX_COLUMNS)?;
-        if let Some(l) = labels {
-            super::frames_input(std::slice::from_ref(l))?;
-            super::require_columns(boxes, &[("det", DataType::UInt32)])?;
-            super::require_columns(l, &LABEL_COLUMNS)?;
-        }
-        Ok(vec![TableDecl::by_session(
-            id,
-            vec![
-                Field::new("frame", DataType::UInt32, false),
-                Field::new("boxes", DataType::UInt32, false),
-                Field::new("reachable", DataType::UInt32, true),
-                Field::new("unreachable", DataType::UInt32, true),
-                Field::new("png", DataType::Utf8, false),
-            ],
-        )])
-    }
-
     fn wanted(&self, frame: u32) -> bool {
         let every = self.every_n_frames.max(1);
         frame.is_multiple_of(every) && frame / every < self.max_per_session
@@ -345,6 +307,56 @@ impl FrameStage for OverlaysConfig {
             strs(&rows, |_| part.session),
         ];
         RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
+
+
+impl Kind for OverlaysConfig {
+    const NAME: &'static str = "overlays";
+    const ROLE: Role = Role::Frame;
+    const SUMMARY: &'static str = SUMMARY;
+
+    /// One input with boxes, optionally a labels table (frame, det, reachable) second.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        let (boxes, labels) = match inputs {
+            [one] => (one, None),
+            [b, l] => (b, Some(l)),
+            _ => {
+                return Err(SchemaProblem {
+                    field: Some("inputs"),
+                    message: format!(
+                        "needs a table with boxes, optionally followed by a labels table; got \
+                         {} inputs",
+                        inputs.len()
+                    ),
+                });
+            }
+        };
+        super::frames_input(std::slice::from_ref(boxes))?;
+        super::require_columns(boxes, &BOX_COLUMNS)?;
+        if let Some(l) = labels {
+            super::frames_input(std::slice::from_ref(l))?;
+            super::require_columns(boxes, &[("det", DataType::UInt32)])?;
+            super::require_columns(l, &LABEL_COLUMNS)?;
+        }
+        Ok(vec![TableDecl::by_session(
+            id,
+            vec![
+                Field::new("frame", DataType::UInt32, false),
+                Field::new("boxes", DataType::UInt32, false),
+                Field::new("reachable", DataType::UInt32, true),
+                Field::new("unreachable", DataType::UInt32, true),
+                Field::new("png", DataType::Utf8, false),
+            ],
+        )])
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Frame(Box::new(self.clone())))
     }
 }
 

@@ -10,6 +10,7 @@
 //! camera, which a depth measurement at the box centre should hit), against its centre, and in
 //! depth alone. Frames without ground truth give no rows.
 
+use super::{Kind, Operator, Role};
 use std::sync::Arc;
 
 use datafusion::arrow::array::{
@@ -104,27 +105,6 @@ pub fn fields() -> Vec<Field> {
         o("err_centre_mm"),
         o("err_z_mm"),
     ]
-}
-
-impl PerceptionEvalConfig {
-    /// One or more inputs: points tables of project stages.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        if inputs.is_empty() {
-            return Err(SchemaProblem {
-                field: Some("inputs"),
-                message: "needs at least one points table (a project stage's output)".into(),
-            });
-        }
-        for input in inputs {
-            super::frames_input(std::slice::from_ref(input))?;
-            super::require_columns(input, &INPUT_COLUMNS)?;
-        }
-        Ok(vec![TableDecl::by_session(id, fields())])
-    }
 }
 
 #[derive(Default)]
@@ -349,6 +329,36 @@ fn eval_table(
         }
     }
     Ok(())
+}
+
+
+impl Kind for PerceptionEvalConfig {
+    const NAME: &'static str = "perception_eval";
+    const ROLE: Role = Role::Frame;
+    const SUMMARY: &'static str = SUMMARY;
+
+    /// One or more inputs: points tables of project stages.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        if inputs.is_empty() {
+            return Err(SchemaProblem {
+                field: Some("inputs"),
+                message: "needs at least one points table (a project stage's output)".into(),
+            });
+        }
+        for input in inputs {
+            super::frames_input(std::slice::from_ref(input))?;
+            super::require_columns(input, &INPUT_COLUMNS)?;
+        }
+        Ok(vec![TableDecl::by_session(id, fields())])
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Frame(Box::new(self.clone())))
+    }
 }
 
 #[cfg(test)]

@@ -5,6 +5,7 @@
 //! colour map from `min_depth_m` (blue) to `max_depth_m` (red), invalid pixels black. The table
 //! lists the files written.
 
+use super::{Kind, Operator, Role};
 use std::path::Path;
 use std::sync::Arc;
 
@@ -55,29 +56,6 @@ fn default_max_depth_m() -> f64 {
 }
 
 impl PreviewsConfig {
-    /// One input, a frames table.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        super::frames_input(inputs)?;
-        if self.max_depth_m.partial_cmp(&self.min_depth_m) != Some(std::cmp::Ordering::Greater) {
-            return Err(SchemaProblem {
-                field: Some("max_depth_m"),
-                message: "max_depth_m must be above min_depth_m".into(),
-            });
-        }
-        Ok(vec![TableDecl::by_session(
-            id,
-            vec![
-                Field::new("frame", DataType::UInt32, false),
-                Field::new("rgb_png", DataType::Utf8, false),
-                Field::new("depth_png", DataType::Utf8, false),
-            ],
-        )])
-    }
-
     fn wanted(&self, frame: u32) -> bool {
         let every = self.every_n_frames.max(1);
         frame.is_multiple_of(every) && frame / every < self.max_per_session
@@ -189,5 +167,38 @@ impl FrameStage for PreviewsConfig {
             Arc::new(session.finish()),
         ];
         RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
+    }
+}
+
+impl Kind for PreviewsConfig {
+    const NAME: &'static str = "previews";
+    const ROLE: Role = Role::Frame;
+    const SUMMARY: &'static str = SUMMARY;
+
+    /// One input, a frames table.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        super::frames_input(inputs)?;
+        if self.max_depth_m.partial_cmp(&self.min_depth_m) != Some(std::cmp::Ordering::Greater) {
+            return Err(SchemaProblem {
+                field: Some("max_depth_m"),
+                message: "max_depth_m must be above min_depth_m".into(),
+            });
+        }
+        Ok(vec![TableDecl::by_session(
+            id,
+            vec![
+                Field::new("frame", DataType::UInt32, false),
+                Field::new("rgb_png", DataType::Utf8, false),
+                Field::new("depth_png", DataType::Utf8, false),
+            ],
+        )])
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Frame(Box::new(self.clone())))
     }
 }

@@ -7,6 +7,7 @@
 //! pipeline file (default: the paper's t = [0.76, 0.44, 0.485] m, R = I) or from /tf_static.
 //! Every input column is kept; the six point columns are null unless `status` is `ok`.
 
+use super::{Kind, Operator, Role};
 use std::sync::Arc;
 
 use datafusion::arrow::array::{Array, ArrayRef, Float64Array, RecordBatch, StringArray};
@@ -152,27 +153,6 @@ pub fn extend_batch(
     RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
 }
 
-impl ProjectConfig {
-    /// One input: a depth stage's candidates.
-    pub fn outputs(
-        &self,
-        id: &str,
-        inputs: &[InputTable],
-    ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        let input = super::frames_input(inputs)?;
-        super::require_columns(input, &CANDIDATE_COLUMNS)?;
-        check_arm_transform(self.arm_transform, self.translation_m, self.rotation_xyzw)?;
-        let extra = POINT_COLUMNS
-            .iter()
-            .map(|n| Field::new(*n, DataType::Float64, true))
-            .collect();
-        Ok(vec![TableDecl::by_session(
-            id,
-            extend_fields(&input.schema, extra),
-        )])
-    }
-}
-
 impl FrameStage for ProjectConfig {
     fn needs(&self) -> Needs {
         Needs::default()
@@ -222,5 +202,34 @@ impl FrameStage for ProjectConfig {
             .map(|c| Arc::new(Float64Array::from(c)) as ArrayRef)
             .collect();
         extend_batch(cands, extra, schema)
+    }
+}
+
+impl Kind for ProjectConfig {
+    const NAME: &'static str = "project";
+    const ROLE: Role = Role::Frame;
+    const SUMMARY: &'static str = SUMMARY;
+
+    /// One input: a depth stage's candidates.
+    fn outputs(
+        &self,
+        id: &str,
+        inputs: &[InputTable],
+    ) -> Result<Vec<TableDecl>, SchemaProblem> {
+        let input = super::frames_input(inputs)?;
+        super::require_columns(input, &CANDIDATE_COLUMNS)?;
+        check_arm_transform(self.arm_transform, self.translation_m, self.rotation_xyzw)?;
+        let extra = POINT_COLUMNS
+            .iter()
+            .map(|n| Field::new(*n, DataType::Float64, true))
+            .collect();
+        Ok(vec![TableDecl::by_session(
+            id,
+            extend_fields(&input.schema, extra),
+        )])
+    }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Frame(Box::new(self.clone())))
     }
 }

@@ -5,6 +5,7 @@
 //! misspelt column with DataFusion's list of valid fields before any data is read. An output with
 //! a `session` text column is Hive-partitioned by it like the frame tables.
 
+use super::{Kind, Operator, Role, TableInput, TableOutput, TableStage};
 use std::sync::Arc;
 
 use datafusion::arrow::datatypes::{DataType, Schema};
@@ -26,9 +27,13 @@ pub struct SqlConfig {
     pub query: String,
 }
 
-impl SqlConfig {
+impl Kind for SqlConfig {
+    const NAME: &'static str = "sql";
+    const ROLE: Role = Role::Table;
+    const SUMMARY: &'static str = SUMMARY;
+
     /// Plan the query over the input schemas to declare the output table.
-    pub fn outputs(
+    fn outputs(
         &self,
         id: &str,
         inputs: &[InputTable],
@@ -80,4 +85,19 @@ impl SqlConfig {
             by_session,
         }])
     }
+
+    fn operator(&self) -> Result<Operator, String> {
+        Ok(Operator::Table(Box::new(self.clone())))
+    }
 }
+
+impl TableStage for SqlConfig {
+    fn run(&self, input: &TableInput<'_>) -> Result<TableOutput, String> {
+        let rows = (input.query)(&self.query).map_err(|e| format!("query failed: {e}"))?;
+        Ok(TableOutput {
+            tables: vec![rows],
+            done: String::new(),
+        })
+    }
+}
+

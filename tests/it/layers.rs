@@ -108,7 +108,11 @@ fn modules_only_use_lower_layers() {
     for f in &files {
         let rel = f.strip_prefix(&src).expect("under src/");
         let first = rel.components().next().expect("a component");
-        let module = first.as_os_str().to_string_lossy().trim_end_matches(".rs").to_string();
+        let module = first
+            .as_os_str()
+            .to_string_lossy()
+            .trim_end_matches(".rs")
+            .to_string();
         if module == "lib" || module == "main" {
             continue;
         }
@@ -156,5 +160,8 @@ fn use_groups_are_read() {
         referenced("use crate::{io::frame::{self, Frame}, sql};"),
         ["io", "sql"]
     );
-    assert_eq!(referenced("crate::table::cols::f(crate::VERSION)"), ["table", "VERSION"]);
+    assert_eq!(
+        referenced("crate::table::cols::f(crate::VERSION)"),
+        ["table", "VERSION"]
+    );
 }

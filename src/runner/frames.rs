@@ -1,0 +1,425 @@
+//! The frame pass: every frame stage rooted at one source, run together over its sessions.
+//!
+//! Frames stream from each session in partitions on a reading thread of their own, one
+//! partition ahead of the stages; every frame of a partition is decoded once (in parallel) with
+//! the union of what the stages need, and each stage turns the partition into rows, in
+//! topological order, reading the rows its frame-stage inputs produced. Only stale stages write;
+//! a stale stage's fresh ancestors are recomputed for the pass (they are deterministic).
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use datafusion::arrow::array::RecordBatch;
+use rayon::prelude::*;
+
+use super::context::Ctx;
+use super::plan::{input_keys, node_key, root_source, to_compute};
+use super::progress::Task;
+use super::sources::{index_all, read_options_of, report_lost, spec_of};
+use super::{RunError, node_err};
+use crate::config::Node;
+use crate::geometry::SessionCalib;
+use crate::io::frame::{self, Frame, Needs};
+use crate::io::mcap_reader::{self, RawFrame, ReadError, ReadOptions, SessionIndex};
+use crate::io::mcap_scan::Mode;
+use crate::stages::{FrameStage, Operator, Partition, Role, StageContext};
+use crate::store::manifest::{Lost, LostPlace, TableRecord};
+use crate::store::parquet::TableWriter;
+
+/// Frames lost to damage during a pass (`on_corrupt: recover`).
+#[derive(Default)]
+struct PassLoss {
+    frames: u64,
+    places: Vec<LostPlace>,
+}
+
+/// Run one frame pass over `group` (the frame stages of one source, in order): the stale
+/// stages, and the ancestors whose rows they read, over every session of the source.
+pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
+    let start = Instant::now();
+    let stale = stale_members(cx, group);
+    if stale.is_empty() {
+        return Ok(());
+    }
+    let first = group[0];
+    let no_source = || node_err(first, "has no source upstream");
+    let root = root_source(cx.p, first).ok_or_else(no_source)?;
+    let opts = read_options_of(&spec_of(root).ok_or_else(no_source)?);
+    let indexes = match cx.indexes.get(&root.id) {
+        Some(i) => i.clone(),
+        None => {
+            let files = cx.files.get(&root.id).cloned().unwrap_or_default();
+            Arc::new(index_all(root, &files, &opts, cx.opts.progress)?)
+        }
+    };
+    let mut running = build_operators(cx, &to_compute(group, &stale), &stale)?;
+    let needs = running
+        .iter()
+        .fold(Needs::default(), |a, r| a.union(r.cfg.needs()));
+    let total: u64 = indexes.iter().map(|i| i.frames.len() as u64).sum();
+    let label: Vec<&str> = stale.iter().map(|n| n.id.as_str()).collect();
+    let task = Task::new(cx.opts.progress, &label.join("+"), total, "frames");
+    let mut loss = PassLoss::default();
+    // Colour buffers of decoded frames, handed back by the stages to the decoding of the next
+    // partitions.
+    let spare: Mutex<Vec<Vec<u8>>> = Mutex::new(Vec::new());
+    for idx in indexes.iter() {
+        let pass = SessionPass {
+            root,
+            idx,
+            opts: &opts,
+            needs,
+            spare: &spare,
+            task: &task,
+        };
+        pass.stream(&mut running, &mut loss)?;
+        close_session(&mut running, &idx.session)?;
+    }
+    task.finish(&format!("{total} frames"));
+    record(cx, root, running, loss, start.elapsed().as_secs_f64())
+}
+
+/// Give every member its key and return the stale ones; the fresh ones are recorded as skipped.
+fn stale_members<'p>(cx: &mut Ctx<'_>, group: &[&'p Node]) -> Vec<&'p Node> {
+    let mut stale = Vec::new();
+    for n in group {
+        let (key, _) = node_key(n, &cx.keys);
+        cx.keys.insert(n.id.clone(), key.clone());
+        if cx.fresh(n, &key) {
+            cx.skip(n);
+        } else {
+            stale.push(*n);
+        }
+    }
+    stale
+}
+
+/// Build the operators of `compute` (in order), with a table writer for each stale one.
+fn build_operators<'n>(
+    cx: &Ctx<'_>,
+    compute: &[&'n Node],
+    stale: &[&Node],
+) -> Result<Vec<Running<'n>>, RunError> {
+    let mut running: Vec<Running<'_>> = Vec::new();
+    for &n in compute {
+        let Operator::Frame(cfg) = n.config.operator().map_err(|e| node_err(n, e))? else {
+            return Err(node_err(n, "is not a frame stage"));
+        };
+        let decl = n
+            .outputs
+            .first()
+            .ok_or_else(|| node_err(n, "declares no table"))?;
+        let writer =
+            match stale.iter().any(|s| s.id == n.id) {
+                true => Some(TableWriter::create(cx.run_dir(), decl).map_err(|source| {
+                    RunError::Table {
+                        id: n.id.clone(),
+                        source,
+                    }
+                })?),
+                false => None,
+            };
+        let (upstream, upstream_ids) = upstream_positions(cx, n, &running)?;
+        running.push(Running {
+            ctx: StageContext {
+                run_dir: cx.run_dir().to_path_buf(),
+                id: n.id.clone(),
+            },
+            node: n,
+            cfg,
+            writer,
+            upstream,
+            upstream_ids,
+        });
+    }
+    Ok(running)
+}
+
+/// Where in `running` the frame-stage inputs of `n` are, and their ids.
+fn upstream_positions(
+    cx: &Ctx<'_>,
+    n: &Node,
+    running: &[Running<'_>],
+) -> Result<(Vec<usize>, Vec<String>), RunError> {
+    let mut upstream = Vec::new();
+    let mut ids = Vec::new();
+    for u in &n.upstream {
+        match running.iter().position(|r| &r.node.id == u) {
+            Some(i) => {
+                upstream.push(i);
+                ids.push(u.clone());
+            }
+            None if cx.p.node(u).is_some_and(|m| m.role == Role::Frame) => {
+                return Err(node_err(
+                    n,
+                    format!(
+                        "input `{u}` reads another source; a frame stage's inputs must all come \
+                         from one source"
+                    ),
+                ));
+            }
+            None => {}
+        }
+    }
+    Ok((upstream, ids))
+}
+
+/// One session streamed through the pass.
+struct SessionPass<'a> {
+    root: &'a Node,
+    idx: &'a SessionIndex,
+    opts: &'a ReadOptions,
+    needs: Needs,
+    spare: &'a Mutex<Vec<Vec<u8>>>,
+    task: &'a Task,
+}
+
+impl SessionPass<'_> {
+    /// Stream the session's frames through `running`. Reading and decoding run on a thread of
+    /// their own, one partition ahead of the stages: the MCAP walk and its chunk decompression
+    /// are serial, and on the main thread they left the cores idle for an eighth of the pass.
+    /// `sync_channel(1)` bounds what is read ahead to one decoded partition (besides the one
+    /// being decoded).
+    fn stream(&self, running: &mut [Running<'_>], loss: &mut PassLoss) -> Result<(), RunError> {
+        let session: Arc<str> = self.idx.session.as_str().into();
+        let calib = self.idx.calib();
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Decoded>(1);
+        let mut failure: Option<RunError> = None;
+        let streamed = std::thread::scope(|scope| {
+            let reader = scope.spawn(|| self.read(&session, tx));
+            for batch in rx.iter() {
+                let n = batch.places.len() as u64;
+                let here = (self.root, self.idx, self.opts);
+                let stepped =
+                    run_partition(batch, here, (&session, &calib), running, loss, self.spare);
+                if let Err(e) = stepped {
+                    failure = Some(e);
+                    break;
+                }
+                self.task.inc(n);
+            }
+            // Dropping the receiver (on an error) stops the reader at its next partition.
+            drop(rx);
+            reader.join()
+        });
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        let read_err = |source| RunError::Read {
+            id: self.root.id.clone(),
+            source,
+        };
+        let streamed = streamed.map_err(|_| {
+            read_err(ReadError::Corrupt {
+                file: self.idx.file.clone(),
+                offset: 0,
+                what: "the reading thread stopped unexpectedly".into(),
+            })
+        })?;
+        streamed.map_err(read_err)
+    }
+
+    /// The reading thread: stream the session's raw frames, decode them a partition at a time
+    /// and send the partitions. The sender moves in, so the stages' loop ends with it.
+    fn read(
+        &self,
+        session: &Arc<str>,
+        tx: std::sync::mpsc::SyncSender<Decoded>,
+    ) -> Result<(), ReadError> {
+        let psize = partition_size();
+        let mut buf: Vec<RawFrame> = Vec::with_capacity(psize);
+        let send = |buf: &mut Vec<RawFrame>| -> Result<(), String> {
+            let batch = decode_partition(session, buf, self.needs, self.spare);
+            buf.clear();
+            tx.send(batch).map_err(|_| "stopped".to_string())
+        };
+        let streamed = mcap_reader::stream_frames(self.idx, self.opts.mode, &mut |raw| {
+            buf.push(raw);
+            if buf.len() >= psize {
+                send(&mut buf)?;
+            }
+            Ok(())
+        });
+        if streamed.is_ok() && !buf.is_empty() {
+            // The stages stopped early only on an error, which is reported instead.
+            let _ = send(&mut buf);
+        }
+        streamed
+    }
+}
+
+/// The session is complete: write its files' footers now, so that their buffered row groups do
+/// not stay in memory for the rest of the pass.
+fn close_session(running: &mut [Running<'_>], session: &str) -> Result<(), RunError> {
+    for r in running.iter_mut() {
+        if let Some(w) = r.writer.as_mut() {
+            w.close_session(session).map_err(|source| RunError::Table {
+                id: r.node.id.clone(),
+                source,
+            })?;
+        }
+    }
+    Ok(())
+}
+
+/// Finish the stale stages' tables and record them; the pass's loss is recorded once.
+fn record(
+    cx: &mut Ctx<'_>,
+    root: &Node,
+    running: Vec<Running<'_>>,
+    loss: PassLoss,
+    seconds: f64,
+) -> Result<(), RunError> {
+    let mut lost = (loss.frames > 0).then(|| Lost {
+        frames: loss.frames,
+        places: loss.places,
+        ..Lost::default()
+    });
+    if let Some(l) = &lost {
+        report_lost(&root.id, l);
+    }
+    for r in running {
+        let n = r.node;
+        let Some(writer) = r.writer else {
+            continue;
+        };
+        let rows = writer.finish().map_err(|source| RunError::Table {
+            id: n.id.clone(),
+            source,
+        })?;
+        let decl = &n.outputs[0];
+        let tables = BTreeMap::from([(decl.name.clone(), TableRecord::of(decl, rows))]);
+        let inputs = input_keys(n, &cx.keys);
+        let key = cx.keys.get(&n.id).cloned().unwrap_or_default();
+        cx.record(n, key, inputs, tables, seconds, lost.take())?;
+    }
+    Ok(())
+}
+
+/// How many frames are decoded and processed together.
+fn partition_size() -> usize {
+    (rayon::current_num_threads() * 4).clamp(8, 64)
+}
+
+/// A frame stage of a frame group while it runs: its configuration, its writer (when its table
+/// is stale) and where its inputs are.
+struct Running<'n> {
+    ctx: StageContext,
+    node: &'n Node,
+    cfg: Box<dyn FrameStage>,
+    writer: Option<TableWriter>,
+    /// Positions in `running` of this stage's frame-stage inputs, in `inputs` order.
+    upstream: Vec<usize>,
+    /// Their ids.
+    upstream_ids: Vec<String>,
+}
+
+/// One partition of a session, decoded: per frame (in frame order) the decoded frame or why it
+/// could not be, with the record offsets of its colour and depth messages.
+struct Decoded {
+    frames: Vec<Result<Frame, frame::FrameError>>,
+    places: Vec<(u64, u64)>,
+}
+
+/// Decode the raw frames of one partition in parallel, in frame order, into colour buffers
+/// from `spare` where there are some.
+fn decode_partition(
+    session: &Arc<str>,
+    buf: &mut [RawFrame],
+    needs: Needs,
+    spare: &Mutex<Vec<Vec<u8>>>,
+) -> Decoded {
+    buf.sort_by_key(|r| r.frame);
+    let reuse: Vec<Vec<u8>> = {
+        let mut pool = spare.lock().unwrap_or_else(|e| e.into_inner());
+        (0..buf.len())
+            .map(|_| pool.pop().unwrap_or_default())
+            .collect()
+    };
+    let frames = buf
+        .par_iter()
+        .zip(reuse)
+        .map(|(r, px)| frame::decode_reusing(session.clone(), r, needs, px))
+        .collect();
+    Decoded {
+        frames,
+        places: buf.iter().map(|r| r.offsets).collect(),
+    }
+}
+
+/// Run every stage of a frame group over one decoded partition and write the stale stages'
+/// rows. A frame that could not be decoded is skipped and recorded under `on_corrupt: recover`,
+/// and is an error otherwise. The colour buffers go back to `spare`.
+fn run_partition(
+    batch: Decoded,
+    (root, idx, opts): (&Node, &SessionIndex, &ReadOptions),
+    (session, calib): (&Arc<str>, &SessionCalib),
+    running: &mut [Running<'_>],
+    loss: &mut PassLoss,
+    spare: &Mutex<Vec<Vec<u8>>>,
+) -> Result<(), RunError> {
+    let mut frames = Vec::with_capacity(batch.frames.len());
+    for (d, place) in batch.frames.into_iter().zip(batch.places) {
+        // The record of the image that failed (colour first, it is decoded first).
+        let offset = match &d {
+            Err(frame::FrameError::Cdr { role: "depth", .. }) => place.1,
+            Err(frame::FrameError::Image { source, .. })
+                if source.to_string().contains("depth") =>
+            {
+                place.1
+            }
+            _ => place.0,
+        };
+        match d {
+            Ok(f) => frames.push(f),
+            Err(e) if opts.mode == Mode::Recover => {
+                loss.frames += 1;
+                loss.places.push(LostPlace {
+                    file: idx.file.display().to_string(),
+                    offset,
+                    bytes: 0,
+                    what: e.to_string(),
+                });
+            }
+            Err(e) => {
+                return Err(RunError::Read {
+                    id: root.id.clone(),
+                    source: ReadError::Corrupt {
+                        file: idx.file.clone(),
+                        offset,
+                        what: format!("{e} (set `on_corrupt: recover` to skip such frames)"),
+                    },
+                });
+            }
+        }
+    }
+    let mut outputs: Vec<RecordBatch> = Vec::with_capacity(running.len());
+    for r in running.iter_mut() {
+        let upstream: Vec<&RecordBatch> = r.upstream.iter().map(|&i| &outputs[i]).collect();
+        let part = Partition {
+            session,
+            frames: &frames,
+            upstream: &upstream,
+            upstream_ids: &r.upstream_ids,
+            calib,
+        };
+        let batch = r
+            .cfg
+            .run(&part, &r.node.outputs[0].schema, &r.ctx)
+            .map_err(|e| node_err(r.node, e))?;
+        if let Some(w) = r.writer.as_mut() {
+            w.write(&batch).map_err(|source| RunError::Table {
+                id: r.node.id.clone(),
+                source,
+            })?;
+        }
+        outputs.push(batch);
+    }
+    // The colour pixels go to the next partitions' decoding.
+    spare
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .extend(frames.into_iter().filter_map(|f| f.rgb.map(|i| i.data)));
+    Ok(())
+}

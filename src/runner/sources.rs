@@ -1,0 +1,412 @@
+//! Sources: finding a source's recordings (globbing, generating the built-in orchard, importing
+//! image folders), indexing them in parallel (one file per rayon task) and writing the source's
+//! tables from the index alone.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use super::context::{Ctx, write_table};
+use super::plan::{combined_key, config_hash};
+use super::progress::{ProgressMode, Task};
+use super::{RunError, node_err};
+use crate::config::Node;
+use crate::io::mcap_reader::{self, ReadError, ReadOptions, SessionIndex};
+use crate::io::mcap_scan::Mode;
+use crate::stages::folders::FoldersSourceConfig;
+use crate::stages::mcap::{McapSourceConfig, OnCorrupt};
+use crate::stages::{Operator, SourceSpec};
+use crate::store::manifest::{self, Lost, LostPlace, TableRecord};
+
+fn read_options(c: &McapSourceConfig) -> ReadOptions {
+    ReadOptions {
+        topics: c.topics.clone(),
+        mode: match c.on_corrupt {
+            OnCorrupt::Fail => Mode::Fail,
+            OnCorrupt::Recover => Mode::Recover,
+        },
+        sync_tolerance_ms: c.sync_tolerance_ms,
+    }
+}
+
+/// How the frames of a source's sessions are read.
+pub(super) fn read_options_of(s: &SourceSpec) -> ReadOptions {
+    match s {
+        SourceSpec::Mcap(c) => read_options(c),
+        SourceSpec::Folders(c) => folder_read_options(c),
+    }
+}
+
+/// How the source `n` finds its recordings (`None`: `n` is not a source).
+pub(super) fn spec_of(n: &Node) -> Option<SourceSpec> {
+    match n.config.operator() {
+        Ok(Operator::Source(s)) => Some(s),
+        _ => None,
+    }
+}
+
+/// Run the source `n`: find (or import, or generate) its recordings, index them and write its
+/// tables, unless its key is unchanged.
+pub(super) fn run(cx: &mut Ctx<'_>, n: &Node, spec: &SourceSpec) -> Result<(), RunError> {
+    match spec {
+        SourceSpec::Mcap(c) => run_source(cx, n, c),
+        SourceSpec::Folders(c) => run_folders(cx, n, c),
+    }
+}
+
+fn folder_read_options(c: &FoldersSourceConfig) -> ReadOptions {
+    ReadOptions {
+        topics: crate::io::mcap_reader::Topics::default(),
+        mode: Mode::Fail,
+        sync_tolerance_ms: (c.frame_period_ms / 2.0).min(1.0),
+    }
+}
+
+fn folder_spec(c: &FoldersSourceConfig) -> crate::io::folders::FolderSpec {
+    crate::io::folders::FolderSpec {
+        rgb: c.rgb.clone(),
+        depth: c.depth.clone(),
+        rgb_calibration: PathBuf::from(&c.rgb_calibration),
+        depth_calibration: PathBuf::from(&c.depth_calibration),
+        frame_period_ms: c.frame_period_ms,
+        arm_translation_m: c.arm_translation_m,
+    }
+}
+
+/// A `folders` source: fingerprint the image files (size + mtime: hashing gigabytes of BMP on
+/// every run would cost more than the import), import into `<run>/_imports/<id>/` (names starting with `_` can never clash with a table) when they
+/// changed, then index the recorded MCAP files like an `mcap` source.
+fn run_folders(cx: &mut Ctx<'_>, n: &Node, c: &FoldersSourceConfig) -> Result<(), RunError> {
+    let start = Instant::now();
+    let spec = folder_spec(c);
+    let sessions = crate::io::folders::sessions(&spec).map_err(|e| node_err(n, e))?;
+    if sessions.is_empty() {
+        return Err(node_err(
+            n,
+            format!(
+                "no files match `{}` or `{}` (relative to the working directory)",
+                c.rgb, c.depth
+            ),
+        ));
+    }
+    let mut inputs = BTreeMap::new();
+    let mut paths: Vec<PathBuf> =
+        vec![spec.rgb_calibration.clone(), spec.depth_calibration.clone()];
+    for s in &sessions {
+        for (r, d) in s.frames.values() {
+            paths.extend(r.iter().cloned());
+            paths.extend(d.iter().cloned());
+        }
+    }
+    for p in &paths {
+        let md = std::fs::metadata(p).map_err(|e| RunError::Read {
+            id: n.id.clone(),
+            source: ReadError::Io {
+                file: p.clone(),
+                source: e,
+            },
+        })?;
+        let mtime = md
+            .modified()
+            .ok()
+            .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
+        inputs.insert(
+            format!("file:{}", p.display()),
+            format!("size={} mtime_ns={mtime}", md.len()),
+        );
+    }
+    let key = combined_key(&config_hash(n), &inputs);
+    cx.keys.insert(n.id.clone(), key.clone());
+    let import_dir = cx.run_dir().join("_imports").join(&n.id);
+    let imported = |dir: &Path| -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map(|rd| {
+                rd.flatten()
+                    .map(|e| e.path())
+                    .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+                    .collect()
+            })
+            .unwrap_or_default();
+        v.sort();
+        v
+    };
+    if cx.fresh(n, &key) && !imported(&import_dir).is_empty() {
+        cx.files.insert(n.id.clone(), imported(&import_dir));
+        cx.skip(n);
+        return Ok(());
+    }
+    let _ = std::fs::remove_dir_all(&import_dir);
+    let total: u64 = sessions.iter().map(|s| s.frames.len() as u64).sum();
+    let task = Task::new(
+        cx.opts.progress,
+        &format!("{} import", n.id),
+        total,
+        "frames",
+    );
+    crate::io::folders::import(&spec, &import_dir, &|k| task.inc(k)).map_err(|e| node_err(n, e))?;
+    task.finish(&format!(
+        "recorded {} sessions into {}",
+        sessions.len(),
+        import_dir.display()
+    ));
+    let files = imported(&import_dir);
+    cx.files.insert(n.id.clone(), files.clone());
+    finish_source(cx, n, &files, key, inputs, &folder_read_options(c), start)
+}
+
+fn glob_files(n: &Node, patterns: &[String]) -> Result<Vec<PathBuf>, RunError> {
+    let mut files = Vec::new();
+    for pat in patterns {
+        let paths =
+            glob::glob(pat).map_err(|e| node_err(n, format!("bad path pattern `{pat}`: {e}")))?;
+        for p in paths {
+            match p {
+                Ok(p) if p.is_file() => files.push(p),
+                Ok(_) => {}
+                Err(e) => return Err(node_err(n, format!("cannot list `{pat}`: {e}"))),
+            }
+        }
+    }
+    files.sort();
+    files.dedup();
+    Ok(files)
+}
+
+/// The marker `generate:` leaves once every session is recorded; it holds the generate config,
+/// so an interrupted recording or a changed config records again instead of reading a partial
+/// or stale set.
+const GENERATED_MARKER: &str = ".reachflow-generated.json";
+
+fn source_files(
+    n: &Node,
+    c: &McapSourceConfig,
+    progress: ProgressMode,
+) -> Result<Vec<PathBuf>, RunError> {
+    let mut files = glob_files(n, &c.paths)?;
+    if let Some(g) = &c.generate {
+        let marker = Path::new(&g.out_dir).join(GENERATED_MARKER);
+        let wanted = serde_json::json!({"generate": g, "simulator": crate::sim::SIMULATOR_VERSION})
+            .to_string();
+        let done = std::fs::read_to_string(&marker).is_ok_and(|m| m == wanted);
+        if !done || files.is_empty() {
+            if !files.is_empty() {
+                eprintln!(
+                    "[{}] {} holds an incomplete or differently configured recording; recording it again",
+                    n.id, g.out_dir
+                );
+            }
+            let counts = match g.total_frames {
+                Some(t) => crate::sim::split_frames(t, g.sessions),
+                None => vec![g.frames_per_session; g.sessions as usize],
+            };
+            let task = Task::new(
+                progress,
+                &format!("{} generate", n.id),
+                counts.iter().map(|&c| u64::from(c)).sum(),
+                "frames",
+            );
+            let _ = std::fs::remove_file(&marker);
+            let written =
+                crate::sim::record_sessions(Path::new(&g.out_dir), &counts, g.seed, &|k| {
+                    task.inc(k)
+                })
+                .map_err(|e| node_err(n, format!("cannot record the built-in sessions: {e}")))?;
+            // Sessions of an earlier, larger recording in `out_dir` are not part of this one.
+            let canon = |p: &Path| std::fs::canonicalize(p).ok();
+            let kept: Vec<PathBuf> = written.iter().filter_map(|w| canon(w)).collect();
+            let out_canon = canon(Path::new(&g.out_dir));
+            for f in glob_files(n, &c.paths)? {
+                let Some(fc) = canon(&f) else { continue };
+                let stale = !kept.contains(&fc)
+                    && fc.parent().map(Path::to_path_buf) == out_canon
+                    && fc
+                        .file_name()
+                        .is_some_and(|x| x.to_string_lossy().starts_with("session-"));
+                if stale {
+                    let _ = std::fs::remove_file(&f);
+                }
+            }
+            std::fs::write(&marker, &wanted)
+                .map_err(|e| node_err(n, format!("cannot write {}: {e}", marker.display())))?;
+            task.finish(&format!(
+                "recorded {} sessions into {}",
+                written.len(),
+                g.out_dir
+            ));
+            files = glob_files(n, &c.paths)?;
+            if files.is_empty() {
+                return Err(node_err(
+                    n,
+                    format!(
+                        "recorded sessions into `{}` but `paths` ({}) does not match them",
+                        g.out_dir,
+                        c.paths.join(", ")
+                    ),
+                ));
+            }
+        }
+    }
+    if files.is_empty() {
+        return Err(node_err(
+            n,
+            format!(
+                "no file matches `paths` ({}), relative to {}",
+                c.paths.join(", "),
+                std::env::current_dir()
+                    .map(|d| d.display().to_string())
+                    .unwrap_or_else(|_| "the working directory".into())
+            ),
+        ));
+    }
+    Ok(files)
+}
+
+pub(super) fn index_all(
+    n: &Node,
+    files: &[PathBuf],
+    opts: &ReadOptions,
+    progress: ProgressMode,
+) -> Result<Vec<SessionIndex>, RunError> {
+    let task = Task::new(
+        progress,
+        &format!("{} index", n.id),
+        files.len() as u64,
+        "files",
+    );
+    let results: Vec<Result<SessionIndex, ReadError>> = files
+        .par_iter()
+        .map(|f| {
+            // One file: its chunks in parallel; several: a file per core already.
+            let r = mcap_reader::index_file_with(f, opts, files.len() == 1);
+            task.inc(1);
+            r
+        })
+        .collect();
+    let mut out = Vec::with_capacity(results.len());
+    for r in results {
+        out.push(r.map_err(|source| RunError::Read {
+            id: n.id.clone(),
+            source,
+        })?);
+    }
+    let mut seen: HashMap<String, &Path> = HashMap::new();
+    for idx in &mut out {
+        idx.session = crate::table::safe_partition_value(&idx.session);
+    }
+    for idx in &out {
+        if let Some(prev) = seen.insert(idx.session.clone(), &idx.file) {
+            return Err(node_err(
+                n,
+                format!(
+                    "session `{}` comes from two files, {} and {}; sessions must be unique",
+                    idx.session,
+                    prev.display(),
+                    idx.file.display()
+                ),
+            ));
+        }
+    }
+    let frames: usize = out.iter().map(|i| i.frames.len()).sum();
+    task.finish(&format!("{} sessions, {frames} frames", out.len()));
+    for idx in out.iter().filter(|i| i.frames.is_empty()) {
+        eprintln!(
+            "warning: {}: session `{}` has no colour image paired with a depth image (stamps \
+             within `sync_tolerance_ms`); its messages are listed in `{}_unpaired`",
+            idx.file.display(),
+            idx.session,
+            n.id
+        );
+    }
+    Ok(out)
+}
+
+fn source_lost(indexes: &[SessionIndex]) -> Option<Lost> {
+    let mut l = Lost::default();
+    for idx in indexes {
+        let (b, c, m) = idx.lost();
+        l.bytes += b;
+        l.chunks += c;
+        l.messages += m;
+        for d in &idx.report.damage {
+            l.places.push(LostPlace {
+                file: idx.file.display().to_string(),
+                offset: d.offset,
+                bytes: d.bytes,
+                what: d.what.clone(),
+            });
+        }
+    }
+    l.any().then_some(l)
+}
+
+fn run_source(cx: &mut Ctx<'_>, n: &Node, c: &McapSourceConfig) -> Result<(), RunError> {
+    let start = Instant::now();
+    let files = source_files(n, c, cx.opts.progress)?;
+    let mut inputs = BTreeMap::new();
+    for f in &files {
+        let h = manifest::hash_file(f).map_err(|e| RunError::Read {
+            id: n.id.clone(),
+            source: ReadError::Io {
+                file: f.clone(),
+                source: e,
+            },
+        })?;
+        inputs.insert(format!("file:{}", f.display()), h);
+    }
+    let key = combined_key(&config_hash(n), &inputs);
+    cx.keys.insert(n.id.clone(), key.clone());
+    cx.files.insert(n.id.clone(), files.clone());
+    if cx.fresh(n, &key) {
+        cx.skip(n);
+        if let Some(l) = cx.manifest.stages.get(&n.id).and_then(|r| r.lost.clone()) {
+            report_lost(&n.id, &l);
+        }
+        return Ok(());
+    }
+    finish_source(cx, n, &files, key, inputs, &read_options(c), start)
+}
+
+/// Index `files`, write the source's tables and record them.
+fn finish_source(
+    cx: &mut Ctx<'_>,
+    n: &Node,
+    files: &[PathBuf],
+    key: String,
+    inputs: BTreeMap<String, String>,
+    opts: &ReadOptions,
+    start: Instant,
+) -> Result<(), RunError> {
+    let files = files.to_vec();
+    let opts = opts.clone();
+    let indexes = index_all(n, &files, &opts, cx.opts.progress)?;
+    let batches = crate::stages::mcap::batches(&n.outputs, &indexes).map_err(|e| node_err(n, e))?;
+    let mut tables = BTreeMap::new();
+    for (decl, batch) in n.outputs.iter().zip(batches) {
+        let rows = write_table(cx.run_dir(), n, decl, std::iter::once(batch))?;
+        tables.insert(decl.name.clone(), TableRecord::of(decl, rows));
+    }
+    let lost = source_lost(&indexes);
+    if let Some(l) = &lost {
+        report_lost(&n.id, l);
+    }
+    cx.indexes.insert(n.id.clone(), Arc::new(indexes));
+    cx.record(n, key, inputs, tables, start.elapsed().as_secs_f64(), lost)
+}
+
+pub(super) fn report_lost(id: &str, l: &Lost) {
+    eprintln!(
+        "warning: source `{id}` lost input: {} bytes, {} chunks, {} messages, {} frames",
+        l.bytes, l.chunks, l.messages, l.frames
+    );
+    for p in &l.places {
+        eprintln!(
+            "  {}: byte {}: {} ({} bytes)",
+            p.file, p.offset, p.what, p.bytes
+        );
+    }
+}
