@@ -74,12 +74,12 @@ impl<'a> RunData<'a> {
         self.manifest.tables().get(name).map_or(0, |t| t.rows)
     }
 
-    /// The stages of `kind` that finished in this run, by id.
-    pub fn stages_of(&self, kind: &str) -> Vec<(&'a str, &'a StageRecord)> {
+    /// The stages of kind `K` that finished in this run, by id.
+    pub fn stages_of<K: crate::stages::Kind>(&self) -> Vec<(&'a str, &'a StageRecord)> {
         self.manifest
             .stages
             .iter()
-            .filter(|(_, s)| s.kind == kind)
+            .filter(|(_, s)| s.kind == K::NAME)
             .map(|(id, s)| (id.as_str(), s))
             .collect()
     }

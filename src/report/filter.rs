@@ -10,6 +10,7 @@ use plotters::prelude::SeriesLabelPosition;
 use super::data::RunData;
 use super::{Figure, Item, Section};
 use crate::plot::charts::{self, Line, Lines};
+use crate::stages::filter_eval::Tables;
 
 /// The paper's share of candidates filtered before IK.
 const PAPER_REJECTED_PCT: f64 = 38.0;
@@ -20,6 +21,7 @@ fn num(s: &str) -> Option<f64> {
 
 /// The section for filter_eval experiment `id`, figures written into `out`.
 pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, String> {
+    let Tables { costs, sweep } = Tables::of(id);
     let summary = data.text_table(
         &format!("filter summary `{id}`"),
         &format!(
@@ -34,14 +36,14 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
                     round(classifier_us_per_candidate, 2) AS classifier_us_per_candidate, \
                     round(ik_ms_saved_per_frame, 4) AS ik_ms_saved_per_frame, \
                     round(net_ms_saved_per_frame, 4) AS net_ms_saved_per_frame \
-             FROM \"{id}\" ORDER BY oracle, rule"
+             FROM \"{costs}\" ORDER BY oracle, rule"
         ),
     )?;
-    let sweep = data.text_table(
-        &format!("filter sweep `{id}_sweep`"),
+    let sweep_table = data.text_table(
+        &format!("filter sweep `{sweep}`"),
         &format!(
             "SELECT threshold, rejected_frac, reachable_lost_frac, analytic_ms_saved_per_frame, \
-                    numeric_ms_saved_per_frame FROM \"{id}_sweep\" ORDER BY threshold"
+                    numeric_ms_saved_per_frame FROM \"{sweep}\" ORDER BY threshold"
         ),
     )?;
     let col = |t: &super::data::TextTable, name: &str| {
@@ -51,16 +53,16 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
             .ok_or_else(|| format!("`{id}`: no column `{name}`"))
     };
     let pts = |x: usize, y: usize, xs: f64, ys: f64| -> Vec<(f64, f64)> {
-        sweep
+        sweep_table
             .rows
             .iter()
             .filter_map(|r| Some((num(&r[x])? * xs, num(&r[y])? * ys)))
             .collect()
     };
     let (thr, rej, lost) = (
-        col(&sweep, "threshold")?,
-        col(&sweep, "rejected_frac")?,
-        col(&sweep, "reachable_lost_frac")?,
+        col(&sweep_table, "threshold")?,
+        col(&sweep_table, "rejected_frac")?,
+        col(&sweep_table, "reachable_lost_frac")?,
     );
     let (s_oracle, s_rule, s_thr, s_rej, s_rec) = (
         col(&summary, "oracle")?,
@@ -82,7 +84,7 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
             ))
         })
         .collect();
-    let stem = out.join(format!("{id}_sweep"));
+    let stem = out.join(&sweep);
     charts::lines(
         &stem,
         &Lines {
@@ -117,8 +119,8 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
     });
     let stem = out.join(format!("{id}_ms_saved"));
     let (a, n) = (
-        col(&sweep, "analytic_ms_saved_per_frame")?,
-        col(&sweep, "numeric_ms_saved_per_frame")?,
+        col(&sweep_table, "analytic_ms_saved_per_frame")?,
+        col(&sweep_table, "numeric_ms_saved_per_frame")?,
     );
     charts::lines(
         &stem,

@@ -29,6 +29,7 @@ use std::path::{Path, PathBuf};
 use datafusion::arrow::array::{Array, Float64Array, StringArray, UInt32Array};
 
 pub use crate::config::report::ReportConfig;
+use crate::stages::{active_learning, envelope, filter_eval, label, overlays, perception_eval};
 use data::{RunData, TextTable};
 
 /// A figure of the report: files relative to the report directory.
@@ -140,14 +141,12 @@ pub fn write(
             false
         }
     };
-    let experiments = data.stages_of("active_learning");
+    let experiments = data.stages_of::<active_learning::ActiveLearningConfig>();
     for (id, _) in &experiments {
-        let curves = format!("{id}_curves");
+        let tables = active_learning::Tables::of(id);
+        let curves = &tables.curves;
         let what = format!("Learning curves and Table 1 of `{id}`");
-        if let Some(c) = CURVE_COLUMNS
-            .iter()
-            .find(|c| !data.has_table(&curves, &[c]))
-        {
+        if let Some(c) = CURVE_COLUMNS.iter().find(|c| !data.has_table(curves, &[c])) {
             add(
                 &what,
                 Err(format!(
@@ -161,8 +160,8 @@ pub fn write(
             add(&what, learning_curves(&data, id, &out).map(Some));
             add(&what, table_one(&data, id, &out).map(Some));
         }
-        let claims = format!("{id}_claims");
-        if data.has_table(&claims, &["claim", "verdict"]) && data.rows(&claims) > 0 {
+        let claims = &tables.claims;
+        if data.has_table(claims, &["claim", "verdict"]) && data.rows(claims) > 0 {
             add(
                 &format!("The paper's claims on `{id}`"),
                 claims_section(&data, id).map(Some),
@@ -174,14 +173,14 @@ pub fn write(
         add("Table 1 side by side", side_by_side(&data, &ids));
     }
     let no_experiment = experiments.is_empty();
-    for (id, _) in data.stages_of("envelope") {
+    for (id, _) in data.stages_of::<envelope::EnvelopeConfig>() {
         add(
             &format!("Workspace envelope `{id}`"),
             gallery::envelope(&data, id, &out),
         );
     }
     let mut framed = false;
-    for (id, _) in data.stages_of("overlays") {
+    for (id, _) in data.stages_of::<overlays::OverlaysConfig>() {
         if add(
             &format!("Qualitative frame of `{id}`"),
             gallery::qualitative_frame(&data, id, &out),
@@ -190,7 +189,7 @@ pub fn write(
             break;
         }
     }
-    let perception = data.stages_of("perception_eval");
+    let perception = data.stages_of::<perception_eval::PerceptionEvalConfig>();
     for (id, _) in &perception {
         let r = if data.rows(id) == 0 {
             Err(format!("`{id}` has no rows"))
@@ -199,7 +198,7 @@ pub fn write(
         };
         add(&format!("Perception `{id}`"), r);
     }
-    for (id, _) in data.stages_of("label") {
+    for (id, _) in data.stages_of::<label::LabelConfig>() {
         let r = if data.rows(id) == 0 {
             Err(format!(
                 "`{id}` has no rows (no candidate had usable depth)"
@@ -209,10 +208,11 @@ pub fn write(
         };
         add(&format!("Reachability labels `{id}`"), r);
     }
-    let filters = data.stages_of("filter_eval");
+    let filters = data.stages_of::<filter_eval::FilterEvalConfig>();
     for (id, _) in &filters {
-        let sweep = format!("{id}_sweep");
-        let r = if data.rows(&sweep) == 0 || data.rows(id) == 0 {
+        let t = filter_eval::Tables::of(id);
+        let sweep = &t.sweep;
+        let r = if data.rows(sweep) == 0 || data.rows(&t.costs) == 0 {
             Err(format!("`{id}` or `{sweep}` has no rows"))
         } else {
             filter::section(&data, id, &out).map(Some)
@@ -299,11 +299,12 @@ const CURVE_COLUMNS: [&str; 6] = [
 ];
 
 fn learning_curves(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, String> {
+    let curves = active_learning::Tables::of(id).curves;
     let rows = data.query(
         &format!("learning curves of `{id}`"),
-        &format!("SELECT {} FROM \"{id}_curves\"", CURVE_COLUMNS.join(", ")),
+        &format!("SELECT {} FROM \"{curves}\"", CURVE_COLUMNS.join(", ")),
     )?;
-    let named = |e: String| format!("`{id}_curves`: {e}");
+    let named = |e: String| format!("`{curves}`: {e}");
     let mut items = curve_figures(&rows, id, out, Metric::Test).map_err(named)?;
     items.extend(curve_figures(&rows, id, out, Metric::Heldout).map_err(named)?);
     Ok(Section {
@@ -319,11 +320,12 @@ fn learning_curves(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, 
 }
 
 fn table_one(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, String> {
+    let summary = active_learning::Tables::of(id).summary;
     let rows = data.query(
         &format!("Table 1 of `{id}`"),
-        &format!("SELECT {} FROM \"{id}_summary\"", table1::SUMMARY_COLUMNS),
+        &format!("SELECT {} FROM \"{summary}\"", table1::SUMMARY_COLUMNS),
     )?;
-    let named = |e: String| format!("`{id}_summary`: {e}");
+    let named = |e: String| format!("`{summary}`: {e}");
     let df = dataframe::to_polars(&rows).map_err(named)?;
     let wide = table1::build(&df).map_err(named)?;
     let files = table1::write(&wide, id, out)?;
@@ -353,7 +355,7 @@ fn table_one(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, String
             .into(),
         items: vec![
             Item::Table {
-                caption: format!("Built with polars from `{id}_summary`."),
+                caption: format!("Built with polars from `{summary}`."),
                 table: TextTable { header, rows },
             },
             Item::Files {
@@ -365,6 +367,7 @@ fn table_one(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, String
 }
 
 fn claims_section(data: &RunData<'_>, id: &str) -> Result<Section, String> {
+    let claims = active_learning::Tables::of(id).claims;
     let stages = &data.manifest.stages;
     let labels = stages
         .get(id)
@@ -379,7 +382,7 @@ fn claims_section(data: &RunData<'_>, id: &str) -> Result<Section, String> {
         &format!(
             "SELECT claim, paper, round(ours_mean, 1) AS ours, round(ours_ci_lo, 1) AS ci_lo, \
              round(ours_ci_hi, 1) AS ci_hi, n_seeds, wilcoxon_p, holm_p, verdict, note \
-             FROM \"{id}_claims\""
+             FROM \"{claims}\""
         ),
     )?;
     Ok(Section {
@@ -390,7 +393,7 @@ fn claims_section(data: &RunData<'_>, id: &str) -> Result<Section, String> {
                 over the table's tests, and the verdict."
             .into(),
         items: vec![Item::Table {
-            caption: format!("From `{id}_claims` (queries/claims.sql shows both oracles)."),
+            caption: format!("From `{claims}` (queries/claims.sql shows both oracles)."),
             table,
         }],
     })
@@ -403,11 +406,13 @@ fn side_by_side(data: &RunData<'_>, ids: &[&str]) -> Result<Option<Section>, Str
     type Cell = BTreeMap<(u32, u32), BTreeMap<String, (f64, f64)>>;
     let mut per: Vec<(String, Cell, Option<f64>)> = Vec::new();
     for id in ids {
+        let tables = active_learning::Tables::of(id);
+        let (summary, claims) = (&tables.summary, &tables.claims);
         let batches = data.query(
             &format!("Table 1 of `{id}`"),
             &format!(
                 "SELECT init_size, budget, strategy, accuracy_mean, accuracy_ci_hi \
-                 FROM \"{id}_summary\" WHERE protocol = 'A'"
+                 FROM \"{summary}\" WHERE protocol = 'A'"
             ),
         )?;
         let mut cells: Cell = BTreeMap::new();
@@ -432,10 +437,10 @@ fn side_by_side(data: &RunData<'_>, ids: &[&str]) -> Result<Option<Section>, Str
                     .insert(strategy.value(i).to_string(), (mean.value(i), half));
             }
         }
-        let majority = if data.has_table(&format!("{id}_claims"), &["claim"]) {
+        let majority = if data.has_table(claims, &["claim"]) {
             data.query(
                 "the majority baseline",
-                &format!("SELECT ours_mean FROM \"{id}_claims\" WHERE claim = 'majority_baseline'"),
+                &format!("SELECT ours_mean FROM \"{claims}\" WHERE claim = 'majority_baseline'"),
             )?
             .iter()
             .find(|b| b.num_rows() > 0)

@@ -156,3 +156,55 @@ pub fn run(p: &Pipeline, opts: RunOptions) -> Result<RunSummary, RunError> {
         lost,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    //! The registry's example kind (`stages/example.rs`, `kind: frame_index`) through a whole
+    //! pipeline: nothing but its file and its registry line made it work.
+
+    use crate::sim::{SceneKind, SessionSpec, write_session};
+
+    /// The example kind is usable everywhere a kind is, with no other site changed.
+    #[test]
+    fn a_new_kind_runs_in_a_pipeline() {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let bags = dir.path().join("bags");
+        std::fs::create_dir_all(&bags).expect("bags dir");
+        let mut spec = SessionSpec::kinect("s1", 5, 11);
+        spec.rgb_size = (64, 48);
+        spec.depth_size = (32, 24);
+        spec.scene = SceneKind::Pattern;
+        write_session(&bags.join("s1.mcap"), &spec, &|_| {}).expect("write session");
+        let file = dir.path().join("p.yaml");
+        let text = format!(
+            "name: t\nrun_dir: {}\nsources:\n  - {{id: frames, kind: mcap, paths: [\"{}/*.mcap\"]}}\n\
+             stages:\n  - {{id: numbered, kind: frame_index, inputs: [frames], offset: 100}}\n",
+            dir.path().join("run").display(),
+            bags.display()
+        );
+        std::fs::write(&file, text).expect("pipeline file");
+        let p = crate::config::load(&file).expect("the pipeline validates");
+        assert!(crate::stages::kind_doc("frame_index").is_some());
+        let opts = super::RunOptions {
+            force: false,
+            progress: super::ProgressMode::Quiet,
+        };
+        let summary = super::run(&p, opts).expect("runs");
+        let rows: u64 = summary
+            .outcomes
+            .iter()
+            .filter(|o| o.id == "numbered")
+            .flat_map(|o| o.rows.values())
+            .sum();
+        assert_eq!(rows, 5, "one row per frame");
+        // A bad value is reported at its key by the schema the registry made from the type.
+        std::fs::write(
+            &file,
+            "name: t\nsources:\n  - {id: frames, kind: mcap, paths: [x.mcap]}\nstages:\n  \
+             - {id: numbered, kind: frame_index, inputs: [frames], offset: -1}\n",
+        )
+        .expect("pipeline file");
+        let err = crate::config::load(&file).expect_err("a negative offset is refused");
+        assert!(err.to_string().contains("offset"), "{err}");
+    }
+}

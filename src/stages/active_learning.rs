@@ -263,12 +263,44 @@ fn default_target() -> f64 {
     0.95
 }
 
-/// The table names of experiment `id`.
+/// The tables an experiment with `id` writes, by what they hold (in declaration order); the
+/// report finds them here.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tables {
+    /// `<id>_curves`: every evaluation of every loop.
+    pub curves: String,
+    /// `<id>_queries`: every query.
+    pub queries: String,
+    /// `<id>_summary`: per protocol, strategy, initial size and budget.
+    pub summary: String,
+    /// `<id>_splits`: every repetition's split.
+    pub splits: String,
+    /// `<id>_claims`: the paper's claims tested one by one.
+    pub claims: String,
+}
+
+impl Tables {
+    /// The tables of experiment `id`.
+    pub fn of(id: &str) -> Self {
+        let t = |s: &str| format!("{id}_{s}");
+        Tables {
+            curves: t("curves"),
+            queries: t("queries"),
+            summary: t("summary"),
+            splits: t("splits"),
+            claims: t("claims"),
+        }
+    }
+
+    /// Their names, in declaration order.
+    pub fn names(self) -> Vec<String> {
+        vec![self.curves, self.queries, self.summary, self.splits, self.claims]
+    }
+}
+
+/// The names of the tables of experiment `id`, in declaration order.
 pub fn table_names(id: &str) -> Vec<String> {
-    ["curves", "queries", "summary", "splits", "claims"]
-        .iter()
-        .map(|s| format!("{id}_{s}"))
-        .collect()
+    Tables::of(id).names()
 }
 
 /// The metrics summarised per cell: (column stem, how to read it off a loop's result).

@@ -158,9 +158,30 @@ fn grid() -> Vec<f64> {
     (0..=100).map(|i| i as f64 / 100.0).collect()
 }
 
-/// The table names of experiment `id`.
+/// The tables an evaluation with `id` writes, by what they hold (in declaration order); the
+/// report finds them here.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tables {
+    /// `<id>`: per oracle and rule, the filter's costs and savings.
+    pub costs: String,
+    /// `<id>_sweep`: per threshold, rejected share, recall, calls and time saved.
+    pub sweep: String,
+}
+
+impl Tables {
+    /// The tables of evaluation `id`.
+    pub fn of(id: &str) -> Self {
+        Tables {
+            costs: id.to_string(),
+            sweep: format!("{id}_sweep"),
+        }
+    }
+}
+
+/// The names of the tables of evaluation `id`, in declaration order.
 pub fn table_names(id: &str) -> Vec<String> {
-    vec![id.to_string(), format!("{id}_sweep")]
+    let t = Tables::of(id);
+    vec![t.costs, t.sweep]
 }
 
 fn summary_fields() -> Vec<Field> {
