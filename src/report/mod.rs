@@ -372,9 +372,11 @@ fn claims_section(data: &RunData<'_>, id: &str) -> Result<Section, String> {
     let labels = stages
         .get(id)
         .and_then(|s| {
-            s.input_hashes
-                .keys()
-                .find(|k| stages.get(*k).is_some_and(|i| i.kind == "label"))
+            s.input_hashes.keys().find(|k| {
+                stages
+                    .get(*k)
+                    .is_some_and(|i| i.kind == <label::LabelConfig as crate::stages::Kind>::NAME)
+            })
         })
         .map_or("its label table".to_string(), |l| format!("`{l}`"));
     let table = data.text_table(
