@@ -548,3 +548,28 @@ fn parse_reports_problems_without_reading_data() {
         other => panic!("expected invalid, got {other:?}"),
     }
 }
+
+/// README's table of kinds lists exactly the registry's kinds, in its order, with their roles.
+#[test]
+fn readme_lists_the_registry_kinds() {
+    let readme = std::fs::read_to_string(root().join("README.md")).expect("README.md");
+    let start = readme.find("<!-- kinds:start -->").expect("a kinds:start marker");
+    let end = readme.find("<!-- kinds:end -->").expect("a kinds:end marker");
+    let listed: Vec<(String, String)> = readme[start..end]
+        .lines()
+        .filter_map(|l| {
+            let cells: Vec<&str> = l.split('|').map(str::trim).collect();
+            let name = cells.get(1)?.strip_prefix('`')?.strip_suffix('`')?;
+            Some((name.to_string(), cells.get(2)?.to_string()))
+        })
+        .collect();
+    let registry: Vec<(String, String)> = reachflow::stages::kinds()
+        .iter()
+        .map(|k| (k.name.to_string(), k.role.name().to_string()))
+        .collect();
+    assert_eq!(
+        listed, registry,
+        "README.md's table of kinds (between the kinds markers) differs from the registry in \
+         src/stages/mod.rs"
+    );
+}
