@@ -11,8 +11,6 @@
 
 pub mod committee;
 pub mod forest;
-mod grow_avx2;
-mod grow_avx512;
 pub mod metrics;
 pub mod pool;
 pub mod protocol;

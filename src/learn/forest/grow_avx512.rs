@@ -1,4 +1,4 @@
-//! The two inner loops of growing a tree (see [`super::forest`]) in AVX-512: the two-class split
+//! The two inner loops of growing a tree (see [`super::grow`]) in AVX-512: the two-class split
 //! search over one feature's sorted list, and the stable partition of a list between a node's
 //! children. No crate offers these loops over the forest's list layout, so they are written here.
 //!
