@@ -1,3 +1,12 @@
+//! The steps of the pool walk that work on a group's 64 rows at once: which rows go left at a
+//! node (`f32` values against a threshold, or ranks against a cut), adding a leaf's value to
+//! the rows of a mask, and counting a vote for them.
+//!
+//! [`GroupOps`] has three builds that give the same bits: [`Portable`]; [`Avx512`], two 32-lane
+//! comparisons straight into mask registers and eight 8-lane masked adds per leaf; and
+//! [`Avx2`], four 16-lane comparisons packed into a byte mask and sixteen 4-lane adds per leaf.
+//! A vector build's steps may only be called from code compiled with its CPU features.
+
 use super::prepared::{GROUP, Mask};
 
 /// Which of a group's `values` are `<= threshold` (NaN is not), one bit each.

@@ -1,3 +1,21 @@
+//! Growing one tree of a fit: [`grow_tree`] grows tree `t` from the shared [`Ranked`] training
+//! set, drawing only from the stream (seed, t), so the trees of a fit can grow in any order on
+//! any thread.
+//!
+//! No node sorts: a tree keeps, for every feature, its sampled rows in rank order, a node owns
+//! the same range of every feature's list, and a split partitions those lists stably. Only a
+//! child that may still be split gets its lists (with two classes each child's weights are
+//! known, so a child that is pure or too small to split is skipped), and each side is written
+//! to scratch rather than in place (stores into the list being read stall its loads). The split
+//! search reads prefix weights off the lists (two-class fast path, no division) with the
+//! running best in registers and the threshold computed once per feature.
+//!
+//! The builder is compiled three times, portable, AVX2 and AVX-512, chosen at run time; the
+//! vector builds use the kernels of [`grow_avx2`] and [`grow_avx512`], which score 8 positions
+//! of the split search at a time and split the lists 8 rows at a time by a table of
+//! permutations or 16 at a time by masked compression. Every build grows the same trees
+//! (tested).
+
 use super::prepared::Ranked;
 use super::{ForestConfig, LEAF, Node, Tree};
 #[cfg(target_arch = "x86_64")]

@@ -2,7 +2,7 @@
 //! search over one feature's sorted list, and the stable partition of a list between a node's
 //! children. No crate offers these loops over the forest's list layout, so they are written here.
 //!
-//! Both give exactly the results of the scalar loops in `forest.rs`, which stay the reference
+//! Both give exactly the results of the scalar loops in `grow.rs`, which stay the reference
 //! (and the path on other CPUs):
 //! - The split search scores 8 positions at a time. Bootstrap weights are whole numbers, so the
 //!   prefix weights, the Gini proxy `num / den` and the cross-multiplied comparisons are exact in

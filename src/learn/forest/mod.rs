@@ -16,36 +16,20 @@
 //! are `f32` midpoints, chosen so that a training row goes left exactly when its rank is at most
 //! the split's.
 //!
-//! How it is fast (one round of active learning refits 100 trees on ~800 rows and scores a pool of
-//! ~24,000):
-//! - Fitting ranks every column once per fit (one task per feature); each tree then keeps, for
-//!   every feature, its sampled rows in rank order and splits those lists stably at each node,
-//!   so no node ever sorts. Only a child that may still be split gets its lists (two classes
-//!   know each child's weights, so a child that is pure or too small to split is skipped), and
-//!   each side is written to scratch rather than in place (stores into the list being read
-//!   stall its loads). The split search reads prefix weights off the lists (two-class fast
-//!   path, no division) with the running best in registers and the threshold computed once per
-//!   feature. The tree builder is compiled twice more, for AVX-512 and for AVX2, chosen at run
-//!   time: the split search scores 8 positions at a time, and the lists are split 16 rows at a
-//!   time by masked compression ([`grow_avx512`]) or 8 at a time by a table of
-//!   permutations ([`grow_avx2`]); every build grows the same trees (tested).
-//! - Predicting pushes the whole pool down each tree at once, in groups of 64 rows: a node
-//!   compares a group's 32 values (column-major `f32`) with its threshold in one go and passes
-//!   each child a bit mask of the rows going there; a leaf adds its value to the rows of its
-//!   mask. A [`Prepared`] pool orders its rows so that similar rows share groups, and codes each
-//!   value as its 16-bit rank among the pool's values of that feature (a node's threshold
-//!   becomes a rank cut once per forest), so that a group's 64 values are two cache lines and two
-//!   comparisons; build it once and reuse it every round ([`Forest::predict_proba_prepared`]).
-//!   The loop is compiled for AVX-512 (two 32-lane comparisons straight into mask registers,
-//!   eight 8-lane masked adds per leaf) or AVX2 (four 16-lane comparisons packed into a byte
-//!   mask, sixteen 4-lane adds per leaf), chosen at run time; every build gives the same bits,
-//!   and so does a pool with too many distinct values for 16 bits, kept in `f32`.
-//!
 //! Determinism: tree `i` draws only from the stream (seed, i) of [`super::rng::Rng`], and every
 //! row's probabilities are summed the same way by every walk: over four fixed blocks of
 //! consecutive trees, each in index order, then the blocks in order (the blocks are the tasks
 //! of the pool walk; the row walk sums alike). So the forest and its predictions are the same
 //! bit for bit whatever the number of threads (rayon).
+//!
+//! This file holds the public types, [`Forest::fit`], the prediction entry points and the JSON
+//! model file. The work is done in:
+//! - `prepared`: the training set ranked once per fit, and a pool prepared for prediction
+//!   ([`Prepared`]: build it once, score it every round).
+//! - `grow`: growing one tree, with its AVX2 and AVX-512 kernels in `grow_avx2` and
+//!   `grow_avx512`.
+//! - `walk`: pushing rows down the trees and summing their leaves, on the group steps of
+//!   `group_ops`.
 
 use std::path::Path;
 

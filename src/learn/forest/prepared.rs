@@ -1,3 +1,15 @@
+//! The data a forest reads, prepared once and never changed.
+//!
+//! - [`Ranked`]: a training set ranked once per fit (one task per feature) and shared by every
+//!   tree of it: each feature's rows in rank order, and each row's rank among the feature's
+//!   distinct `f32` values.
+//! - [`Prepared`]: a pool to predict, its rows reordered so that similar rows share groups of
+//!   [`GROUP`], stored column-major, each value coded as its 16-bit rank among the pool's values
+//!   of that feature (kept in `f32` when a feature has too many distinct values for 16 bits).
+//!   A group's 64 values are then two cache lines, and a node's threshold becomes a rank cut
+//!   ([`Ranks::cut`]): a rank is below the cut exactly when its value is at most the threshold,
+//!   and NaN is above every cut, so rank-coded and `f32` pools give the same predictions.
+
 use rayon::prelude::*;
 
 use super::{Dataset, ForestError};

@@ -1,3 +1,19 @@
+//! Prediction: every row's leaves summed over the trees, by two walks that give the same bits.
+//!
+//! - [`Forest::predict_proba_prepared`] pushes a whole [`Prepared`] pool down each tree at once,
+//!   in groups of 64 rows: a node tests a group's values of its feature in one go (ranks
+//!   against the node's cut, computed once per tree for each scoring, or `f32` values against
+//!   its threshold) and passes each child a bit mask of the rows going there; a leaf adds its
+//!   value to the rows of its mask. The group steps are those of `group_ops`, in the widest
+//!   build the CPU has.
+//! - A few rows (at most `SMALL_BATCH`) are walked one row and one node at a time, which is
+//!   cheaper than preparing them.
+//!
+//! Both sum a row's leaves over [`TREE_BLOCKS`] blocks of consecutive trees, each in tree order,
+//! then the blocks in order (the blocks are the tasks of the pool walk); with two classes (and
+//! at most 65,535 trees), p(class 1) is the whole votes of the pure class-1 leaves plus the
+//! other leaves' fractions.
+
 use rayon::prelude::*;
 
 use super::group_ops::GroupOps;
