@@ -15,7 +15,7 @@ use rayon::prelude::*;
 use super::{Dataset, ForestError};
 
 /// Rows per group in prediction: a node compares a group's 64 values at once (64 rather than
-/// 32: about 8 % less time on a 24,000-row pool, as measured in session 9).
+/// 32: about 8 % less time on a 24,000-row pool).
 pub(super) const GROUP: usize = 64;
 
 /// One bit per row of a group.
