@@ -1,5 +1,5 @@
 //! The two inner loops of growing a tree (see [`super::grow`]) in AVX2, for CPUs without
-//! AVX-512 (the AMD EPYC machines among this project's hosts have AVX2 only): the two-class
+//! AVX-512 (many AMD CPUs have AVX2 only): the two-class
 //! split search over one feature's sorted list, and the stable partition of a list between a
 //! node's children. No crate offers these loops over the forest's list layout, so they are
 //! written here, after [`super::grow_avx512`], whose exactness argument they share:
