@@ -18,6 +18,7 @@ pub mod sim;
 pub mod sql;
 pub mod stages;
 pub mod vision;
+pub mod yaml;
 
 /// reachflow's version, recorded in every manifest.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

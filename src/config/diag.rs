@@ -6,7 +6,7 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use super::yaml::Pos;
+use crate::yaml::Pos;
 
 /// One problem found in a pipeline file.
 #[derive(Debug, Clone, PartialEq, Eq)]

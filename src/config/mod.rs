@@ -10,7 +10,6 @@
 
 pub mod diag;
 pub mod schema;
-pub mod yaml;
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -22,8 +21,8 @@ use crate::stages::{
     self, EXPERIMENT_KINDS, InputTable, Role, SOURCE_KINDS, STAGE_KINDS, SourceConfig, StageConfig,
     TableDecl,
 };
+use crate::yaml::{self, Pos, PosMap, key_path};
 pub use diag::{Diagnostic, Diagnostics};
-use yaml::{Pos, PosMap, key_path};
 
 /// Why a pipeline file could not be loaded.
 #[derive(Debug, Error)]

@@ -7,7 +7,7 @@
 use serde_json::Value;
 
 use super::diag::{Diagnostics, choices};
-use super::yaml::{PosMap, key_path};
+use crate::yaml::{PosMap, key_path};
 
 /// Validate `instance` (found at JSON pointer `base` of the file) against `schema`, pushing every
 /// violation into `diags` with its position.

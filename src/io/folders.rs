@@ -57,11 +57,11 @@ pub fn read_calibration(path: &Path) -> Result<Calibration, String> {
         .map(|l| l.replace("!!opencv-matrix", ""))
         .collect::<Vec<_>>()
         .join("\n");
-    let node = crate::config::yaml::parse(&cleaned).map_err(|errs| {
+    let node = crate::yaml::parse(&cleaned).map_err(|errs| {
         let first = errs.first().map(|e| e.to_string()).unwrap_or_default();
         format!("{}: not a calibration YAML: {first}", path.display())
     })?;
-    let (v, _) = crate::config::yaml::to_json(&node);
+    let (v, _) = crate::yaml::to_json(&node);
     let get = |keys: &[&str]| keys.iter().find_map(|k| v.get(*k));
     let matrix = get(&["camera_matrix", "cameraMatrix", "K"])
         .and_then(|m| m.get("data").or(Some(m)))
