@@ -1,63 +1,11 @@
-//! The ROS 2 message types reachflow reads from and writes to MCAP files, with their CDR
-//! codecs and `ros2msg` schema texts.
-//!
-//! # Contract
-//!
-//! * Field order, types and names follow the ROS 2 Humble `.msg` definitions exactly;
-//!   nested types are written inline, as CDR does.
-//! * `encode(&self, Endianness)` returns a complete CDR payload (encapsulation header
-//!   included) and cannot fail. `decode(&[u8])` accepts either byte order and returns a
-//!   [`CdrError`] for any malformed, truncated or corrupt input; it never panics and never
-//!   allocates more than the input could describe.
-//! * Images ([`CompressedImage`], [`Image`]) borrow their pixel data from the payload
-//!   (zero copy); every other field is owned.
-//! * The `*_SCHEMA` constants hold the complete message definitions in the `ros2msg`
-//!   encoding as rosbag2's MCAP storage writes them: the type's own `.msg` text first,
-//!   then every dependency (depth first, dependencies of one type in sorted order, each
-//!   once) preceded by a newline, a line of 80 `=` and a line `MSG: <name>`, where
-//!   `<name>` is the type as the referencing field spells it (`std_msgs/Header`,
-//!   `builtin_interfaces/Time`, `sensor_msgs/RegionOfInterest`, ...). Comments and blank
-//!   lines of the original `.msg` files are stripped; fields, constants and defaults are
-//!   kept.
+use crate::io::cdr::{CdrError, CdrReader, CdrWriter, Endianness};
 
-use super::cdr::{CdrError, CdrReader, CdrWriter, Endianness};
-use std::fmt;
-
-/// `builtin_interfaces/msg/Time`: a ROS time stamp.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, PartialOrd, Ord)]
-pub struct Time {
-    /// Seconds since the epoch (or since the clock's origin).
-    pub sec: i32,
-    /// Nanoseconds within the second, normally in `0..1_000_000_000`.
-    pub nanosec: u32,
-}
+use super::{
+    CameraInfo, CompressedImage, Header, Image, Quaternion, RegionOfInterest, TfMessage, Time,
+    Transform, TransformStamped, Vector3,
+};
 
 impl Time {
-    /// Nanoseconds since the epoch. Exact for every `sec`/`nanosec` pair (no overflow,
-    /// also when `nanosec` is out of its nominal range).
-    pub fn to_ns(&self) -> i64 {
-        i64::from(self.sec) * 1_000_000_000 + i64::from(self.nanosec)
-    }
-
-    /// The time `ns` nanoseconds after the epoch, with `nanosec` in `0..1_000_000_000`
-    /// (negative times round the seconds down). Times outside the `int32` seconds range
-    /// (before 1901 or after 2038) saturate at its ends.
-    pub fn from_ns(ns: i64) -> Self {
-        let sec = ns.div_euclid(1_000_000_000);
-        let nanosec = ns.rem_euclid(1_000_000_000);
-        match (i32::try_from(sec), u32::try_from(nanosec)) {
-            (Ok(sec), Ok(nanosec)) => Self { sec, nanosec },
-            _ if sec < 0 => Self {
-                sec: i32::MIN,
-                nanosec: 0,
-            },
-            _ => Self {
-                sec: i32::MAX,
-                nanosec: 999_999_999,
-            },
-        }
-    }
-
     /// Appends the fields to `w`.
     pub fn write_cdr(&self, w: &mut CdrWriter) {
         w.i32(self.sec);
@@ -71,15 +19,6 @@ impl Time {
             nanosec: r.u32()?,
         })
     }
-}
-
-/// `std_msgs/msg/Header`: time stamp and coordinate frame of stamped data.
-#[derive(Debug, Clone, PartialEq, Eq, Hash, Default)]
-pub struct Header {
-    /// Acquisition time of the data.
-    pub stamp: Time,
-    /// Coordinate frame the data is expressed in.
-    pub frame_id: String,
 }
 
 impl Header {
@@ -96,18 +35,6 @@ impl Header {
             frame_id: r.string()?.to_owned(),
         })
     }
-}
-
-/// `sensor_msgs/msg/CompressedImage`: an encoded (JPEG, PNG, ...) image, borrowing its
-/// bytes from the payload it was decoded from.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub struct CompressedImage<'a> {
-    /// Acquisition time and optical frame of the camera.
-    pub header: Header,
-    /// Image format, e.g. `jpeg`, `png`, or `rgb8; jpeg compressed bgr8`.
-    pub format: String,
-    /// The compressed image file bytes.
-    pub data: &'a [u8],
 }
 
 impl<'a> CompressedImage<'a> {
@@ -138,26 +65,6 @@ impl<'a> CompressedImage<'a> {
     pub fn decode(payload: &'a [u8]) -> Result<Self, CdrError> {
         Self::read_cdr(&mut CdrReader::new(payload)?)
     }
-}
-
-/// `sensor_msgs/msg/Image`: an uncompressed image, borrowing its pixels from the payload
-/// it was decoded from.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub struct Image<'a> {
-    /// Acquisition time and optical frame of the camera.
-    pub header: Header,
-    /// Number of rows.
-    pub height: u32,
-    /// Number of columns.
-    pub width: u32,
-    /// Pixel encoding, e.g. `rgb8`, `16UC1`, `32FC1`.
-    pub encoding: String,
-    /// Non-zero if multi-byte pixel values are big-endian.
-    pub is_bigendian: u8,
-    /// Length of one row in bytes.
-    pub step: u32,
-    /// Pixel bytes, `step * height` of them in a well-formed message.
-    pub data: &'a [u8],
 }
 
 impl<'a> Image<'a> {
@@ -198,21 +105,6 @@ impl<'a> Image<'a> {
     }
 }
 
-/// `sensor_msgs/msg/RegionOfInterest`: a sub-window of the full camera resolution.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
-pub struct RegionOfInterest {
-    /// Leftmost pixel of the ROI.
-    pub x_offset: u32,
-    /// Topmost pixel of the ROI.
-    pub y_offset: u32,
-    /// Height of the ROI.
-    pub height: u32,
-    /// Width of the ROI.
-    pub width: u32,
-    /// Whether a distinct rectified ROI should be computed from this raw ROI.
-    pub do_rectify: bool,
-}
-
 impl RegionOfInterest {
     /// Appends the fields to `w`.
     pub fn write_cdr(&self, w: &mut CdrWriter) {
@@ -233,33 +125,6 @@ impl RegionOfInterest {
             do_rectify: r.bool()?,
         })
     }
-}
-
-/// `sensor_msgs/msg/CameraInfo`: calibration and geometry of a camera.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct CameraInfo {
-    /// Acquisition time and optical frame of the camera.
-    pub header: Header,
-    /// Image height the camera was calibrated with.
-    pub height: u32,
-    /// Image width the camera was calibrated with.
-    pub width: u32,
-    /// Distortion model, e.g. `plumb_bob` or `rational_polynomial`.
-    pub distortion_model: String,
-    /// Distortion parameters; their number depends on the model.
-    pub d: Vec<f64>,
-    /// Intrinsic matrix of the raw image, 3x3 row-major.
-    pub k: [f64; 9],
-    /// Rectification matrix (stereo only), 3x3 row-major.
-    pub r: [f64; 9],
-    /// Projection matrix of the rectified image, 3x4 row-major.
-    pub p: [f64; 12],
-    /// Horizontal binning (0 and 1 both mean none).
-    pub binning_x: u32,
-    /// Vertical binning (0 and 1 both mean none).
-    pub binning_y: u32,
-    /// Region of interest in full-resolution coordinates.
-    pub roi: RegionOfInterest,
 }
 
 impl CameraInfo {
@@ -296,17 +161,6 @@ impl CameraInfo {
     }
 }
 
-/// `geometry_msgs/msg/Vector3`: a free vector in 3-space.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Vector3 {
-    /// X component.
-    pub x: f64,
-    /// Y component.
-    pub y: f64,
-    /// Z component.
-    pub z: f64,
-}
-
 impl Vector3 {
     /// Appends the fields to `w`.
     pub fn write_cdr(&self, w: &mut CdrWriter) {
@@ -322,31 +176,6 @@ impl Vector3 {
             y: r.f64()?,
             z: r.f64()?,
         })
-    }
-}
-
-/// `geometry_msgs/msg/Quaternion`: an orientation. Defaults to the identity (`w = 1`), as
-/// in the `.msg` definition.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Quaternion {
-    /// X component.
-    pub x: f64,
-    /// Y component.
-    pub y: f64,
-    /// Z component.
-    pub z: f64,
-    /// W (scalar) component.
-    pub w: f64,
-}
-
-impl Default for Quaternion {
-    fn default() -> Self {
-        Self {
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            w: 1.0,
-        }
     }
 }
 
@@ -370,15 +199,6 @@ impl Quaternion {
     }
 }
 
-/// `geometry_msgs/msg/Transform`: a rigid transform between two frames.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Transform {
-    /// Translation of the child frame's origin in the parent frame.
-    pub translation: Vector3,
-    /// Rotation of the child frame relative to the parent frame.
-    pub rotation: Quaternion,
-}
-
 impl Transform {
     /// Appends the fields to `w`.
     pub fn write_cdr(&self, w: &mut CdrWriter) {
@@ -395,43 +215,7 @@ impl Transform {
     }
 }
 
-/// `geometry_msgs/msg/TransformStamped`: the transform from `header.frame_id` to
-/// `child_frame_id` at `header.stamp`.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct TransformStamped {
-    /// Time stamp and parent frame.
-    pub header: Header,
-    /// Frame the transform points to.
-    pub child_frame_id: String,
-    /// The transform itself.
-    pub transform: Transform,
-}
-
 impl TransformStamped {
-    /// A pure translation (identity rotation) from `parent` to `child`, in metres.
-    pub fn translation(stamp: Time, parent: &str, child: &str, t: [f64; 3]) -> Self {
-        Self {
-            header: Header {
-                stamp,
-                frame_id: parent.into(),
-            },
-            child_frame_id: child.into(),
-            transform: Transform {
-                translation: Vector3 {
-                    x: t[0],
-                    y: t[1],
-                    z: t[2],
-                },
-                rotation: Quaternion {
-                    x: 0.0,
-                    y: 0.0,
-                    z: 0.0,
-                    w: 1.0,
-                },
-            },
-        }
-    }
-
     /// Smallest possible encoded size (two empty strings with zero length, no padding):
     /// stamp 8 + two string lengths 8 + seven `float64` 56. Guards the sequence count of
     /// [`TfMessage`].
@@ -452,13 +236,6 @@ impl TransformStamped {
             transform: Transform::read_cdr(r)?,
         })
     }
-}
-
-/// `tf2_msgs/msg/TFMessage`: a batch of transforms, as published on `/tf` and `/tf_static`.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct TfMessage {
-    /// The transforms.
-    pub transforms: Vec<TransformStamped>,
 }
 
 impl TfMessage {
@@ -519,174 +296,6 @@ owned_codec!(
     TransformStamped,
     TfMessage,
 );
-
-/// A line of 80 `=` followed by `MSG: <name>`, preceded by the newline rosbag2 inserts.
-macro_rules! dependency {
-    ($name:literal) => {
-        concat!(
-            "\n",
-            "================================================================================\n",
-            "MSG: ",
-            $name,
-            "\n"
-        )
-    };
-}
-
-macro_rules! time_msg {
-    () => {
-        "int32 sec\nuint32 nanosec\n"
-    };
-}
-
-macro_rules! header_msg {
-    () => {
-        "builtin_interfaces/Time stamp\nstring frame_id\n"
-    };
-}
-
-macro_rules! header_deps {
-    () => {
-        concat!(
-            dependency!("std_msgs/Header"),
-            header_msg!(),
-            dependency!("builtin_interfaces/Time"),
-            time_msg!()
-        )
-    };
-}
-
-/// Complete `ros2msg` definition of `sensor_msgs/msg/CompressedImage`.
-pub const COMPRESSED_IMAGE_SCHEMA: &str = concat!(
-    "std_msgs/Header header\n",
-    "string format\n",
-    "uint8[] data\n",
-    header_deps!()
-);
-
-/// Complete `ros2msg` definition of `sensor_msgs/msg/Image`.
-pub const IMAGE_SCHEMA: &str = concat!(
-    "std_msgs/Header header\n",
-    "uint32 height\n",
-    "uint32 width\n",
-    "string encoding\n",
-    "uint8 is_bigendian\n",
-    "uint32 step\n",
-    "uint8[] data\n",
-    header_deps!()
-);
-
-/// Complete `ros2msg` definition of `sensor_msgs/msg/CameraInfo`.
-pub const CAMERA_INFO_SCHEMA: &str = concat!(
-    "std_msgs/Header header\n",
-    "uint32 height\n",
-    "uint32 width\n",
-    "string distortion_model\n",
-    "float64[] d\n",
-    "float64[9] k\n",
-    "float64[9] r\n",
-    "float64[12] p\n",
-    "uint32 binning_x\n",
-    "uint32 binning_y\n",
-    "RegionOfInterest roi\n",
-    dependency!("sensor_msgs/RegionOfInterest"),
-    "uint32 x_offset\n",
-    "uint32 y_offset\n",
-    "uint32 height\n",
-    "uint32 width\n",
-    "bool do_rectify\n",
-    header_deps!()
-);
-
-/// Complete `ros2msg` definition of `tf2_msgs/msg/TFMessage`.
-pub const TF_MESSAGE_SCHEMA: &str = concat!(
-    "geometry_msgs/TransformStamped[] transforms\n",
-    dependency!("geometry_msgs/TransformStamped"),
-    "std_msgs/Header header\n",
-    "string child_frame_id\n",
-    "Transform transform\n",
-    dependency!("geometry_msgs/Transform"),
-    "Vector3 translation\n",
-    "Quaternion rotation\n",
-    dependency!("geometry_msgs/Quaternion"),
-    "float64 x 0\n",
-    "float64 y 0\n",
-    "float64 z 0\n",
-    "float64 w 1\n",
-    dependency!("geometry_msgs/Vector3"),
-    "float64 x\n",
-    "float64 y\n",
-    "float64 z\n",
-    header_deps!()
-);
-
-/// The top-level ROS 2 message types reachflow understands.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum MsgType {
-    /// `sensor_msgs/msg/CompressedImage`
-    CompressedImage,
-    /// `sensor_msgs/msg/Image`
-    Image,
-    /// `sensor_msgs/msg/CameraInfo`
-    CameraInfo,
-    /// `tf2_msgs/msg/TFMessage`
-    TfMessage,
-}
-
-impl MsgType {
-    /// Every variant, in declaration order.
-    pub const ALL: [MsgType; 4] = [
-        MsgType::CompressedImage,
-        MsgType::Image,
-        MsgType::CameraInfo,
-        MsgType::TfMessage,
-    ];
-
-    /// Recognises an MCAP schema name in either the ROS 2 form (`sensor_msgs/msg/Image`)
-    /// or the short form (`sensor_msgs/Image`) some writers use. Matching is exact
-    /// (case-sensitive, no surrounding whitespace).
-    pub fn from_schema_name(name: &str) -> Option<MsgType> {
-        Self::ALL
-            .into_iter()
-            .find(|t| t.canonical_name() == name || t.short_name() == name)
-    }
-
-    /// The ROS 2 type name, `package/msg/Type`.
-    pub const fn canonical_name(self) -> &'static str {
-        match self {
-            MsgType::CompressedImage => "sensor_msgs/msg/CompressedImage",
-            MsgType::Image => "sensor_msgs/msg/Image",
-            MsgType::CameraInfo => "sensor_msgs/msg/CameraInfo",
-            MsgType::TfMessage => "tf2_msgs/msg/TFMessage",
-        }
-    }
-
-    /// The short type name, `package/Type`.
-    pub const fn short_name(self) -> &'static str {
-        match self {
-            MsgType::CompressedImage => "sensor_msgs/CompressedImage",
-            MsgType::Image => "sensor_msgs/Image",
-            MsgType::CameraInfo => "sensor_msgs/CameraInfo",
-            MsgType::TfMessage => "tf2_msgs/TFMessage",
-        }
-    }
-
-    /// The complete `ros2msg` definition stored as the MCAP schema data.
-    pub const fn schema_text(self) -> &'static str {
-        match self {
-            MsgType::CompressedImage => COMPRESSED_IMAGE_SCHEMA,
-            MsgType::Image => IMAGE_SCHEMA,
-            MsgType::CameraInfo => CAMERA_INFO_SCHEMA,
-            MsgType::TfMessage => TF_MESSAGE_SCHEMA,
-        }
-    }
-}
-
-impl fmt::Display for MsgType {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.canonical_name())
-    }
-}
 
 #[cfg(test)]
 mod tests {
@@ -769,34 +378,6 @@ mod tests {
             self.0 = x;
             x
         }
-    }
-
-    #[test]
-    fn time_ns_conversions() {
-        let t = Time {
-            sec: 12,
-            nanosec: 345,
-        };
-        assert_eq!(t.to_ns(), 12_000_000_345);
-        assert_eq!(Time::from_ns(12_000_000_345), t);
-        assert_eq!(
-            Time::from_ns(-1),
-            Time {
-                sec: -1,
-                nanosec: 999_999_999
-            }
-        );
-        assert_eq!(Time::from_ns(-1).to_ns(), -1);
-        assert_eq!(Time::from_ns(i64::MAX).sec, i32::MAX);
-        assert_eq!(Time::from_ns(i64::MIN).sec, i32::MIN);
-        let odd = Time {
-            sec: i32::MAX,
-            nanosec: u32::MAX,
-        };
-        assert_eq!(
-            odd.to_ns(),
-            i64::from(i32::MAX) * 1_000_000_000 + i64::from(u32::MAX)
-        );
     }
 
     #[test]
@@ -1056,98 +637,5 @@ mod tests {
             let bytes = w.finish();
             assert!(CameraInfo::decode(&bytes).is_err());
         }
-    }
-
-    #[test]
-    fn schema_names_resolve_in_both_forms() {
-        for t in MsgType::ALL {
-            assert_eq!(MsgType::from_schema_name(t.canonical_name()), Some(t));
-            assert_eq!(MsgType::from_schema_name(t.short_name()), Some(t));
-            assert_eq!(t.to_string(), t.canonical_name());
-        }
-        assert_eq!(
-            MsgType::from_schema_name("tf2_msgs/TFMessage"),
-            Some(MsgType::TfMessage)
-        );
-        assert_eq!(
-            MsgType::from_schema_name("sensor_msgs/msg/Image"),
-            Some(MsgType::Image)
-        );
-        assert_eq!(MsgType::from_schema_name("sensor_msgs/msg/Imu"), None);
-        assert_eq!(MsgType::from_schema_name(""), None);
-    }
-
-    /// Splits a `ros2msg` text into (dependency name, definition) sections.
-    fn sections(text: &str) -> Vec<(String, String)> {
-        let separator = format!("\n{}\n", "=".repeat(80));
-        let mut out = Vec::new();
-        let mut parts = text.split(separator.as_str());
-        if let Some(first) = parts.next() {
-            out.push((String::new(), first.to_owned()));
-        }
-        for part in parts {
-            let (name_line, body) = part.split_once('\n').expect("MSG line");
-            let name = name_line.strip_prefix("MSG: ").expect("MSG: prefix");
-            out.push((name.to_owned(), body.to_owned()));
-        }
-        out
-    }
-
-    #[test]
-    fn schema_texts_follow_rosbag2_layout() {
-        let expected: [(MsgType, &[&str]); 4] = [
-            (
-                MsgType::CompressedImage,
-                &["", "std_msgs/Header", "builtin_interfaces/Time"],
-            ),
-            (
-                MsgType::Image,
-                &["", "std_msgs/Header", "builtin_interfaces/Time"],
-            ),
-            (
-                MsgType::CameraInfo,
-                &[
-                    "",
-                    "sensor_msgs/RegionOfInterest",
-                    "std_msgs/Header",
-                    "builtin_interfaces/Time",
-                ],
-            ),
-            (
-                MsgType::TfMessage,
-                &[
-                    "",
-                    "geometry_msgs/TransformStamped",
-                    "geometry_msgs/Transform",
-                    "geometry_msgs/Quaternion",
-                    "geometry_msgs/Vector3",
-                    "std_msgs/Header",
-                    "builtin_interfaces/Time",
-                ],
-            ),
-        ];
-        for (t, names) in expected {
-            let text = t.schema_text();
-            assert!(text.ends_with('\n'));
-            let secs = sections(text);
-            let got: Vec<&str> = secs.iter().map(|(n, _)| n.as_str()).collect();
-            assert_eq!(got, names, "{t}");
-            for (name, body) in &secs {
-                assert!(!body.trim().is_empty(), "{t}: empty section {name}");
-                for line in body.lines() {
-                    let mut words = line.split_whitespace();
-                    let (Some(_ty), Some(field)) = (words.next(), words.next()) else {
-                        panic!("{t}: malformed line {line:?}");
-                    };
-                    assert!(
-                        field.chars().all(|c| c.is_ascii_lowercase() || c == '_'),
-                        "{t}: {line:?}"
-                    );
-                }
-            }
-        }
-        assert!(COMPRESSED_IMAGE_SCHEMA.starts_with("std_msgs/Header header\nstring format\n"));
-        assert!(TF_MESSAGE_SCHEMA.starts_with("geometry_msgs/TransformStamped[] transforms\n\n"));
-        assert!(CAMERA_INFO_SCHEMA.contains("\nfloat64[9] k\nfloat64[9] r\nfloat64[12] p\n"));
     }
 }
