@@ -1,10 +1,10 @@
 //! reachflow: recorded orchard RGB-D sessions → columnar datasets → learned reachability.
 //!
-//! The dataflow (see ARCHITECTURE.md): a pipeline file ([`config`]) declares sources and stages
-//! from the registry ([`stages`]); the [`runner`] streams frames from MCAP bags ([`io`]) through
-//! frame stages in parallel partitions, runs table stages, and writes every table as Parquet under
-//! the run directory with a manifest; [`sql`] queries those tables with DataFusion; [`sim`]
-//! records built-in sessions; [`cli`] is the command line.
+//! The dataflow (see ARCHITECTURE.md): a pipeline file ([`config`], read with [`yaml`]) declares
+//! sources and stages from the registry ([`stages`]); the [`runner`] streams frames from MCAP bags
+//! ([`io`]) through frame stages in parallel partitions, runs table stages, and writes every table
+//! as Parquet under the run directory with a manifest; [`sql`] queries those tables with
+//! DataFusion; [`sim`] records built-in sessions; [`cli`] is the command line.
 
 pub mod arm;
 pub mod cli;

@@ -1,3 +1,9 @@
+//! Builds a [`Node`] tree from saphyr's events. Positions follow the module's contract (a block
+//! scalar is moved back to its `|`/`>`, an indentless sequence to its first `-`); anchors,
+//! aliases, mapping keys (duplicate, merge, non-scalar) and the depth and alias limits are
+//! checked here. Problems are collected in `errors`; one that stops parsing makes
+//! [`Builder::on_event`] return `Break`.
+
 use std::collections::HashMap;
 use std::ops::ControlFlow;
 

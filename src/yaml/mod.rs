@@ -5,6 +5,7 @@
 //! [`saphyr_parser`]'s event API, builds a small tree that keeps a position on
 //! every node and key ([`Node`], [`Key`]), and turns that tree into a
 //! [`serde_json::Value`] plus a [`PosMap`] from JSON pointer to position.
+//! It uses no other module of reachflow, so any layer may use it.
 //!
 //! # Contract
 //!
@@ -73,6 +74,9 @@
 //! 64 times. saphyr is not known to panic, but should it, the panic is caught
 //! and reported as an internal error at 1:1 rather than taking the program
 //! down (with `panic = "abort"` this safety net does not exist).
+//!
+//! [`Marker`]: saphyr_parser::Marker
+//! [`Span`]: saphyr_parser::Span
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 

@@ -1,3 +1,7 @@
+//! Where values are: [`Pos`] (1-based line and column, in chars), the [`PosMap`] from JSON
+//! pointer to positions that [`to_json`] builds, and [`key_path`], a pointer as messages
+//! show it.
+
 use std::collections::HashMap;
 use std::fmt;
 

@@ -1,3 +1,8 @@
+//! A scalar's value from its text, style and tag: the YAML 1.2 core schema for plain
+//! scalars, strings for quoted and block ones, and the tag rules of the module's contract.
+//! Problems are pushed onto the caller's list and a value is always returned, so parsing
+//! goes on.
+
 use saphyr_parser::{ScalarStyle, Tag};
 
 use super::{Pos, Value, YamlError};

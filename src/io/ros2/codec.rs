@@ -1,3 +1,6 @@
+//! CDR for every message: `write_cdr`/`read_cdr` write or read the fields in `.msg` order,
+//! nested types inline; `encode`/`decode` add or check the encapsulation header.
+
 use crate::io::cdr::{CdrError, CdrReader, CdrWriter, Endianness};
 
 use super::{

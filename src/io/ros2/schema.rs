@@ -1,3 +1,6 @@
+//! The MCAP schema of each top-level message: its name in both spellings ([`MsgType`]) and
+//! its complete `ros2msg` text (the `*_SCHEMA` constants).
+
 use std::fmt;
 
 /// A line of 80 `=` followed by `MSG: <name>`, preceded by the newline rosbag2 inserts.

@@ -1,3 +1,5 @@
+//! The message structs, field for field as in the ROS 2 `.msg` definitions.
+
 /// `builtin_interfaces/msg/Time`: a ROS time stamp.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, PartialOrd, Ord)]
 pub struct Time {
