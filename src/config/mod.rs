@@ -11,7 +11,6 @@
 pub mod diag;
 pub mod report;
 pub mod schema;
-pub mod yaml;
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -21,8 +20,8 @@ use thiserror::Error;
 
 use crate::stages::{self, KindConfig, Role};
 use crate::table::{InputTable, TableDecl};
+use crate::yaml::{self, Pos, PosMap, key_path};
 pub use diag::{Diagnostic, Diagnostics};
-use yaml::{Pos, PosMap, key_path};
 
 /// Why a pipeline file could not be loaded.
 #[derive(Debug, Error)]
