@@ -553,8 +553,12 @@ fn parse_reports_problems_without_reading_data() {
 #[test]
 fn readme_lists_the_registry_kinds() {
     let readme = std::fs::read_to_string(root().join("README.md")).expect("README.md");
-    let start = readme.find("<!-- kinds:start -->").expect("a kinds:start marker");
-    let end = readme.find("<!-- kinds:end -->").expect("a kinds:end marker");
+    let start = readme
+        .find("<!-- kinds:start -->")
+        .expect("a kinds:start marker");
+    let end = readme
+        .find("<!-- kinds:end -->")
+        .expect("a kinds:end marker");
     let listed: Vec<(String, String)> = readme[start..end]
         .lines()
         .filter_map(|l| {
