@@ -22,7 +22,7 @@ use reachflow::arm::analytic::Pprrr;
 use reachflow::arm::corridor::{CorridorConfig, ObstacleGrid};
 use reachflow::arm::margin::MarginConfig;
 use reachflow::arm::numeric::{Dls, NumericConfig};
-use reachflow::geometry::{Intrinsics, Pose};
+use reachflow::geometry::Pose;
 use reachflow::io::image::DepthImage;
 use reachflow::sim::render::render_frame;
 use reachflow::sim::scene::{DEPTH_INTRINSICS, DEPTH_OFFSET_M, session_scene};
@@ -79,14 +79,7 @@ fn bench(c: &mut Criterion) {
     let oracle = load(Collision::Corridor);
     let margin = load(Collision::Margin);
     let work = workload();
-    let k = Intrinsics {
-        width: DEPTH_INTRINSICS.width,
-        height: DEPTH_INTRINSICS.height,
-        fx: DEPTH_INTRINSICS.fx,
-        fy: DEPTH_INTRINSICS.fy,
-        cx: DEPTH_INTRINSICS.cx,
-        cy: DEPTH_INTRINSICS.cy,
-    };
+    let k = DEPTH_INTRINSICS;
     let arm_from_depth = Pose::from_translation([
         ARM_T[0] + DEPTH_OFFSET_M[0],
         ARM_T[1] + DEPTH_OFFSET_M[1],

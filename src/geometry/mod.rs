@@ -53,6 +53,15 @@ impl Intrinsics {
             && self.width > 0
             && self.height > 0
     }
+
+    /// Whether pixel `(u, v)` lies in the image, `[0, width − 1] × [0, height − 1]` (pixel
+    /// centres at integer coordinates).
+    pub fn contains(&self, u: f64, v: f64) -> bool {
+        u >= 0.0
+            && u <= f64::from(self.width) - 1.0
+            && v >= 0.0
+            && v <= f64::from(self.height) - 1.0
+    }
 }
 
 /// A rigid transform `p_a = R·p_b + t`.
@@ -137,6 +146,13 @@ mod tests {
         assert!((u - 1200.0).abs() < 1e-9 && (v - 300.0).abs() < 1e-9);
         assert_eq!(K.back_project(959.5, 539.5, 2.0), [0.0, 0.0, 2.0]);
         assert!(K.project([0.0, 0.0, -1.0]).is_none());
+    }
+
+    #[test]
+    fn contains_spans_the_pixel_centres() {
+        assert!(K.contains(0.0, 0.0) && K.contains(1919.0, 1079.0));
+        assert!(!K.contains(-0.01, 500.0) && !K.contains(1919.01, 500.0));
+        assert!(!K.contains(500.0, 1079.5) && !K.contains(f64::NAN, 500.0));
     }
 
     #[test]

@@ -153,8 +153,10 @@ mod tests {
                         c[1] - DEPTH_OFFSET_M[1],
                         c[2] - a.radius_m - DEPTH_OFFSET_M[2],
                     ];
-                    let Some(uv) = k.project(front) else { continue };
-                    let (u, v) = (uv[0].round(), uv[1].round());
+                    let Some((u, v)) = k.project(front) else {
+                        continue;
+                    };
+                    let (u, v) = (u.round(), v.round());
                     if u < 0.0 || v < 0.0 || u > 511.0 || v > 423.0 {
                         continue;
                     }

@@ -38,9 +38,8 @@ mod truth;
 
 use std::cell::RefCell;
 
-use super::scene::{
-    COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_OFFSET_M, Intrinsics, Scene, V3, add,
-};
+use super::scene::{COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_OFFSET_M, Scene, V3, add};
+use crate::geometry::Intrinsics;
 use raster::raster;
 use shading::{LUT_MAX, LUT_N, Shade};
 

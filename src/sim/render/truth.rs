@@ -17,9 +17,13 @@ impl Renderer {
             }
             let ap = &scene.apples[r.idx as usize];
             let c = sub(ap.centre, cam.pos);
-            let Some(uv) = k.project(c) else { continue };
+            // A non-finite centre (a non-finite station step) projects nowhere.
+            if !c.iter().all(|v| v.is_finite()) {
+                continue;
+            }
+            let Some((u, v)) = k.project(c) else { continue };
             // Apples cut by the image edge are in the truth when any of their pixels shows.
-            if !k.contains(uv) && self.vis[ri + 1][0] == 0 {
+            if !k.contains(u, v) && self.vis[ri + 1][0] == 0 {
                 continue;
             }
             // Tangent lines from the optical centre in the xz and yz planes.
@@ -93,7 +97,8 @@ mod tests {
                 assert!(!fr.apples.is_empty());
                 for a in &fr.apples {
                     // Pixel-centre coordinates to pixel edges, the boxes' convention.
-                    let uv = k.project(a.centre_cam).unwrap().map(|c| c + 0.5);
+                    let (u, v) = k.project(a.centre_cam).unwrap();
+                    let uv = [u + 0.5, v + 0.5];
                     let [x0, y0, x1, y1] = a.bbox;
                     assert!(0.0 <= x0 && x0 <= x1 && x1 <= 1920.0, "{a:?}");
                     assert!(0.0 <= y0 && y0 <= y1 && y1 <= 1080.0, "{a:?}");

@@ -39,6 +39,8 @@ mod draw;
 
 pub use builder::session_scene;
 use draw::{Draw, K_WOBBLE};
+
+use crate::geometry::Intrinsics;
 pub use draw::{hash_words, splitmix64, unit_from_hash};
 
 /// Colour image width (px).
@@ -75,45 +77,6 @@ pub const MAX_ROW_LENGTH_M: f64 = 400.0;
 pub const DEPTH_MIN_M: f64 = 0.5;
 /// Farthest valid depth (m).
 pub const DEPTH_MAX_M: f64 = 4.5;
-
-/// Pinhole intrinsics of one camera (pixel centres at integer coordinates).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Intrinsics {
-    /// Width (px).
-    pub width: u32,
-    /// Height (px).
-    pub height: u32,
-    /// Focal length x (px).
-    pub fx: f64,
-    /// Focal length y (px).
-    pub fy: f64,
-    /// Principal point x (px).
-    pub cx: f64,
-    /// Principal point y (px).
-    pub cy: f64,
-}
-
-impl Intrinsics {
-    /// Projects a point of the camera frame to pixel coordinates; `None` behind the camera.
-    pub fn project(&self, p: [f64; 3]) -> Option<[f64; 2]> {
-        if p[2] > 1e-9 && p.iter().all(|v| v.is_finite()) {
-            Some([
-                self.fx * p[0] / p[2] + self.cx,
-                self.fy * p[1] / p[2] + self.cy,
-            ])
-        } else {
-            None
-        }
-    }
-
-    /// Whether pixel coordinates lie in the image, `[0, width-1] × [0, height-1]`.
-    pub fn contains(&self, uv: [f64; 2]) -> bool {
-        uv[0] >= 0.0
-            && uv[0] <= f64::from(self.width - 1)
-            && uv[1] >= 0.0
-            && uv[1] <= f64::from(self.height - 1)
-    }
-}
 
 /// Kinect v2 colour camera.
 pub const COLOR_INTRINSICS: Intrinsics = Intrinsics {
