@@ -51,12 +51,8 @@ fn workload() -> Vec<Work> {
                 // What becomes a candidate: front-row apples at least a quarter visible.
                 .filter(|a| a.visible_fraction >= 0.25 && !a.next_row)
                 .map(|a| {
-                    let c = a.centre_cam;
-                    [
-                        c[0] + ARM_T[0],
-                        c[1] + ARM_T[1],
-                        c[2] - a.radius_m + ARM_T[2],
-                    ]
+                    let c = a.centre;
+                    [c[0] + ARM_T[0], c[1] + ARM_T[1], c[2] - a.radius + ARM_T[2]]
                 })
                 .collect();
             Work { depth, targets }

@@ -165,19 +165,6 @@ fn render_one(spec: &SessionSpec, orchard: Option<&scene::Scene>, k: u32) -> Ren
     match orchard {
         Some(sc) => {
             let f = render::render_frame(sc, k);
-            let apples = f
-                .apples
-                .iter()
-                .map(|a| GtApple {
-                    id: a.id,
-                    centre: a.centre_cam,
-                    radius: a.radius_m,
-                    visible_fraction: a.visible_fraction,
-                    bbox: a.bbox,
-                    visible_bbox: a.visible_bbox,
-                    next_row: a.next_row,
-                })
-                .collect();
             Rendered {
                 rgb: RgbImage {
                     width: f.rgb.width,
@@ -185,7 +172,7 @@ fn render_one(spec: &SessionSpec, orchard: Option<&scene::Scene>, k: u32) -> Ren
                     data: f.rgb.data,
                 },
                 mm: f.depth_mm,
-                apples: Some(apples),
+                apples: Some(f.apples),
             }
         }
         None => {

@@ -147,11 +147,11 @@ mod tests {
                     .iter()
                     .filter(|a| a.visible_fraction >= 0.9 && !a.next_row)
                 {
-                    let c = a.centre_cam;
+                    let c = a.centre;
                     let front = [
                         c[0] - DEPTH_OFFSET_M[0],
                         c[1] - DEPTH_OFFSET_M[1],
-                        c[2] - a.radius_m - DEPTH_OFFSET_M[2],
+                        c[2] - a.radius - DEPTH_OFFSET_M[2],
                     ];
                     let Some((u, v)) = k.project(front) else {
                         continue;

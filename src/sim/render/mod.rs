@@ -40,6 +40,7 @@ use std::cell::RefCell;
 
 use super::scene::{COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_OFFSET_M, Scene, V3, add};
 use crate::geometry::Intrinsics;
+use crate::io::ground_truth::GtApple;
 use raster::raster;
 use shading::{LUT_MAX, LUT_N, Shade};
 
@@ -52,26 +53,6 @@ pub struct Rgb8 {
     pub height: u32,
     /// `width · height · 3` bytes, R G B.
     pub data: Vec<u8>,
-}
-
-/// Ground truth of one apple in one frame.
-#[derive(Debug, Clone, PartialEq)]
-pub struct GtApple {
-    /// Stable id of the apple within its session.
-    pub id: u64,
-    /// Centre in the colour camera frame (m).
-    pub centre_cam: [f64; 3],
-    /// Radius (m).
-    pub radius_m: f64,
-    /// Visible silhouette pixels / full silhouette pixels in the colour image, in [0, 1].
-    pub visible_fraction: f64,
-    /// Tight box (x0, y0, x1, y1) of the full silhouette in colour pixels, clipped to the image;
-    /// contains the centre's projection.
-    pub bbox: [f64; 4],
-    /// Tight box of the visible pixels (pixel centres ± 0.5, clipped); `None` when not visible.
-    pub visible_bbox: Option<[f64; 4]>,
-    /// The apple belongs to the next row (never reachable).
-    pub next_row: bool,
 }
 
 /// One rendered frame.

@@ -417,7 +417,7 @@ mod tests {
                     .filter(|a| a.visible_fraction > 0.0 && a.visible_fraction < 0.7)
                     .count();
                 for a in fr.apples.iter().filter(|a| a.next_row) {
-                    assert!((4.4..=5.5).contains(&a.centre_cam[2]), "{a:?}");
+                    assert!((4.4..=5.5).contains(&a.centre[2]), "{a:?}");
                     next += 1;
                 }
                 // Colour of each visible apple's pixels, from the id buffer.

@@ -1,6 +1,7 @@
 //! Ground truth: the apples in the colour camera's view, their boxes and visible fractions.
 
-use super::{Cam, GtApple, Kind, Renderer};
+use super::{Cam, Kind, Renderer};
+use crate::io::ground_truth::GtApple;
 use crate::sim::scene::{Scene, sub};
 
 impl Renderer {
@@ -68,8 +69,8 @@ impl Renderer {
             });
             out.push(GtApple {
                 id: ap.id,
-                centre_cam: c,
-                radius_m: ap.radius,
+                centre: c,
+                radius: ap.radius,
                 visible_fraction,
                 bbox,
                 visible_bbox,
@@ -97,7 +98,7 @@ mod tests {
                 assert!(!fr.apples.is_empty());
                 for a in &fr.apples {
                     // Pixel-centre coordinates to pixel edges, the boxes' convention.
-                    let (u, v) = k.project(a.centre_cam).unwrap();
+                    let (u, v) = k.project(a.centre).unwrap();
                     let uv = [u + 0.5, v + 0.5];
                     let [x0, y0, x1, y1] = a.bbox;
                     assert!(0.0 <= x0 && x0 <= x1 && x1 <= 1920.0, "{a:?}");
