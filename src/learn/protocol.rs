@@ -40,27 +40,73 @@ pub struct Split {
 /// The split stream of a seed (the loop's streams are separate).
 const SPLIT_STREAM: u64 = 0x5_9117;
 
+/// Why a split cannot be drawn: what it lacks, with the numbers.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SplitError {
+    /// The labelled and held-out sets together need more candidates than there are.
+    #[error(
+        "the protocols need labelled {labelled} + heldout {heldout} = {} candidates, but the \
+         inputs hold {candidates}; lower `labelled` or `heldout`, or record more frames",
+        labelled + heldout
+    )]
+    TooFewCandidates {
+        /// Candidates asked for in the labelled set.
+        labelled: usize,
+        /// Candidates asked for in the held-out set.
+        heldout: usize,
+        /// Candidates there are.
+        candidates: usize,
+    },
+    /// `test_fraction` leaves no test candidate or fewer than two train candidates.
+    #[error(
+        "test_fraction {test_fraction} of labelled {labelled} leaves {test} test and {train} \
+         train candidates; both need at least one (train two)"
+    )]
+    TestOrTrainEmpty {
+        /// The share of the labelled set kept for testing.
+        test_fraction: f64,
+        /// Candidates in the labelled set.
+        labelled: usize,
+        /// Test candidates it leaves.
+        test: usize,
+        /// Train candidates it leaves.
+        train: usize,
+    },
+    /// Every train candidate has the same label, so no initial set holds both classes.
+    #[error(
+        "all {train} train candidates of seed {seed} have label {label}; the initial sets need \
+         both classes (are the labels all the same?)"
+    )]
+    OneClass {
+        /// Train candidates.
+        train: usize,
+        /// The repetition's seed.
+        seed: u64,
+        /// The one label they all have.
+        label: u32,
+    },
+}
+
 /// Draw the split of repetition `seed` over candidates whose oracle labels are `truth` (used only
 /// to guarantee both classes in the initial sets, which are labelled anyway).
-pub fn draw(truth: &[u32], cfg: &SplitConfig, seed: u64) -> Result<Split, String> {
+pub fn draw(truth: &[u32], cfg: &SplitConfig, seed: u64) -> Result<Split, SplitError> {
     let n = truth.len();
     let need = cfg.labelled + cfg.heldout;
     if need > n {
-        return Err(format!(
-            "the protocols need labelled {} + heldout {} = {need} candidates, but the inputs hold \
-             {n}; lower `labelled` or `heldout`, or record more frames",
-            cfg.labelled, cfg.heldout
-        ));
+        return Err(SplitError::TooFewCandidates {
+            labelled: cfg.labelled,
+            heldout: cfg.heldout,
+            candidates: n,
+        });
     }
     let n_test = (cfg.labelled as f64 * cfg.test_fraction).round() as usize;
     if n_test == 0 || n_test + 2 > cfg.labelled {
-        return Err(format!(
-            "test_fraction {} of labelled {} leaves {n_test} test and {} train candidates; both \
-             need at least one (train two)",
-            cfg.test_fraction,
-            cfg.labelled,
-            cfg.labelled.saturating_sub(n_test)
-        ));
+        return Err(SplitError::TestOrTrainEmpty {
+            test_fraction: cfg.test_fraction,
+            labelled: cfg.labelled,
+            test: n_test,
+            train: cfg.labelled.saturating_sub(n_test),
+        });
     }
     let mut rng = Rng::new(seed, SPLIT_STREAM);
     let mut order: Vec<usize> = (0..n).collect();
@@ -80,10 +126,11 @@ pub fn draw(truth: &[u32], cfg: &SplitConfig, seed: u64) -> Result<Split, String
     match train.iter().position(|&r| truth[r] != first) {
         Some(j) => train.swap(1, j),
         None => {
-            return Err(format!(
-                "all {n_train} train candidates of seed {seed} have label {first}; the initial \
-                 sets need both classes (are the labels all the same?)"
-            ));
+            return Err(SplitError::OneClass {
+                train: n_train,
+                seed,
+                label: first,
+            });
         }
     }
     Ok(Split {
@@ -131,8 +178,41 @@ mod tests {
     fn too_few_candidates_or_one_class_is_a_clear_error() {
         let truth = vec![1u32; 120];
         let e = draw(&truth, &cfg(), 1).unwrap_err();
-        assert!(e.contains("150 candidates") && e.contains("120"), "{e}");
+        assert_eq!(
+            e,
+            SplitError::TooFewCandidates {
+                labelled: 100,
+                heldout: 50,
+                candidates: 120
+            }
+        );
+        assert_eq!(
+            e.to_string(),
+            "the protocols need labelled 100 + heldout 50 = 150 candidates, but the inputs hold \
+             120; lower `labelled` or `heldout`, or record more frames"
+        );
         let e = draw(&vec![1u32; 400], &cfg(), 1).unwrap_err();
-        assert!(e.contains("both classes"), "{e}");
+        assert!(
+            matches!(
+                e,
+                SplitError::OneClass {
+                    train: 80,
+                    seed: 1,
+                    label: 1
+                }
+            ),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("both classes"), "{e}");
+        let few_test = SplitConfig {
+            test_fraction: 0.001,
+            ..cfg()
+        };
+        let e = draw(&vec![1u32; 400], &few_test, 1).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "test_fraction 0.001 of labelled 100 leaves 0 test and 100 train candidates; both \
+             need at least one (train two)"
+        );
     }
 }

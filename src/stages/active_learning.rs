@@ -613,7 +613,8 @@ impl ActiveLearningConfig {
         let split_cfg = self.split_config();
         let splits: Vec<Split> = (0..self.repetitions as usize)
             .map(|r| protocol::draw(&data.y, &split_cfg, self.seed + r as u64))
-            .collect::<Result<_, _>>()?;
+            .collect::<Result<_, _>>()
+            .map_err(|e| e.to_string())?;
         if self.protocols.contains(&ProtocolName::B) {
             let need = (self.protocol_b.batch * self.protocol_b.rounds) as usize;
             if let Some(s) = splits.iter().find(|s| s.rest.len() < need) {

@@ -295,7 +295,7 @@ impl FilterEvalConfig {
             .into_par_iter()
             .map(|r| {
                 let seed = self.seed + r as u64;
-                let s = protocol::draw(&data.y, &split_cfg, seed)?;
+                let s = protocol::draw(&data.y, &split_cfg, seed).map_err(|e| e.to_string())?;
                 let k = self.initial as usize;
                 let spec = Spec {
                     query: self.strategy.query(&self.committee),
