@@ -18,7 +18,7 @@
 //! largest margin to the limits along the redundancy). The URDF is checked at load time to be of
 //! this family, and its own forward kinematics is compared with the formula on sample q.
 
-use super::chain::{Chain, JointKind};
+use super::chain::{ArmError, Chain, JointKind};
 use super::{Oracle, Reason};
 
 /// Limits tolerance (rad or m): a value this far outside a limit still counts as inside.
@@ -56,22 +56,19 @@ fn fit_angle(v: f64, lo: f64, hi: f64) -> Option<f64> {
 
 impl Pprrr {
     /// Check that `chain` is of the family and take its dimensions, or say why not.
-    pub fn new(chain: Chain) -> Result<Self, String> {
+    pub fn new(chain: Chain) -> Result<Self, ArmError> {
         use JointKind::*;
         let kinds: Vec<JointKind> = chain.joints.iter().map(|j| j.kind).collect();
         if kinds != [Prismatic, Prismatic, Revolute, Revolute, Revolute] {
-            return Err(format!(
-                "the analytic oracle needs a prismatic, prismatic, revolute, revolute, revolute \
-                 chain; `{}` has {kinds:?} (use `oracle: numeric` for other arms)",
-                chain.name
-            ));
+            return Err(ArmError::NotPprrr {
+                robot: chain.name.clone(),
+                kinds,
+            });
         }
         let name = chain.name.clone();
-        let not_family = |what: String| {
-            format!(
-                "`{name}` is not of the PPRRR horizontal-gripper family: {what} (use `oracle: \
-                 numeric` for other arms)"
-            )
+        let not_family = |what: String| ArmError::NotPprrrFamily {
+            robot: name.clone(),
+            what,
         };
         for j in &chain.joints {
             if j.origin.rotation.angle() > 1e-9 {
@@ -158,7 +155,7 @@ impl Pprrr {
         &self,
         m: &crate::arm::margin::MarginConfig,
         clearance: bool,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, ArmError> {
         let narrowed = m.narrowed(&self.chain)?;
         let mut out = self.clone();
         for (l, j) in out.lim.iter_mut().zip(&narrowed.joints) {
@@ -335,6 +332,34 @@ mod tests {
         let a = Pprrr::new(reference()).unwrap();
         assert_eq!(a.shoulder, [0.0, 0.45, 0.35]);
         assert!(near(a.l1, 0.42) && near(a.l2, 0.38) && near(a.g, 0.22));
+    }
+
+    #[test]
+    fn arms_outside_the_family_say_why() {
+        let mut other = reference();
+        other.joints[0].kind = JointKind::Revolute;
+        let e = Pprrr::new(other).unwrap_err();
+        assert!(matches!(e, ArmError::NotPprrr { .. }), "{e:?}");
+        let name = reference().name;
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "the analytic oracle needs a prismatic, prismatic, revolute, revolute, revolute \
+                 chain; `{name}` has [Revolute, Prismatic, Revolute, Revolute, Revolute] (use \
+                 `oracle: numeric` for other arms)"
+            )
+        );
+        let mut tilted = reference();
+        tilted.tool.rotation = nalgebra::UnitQuaternion::from_euler_angles(0.1, 0.0, 0.0);
+        let e = Pprrr::new(tilted).unwrap_err();
+        assert!(matches!(e, ArmError::NotPprrrFamily { .. }), "{e:?}");
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "`{name}` is not of the PPRRR horizontal-gripper family: the tool frame is \
+                 rotated (use `oracle: numeric` for other arms)"
+            )
+        );
     }
 
     #[test]

@@ -10,7 +10,8 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
 
-/// What went wrong reading an arm.
+/// What is wrong with an arm: it cannot be read, or an oracle cannot use it. The variants that
+/// carry no path name the robot instead; callers put the URDF's path in front.
 #[derive(Debug, thiserror::Error)]
 pub enum ArmError {
     /// The file does not parse as URDF.
@@ -28,6 +29,47 @@ pub enum ArmError {
         path: PathBuf,
         /// What is wrong and how to fix it.
         what: String,
+    },
+    /// The analytic oracle was asked for a chain whose joints are not P, P, R, R, R.
+    #[error(
+        "the analytic oracle needs a prismatic, prismatic, revolute, revolute, revolute chain; \
+         `{robot}` has {kinds:?} (use `oracle: numeric` for other arms)"
+    )]
+    NotPprrr {
+        /// The robot's name in the URDF.
+        robot: String,
+        /// Its joints' kinds, base to tip.
+        kinds: Vec<JointKind>,
+    },
+    /// A PPRRR chain whose geometry is not the analytic oracle's horizontal-gripper family.
+    #[error(
+        "`{robot}` is not of the PPRRR horizontal-gripper family: {what} (use `oracle: numeric` \
+         for other arms)"
+    )]
+    NotPprrrFamily {
+        /// The robot's name in the URDF.
+        robot: String,
+        /// Which joint, link or check departs from the family, and how.
+        what: String,
+    },
+    /// The joint margin of `collision: margin` leaves a joint no range.
+    #[error(
+        "joint `{joint}` ranges over [{lower}, {upper}]: a margin of {margin}{unit} on both sides \
+         leaves nothing (lower `margin.{key}`)"
+    )]
+    NoRangeLeft {
+        /// The joint.
+        joint: String,
+        /// Its lower limit (rad or m).
+        lower: f64,
+        /// Its upper limit (rad or m).
+        upper: f64,
+        /// The margin, in the unit of its config key (degrees or metres).
+        margin: f64,
+        /// That unit as shown after the number (`°`, ` m`).
+        unit: &'static str,
+        /// The config key under `margin:` that sets it.
+        key: &'static str,
     },
 }
 

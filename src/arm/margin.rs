@@ -21,7 +21,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::chain::{Chain, JointKind};
+use super::chain::{ArmError, Chain, JointKind};
 
 /// The margins of `collision: margin`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -72,27 +72,32 @@ impl MarginConfig {
 
     /// `chain` with every joint's range narrowed by the joint margin, or which joint has no
     /// range left.
-    pub fn narrowed(&self, chain: &Chain) -> Result<Chain, String> {
+    pub fn narrowed(&self, chain: &Chain) -> Result<Chain, ArmError> {
         let mut out = chain.clone();
         for j in &mut out.joints {
-            let (m, key, shown) = match j.kind {
+            let (m, key, margin, unit) = match j.kind {
                 JointKind::Revolute => (
                     self.joint_margin_deg.to_radians(),
                     "joint_margin_deg",
-                    format!("{}°", self.joint_margin_deg),
+                    self.joint_margin_deg,
+                    "°",
                 ),
                 JointKind::Prismatic => (
                     self.travel_margin_m,
                     "travel_margin_m",
-                    format!("{} m", self.travel_margin_m),
+                    self.travel_margin_m,
+                    " m",
                 ),
             };
             if !m.is_finite() || j.upper - j.lower <= 2.0 * m {
-                return Err(format!(
-                    "joint `{}` ranges over [{}, {}]: a margin of {shown} on both sides leaves \
-                     nothing (lower `margin.{key}`)",
-                    j.name, j.lower, j.upper
-                ));
+                return Err(ArmError::NoRangeLeft {
+                    joint: j.name.clone(),
+                    lower: j.lower,
+                    upper: j.upper,
+                    margin,
+                    unit,
+                    key,
+                });
             }
             j.lower += m;
             j.upper -= m;
@@ -136,7 +141,15 @@ mod tests {
             ..m
         };
         let e = wide.narrowed(&arm).unwrap_err();
-        assert!(e.contains("d2_reach"), "{e}");
+        assert!(
+            matches!(&e, ArmError::NoRangeLeft { joint, key: "travel_margin_m", .. } if joint == "d2_reach"),
+            "{e:?}"
+        );
+        assert_eq!(
+            e.to_string(),
+            "joint `d2_reach` ranges over [0, 0.55]: a margin of 0.3 m on both sides leaves \
+             nothing (lower `margin.travel_margin_m`)"
+        );
     }
 
     #[test]

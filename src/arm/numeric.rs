@@ -18,7 +18,7 @@ use nalgebra::{DMatrix, DVector, Vector3};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::chain::{Chain, JointKind};
+use super::chain::{ArmError, Chain, JointKind};
 use super::{Oracle, Reason};
 
 /// Metres of position error that weigh as much as one unit of axis error.
@@ -124,7 +124,7 @@ impl Dls {
         cfg: &NumericConfig,
         m: &crate::arm::margin::MarginConfig,
         clearance: bool,
-    ) -> Result<Self, String> {
+    ) -> Result<Self, ArmError> {
         let mut out = Dls::new(m.narrowed(chain)?, cfg);
         if clearance {
             out.wrist_clearance_m = Some(m.wrist_clearance_m);
@@ -369,7 +369,9 @@ mod tests {
         let path =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/arms/rrrrr.urdf");
         let chain = Chain::from_urdf_file(&path).unwrap();
-        assert!(Pprrr::new(chain.clone()).is_err());
+        assert!(
+            matches!(Pprrr::new(chain.clone()), Err(ArmError::NotPprrr { ref kinds, .. }) if kinds.len() == 5),
+        );
         let numeric = Dls::new(chain.clone(), &NumericConfig::default());
         let axis_z = |q: &[f64]| crate::arm::chain::position_and_approach(&chain.fk(q)).1[2];
         let mut s = 5u64;

@@ -37,7 +37,7 @@ use crate::arm::analytic::Pprrr;
 use crate::arm::corridor::{CorridorConfig, ObstacleGrid, fruit_in_corridor};
 use crate::arm::margin::MarginConfig;
 use crate::arm::numeric::{Dls, NumericConfig};
-use crate::arm::{Chain, Oracle, Reason};
+use crate::arm::{ArmError, Chain, Oracle, Reason};
 use crate::geometry::Pose;
 use crate::io::frame::Needs;
 
@@ -231,7 +231,7 @@ impl LabelOracle {
         if !margin.is_finite() {
             return Err("every margin must be a finite number".into());
         }
-        let at = |e: String| format!("{urdf}: {e}");
+        let at = |e: ArmError| format!("{urdf}: {e}");
         Ok(match kind {
             OracleKind::Analytic => {
                 let a = Pprrr::new(chain).map_err(at)?;
