@@ -598,15 +598,13 @@ fn run_dir_of(run: &Path) -> Result<PathBuf> {
 }
 
 fn read_manifest(run_dir: &Path) -> Result<crate::store::manifest::Manifest> {
-    crate::store::manifest::Manifest::read(run_dir)
-        .map_err(|e| anyhow!(e))?
-        .ok_or_else(|| {
-            UsageError(format!(
-                "{} has no manifest.json; is it a run directory? (run a pipeline first)",
-                run_dir.display()
-            ))
-            .into()
-        })
+    crate::store::manifest::Manifest::read(run_dir)?.ok_or_else(|| {
+        UsageError(format!(
+            "{} has no manifest.json; is it a run directory? (run a pipeline first)",
+            run_dir.display()
+        ))
+        .into()
+    })
 }
 
 /// `reachflow export`: one table through DataFusion's `COPY … TO`.

@@ -160,16 +160,12 @@ pub(super) fn open(p: &Pipeline, opts: RunOptions) -> Result<Ctx<'_>, RunError> 
             claim_run_dir(&p.run_dir)?;
             Manifest::default()
         }
-        Err(e) => {
+        Err(source) => {
             // Not necessarily reachflow's: the folder may be someone else's, so nothing in it
             // is replaced.
-            return Err(RunError::RunDir {
+            return Err(RunError::Manifest {
                 path: p.run_dir.clone(),
-                what: format!(
-                    "{e}; if this folder is a reachflow run, delete its {} (every stage then \
-                     runs again), else give `run_dir` a new or empty folder",
-                    manifest::FILE_NAME
-                ),
+                source,
             });
         }
     };

@@ -26,7 +26,7 @@ use thiserror::Error;
 use crate::config::{Node, Pipeline};
 use crate::io::mcap_reader::ReadError;
 use crate::stages::Role;
-use crate::store::manifest::Lost;
+use crate::store::manifest::{self, Lost, ManifestError};
 use crate::store::parquet::TableError;
 use plan::Step;
 pub use progress::ProgressMode;
@@ -78,6 +78,20 @@ pub enum RunError {
         path: PathBuf,
         /// What went wrong.
         what: String,
+    },
+    /// The run directory holds a `manifest.json` that cannot be read; nothing in it is touched.
+    #[error(
+        "run directory {}: {source}; if this folder is a reachflow run, delete its {} (every \
+         stage then runs again), else give `run_dir` a new or empty folder",
+        path.display(),
+        manifest::FILE_NAME
+    )]
+    Manifest {
+        /// The run directory.
+        path: PathBuf,
+        /// Why its manifest cannot be read.
+        #[source]
+        source: ManifestError,
     },
 }
 

@@ -18,7 +18,8 @@ use datafusion::logical_expr::LogicalPlan;
 use datafusion::prelude::SessionContext;
 use thiserror::Error;
 
-use crate::store::manifest::{Manifest, TableRecord};
+use crate::store::manifest::{Manifest, ManifestError, TableRecord};
+use crate::store::parquet::TableError;
 
 /// Why a query failed.
 #[derive(Debug, Error)]
@@ -29,6 +30,18 @@ pub enum SqlError {
     /// The run directory has no usable manifest.
     #[error("{0}")]
     Run(String),
+    /// The manifest records a table's schema that cannot be read back.
+    #[error(transparent)]
+    Manifest(#[from] ManifestError),
+    /// A table the manifest lists does not hold on disk what the manifest records.
+    #[error("table `{table}` is damaged: {source}; re-run the pipeline to write it again")]
+    Damaged {
+        /// The table.
+        table: String,
+        /// What is wrong with its files.
+        #[source]
+        source: TableError,
+    },
     /// Output could not be written.
     #[error("cannot write {}: {source}", path.display())]
     Io {
@@ -78,12 +91,11 @@ pub async fn register(
             dir.display()
         ))
     })?;
-    crate::store::parquet::check_table(&dir, t.rows).map_err(|e| {
-        SqlError::Run(format!(
-            "table `{name}` is damaged: {e}; re-run the pipeline to write it again"
-        ))
+    crate::store::parquet::check_table(&dir, t.rows).map_err(|source| SqlError::Damaged {
+        table: name.to_string(),
+        source,
     })?;
-    let schema = t.arrow_schema().map_err(SqlError::Run)?;
+    let schema = t.arrow_schema()?;
     let mut opts =
         ListingOptions::new(Arc::new(ParquetFormat::default())).with_file_extension(".parquet");
     let file_schema = if t.by_session {

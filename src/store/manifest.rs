@@ -12,12 +12,47 @@ use std::str::FromStr;
 use std::sync::Arc;
 
 use datafusion::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use datafusion::arrow::error::ArrowError;
 use serde::{Deserialize, Serialize};
 
 use crate::table::TableDecl;
 
 /// The file name inside a run directory.
 pub const FILE_NAME: &str = "manifest.json";
+
+/// Why a manifest, or a table's schema recorded in it, cannot be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ManifestError {
+    /// The file exists but cannot be read.
+    #[error("cannot read {}: {source}", path.display())]
+    Read {
+        /// The manifest file.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not a manifest reachflow wrote.
+    #[error("{}: not a reachflow manifest ({source})", path.display())]
+    Parse {
+        /// The manifest file.
+        path: PathBuf,
+        /// What the JSON reader found.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// A recorded column type is not one Arrow can read back.
+    #[error("column `{column}` has unreadable type `{data_type}`: {source}")]
+    ColumnType {
+        /// The column.
+        column: String,
+        /// The type as recorded.
+        data_type: String,
+        /// Arrow's complaint.
+        #[source]
+        source: ArrowError,
+    },
+}
 
 /// The whole manifest.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
@@ -145,18 +180,17 @@ impl TableRecord {
     }
 
     /// The Arrow schema back from the record.
-    pub fn arrow_schema(&self) -> Result<SchemaRef, String> {
+    pub fn arrow_schema(&self) -> Result<SchemaRef, ManifestError> {
         let fields = self
             .schema
             .iter()
             .map(|c| {
                 DataType::from_str(&c.data_type)
                     .map(|t| Field::new(&c.name, t, c.nullable))
-                    .map_err(|e| {
-                        format!(
-                            "column `{}` has unreadable type `{}`: {e}",
-                            c.name, c.data_type
-                        )
+                    .map_err(|source| ManifestError::ColumnType {
+                        column: c.name.clone(),
+                        data_type: c.data_type.clone(),
+                        source,
                     })
             })
             .collect::<Result<Vec<_>, _>>()?;
@@ -166,16 +200,16 @@ impl TableRecord {
 
 impl Manifest {
     /// Read `<run_dir>/manifest.json`; `Ok(None)` when there is none.
-    pub fn read(run_dir: &Path) -> Result<Option<Self>, String> {
+    pub fn read(run_dir: &Path) -> Result<Option<Self>, ManifestError> {
         let path = run_dir.join(FILE_NAME);
         let text = match std::fs::read_to_string(&path) {
             Ok(t) => t,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-            Err(e) => return Err(format!("cannot read {}: {e}", path.display())),
+            Err(source) => return Err(ManifestError::Read { path, source }),
         };
         serde_json::from_str(&text)
             .map(Some)
-            .map_err(|e| format!("{}: not a reachflow manifest ({e})", path.display()))
+            .map_err(|source| ManifestError::Parse { path, source })
     }
 
     /// Write atomically (temp file + rename).
@@ -207,4 +241,44 @@ pub fn hash_file(path: &Path) -> Result<String, std::io::Error> {
     let mut h = blake3::Hasher::new();
     h.update_mmap_rayon(path)?;
     Ok(h.finalize().to_hex().to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_manifest_that_is_not_one_or_has_a_bad_type_says_which() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(Manifest::read(dir.path()).unwrap().is_none());
+        std::fs::write(dir.path().join(FILE_NAME), "{").unwrap();
+        let e = Manifest::read(dir.path()).unwrap_err();
+        assert!(matches!(e, ManifestError::Parse { .. }), "{e:?}");
+        let text = e.to_string();
+        let want = format!(
+            "{}: not a reachflow manifest (",
+            dir.path().join(FILE_NAME).display()
+        );
+        assert!(text.starts_with(&want), "{text}");
+
+        let t = TableRecord {
+            schema: vec![ColumnRecord {
+                name: "x".into(),
+                data_type: "Float65".into(),
+                nullable: false,
+            }],
+            ..Default::default()
+        };
+        let e = t.arrow_schema().unwrap_err();
+        assert!(
+            matches!(&e, ManifestError::ColumnType { column, data_type, .. }
+                if column == "x" && data_type == "Float65"),
+            "{e:?}"
+        );
+        assert!(
+            e.to_string()
+                .starts_with("column `x` has unreadable type `Float65`: "),
+            "{e}"
+        );
+    }
 }

@@ -23,11 +23,14 @@ use crate::table::{TableDecl, safe_partition_value};
 /// Check a written table's folder against the row count its manifest records: every `.parquet`
 /// file under `dir` must have a readable footer, and their rows must add up to `rows`. Only the
 /// footers are read. The error names the file and what is wrong with it.
-pub fn check_table(dir: &Path, rows: u64) -> Result<(), String> {
-    fn files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), String> {
-        let list = std::fs::read_dir(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-        for e in list {
-            let e = e.map_err(|e| format!("{}: {e}", dir.display()))?;
+pub fn check_table(dir: &Path, rows: u64) -> Result<(), TableError> {
+    fn files(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), TableError> {
+        let unreadable = |source| TableError::Unreadable {
+            path: dir.to_path_buf(),
+            source,
+        };
+        for e in std::fs::read_dir(dir).map_err(unreadable)? {
+            let e = e.map_err(unreadable)?;
             let path = e.path();
             // The entry's own type: a link to a folder is not followed (a loop would recurse).
             if e.file_type().is_ok_and(|t| t.is_dir()) {
@@ -43,21 +46,27 @@ pub fn check_table(dir: &Path, rows: u64) -> Result<(), String> {
     files(dir, &mut list)?;
     let mut found = 0u64;
     for path in list {
-        let file = File::open(&path).map_err(|e| format!("{}: {e}", path.display()))?;
-        let reader = SerializedFileReader::new(file)
-            .map_err(|e| format!("{}: not a readable Parquet file ({e})", path.display()))?;
+        let file = match File::open(&path) {
+            Ok(f) => f,
+            Err(source) => return Err(TableError::Unreadable { path, source }),
+        };
+        let reader = match SerializedFileReader::new(file) {
+            Ok(r) => r,
+            Err(source) => return Err(TableError::NotParquet { path, source }),
+        };
         found += reader.metadata().file_metadata().num_rows().max(0) as u64;
     }
     if found != rows {
-        return Err(format!(
-            "{}: its files hold {found} rows, the run's manifest says {rows}",
-            dir.display()
-        ));
+        return Err(TableError::RowCount {
+            dir: dir.to_path_buf(),
+            found,
+            rows,
+        });
     }
     Ok(())
 }
 
-/// Why a table could not be written.
+/// Why a table could not be written, or does not hold on disk what its manifest records.
 #[derive(Debug, Error)]
 pub enum TableError {
     /// A filesystem operation failed.
@@ -77,6 +86,32 @@ pub enum TableError {
         table: String,
         /// What went wrong.
         what: String,
+    },
+    /// A written table's folder or one of its files cannot be read.
+    #[error("{}: {source}", path.display())]
+    Unreadable {
+        /// The folder or file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// A written table's file has no readable Parquet footer.
+    #[error("{}: not a readable Parquet file ({source})", path.display())]
+    NotParquet {
+        /// The file.
+        path: PathBuf,
+        /// What the Parquet reader found.
+        source: parquet::errors::ParquetError,
+    },
+    /// A written table's files hold another number of rows than its manifest records.
+    #[error("{}: its files hold {found} rows, the run's manifest says {rows}", dir.display())]
+    RowCount {
+        /// The table's folder.
+        dir: PathBuf,
+        /// Rows in its files.
+        found: u64,
+        /// Rows the manifest records.
+        rows: u64,
     },
 }
 
@@ -325,6 +360,48 @@ mod tests {
             ],
         )
         .unwrap()
+    }
+
+    #[test]
+    fn a_table_is_checked_against_its_row_count_and_footers() {
+        let dir = tempfile::tempdir().unwrap();
+        let decl = TableDecl::by_session("t", vec![Field::new("v", DataType::UInt32, false)]);
+        let mut w = TableWriter::create(dir.path(), &decl).unwrap();
+        w.write(&batch(&decl, "a", &[1, 2, 3])).unwrap();
+        w.finish().unwrap();
+        let table = dir.path().join("t");
+        check_table(&table, 3).unwrap();
+        let e = check_table(&table, 4).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                TableError::RowCount {
+                    found: 3,
+                    rows: 4,
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: its files hold 3 rows, the run's manifest says 4",
+                table.display()
+            )
+        );
+        let file = table.join("session=a/part-00000.parquet");
+        std::fs::write(&file, b"not parquet").unwrap();
+        let e = check_table(&table, 3).unwrap_err();
+        assert!(
+            matches!(&e, TableError::NotParquet { path, .. } if *path == file),
+            "{e:?}"
+        );
+        let text = e.to_string();
+        let want = format!("{}: not a readable Parquet file (", file.display());
+        assert!(text.starts_with(&want), "{text}");
+        let e = check_table(&dir.path().join("gone"), 0).unwrap_err();
+        assert!(matches!(e, TableError::Unreadable { .. }), "{e:?}");
     }
 
     #[test]
