@@ -246,16 +246,15 @@ fn resolve_partly(path: &Path) -> PathBuf {
 }
 
 /// The output schema of `sql` over empty tables with the given schemas (no data read).
-pub fn plan_schema(tables: &[(String, SchemaRef)], sql: &str) -> Result<SchemaRef, String> {
-    let rt = runtime().map_err(|e| e.to_string())?;
+pub fn plan_schema(tables: &[(String, SchemaRef)], sql: &str) -> Result<SchemaRef, SqlError> {
+    let rt = runtime()?;
     rt.block_on(async {
         let ctx = SessionContext::new();
         for (name, schema) in tables {
-            let t = MemTable::try_new(schema.clone(), vec![vec![]]).map_err(|e| e.to_string())?;
-            ctx.register_table(name.as_str(), Arc::new(t))
-                .map_err(|e| e.to_string())?;
+            let t = MemTable::try_new(schema.clone(), vec![vec![]]).map_err(q)?;
+            ctx.register_table(name.as_str(), Arc::new(t)).map_err(q)?;
         }
-        let df = ctx.sql(sql).await.map_err(|e| e.to_string())?;
+        let df = ctx.sql(sql).await.map_err(q)?;
         Ok(Arc::new(df.schema().as_arrow().clone()))
     })
 }
@@ -312,4 +311,21 @@ pub fn render(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use datafusion::arrow::datatypes::Field;
+
+    #[test]
+    fn a_query_is_planned_over_the_schemas_alone() {
+        let t: SchemaRef = Arc::new(Schema::new(vec![Field::new("x", DataType::Float64, false)]));
+        let tables = [("t".to_string(), t)];
+        let s = plan_schema(&tables, "SELECT x * 2 AS y FROM t").unwrap();
+        assert_eq!(s.field(0).name(), "y");
+        let e = plan_schema(&tables, "SELECT z FROM t").unwrap_err();
+        assert!(matches!(e, SqlError::Query(_)), "{e:?}");
+        assert!(e.to_string().contains("No field named z"), "{e}");
+    }
 }
