@@ -7,8 +7,10 @@
 use std::sync::Arc;
 
 use datafusion::arrow::array::{
-    Array, ArrayRef, BooleanArray, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array,
+    Array, ArrayRef, BooleanArray, Float64Array, GenericByteArray, PrimitiveArray, RecordBatch,
+    StringArray, UInt32Array, UInt64Array,
 };
+use datafusion::arrow::datatypes::{ArrowPrimitiveType, ByteArrayType, DataType};
 
 /// A non-null `Float64` column.
 pub fn f64s<R>(rows: &[R], f: impl Fn(&R) -> f64) -> ArrayRef {
@@ -52,21 +54,76 @@ pub fn bools<R>(rows: &[R], f: impl Fn(&R) -> bool) -> ArrayRef {
     Arc::new(BooleanArray::from_iter(rows.iter().map(|r| Some(f(r)))))
 }
 
+/// Why [`col`] cannot read a column: its name, and the type expected and found.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ColumnError {
+    /// The batch has no column of that name.
+    #[error("input rows lack column `{name}`")]
+    Missing {
+        /// The column asked for.
+        name: String,
+    },
+    /// The column has another Arrow type than the one asked for.
+    #[error("input column `{name}` has type {found}, not the expected one")]
+    Type {
+        /// The column.
+        name: String,
+        /// The type asked for.
+        expected: DataType,
+        /// The type it has.
+        found: DataType,
+    },
+}
+
+/// Stages report problems as text: a column error becomes its message, so `?` passes it on.
+impl From<ColumnError> for String {
+    fn from(e: ColumnError) -> Self {
+        e.to_string()
+    }
+}
+
+/// An Arrow array [`col`] can read a column as, and the type such a column has.
+pub trait ColumnArray: Array + 'static {
+    /// The column type this array holds (for [`ColumnError::Type`]).
+    fn expected_type() -> DataType;
+}
+
+impl<T: ArrowPrimitiveType> ColumnArray for PrimitiveArray<T> {
+    fn expected_type() -> DataType {
+        T::DATA_TYPE
+    }
+}
+
+impl<T: ByteArrayType> ColumnArray for GenericByteArray<T> {
+    fn expected_type() -> DataType {
+        T::DATA_TYPE
+    }
+}
+
+impl ColumnArray for BooleanArray {
+    fn expected_type() -> DataType {
+        DataType::Boolean
+    }
+}
+
 /// The column `name` of `batch` as `A`, or an error naming the column.
-pub fn col<'b, A: Array + 'static>(batch: &'b RecordBatch, name: &str) -> Result<&'b A, String> {
+pub fn col<'b, A: ColumnArray>(batch: &'b RecordBatch, name: &str) -> Result<&'b A, ColumnError> {
     let c = batch
         .column_by_name(name)
-        .ok_or_else(|| format!("input rows lack column `{name}`"))?;
-    c.as_any().downcast_ref::<A>().ok_or_else(|| {
-        format!(
-            "input column `{name}` has type {}, not the expected one",
-            c.data_type()
-        )
-    })
+        .ok_or_else(|| ColumnError::Missing {
+            name: name.to_string(),
+        })?;
+    c.as_any()
+        .downcast_ref::<A>()
+        .ok_or_else(|| ColumnError::Type {
+            name: name.to_string(),
+            expected: A::expected_type(),
+            found: c.data_type().clone(),
+        })
 }
 
 /// The box columns `x0, y0, x1, y1` of `batch`.
-pub fn box_columns(batch: &RecordBatch) -> Result<[&Float64Array; 4], String> {
+pub fn box_columns(batch: &RecordBatch) -> Result<[&Float64Array; 4], ColumnError> {
     Ok([
         col::<Float64Array>(batch, "x0")?,
         col::<Float64Array>(batch, "y0")?,
@@ -98,6 +155,40 @@ pub fn candidate_id(session: &str, frame: u32, det: u32) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_missing_or_mistyped_column_is_named_with_both_types() {
+        let schema = std::sync::Arc::new(datafusion::arrow::datatypes::Schema::new(vec![
+            datafusion::arrow::datatypes::Field::new("x0", DataType::UInt32, false),
+        ]));
+        let batch = RecordBatch::try_new(schema, vec![u32s(&[1u32], |v| *v)]).unwrap();
+        let e = col::<Float64Array>(&batch, "x0").unwrap_err();
+        assert_eq!(
+            e,
+            ColumnError::Type {
+                name: "x0".into(),
+                expected: DataType::Float64,
+                found: DataType::UInt32,
+            }
+        );
+        assert_eq!(
+            e.to_string(),
+            "input column `x0` has type UInt32, not the expected one"
+        );
+        let e = col::<StringArray>(&batch, "session").unwrap_err();
+        assert_eq!(
+            e,
+            ColumnError::Missing {
+                name: "session".into()
+            }
+        );
+        assert_eq!(String::from(e), "input rows lack column `session`");
+        assert!(matches!(
+            box_columns(&batch),
+            Err(ColumnError::Type { ref name, .. }) if name == "x0"
+        ));
+        assert_eq!(col::<UInt32Array>(&batch, "x0").unwrap().value(0), 1);
+    }
 
     #[test]
     fn candidate_ids_are_stable_and_distinct() {
