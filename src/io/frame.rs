@@ -62,12 +62,13 @@ pub enum FrameError {
         what: String,
     },
     /// The ground-truth message did not parse.
-    #[error("frame {frame}: {what}")]
+    #[error("frame {frame}: {source}")]
     GroundTruth {
         /// Frame number.
         frame: u32,
-        /// What is wrong.
-        what: String,
+        /// What is wrong with it.
+        #[source]
+        source: super::ground_truth::GroundTruthError,
     },
     /// The image inside did not decode.
     #[error("frame {frame}: {source}")]
@@ -141,7 +142,7 @@ pub fn decode_reusing(
     let gt = match (&raw.gt, needs.gt) {
         (Some(data), true) => Some(
             super::ground_truth::parse(data)
-                .map_err(|what| FrameError::GroundTruth { frame, what })?,
+                .map_err(|source| FrameError::GroundTruth { frame, source })?,
         ),
         _ => None,
     };

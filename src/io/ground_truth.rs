@@ -41,10 +41,32 @@ pub struct GtApple {
     pub next_row: bool,
 }
 
+/// Why a `/sim/apples` message cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum GroundTruthError {
+    /// The message is not the ground truth's JSON.
+    #[error("ground truth message does not parse: {source}")]
+    Parse {
+        /// What the JSON reader found.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// An apple has a non-finite number or a box whose corners are swapped.
+    #[error(
+        "ground truth of frame {frame}: apple {apple} has a non-finite value or an inverted box"
+    )]
+    BadApple {
+        /// The frame number in the message.
+        frame: u32,
+        /// The apple's id.
+        apple: u64,
+    },
+}
+
 /// Parse one `/sim/apples` message.
-pub fn parse(data: &[u8]) -> Result<GtFrame, String> {
-    let f: GtFrame = serde_json::from_slice(data)
-        .map_err(|e| format!("ground truth message does not parse: {e}"))?;
+pub fn parse(data: &[u8]) -> Result<GtFrame, GroundTruthError> {
+    let f: GtFrame =
+        serde_json::from_slice(data).map_err(|source| GroundTruthError::Parse { source })?;
     for a in &f.apples {
         let boxes = std::iter::once(a.bbox).chain(a.visible_bbox);
         let finite = a.centre.iter().all(|v| v.is_finite())
@@ -54,10 +76,10 @@ pub fn parse(data: &[u8]) -> Result<GtFrame, String> {
             .into_iter()
             .all(|b| b.iter().all(|v| v.is_finite()) && b[0] <= b[2] && b[1] <= b[3]);
         if !finite || !ordered {
-            return Err(format!(
-                "ground truth of frame {}: apple {} has a non-finite value or an inverted box",
-                f.frame, a.id
-            ));
+            return Err(GroundTruthError::BadApple {
+                frame: f.frame,
+                apple: a.id,
+            });
         }
     }
     Ok(f)
@@ -73,8 +95,22 @@ mod tests {
         assert!(parse(ok).is_ok());
         let bad = String::from_utf8_lossy(ok).replace("[1,1,2,2]", "[5,1,2,2]");
         let e = parse(bad.as_bytes()).unwrap_err();
-        assert!(e.contains("frame 3") && e.contains("apple 7"), "{e}");
+        assert!(
+            matches!(e, GroundTruthError::BadApple { frame: 3, apple: 7 }),
+            "{e:?}"
+        );
+        assert_eq!(
+            e.to_string(),
+            "ground truth of frame 3: apple 7 has a non-finite value or an inverted box"
+        );
         let huge = String::from_utf8_lossy(ok).replace("[1,1,2,2]", "[1,1,1e400,2]");
         assert!(parse(huge.as_bytes()).is_err());
+        let e = parse(b"{").unwrap_err();
+        assert!(matches!(e, GroundTruthError::Parse { .. }), "{e:?}");
+        assert!(
+            e.to_string()
+                .starts_with("ground truth message does not parse: "),
+            "{e}"
+        );
     }
 }
