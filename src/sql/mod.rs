@@ -18,7 +18,8 @@ use datafusion::logical_expr::LogicalPlan;
 use datafusion::prelude::SessionContext;
 use thiserror::Error;
 
-use crate::store::manifest::{Manifest, TableRecord};
+use crate::store::manifest::{Manifest, ManifestError, TableRecord};
+use crate::store::parquet::TableError;
 
 /// Why a query failed.
 #[derive(Debug, Error)]
@@ -29,6 +30,18 @@ pub enum SqlError {
     /// The run directory has no usable manifest.
     #[error("{0}")]
     Run(String),
+    /// The manifest records a table's schema that cannot be read back.
+    #[error(transparent)]
+    Manifest(#[from] ManifestError),
+    /// A table the manifest lists does not hold on disk what the manifest records.
+    #[error("table `{table}` is damaged: {source}; re-run the pipeline to write it again")]
+    Damaged {
+        /// The table.
+        table: String,
+        /// What is wrong with its files.
+        #[source]
+        source: TableError,
+    },
     /// Output could not be written.
     #[error("cannot write {}: {source}", path.display())]
     Io {
@@ -78,12 +91,11 @@ pub async fn register(
             dir.display()
         ))
     })?;
-    crate::store::parquet::check_table(&dir, t.rows).map_err(|e| {
-        SqlError::Run(format!(
-            "table `{name}` is damaged: {e}; re-run the pipeline to write it again"
-        ))
+    crate::store::parquet::check_table(&dir, t.rows).map_err(|source| SqlError::Damaged {
+        table: name.to_string(),
+        source,
     })?;
-    let schema = t.arrow_schema().map_err(SqlError::Run)?;
+    let schema = t.arrow_schema()?;
     let mut opts =
         ListingOptions::new(Arc::new(ParquetFormat::default())).with_file_extension(".parquet");
     let file_schema = if t.by_session {
@@ -234,16 +246,15 @@ fn resolve_partly(path: &Path) -> PathBuf {
 }
 
 /// The output schema of `sql` over empty tables with the given schemas (no data read).
-pub fn plan_schema(tables: &[(String, SchemaRef)], sql: &str) -> Result<SchemaRef, String> {
-    let rt = runtime().map_err(|e| e.to_string())?;
+pub fn plan_schema(tables: &[(String, SchemaRef)], sql: &str) -> Result<SchemaRef, SqlError> {
+    let rt = runtime()?;
     rt.block_on(async {
         let ctx = SessionContext::new();
         for (name, schema) in tables {
-            let t = MemTable::try_new(schema.clone(), vec![vec![]]).map_err(|e| e.to_string())?;
-            ctx.register_table(name.as_str(), Arc::new(t))
-                .map_err(|e| e.to_string())?;
+            let t = MemTable::try_new(schema.clone(), vec![vec![]]).map_err(q)?;
+            ctx.register_table(name.as_str(), Arc::new(t)).map_err(q)?;
         }
-        let df = ctx.sql(sql).await.map_err(|e| e.to_string())?;
+        let df = ctx.sql(sql).await.map_err(q)?;
         Ok(Arc::new(df.schema().as_arrow().clone()))
     })
 }
@@ -300,4 +311,21 @@ pub fn render(
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use datafusion::arrow::datatypes::Field;
+
+    #[test]
+    fn a_query_is_planned_over_the_schemas_alone() {
+        let t: SchemaRef = Arc::new(Schema::new(vec![Field::new("x", DataType::Float64, false)]));
+        let tables = [("t".to_string(), t)];
+        let s = plan_schema(&tables, "SELECT x * 2 AS y FROM t").unwrap();
+        assert_eq!(s.field(0).name(), "y");
+        let e = plan_schema(&tables, "SELECT z FROM t").unwrap_err();
+        assert!(matches!(e, SqlError::Query(_)), "{e:?}");
+        assert!(e.to_string().contains("No field named z"), "{e}");
+    }
 }
