@@ -154,7 +154,7 @@ pub fn write(
                      pipeline again with --force"
                 )),
             );
-        } else if data.rows(&curves) == 0 {
+        } else if data.rows(curves) == 0 {
             add(&what, Err(format!("`{curves}` has no rows")));
         } else {
             add(&what, learning_curves(&data, id, &out).map(Some));

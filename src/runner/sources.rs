@@ -43,7 +43,7 @@ pub(super) fn read_options_of(s: &SourceSpec) -> ReadOptions {
 /// How the source `n` finds its recordings (`None`: `n` is not a source).
 pub(super) fn spec_of(n: &Node) -> Option<SourceSpec> {
     match n.config.operator() {
-        Ok(Operator::Source(s)) => Some(s),
+        Ok(Operator::Source(s)) => Some(*s),
         _ => None,
     }
 }

@@ -58,6 +58,6 @@ impl Kind for FoldersSourceConfig {
     }
 
     fn operator(&self) -> Result<Operator, String> {
-        Ok(Operator::Source(SourceSpec::Folders(self.clone())))
+        Ok(Operator::Source(Box::new(SourceSpec::Folders(self.clone()))))
     }
 }

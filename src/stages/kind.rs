@@ -89,7 +89,7 @@ pub trait Kind:
 /// What a kind runs.
 pub enum Operator {
     /// A source: the runner reads (and, for folders, imports) the recordings it names.
-    Source(SourceSpec),
+    Source(Box<SourceSpec>),
     /// A frame stage, handed partitions of decoded frames.
     Frame(Box<dyn FrameStage>),
     /// A table stage or experiment, run once over its finished input tables.

@@ -386,6 +386,6 @@ impl Kind for McapSourceConfig {
     }
 
     fn operator(&self) -> Result<Operator, String> {
-        Ok(Operator::Source(SourceSpec::Mcap(self.clone())))
+        Ok(Operator::Source(Box::new(SourceSpec::Mcap(self.clone()))))
     }
 }

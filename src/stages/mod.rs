@@ -102,6 +102,9 @@ macro_rules! registry {
         }
 
         /// Every kind with its docs and config schema, in registry order.
+        // One push per kind, since a kind's `#[cfg]` can guard a statement but not a `vec!`
+        // element.
+        #[allow(clippy::vec_init_then_push)]
         pub fn kinds() -> Vec<KindDoc> {
             let mut all = Vec::new();
             $($(#[$attr])* all.push(KindDoc::of::<$module::$config>());)*
