@@ -18,53 +18,32 @@ use serde::{Deserialize, Serialize};
 
 /// The corridor's margins (config values, DESIGN.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct CorridorConfig {
     /// Radius of the approach cylinder, metres.
-    #[serde(default = "default_radius")]
     #[schemars(range(min = 0.001, max = 1.0))]
     pub radius_m: f64,
     /// How far in front of the target the cylinder reaches, metres.
-    #[serde(default = "default_length")]
     #[schemars(range(min = 0.0, max = 5.0))]
     pub length_m: f64,
     /// Another candidate closer than this to the axis and in front of the target blocks it.
-    #[serde(default = "default_fruit_axis")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub fruit_axis_m: f64,
     /// Depth points within this distance of the target are its own surface, not obstacles.
-    #[serde(default = "default_exclude")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub exclude_radius_m: f64,
     /// More depth points than this in the cylinder block the approach.
-    #[serde(default = "default_max_points")]
     pub max_blocking_points: u32,
-}
-
-fn default_radius() -> f64 {
-    0.045
-}
-fn default_length() -> f64 {
-    0.30
-}
-fn default_fruit_axis() -> f64 {
-    0.10
-}
-fn default_exclude() -> f64 {
-    0.06
-}
-fn default_max_points() -> u32 {
-    25
 }
 
 impl Default for CorridorConfig {
     fn default() -> Self {
         CorridorConfig {
-            radius_m: default_radius(),
-            length_m: default_length(),
-            fruit_axis_m: default_fruit_axis(),
-            exclude_radius_m: default_exclude(),
-            max_blocking_points: default_max_points(),
+            radius_m: 0.045,
+            length_m: 0.30,
+            fruit_axis_m: 0.10,
+            exclude_radius_m: 0.06,
+            max_blocking_points: 25,
         }
     }
 }

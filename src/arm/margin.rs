@@ -25,39 +25,26 @@ use super::chain::{Chain, JointKind};
 
 /// The margins of `collision: margin`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct MarginConfig {
     /// Every revolute joint at least this far inside its limits, degrees.
-    #[serde(default = "default_joint_margin_deg")]
     #[schemars(range(min = 0.0, max = 45.0))]
     pub joint_margin_deg: f64,
     /// Every prismatic joint at least this far inside its travel, metres.
-    #[serde(default = "default_travel_margin_m")]
     #[schemars(range(min = 0.0, max = 0.5))]
     pub travel_margin_m: f64,
     /// The wrist at least this far in front of the shoulder along +z, metres (negative allows
     /// a wrist behind the shoulder).
-    #[serde(default = "default_wrist_clearance_m")]
     #[schemars(range(min = -2.0, max = 2.0))]
     pub wrist_clearance_m: f64,
-}
-
-fn default_joint_margin_deg() -> f64 {
-    5.0
-}
-fn default_travel_margin_m() -> f64 {
-    0.02
-}
-fn default_wrist_clearance_m() -> f64 {
-    0.10
 }
 
 impl Default for MarginConfig {
     fn default() -> Self {
         MarginConfig {
-            joint_margin_deg: default_joint_margin_deg(),
-            travel_margin_m: default_travel_margin_m(),
-            wrist_clearance_m: default_wrist_clearance_m(),
+            joint_margin_deg: 5.0,
+            travel_margin_m: 0.02,
+            wrist_clearance_m: 0.10,
         }
     }
 }

@@ -29,38 +29,25 @@ const MAX_STEP: f64 = 0.3;
 
 /// Settings of the numeric oracle.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct NumericConfig {
     /// Starting configurations tried in turn (seed 0 is the middle of the joint ranges).
-    #[serde(default = "default_seeds")]
     #[schemars(range(min = 1, max = 1000))]
     pub seeds: u32,
     /// Iterations per seed before giving up on it.
-    #[serde(default = "default_iterations")]
     #[schemars(range(min = 1, max = 100000))]
     pub max_iterations: u32,
     /// The damping λ of (JᵀJ + λ²I).
-    #[serde(default = "default_damping")]
     #[schemars(range(min = 0.0))]
     pub damping: f64,
-}
-
-fn default_seeds() -> u32 {
-    16
-}
-fn default_iterations() -> u32 {
-    100
-}
-fn default_damping() -> f64 {
-    0.05
 }
 
 impl Default for NumericConfig {
     fn default() -> Self {
         NumericConfig {
-            seeds: default_seeds(),
-            max_iterations: default_iterations(),
-            damping: default_damping(),
+            seeds: 16,
+            max_iterations: 100,
+            damping: 0.05,
         }
     }
 }

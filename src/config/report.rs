@@ -6,19 +6,13 @@ use serde::{Deserialize, Serialize};
 
 /// Config of a pipeline's report.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ReportConfig {
     /// Write the report after every `reachflow run` of this pipeline (`reachflow report RUN`
     /// writes it on demand either way).
-    #[serde(default = "yes")]
     pub enabled: bool,
     /// The title of index.html; default `reachflow report: <pipeline name>`.
-    #[serde(default)]
     pub title: Option<String>,
-}
-
-fn yes() -> bool {
-    true
 }
 
 impl Default for ReportConfig {

@@ -29,37 +29,24 @@ pub enum Disagreement {
 
 /// The committee's shape.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct CommitteeConfig {
     /// Number of member forests.
-    #[serde(default = "default_members")]
     #[schemars(range(min = 2, max = 50))]
     pub members: usize,
     /// Trees per member forest.
-    #[serde(default = "default_trees")]
     #[schemars(range(min = 1, max = 1000))]
     pub trees: usize,
     /// The disagreement measure.
-    #[serde(default = "default_disagreement")]
     pub disagreement: Disagreement,
-}
-
-fn default_members() -> usize {
-    5
-}
-fn default_trees() -> usize {
-    20
-}
-fn default_disagreement() -> Disagreement {
-    Disagreement::VoteEntropy
 }
 
 impl Default for CommitteeConfig {
     fn default() -> Self {
         CommitteeConfig {
-            members: default_members(),
-            trees: default_trees(),
-            disagreement: default_disagreement(),
+            members: 5,
+            trees: 20,
+            disagreement: Disagreement::VoteEntropy,
         }
     }
 }

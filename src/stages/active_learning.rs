@@ -29,8 +29,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::table::cols::{bools, f64_opt, f64s, strs, u32_opt, u32s, u64s};
 use super::learn_input::{
-    Candidates, check_inputs, default_features, default_heldout, default_labelled,
-    default_repetitions, default_seed, default_test_fraction, default_trees,
+    Candidates, DEFAULT_HELDOUT, DEFAULT_LABELLED, DEFAULT_REPETITIONS, DEFAULT_SEED,
+    DEFAULT_TEST_FRACTION, DEFAULT_TREES, check_inputs, default_features,
 };
 use super::{InputTable, SchemaProblem, TableDecl};
 use crate::learn::committee::CommitteeConfig;
@@ -115,40 +115,33 @@ impl ProtocolName {
 
 /// Protocol A's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ProtocolA {
     /// Initial labelled sizes, drawn from train (both classes guaranteed).
-    #[serde(default = "default_initial_sizes")]
     #[schemars(length(min = 1))]
     pub initial_sizes: Vec<u32>,
     /// Query budgets; each is read off one loop run to the largest.
-    #[serde(default = "default_budgets")]
     #[schemars(length(min = 1))]
     pub budgets: Vec<u32>,
     /// Queries per round.
-    #[serde(default = "one")]
     #[schemars(range(min = 1))]
     pub batch: u32,
     /// Evaluate the held-out set every this many queries (and at every budget).
-    #[serde(default = "ten")]
     #[schemars(range(min = 1))]
     pub heldout_every: u32,
 }
 
 /// Protocol B's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ProtocolB {
     /// At most this many candidates outside the labelled and held-out sets form the pool
     /// (`null`: all of them).
-    #[serde(default = "default_pool")]
     pub pool: Option<u32>,
     /// Queries per round.
-    #[serde(default = "fifty")]
     #[schemars(range(min = 1))]
     pub batch: u32,
     /// Rounds of queries.
-    #[serde(default = "twenty")]
     #[schemars(range(min = 1))]
     pub rounds: u32,
 }
@@ -156,8 +149,8 @@ pub struct ProtocolB {
 impl Default for ProtocolA {
     fn default() -> Self {
         ProtocolA {
-            initial_sizes: default_initial_sizes(),
-            budgets: default_budgets(),
+            initial_sizes: vec![10, 30, 50],
+            budgets: vec![50, 100],
             batch: 1,
             heldout_every: 10,
         }
@@ -167,7 +160,7 @@ impl Default for ProtocolA {
 impl Default for ProtocolB {
     fn default() -> Self {
         ProtocolB {
-            pool: default_pool(),
+            pool: Some(24_000),
             batch: 50,
             rounds: 20,
         }
@@ -176,91 +169,67 @@ impl Default for ProtocolB {
 
 /// Config of an `active_learning` experiment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ActiveLearningConfig {
     /// The protocols to run.
-    #[serde(default = "default_protocols")]
     #[schemars(length(min = 1))]
     pub protocols: Vec<ProtocolName>,
     /// The strategies; `random` is needed for the significance tests.
-    #[serde(default = "default_strategies")]
     #[schemars(length(min = 1))]
     pub strategies: Vec<StrategyName>,
     /// Paired repetitions (seeds `seed`, `seed + 1`, …).
-    #[serde(default = "default_repetitions")]
     #[schemars(range(min = 1, max = 10000))]
     pub repetitions: u32,
     /// The first repetition's seed.
-    #[serde(default = "default_seed")]
     pub seed: u64,
     /// Candidates in the labelled set (train + test).
-    #[serde(default = "default_labelled")]
     #[schemars(range(min = 4))]
     pub labelled: u32,
     /// Share of the labelled set used for testing.
-    #[serde(default = "default_test_fraction")]
     #[schemars(range(min = 0.01, max = 0.9))]
     pub test_fraction: f64,
     /// Held-out candidates (outside the labelled set and the pool) for a large-sample accuracy.
-    #[serde(default = "default_heldout")]
     pub heldout: u32,
     /// Protocol A.
-    #[serde(default)]
     pub protocol_a: ProtocolA,
     /// Protocol B.
-    #[serde(default)]
     pub protocol_b: ProtocolB,
     /// The committee of `qbc`.
-    #[serde(default)]
     pub committee: CommitteeConfig,
     /// Trees of the learner (scikit-learn default 100; every other setting is sklearn's).
-    #[serde(default = "default_trees")]
     #[schemars(range(min = 1, max = 2000))]
     pub trees: u32,
     /// The test accuracy whose first crossing `labels_to_target` reports.
-    #[serde(default = "default_target")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub target_accuracy: f64,
     /// The feature columns, in the model's order.
-    #[serde(default = "default_features")]
     pub features: Vec<String>,
 }
 
-fn one() -> u32 {
-    1
-}
-fn ten() -> u32 {
-    10
-}
-fn twenty() -> u32 {
-    20
-}
-fn fifty() -> u32 {
-    50
-}
-fn default_initial_sizes() -> Vec<u32> {
-    vec![10, 30, 50]
-}
-fn default_budgets() -> Vec<u32> {
-    vec![50, 100]
-}
-fn default_pool() -> Option<u32> {
-    Some(24_000)
-}
-fn default_protocols() -> Vec<ProtocolName> {
-    vec![ProtocolName::A, ProtocolName::B]
-}
-pub(crate) fn default_strategies() -> Vec<StrategyName> {
-    vec![
-        StrategyName::Random,
-        StrategyName::Uncertainty,
-        StrategyName::Margin,
-        StrategyName::Entropy,
-        StrategyName::Qbc,
-    ]
-}
-fn default_target() -> f64 {
-    0.95
+impl Default for ActiveLearningConfig {
+    fn default() -> Self {
+        ActiveLearningConfig {
+            protocols: vec![ProtocolName::A, ProtocolName::B],
+            strategies: vec![
+                StrategyName::Random,
+                StrategyName::Uncertainty,
+                StrategyName::Margin,
+                StrategyName::Entropy,
+                StrategyName::Qbc,
+            ],
+            repetitions: DEFAULT_REPETITIONS,
+            seed: DEFAULT_SEED,
+            labelled: DEFAULT_LABELLED,
+            test_fraction: DEFAULT_TEST_FRACTION,
+            heldout: DEFAULT_HELDOUT,
+            protocol_a: ProtocolA::default(),
+            protocol_b: ProtocolB::default(),
+            committee: CommitteeConfig::default(),
+            trees: DEFAULT_TREES,
+            target_accuracy: 0.95,
+            features: default_features(),
+        }
+    }
 }
 
 /// The tables an experiment with `id` writes, by what they hold (in declaration order); the

@@ -388,7 +388,7 @@ mod tests {
 
     #[test]
     fn verdicts_follow_the_measurements() {
-        let all = super::super::active_learning::default_strategies();
+        let all = super::super::active_learning::ActiveLearningConfig::default().strategies;
         // 7 points above random at low labels, converging: (a) holds, (b) vs uncertainty is not
         // testable, (c) holds, (d) 35 % meets 33–43, (e) 80–87 % is below 91–99.
         let cols = table(&cells(0.07), &all);

@@ -49,80 +49,63 @@ impl MappingKind {
 
 /// Config of a `depth` stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct DepthConfig {
     /// `registered` (default) or `scale` (the paper's).
-    #[serde(default)]
     pub mapping: MappingKind,
     /// Side of the patch whose valid values give the median depth, pixels (paper: 5).
-    #[serde(default = "d_patch")]
     #[schemars(range(min = 1, max = 9))]
     pub patch_px: u32,
     /// Side of the D_local window, depth pixels.
-    #[serde(default = "d_window")]
     #[schemars(range(min = 1, max = 63))]
     pub window_px: u32,
     /// D_local counts window points within this distance of the candidate, metres.
-    #[serde(default = "d_local_radius")]
     #[schemars(range(min = 0.0))]
     pub local_radius_m: f64,
     /// Fewest valid values in the patch for a depth (else `no_depth`). By default more than
     /// half the patch (13 of the 5×5): a median of fewer is as often a neighbour's depth (a
     /// leaf around a gap through which a far apple shows) as the apple's.
-    #[serde(default)]
     #[schemars(range(min = 1))]
     pub min_valid_px: Option<u32>,
     /// Mapped pixels nearer than this to the depth image edge are `boundary`.
-    #[serde(default = "d_border")]
     pub border_px: u32,
     /// Depths below this are `out_of_range`, metres.
-    #[serde(default = "d_min_range")]
     #[schemars(range(min = 0.0))]
     pub min_range_m: f64,
     /// Depths above this are `out_of_range`, metres.
-    #[serde(default = "d_max_range")]
     #[schemars(range(min = 0.0))]
     pub max_range_m: f64,
     /// A box whose longer side is below this share of the diameter an apple of
     /// `object_radius_m` has at its depth gets `too_small`: its depth is something in front of
     /// it (a leaf around the gap a far apple shows through). Needs the colour CameraInfo; 0
     /// turns the check off.
-    #[serde(default = "d_min_size_ratio")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub min_size_ratio: f64,
     /// The object's radius for `min_size_ratio`, metres (the simulator's apples: 35–45 mm).
-    #[serde(default = "d_object_radius")]
     #[schemars(range(min = 0.001))]
     pub object_radius_m: f64,
     /// `registered`: the depth camera's position in the colour optical frame, metres, used
     /// instead of /tf_static (for bags without that transform). Rotation is taken as identity.
-    #[serde(default)]
     pub depth_translation_m: Option<[f64; 3]>,
 }
 
-fn d_min_size_ratio() -> f64 {
-    0.4
-}
-fn d_object_radius() -> f64 {
-    0.04
-}
-fn d_patch() -> u32 {
-    PatchParams::default().patch_px
-}
-fn d_window() -> u32 {
-    PatchParams::default().window_px
-}
-fn d_local_radius() -> f64 {
-    PatchParams::default().local_radius_m
-}
-fn d_border() -> u32 {
-    PatchParams::default().border_px
-}
-fn d_min_range() -> f64 {
-    PatchParams::default().min_range_m
-}
-fn d_max_range() -> f64 {
-    PatchParams::default().max_range_m
+impl Default for DepthConfig {
+    fn default() -> Self {
+        let p = PatchParams::default();
+        DepthConfig {
+            mapping: MappingKind::Registered,
+            patch_px: p.patch_px,
+            window_px: p.window_px,
+            local_radius_m: p.local_radius_m,
+            min_valid_px: None,
+            border_px: p.border_px,
+            min_range_m: p.min_range_m,
+            max_range_m: p.max_range_m,
+            min_size_ratio: 0.4,
+            object_radius_m: 0.04,
+            depth_translation_m: None,
+        }
+    }
 }
 
 /// The detection columns a depth stage reads.

@@ -46,216 +46,118 @@ pub enum DetectorKind {
 
 /// Config of a `detect` stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct DetectConfig {
     /// Which detector: `color` (default) or `onnx`.
-    #[serde(default)]
     pub detector: DetectorKind,
     /// Detections below this confidence are dropped (paper: 0.5).
-    #[serde(default = "default_min_confidence")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub min_confidence: f64,
     /// The colour detector's thresholds.
-    #[serde(default)]
     pub color: ColorDetectorConfig,
     /// `onnx`: path of the model file (relative to the working directory).
-    #[serde(default)]
     pub model: Option<String>,
     /// `onnx`: class indices to keep (COCO: 47 = apple). Empty keeps every class; a one-class
     /// model needs `[0]` or `[]`.
-    #[serde(default = "default_classes")]
     pub classes: Vec<u32>,
     /// `onnx`: IoU above which a box of the same class is suppressed.
-    #[serde(default = "default_nms_iou")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub nms_iou: f64,
     /// At most this many detections per frame (highest confidence first).
-    #[serde(default = "default_max_detections")]
     #[schemars(range(min = 1))]
     pub max_detections: u32,
 }
 
 /// The colour detector's thresholds (see `reachflow stages detect` and `vision::color`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ColorDetectorConfig {
     /// Block size of the downsampling before segmentation (2: 1080p is segmented at 960×540).
-    #[serde(default = "d_factor")]
     #[schemars(range(min = 1, max = 8))]
     pub downsample: u32,
     /// Red/pink pixels: minimum r − g (0–255 units).
-    #[serde(default = "d_red_min")]
     #[schemars(range(min = -255, max = 255))]
     pub red_min: i32,
     /// Red/pink pixels: maximum g − b (keeps brown wood out).
-    #[serde(default = "d_pink_max")]
     #[schemars(range(min = -255, max = 255))]
     pub pink_max: i32,
     /// Red/pink pixels need r − g ≥ red_min + brown_slope·max(0, g − b).
-    #[serde(default = "d_brown_slope")]
     #[schemars(range(min = 0, max = 64))]
     pub brown_slope: i32,
     /// Strongly red pixels: minimum r − g, whatever b is.
-    #[serde(default = "d_strong_red_min")]
     #[schemars(range(min = -255, max = 255))]
     pub strong_red_min: i32,
     /// Yellow blush: minimum r − g.
-    #[serde(default = "d_yellow_red_min")]
     #[schemars(range(min = -255, max = 255))]
     pub yellow_red_min: i32,
     /// Yellow blush: minimum r − b.
-    #[serde(default = "d_yellow_blue_min")]
     #[schemars(range(min = -255, max = 255))]
     pub yellow_blue_min: i32,
     /// Yellow blush: minimum r.
-    #[serde(default = "d_yellow_r_min")]
     #[schemars(range(min = -255, max = 255))]
     pub yellow_r_min: i32,
     /// Close the mask (3×3 dilation, then erosion) to fill highlights before labelling.
-    #[serde(default = "d_close")]
     pub close: bool,
     /// Smallest apple-coloured region kept, in downsampled pixels.
-    #[serde(default = "d_min_area_px")]
     pub min_area_px: u32,
     /// Smallest inscribed radius of an apple, in downsampled pixels.
-    #[serde(default = "d_min_radius_px")]
     pub min_radius_px: f64,
     /// Inscribed radius from which size no longer lowers the confidence, downsampled pixels.
-    #[serde(default = "d_full_radius_px")]
     pub full_radius_px: f64,
     /// Overlapping apples: an uncovered part whose inscribed radius reaches this share of the
     /// component's largest is one more apple; 0 turns it off.
-    #[serde(default = "d_split_ratio")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub split_ratio: f64,
     /// Apple centres and necks are looked for among pixels at least this share of the region's
     /// median brightness (the dark rims between touching apples drop out); 0 uses every pixel.
-    #[serde(default = "d_core_luma_ratio")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub core_luma_ratio: f64,
     /// Peaks cover their disc of this many radii when looking for uncovered parts.
-    #[serde(default = "d_cover_scale")]
     #[schemars(range(min = 0.5, max = 3.0))]
     pub cover_scale: f64,
     /// Mean r − g of a region from which redness no longer lowers the confidence.
-    #[serde(default = "d_full_red")]
     pub full_red: f64,
     /// Two distance-transform peaks are two apples when the transform between them dips below
     /// this share of the smaller radius.
-    #[serde(default = "d_neck_ratio")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub neck_ratio: f64,
     /// Cut the mask where the red channel's gradient reaches this (0–255 per pixel), to part
     /// overlapping apples at their rims; 0 turns it off.
-    #[serde(default = "d_edge_max")]
     #[schemars(range(min = 0.0, max = 255.0))]
     pub edge_max: f64,
     /// Touching boxes whose union is about square and at most this many times the larger box
     /// are pieces of one apple and merge; 0 turns merging off.
-    #[serde(default = "d_merge_area_ratio")]
     #[schemars(range(min = 0.0))]
     pub merge_area_ratio: f64,
     /// …and whose union's longer side is at most this many times the larger box's longer side.
-    #[serde(default = "d_merge_side_ratio")]
     #[schemars(range(min = 1.0))]
     pub merge_side_ratio: f64,
     /// Refine boxes with the depth image (`vision::refine`): boxes too small for their depth
     /// are fitted to the whole apple disc, apples colour missed are added, duplicates go. Needs
     /// the session's CameraInfo for both cameras and the colour–depth transform; frames of a
     /// session without them keep the colour boxes.
-    #[serde(default = "d_depth_refine")]
     pub depth_refine: bool,
     /// Nominal apple radius for `depth_refine`, metres (the simulator's apples: 35–45 mm).
-    #[serde(default = "d_apple_radius_m")]
     #[schemars(range(min = 0.005, max = 0.5))]
     pub apple_radius_m: f64,
     /// With `depth_refine`: also find the next row's apples (`vision::next_row`), small red
     /// discs without depth seen through the front row's gaps. They get confidence 0.5, and
     /// mostly `no_depth` or `too_small` in the depth stage, so few join the pool.
-    #[serde(default = "d_next_row")]
     pub next_row: bool,
 }
 
-fn default_min_confidence() -> f64 {
-    0.5
-}
-fn default_classes() -> Vec<u32> {
-    vec![47]
-}
-fn default_nms_iou() -> f64 {
-    0.45
-}
-fn default_max_detections() -> u32 {
-    300
-}
-fn d_factor() -> u32 {
-    ColorParams::default().factor
-}
-fn d_red_min() -> i32 {
-    ColorParams::default().red_min
-}
-fn d_pink_max() -> i32 {
-    ColorParams::default().pink_max
-}
-fn d_brown_slope() -> i32 {
-    ColorParams::default().brown_slope
-}
-fn d_strong_red_min() -> i32 {
-    ColorParams::default().strong_red_min
-}
-fn d_yellow_red_min() -> i32 {
-    ColorParams::default().yellow_red_min
-}
-fn d_yellow_blue_min() -> i32 {
-    ColorParams::default().yellow_blue_min
-}
-fn d_yellow_r_min() -> i32 {
-    ColorParams::default().yellow_r_min
-}
-fn d_close() -> bool {
-    ColorParams::default().close
-}
-fn d_min_area_px() -> u32 {
-    ColorParams::default().min_area_px
-}
-fn d_min_radius_px() -> f64 {
-    ColorParams::default().min_radius_px as f64
-}
-fn d_full_radius_px() -> f64 {
-    ColorParams::default().full_radius_px as f64
-}
-fn d_merge_side_ratio() -> f64 {
-    ColorParams::default().merge_side_ratio as f64
-}
-fn d_merge_area_ratio() -> f64 {
-    ColorParams::default().merge_area_ratio as f64
-}
-fn d_split_ratio() -> f64 {
-    ColorParams::default().split_ratio as f64
-}
-fn d_core_luma_ratio() -> f64 {
-    ColorParams::default().core_luma_ratio as f64
-}
-fn d_cover_scale() -> f64 {
-    ColorParams::default().cover_scale as f64
-}
-fn d_full_red() -> f64 {
-    ColorParams::default().full_red as f64
-}
-fn d_edge_max() -> f64 {
-    ColorParams::default().edge_max as f64
-}
-fn d_depth_refine() -> bool {
-    true
-}
-fn d_next_row() -> bool {
-    true
-}
-fn d_apple_radius_m() -> f64 {
-    RefineParams::default().apple_radius_m
-}
-fn d_neck_ratio() -> f64 {
-    ColorParams::default().neck_ratio as f64
+impl Default for DetectConfig {
+    fn default() -> Self {
+        DetectConfig {
+            detector: DetectorKind::Color,
+            min_confidence: 0.5,
+            color: ColorDetectorConfig::default(),
+            model: None,
+            classes: vec![47],
+            nms_iou: 0.45,
+            max_detections: 300,
+        }
+    }
 }
 
 impl Default for ColorDetectorConfig {
@@ -282,9 +184,9 @@ impl Default for ColorDetectorConfig {
             edge_max: p.edge_max as f64,
             merge_area_ratio: p.merge_area_ratio as f64,
             merge_side_ratio: p.merge_side_ratio as f64,
-            depth_refine: d_depth_refine(),
-            apple_radius_m: d_apple_radius_m(),
-            next_row: d_next_row(),
+            depth_refine: true,
+            apple_radius_m: RefineParams::default().apple_radius_m,
+            next_row: true,
         }
     }
 }

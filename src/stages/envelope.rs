@@ -30,35 +30,29 @@ none).";
 
 /// Config of an `envelope` stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct EnvelopeConfig {
     /// The arm's URDF (PPRRR horizontal-gripper family), relative to the working directory.
-    #[serde(default = "default_urdf")]
     pub urdf: String,
     /// Step between revolute joint samples, degrees.
-    #[serde(default = "default_step")]
     #[schemars(range(min = 0.1, max = 10.0))]
     pub step_deg: f64,
     /// Side of the envelope's cells, metres.
-    #[serde(default = "default_cell")]
     #[schemars(range(min = 0.002, max = 0.2))]
     pub cell_m: f64,
     /// Draw at most this many candidates (an even sample of the input rows).
-    #[serde(default = "default_max_markers")]
     pub max_candidates: u32,
 }
 
-fn default_urdf() -> String {
-    DEFAULT_URDF.to_string()
-}
-fn default_step() -> f64 {
-    0.5
-}
-fn default_cell() -> f64 {
-    0.01
-}
-fn default_max_markers() -> u32 {
-    20_000
+impl Default for EnvelopeConfig {
+    fn default() -> Self {
+        EnvelopeConfig {
+            urdf: DEFAULT_URDF.to_string(),
+            step_deg: 0.5,
+            cell_m: 0.01,
+            max_candidates: 20_000,
+        }
+    }
 }
 
 impl EnvelopeConfig {

@@ -32,8 +32,8 @@ use super::active_learning::StrategyName;
 use crate::table::cols::{f64_opt, strs, u32s};
 use super::label::{Collision, DEFAULT_URDF, LabelOracle, OracleKind};
 use super::learn_input::{
-    Candidates, check_inputs, default_features, default_heldout, default_labelled,
-    default_repetitions, default_seed, default_test_fraction, default_trees,
+    Candidates, DEFAULT_HELDOUT, DEFAULT_LABELLED, DEFAULT_REPETITIONS, DEFAULT_SEED,
+    DEFAULT_TEST_FRACTION, DEFAULT_TREES, check_inputs, default_features,
 };
 use super::{InputTable, SchemaProblem, TableDecl};
 use crate::arm::margin::MarginConfig;
@@ -54,103 +54,85 @@ and a label table.";
 
 /// Config of a `filter_eval` experiment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct FilterEvalConfig {
     /// Repetitions (seeds `seed`, `seed + 1`, …; the same splits as an `active_learning`
     /// experiment with the same seed and sizes).
-    #[serde(default = "default_repetitions")]
     #[schemars(range(min = 1, max = 10000))]
     pub repetitions: u32,
     /// The first repetition's seed.
-    #[serde(default = "default_seed")]
     pub seed: u64,
     /// Candidates in the labelled set (train + test).
-    #[serde(default = "default_labelled")]
     #[schemars(range(min = 4))]
     pub labelled: u32,
     /// Share of the labelled set used for testing (and for choosing the recall threshold).
-    #[serde(default = "default_test_fraction")]
     #[schemars(range(min = 0.01, max = 0.9))]
     pub test_fraction: f64,
     /// Held-out candidates the filter is evaluated on.
-    #[serde(default = "default_heldout")]
     #[schemars(range(min = 1))]
     pub heldout: u32,
     /// How the model's training labels were chosen.
-    #[serde(default = "default_strategy")]
     pub strategy: StrategyName,
     /// Initial labelled size.
-    #[serde(default = "fifty")]
     #[schemars(range(min = 2))]
     pub initial: u32,
     /// Queries after the initial set.
-    #[serde(default = "hundred")]
     pub queries: u32,
     /// Queries per round.
-    #[serde(default = "one")]
     #[schemars(range(min = 1))]
     pub batch: u32,
     /// The committee, when `strategy` is `qbc`.
-    #[serde(default)]
     pub committee: CommitteeConfig,
     /// Trees of the model.
-    #[serde(default = "default_trees")]
     #[schemars(range(min = 1, max = 2000))]
     pub trees: u32,
     /// The default rule rejects candidates with p_reachable below this.
-    #[serde(default = "half")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub threshold: f64,
     /// The recall the second rule must keep.
-    #[serde(default = "default_recall_target")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub recall_target: f64,
     /// The arm whose oracles are timed, relative to the working directory.
-    #[serde(default = "default_urdf")]
     pub urdf: String,
     /// The numeric oracle's settings.
-    #[serde(default)]
     pub numeric: NumericConfig,
     /// The collision rule of the timed oracles; give the label stage's (`margin`, the
     /// default, or `corridor`, whose corridor check is not timed).
-    #[serde(default)]
     pub collision: Collision,
     /// The margins of `collision: margin`; give the label stage's.
-    #[serde(default)]
     pub margin: MarginConfig,
     /// How many held-out candidates each oracle is timed on (each call three times; the median
     /// counts).
-    #[serde(default = "default_cost_sample")]
     #[schemars(range(min = 1))]
     pub cost_sample: u32,
     /// The feature columns, in the model's order.
-    #[serde(default = "default_features")]
     pub features: Vec<String>,
 }
 
-fn one() -> u32 {
-    1
-}
-fn fifty() -> u32 {
-    50
-}
-fn hundred() -> u32 {
-    100
-}
-fn half() -> f64 {
-    0.5
-}
-fn default_strategy() -> StrategyName {
-    StrategyName::Entropy
-}
-fn default_recall_target() -> f64 {
-    0.99
-}
-fn default_urdf() -> String {
-    DEFAULT_URDF.to_string()
-}
-fn default_cost_sample() -> u32 {
-    500
+impl Default for FilterEvalConfig {
+    fn default() -> Self {
+        FilterEvalConfig {
+            repetitions: DEFAULT_REPETITIONS,
+            seed: DEFAULT_SEED,
+            labelled: DEFAULT_LABELLED,
+            test_fraction: DEFAULT_TEST_FRACTION,
+            heldout: DEFAULT_HELDOUT,
+            strategy: StrategyName::Entropy,
+            initial: 50,
+            queries: 100,
+            batch: 1,
+            committee: CommitteeConfig::default(),
+            trees: DEFAULT_TREES,
+            threshold: 0.5,
+            recall_target: 0.99,
+            urdf: DEFAULT_URDF.to_string(),
+            numeric: NumericConfig::default(),
+            collision: Collision::Margin,
+            margin: MarginConfig::default(),
+            cost_sample: 500,
+            features: default_features(),
+        }
+    }
 }
 
 /// The thresholds of the sweep: 0.00, 0.01, …, 1.00.

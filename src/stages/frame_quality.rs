@@ -25,33 +25,23 @@ and, with `color_stats`, mean colour luma. Input: a frames table. Output: one ro
 
 /// Config of a `frame_quality` stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct FrameQualityConfig {
     /// Nearest depth counted as valid, in metres (Kinect v2: 0.5).
-    #[serde(default = "default_min_depth_m")]
     #[schemars(range(min = 0.0, max = 100.0))]
     pub min_depth_m: f64,
     /// Farthest depth counted as valid, in metres (Kinect v2: 4.5).
-    #[serde(default = "default_max_depth_m")]
     #[schemars(range(min = 0.0, max = 100.0))]
     pub max_depth_m: f64,
     /// Also decode the colour image and report its mean luma (costs a JPEG decode per frame).
-    #[serde(default)]
     pub color_stats: bool,
-}
-
-fn default_min_depth_m() -> f64 {
-    0.5
-}
-fn default_max_depth_m() -> f64 {
-    4.5
 }
 
 impl Default for FrameQualityConfig {
     fn default() -> Self {
         Self {
-            min_depth_m: default_min_depth_m(),
-            max_depth_m: default_max_depth_m(),
+            min_depth_m: 0.5,
+            max_depth_m: 4.5,
             color_stats: false,
         }
     }

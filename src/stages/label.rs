@@ -31,7 +31,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::table::cols::{bools, col, f64_opt, f64s, opt_f64, strs, u32s, u64s};
-use super::project::{ArmTransform, identity_q, paper_t};
+use super::project::{ArmTransform, IDENTITY_Q, PAPER_T};
 use super::{FrameStage, InputTable, Partition, SchemaProblem, StageContext, TableDecl};
 use crate::arm::analytic::Pprrr;
 use crate::arm::corridor::{CorridorConfig, ObstacleGrid, fruit_in_corridor};
@@ -87,47 +87,47 @@ pub fn urdf_blake3(path: &str) -> String {
 
 /// Config of a `label` stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct LabelConfig {
     /// `analytic` (default) or `numeric`.
-    #[serde(default)]
     pub oracle: OracleKind,
     /// The arm's URDF, relative to the working directory. Its content is part of the cache key.
-    #[serde(default = "default_urdf")]
     pub urdf: String,
     /// Settings of the numeric oracle.
-    #[serde(default)]
     pub numeric: NumericConfig,
     /// `margin` (default: the paper's oracle) or `corridor` (the scene's approach corridor).
-    #[serde(default)]
     pub collision: Collision,
     /// The collision-avoidance margin of `collision: margin`.
-    #[serde(default)]
     pub margin: MarginConfig,
     /// The approach corridor of `collision: corridor`.
-    #[serde(default)]
     pub corridor: CorridorConfig,
     /// Use every n-th depth pixel (in both directions) as a corridor obstacle point; each then
     /// counts as n² points, so `max_blocking_points` keeps its full-resolution meaning.
-    #[serde(default = "one")]
     #[schemars(range(min = 1, max = 16))]
     pub depth_stride_px: u32,
     /// Where the arm ← colour camera transform comes from; must match the project stage's.
-    #[serde(default)]
     pub arm_transform: ArmTransform,
     /// t of p_arm = R·p_cam + t, metres (paper: [0.76, 0.44, 0.485]).
-    #[serde(default = "paper_t")]
     pub translation_m: [f64; 3],
     /// R of p_arm = R·p_cam + t as a quaternion x, y, z, w (paper: identity).
-    #[serde(default = "identity_q")]
     pub rotation_xyzw: [f64; 4],
 }
 
-fn default_urdf() -> String {
-    DEFAULT_URDF.to_string()
-}
-fn one() -> u32 {
-    1
+impl Default for LabelConfig {
+    fn default() -> Self {
+        LabelConfig {
+            oracle: OracleKind::Analytic,
+            urdf: DEFAULT_URDF.to_string(),
+            numeric: NumericConfig::default(),
+            collision: Collision::Margin,
+            margin: MarginConfig::default(),
+            corridor: CorridorConfig::default(),
+            depth_stride_px: 1,
+            arm_transform: ArmTransform::Fixed,
+            translation_m: PAPER_T,
+            rotation_xyzw: IDENTITY_Q,
+        }
+    }
 }
 
 const INPUT_COLUMNS: [(&str, DataType); 9] = [

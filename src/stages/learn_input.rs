@@ -23,34 +23,21 @@ pub fn default_features() -> Vec<String> {
         .collect()
 }
 
-// Defaults the learning kinds share (serde's `default = "…"` needs functions): the protocols'
-// sizes, so that an `active_learning` and a `filter_eval` experiment with the same seed draw the
-// same splits.
+// Defaults the learning kinds share: the protocols' sizes, so that an `active_learning` and a
+// `filter_eval` experiment with the same seed draw the same splits.
 
 /// Seed of the first repetition.
-pub fn default_seed() -> u64 {
-    2026
-}
+pub const DEFAULT_SEED: u64 = 2026;
 /// Paired repetitions.
-pub fn default_repetitions() -> u32 {
-    30
-}
+pub const DEFAULT_REPETITIONS: u32 = 30;
 /// The labelled set (train + test).
-pub fn default_labelled() -> u32 {
-    1000
-}
+pub const DEFAULT_LABELLED: u32 = 1000;
 /// Share of the labelled set kept for testing.
-pub fn default_test_fraction() -> f64 {
-    0.2
-}
+pub const DEFAULT_TEST_FRACTION: f64 = 0.2;
 /// Held-out candidates.
-pub fn default_heldout() -> u32 {
-    2000
-}
+pub const DEFAULT_HELDOUT: u32 = 2000;
 /// Trees of the learner (scikit-learn's default).
-pub fn default_trees() -> u32 {
-    100
-}
+pub const DEFAULT_TREES: u32 = 100;
 
 /// Which input is which: (features table, labels table).
 pub fn check_inputs(

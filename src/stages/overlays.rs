@@ -33,25 +33,25 @@ unreachable, orange unlabelled).";
 
 /// Config of an `overlays` stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct OverlaysConfig {
     /// Draw every n-th frame of a session (frame 0 first).
-    #[serde(default = "d_every")]
     #[schemars(range(min = 1))]
     pub every_n_frames: u32,
     /// At most this many frames per session.
-    #[serde(default = "d_max")]
     pub max_per_session: u32,
     /// Also draw the ground-truth visible boxes (simulated bags only).
-    #[serde(default)]
     pub show_ground_truth: bool,
 }
 
-fn d_every() -> u32 {
-    50
-}
-fn d_max() -> u32 {
-    4
+impl Default for OverlaysConfig {
+    fn default() -> Self {
+        OverlaysConfig {
+            every_n_frames: 50,
+            max_per_session: 4,
+            show_ground_truth: false,
+        }
+    }
 }
 
 const BOX_COLUMNS: [(&str, DataType); 6] = [

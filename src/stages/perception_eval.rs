@@ -45,25 +45,19 @@ pub enum MatchBox {
 
 /// Config of a `perception_eval` stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct PerceptionEvalConfig {
     /// Smallest IoU of a match (0.5, the usual detection criterion).
-    #[serde(default = "d_min_iou")]
     #[schemars(range(min = 0.0, max = 1.0))]
     pub min_iou: f64,
     /// `visible` (default) or `full`.
-    #[serde(default)]
     pub match_box: MatchBox,
-}
-
-fn d_min_iou() -> f64 {
-    0.5
 }
 
 impl Default for PerceptionEvalConfig {
     fn default() -> Self {
         PerceptionEvalConfig {
-            min_iou: d_min_iou(),
+            min_iou: 0.5,
             match_box: MatchBox::Visible,
         }
     }

@@ -25,34 +25,28 @@ map) under <run>/_previews/<id>/<session>/ and lists them in a table.";
 
 /// Config of a `previews` stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct PreviewsConfig {
     /// Write every n-th frame of a session (frame 0 first).
-    #[serde(default = "default_every")]
     #[schemars(range(min = 1))]
     pub every_n_frames: u32,
     /// At most this many frames per session.
-    #[serde(default = "default_max")]
     pub max_per_session: u32,
     /// Depth shown as blue, in metres.
-    #[serde(default = "default_min_depth_m")]
     pub min_depth_m: f64,
     /// Depth shown as red, in metres.
-    #[serde(default = "default_max_depth_m")]
     pub max_depth_m: f64,
 }
 
-fn default_every() -> u32 {
-    50
-}
-fn default_max() -> u32 {
-    4
-}
-fn default_min_depth_m() -> f64 {
-    0.5
-}
-fn default_max_depth_m() -> f64 {
-    4.5
+impl Default for PreviewsConfig {
+    fn default() -> Self {
+        PreviewsConfig {
+            every_n_frames: 50,
+            max_per_session: 4,
+            min_depth_m: 0.5,
+            max_depth_m: 4.5,
+        }
+    }
 }
 
 impl PreviewsConfig {

@@ -39,27 +39,20 @@ pub enum ArmTransform {
 
 /// Config of a `project` stage.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct ProjectConfig {
     /// `fixed` (default: the values below) or `tf_static` (from the recording).
-    #[serde(default)]
     pub arm_transform: ArmTransform,
     /// t of p_arm = R·p_cam + t, metres (paper: [0.76, 0.44, 0.485]).
-    #[serde(default = "paper_t")]
     pub translation_m: [f64; 3],
     /// R of p_arm = R·p_cam + t as a quaternion x, y, z, w (paper: identity).
-    #[serde(default = "identity_q")]
     pub rotation_xyzw: [f64; 4],
 }
 
 /// The paper's t.
-pub fn paper_t() -> [f64; 3] {
-    [0.76, 0.44, 0.485]
-}
+pub const PAPER_T: [f64; 3] = [0.76, 0.44, 0.485];
 /// The identity rotation as x, y, z, w.
-pub fn identity_q() -> [f64; 4] {
-    [0.0, 0.0, 0.0, 1.0]
-}
+pub const IDENTITY_Q: [f64; 4] = [0.0, 0.0, 0.0, 1.0];
 
 /// The config check of an arm transform (for every stage that takes one).
 pub fn check_arm_transform(
@@ -101,8 +94,8 @@ impl Default for ProjectConfig {
     fn default() -> Self {
         ProjectConfig {
             arm_transform: ArmTransform::Fixed,
-            translation_m: paper_t(),
-            rotation_xyzw: identity_q(),
+            translation_m: PAPER_T,
+            rotation_xyzw: IDENTITY_Q,
         }
     }
 }
