@@ -28,10 +28,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::table::cols::{bools, f64_opt, f64s, strs, u32_opt, u32s, u64s};
-use super::learn_input::{
-    Candidates, DEFAULT_HELDOUT, DEFAULT_LABELLED, DEFAULT_REPETITIONS, DEFAULT_SEED,
-    DEFAULT_TEST_FRACTION, DEFAULT_TREES, check_inputs, default_features,
-};
+use super::learn_input::{Candidates, LearnSetup, check_inputs};
 use super::{InputTable, SchemaProblem, TableDecl};
 use crate::learn::committee::CommitteeConfig;
 use crate::learn::forest::ForestConfig;
@@ -177,38 +174,22 @@ pub struct ActiveLearningConfig {
     /// The strategies; `random` is needed for the significance tests.
     #[schemars(length(min = 1))]
     pub strategies: Vec<StrategyName>,
-    /// Paired repetitions (seeds `seed`, `seed + 1`, …).
-    #[schemars(range(min = 1, max = 10000))]
-    pub repetitions: u32,
-    /// The first repetition's seed.
-    pub seed: u64,
-    /// Candidates in the labelled set (train + test).
-    #[schemars(range(min = 4))]
-    pub labelled: u32,
-    /// Share of the labelled set used for testing.
-    #[schemars(range(min = 0.01, max = 0.9))]
-    pub test_fraction: f64,
-    /// Held-out candidates (outside the labelled set and the pool) for a large-sample accuracy.
-    pub heldout: u32,
+    /// The repetitions, their splits, the learner and its features.
+    #[serde(flatten)]
+    pub setup: LearnSetup,
     /// Protocol A.
     pub protocol_a: ProtocolA,
     /// Protocol B.
     pub protocol_b: ProtocolB,
-    /// The committee of `qbc`.
-    pub committee: CommitteeConfig,
-    /// Trees of the learner (scikit-learn default 100; every other setting is sklearn's).
-    #[schemars(range(min = 1, max = 2000))]
-    pub trees: u32,
     /// The test accuracy whose first crossing `labels_to_target` reports.
     #[schemars(range(min = 0.0, max = 1.0))]
     pub target_accuracy: f64,
-    /// The feature columns, in the model's order.
-    pub features: Vec<String>,
 }
 
 impl Default for ActiveLearningConfig {
     fn default() -> Self {
         ActiveLearningConfig {
+            setup: LearnSetup::default(),
             protocols: vec![ProtocolName::A, ProtocolName::B],
             strategies: vec![
                 StrategyName::Random,
@@ -217,17 +198,9 @@ impl Default for ActiveLearningConfig {
                 StrategyName::Entropy,
                 StrategyName::Qbc,
             ],
-            repetitions: DEFAULT_REPETITIONS,
-            seed: DEFAULT_SEED,
-            labelled: DEFAULT_LABELLED,
-            test_fraction: DEFAULT_TEST_FRACTION,
-            heldout: DEFAULT_HELDOUT,
             protocol_a: ProtocolA::default(),
             protocol_b: ProtocolB::default(),
-            committee: CommitteeConfig::default(),
-            trees: DEFAULT_TREES,
             target_accuracy: 0.95,
-            features: default_features(),
         }
     }
 }
@@ -402,9 +375,9 @@ struct Done {
 impl ActiveLearningConfig {
     fn split_config(&self) -> SplitConfig {
         SplitConfig {
-            labelled: self.labelled as usize,
-            test_fraction: self.test_fraction,
-            heldout: self.heldout as usize,
+            labelled: self.setup.labelled as usize,
+            test_fraction: self.setup.test_fraction,
+            heldout: self.setup.heldout as usize,
             pool: if self.protocols.contains(&ProtocolName::B) {
                 self.protocol_b.pool.map(|p| p as usize)
             } else {
@@ -414,8 +387,8 @@ impl ActiveLearningConfig {
     }
 
     fn train_size(&self) -> usize {
-        let l = self.labelled as usize;
-        l - (l as f64 * self.test_fraction).round() as usize
+        let l = self.setup.labelled as usize;
+        l - (l as f64 * self.setup.test_fraction).round() as usize
     }
 
     /// Config checks that need no data.
@@ -443,7 +416,7 @@ impl ActiveLearningConfig {
                     format!(
                         "initial size {biggest} + budget {budget} exceeds the {train} train \
                          candidates (labelled {} × (1 − test_fraction {}))",
-                        self.labelled, self.test_fraction
+                        self.setup.labelled, self.setup.test_fraction
                     ),
                 );
             }
@@ -500,10 +473,10 @@ impl ActiveLearningConfig {
 
     fn spec(&self, t: &Task, seed: u64) -> Spec {
         let forest = ForestConfig {
-            n_trees: self.trees as usize,
+            n_trees: self.setup.trees as usize,
             ..ForestConfig::default()
         };
-        let query = t.strategy.query(&self.committee);
+        let query = t.strategy.query(&self.setup.committee);
         match t.protocol {
             ProtocolName::A => {
                 let a = &self.protocol_a;
@@ -543,7 +516,7 @@ impl ActiveLearningConfig {
 
     fn tasks(&self) -> Vec<Task> {
         let mut v = Vec::new();
-        for rep in 0..self.repetitions as usize {
+        for rep in 0..self.setup.repetitions as usize {
             for &protocol in &self.protocols {
                 for &strategy in &self.strategies {
                     match protocol {
@@ -580,8 +553,8 @@ impl ActiveLearningConfig {
         on_loop_done: &(dyn Fn() + Sync),
     ) -> Result<Vec<RecordBatch>, String> {
         let split_cfg = self.split_config();
-        let splits: Vec<Split> = (0..self.repetitions as usize)
-            .map(|r| protocol::draw(&data.y, &split_cfg, self.seed + r as u64))
+        let splits: Vec<Split> = (0..self.setup.repetitions as usize)
+            .map(|r| protocol::draw(&data.y, &split_cfg, self.setup.seed + r as u64))
             .collect::<Result<_, _>>()
             .map_err(|e| e.to_string())?;
         if self.protocols.contains(&ProtocolName::B) {
@@ -613,7 +586,7 @@ impl ActiveLearningConfig {
                         heldout: &s.heldout,
                     },
                 };
-                let spec = self.spec(t, self.seed + t.rep as u64);
+                let spec = self.spec(t, self.setup.seed + t.rep as u64);
                 let mut oracle = Oracle::new(&data.y);
                 let out = pool::run(&data.x, data.d, &mut oracle, sets, &spec)
                     .map_err(|e| e.to_string())?;
@@ -653,9 +626,9 @@ impl ActiveLearningConfig {
         vec![
             strs(&rows, |(d, _)| d.task.protocol.as_str()),
             u32s(&rows, |(d, _)| d.task.rep as u32),
-            u64s(&rows, |(d, _)| self.seed + d.task.rep as u64),
+            u64s(&rows, |(d, _)| self.setup.seed + d.task.rep as u64),
             strs(&rows, |(d, _)| {
-                d.task.strategy.query(&self.committee).name()
+                d.task.strategy.query(&self.setup.committee).name()
             }),
             u32s(&rows, |(d, _)| d.task.init as u32),
             u32s(&rows, |(d, _)| batch_of(d)),
@@ -725,7 +698,7 @@ impl ActiveLearningConfig {
             strs(&rows, |(d, _)| d.task.protocol.as_str()),
             u32s(&rows, |(d, _)| d.task.rep as u32),
             strs(&rows, |(d, _)| {
-                d.task.strategy.query(&self.committee).name()
+                d.task.strategy.query(&self.setup.committee).name()
             }),
             u32s(&rows, |(d, _)| d.task.init as u32),
             u32s(&rows, |(_, a)| a.round as u32),
@@ -754,7 +727,7 @@ impl ActiveLearningConfig {
         }
         vec![
             u32s(&rows, |r| r.0),
-            u64s(&rows, |r| self.seed + r.0 as u64),
+            u64s(&rows, |r| self.setup.seed + r.0 as u64),
             u64s(&rows, |r| r.1),
             strs(&rows, |r| r.2),
             u32_opt(&rows, |r| r.3),
@@ -910,7 +883,7 @@ impl ActiveLearningConfig {
         }
         let mut cols: Vec<ArrayRef> = vec![
             strs(&rows, |r| r.key.0.as_str()),
-            strs(&rows, |r| r.strategy.query(&self.committee).name()),
+            strs(&rows, |r| r.strategy.query(&self.setup.committee).name()),
             u32s(&rows, |r| r.key.1 as u32),
             u32s(&rows, |r| r.key.2 as u32),
             u32s(&rows, |r| r.vals.len() as u32),
@@ -1075,7 +1048,7 @@ impl Kind for ActiveLearningConfig {
         id: &str,
         inputs: &[InputTable],
     ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        check_inputs(inputs, &self.features)?;
+        check_inputs(inputs, &self.setup.features)?;
         self.check()?;
         let n = table_names(id);
         Ok(vec![
@@ -1098,7 +1071,7 @@ impl TableStage for ActiveLearningConfig {
     }
 
     fn run(&self, input: &TableInput<'_>) -> Result<TableOutput, String> {
-        let data = super::learn_input::candidates(input, &self.features)?;
+        let data = super::learn_input::candidates(input, &self.setup.features)?;
         let out = ActiveLearningConfig::run(self, &data, &input.schemas(), input.tick)?;
         Ok(TableOutput::one_each(out, format!("{} candidates", data.len())))
     }

@@ -31,14 +31,10 @@ use serde::{Deserialize, Serialize};
 use super::active_learning::StrategyName;
 use crate::table::cols::{f64_opt, strs, u32s};
 use super::label::{Collision, DEFAULT_URDF, LabelOracle, OracleKind};
-use super::learn_input::{
-    Candidates, DEFAULT_HELDOUT, DEFAULT_LABELLED, DEFAULT_REPETITIONS, DEFAULT_SEED,
-    DEFAULT_TEST_FRACTION, DEFAULT_TREES, check_inputs, default_features,
-};
+use super::learn_input::{Candidates, LearnSetup, check_inputs};
 use super::{InputTable, SchemaProblem, TableDecl};
 use crate::arm::margin::MarginConfig;
 use crate::arm::numeric::NumericConfig;
-use crate::learn::committee::CommitteeConfig;
 use crate::learn::forest::{Forest, ForestConfig};
 use crate::learn::pool::{self, Oracle, Sets, Spec};
 use crate::learn::protocol::{self, SplitConfig};
@@ -56,21 +52,9 @@ and a label table.";
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct FilterEvalConfig {
-    /// Repetitions (seeds `seed`, `seed + 1`, …; the same splits as an `active_learning`
-    /// experiment with the same seed and sizes).
-    #[schemars(range(min = 1, max = 10000))]
-    pub repetitions: u32,
-    /// The first repetition's seed.
-    pub seed: u64,
-    /// Candidates in the labelled set (train + test).
-    #[schemars(range(min = 4))]
-    pub labelled: u32,
-    /// Share of the labelled set used for testing (and for choosing the recall threshold).
-    #[schemars(range(min = 0.01, max = 0.9))]
-    pub test_fraction: f64,
-    /// Held-out candidates the filter is evaluated on.
-    #[schemars(range(min = 1))]
-    pub heldout: u32,
+    /// The repetitions, their splits, the learner and its features.
+    #[serde(flatten)]
+    pub setup: LearnSetup,
     /// How the model's training labels were chosen.
     pub strategy: StrategyName,
     /// Initial labelled size.
@@ -81,11 +65,6 @@ pub struct FilterEvalConfig {
     /// Queries per round.
     #[schemars(range(min = 1))]
     pub batch: u32,
-    /// The committee, when `strategy` is `qbc`.
-    pub committee: CommitteeConfig,
-    /// Trees of the model.
-    #[schemars(range(min = 1, max = 2000))]
-    pub trees: u32,
     /// The default rule rejects candidates with p_reachable below this.
     #[schemars(range(min = 0.0, max = 1.0))]
     pub threshold: f64,
@@ -105,24 +84,16 @@ pub struct FilterEvalConfig {
     /// counts).
     #[schemars(range(min = 1))]
     pub cost_sample: u32,
-    /// The feature columns, in the model's order.
-    pub features: Vec<String>,
 }
 
 impl Default for FilterEvalConfig {
     fn default() -> Self {
         FilterEvalConfig {
-            repetitions: DEFAULT_REPETITIONS,
-            seed: DEFAULT_SEED,
-            labelled: DEFAULT_LABELLED,
-            test_fraction: DEFAULT_TEST_FRACTION,
-            heldout: DEFAULT_HELDOUT,
+            setup: LearnSetup::default(),
             strategy: StrategyName::Entropy,
             initial: 50,
             queries: 100,
             batch: 1,
-            committee: CommitteeConfig::default(),
-            trees: DEFAULT_TREES,
             threshold: 0.5,
             recall_target: 0.99,
             urdf: DEFAULT_URDF.to_string(),
@@ -130,7 +101,6 @@ impl Default for FilterEvalConfig {
             collision: Collision::Margin,
             margin: MarginConfig::default(),
             cost_sample: 500,
-            features: default_features(),
         }
     }
 }
@@ -268,23 +238,23 @@ impl FilterEvalConfig {
         on_rep_done: &(dyn Fn() + Sync),
     ) -> Result<Vec<RecordBatch>, String> {
         let split_cfg = SplitConfig {
-            labelled: self.labelled as usize,
-            test_fraction: self.test_fraction,
-            heldout: self.heldout as usize,
+            labelled: self.setup.labelled as usize,
+            test_fraction: self.setup.test_fraction,
+            heldout: self.setup.heldout as usize,
             pool: Some(0),
         };
-        let reps: Vec<Rep> = (0..self.repetitions as usize)
+        let reps: Vec<Rep> = (0..self.setup.repetitions as usize)
             .into_par_iter()
             .map(|r| {
-                let seed = self.seed + r as u64;
+                let seed = self.setup.seed + r as u64;
                 let s = protocol::draw(&data.y, &split_cfg, seed).map_err(|e| e.to_string())?;
                 let k = self.initial as usize;
                 let spec = Spec {
-                    query: self.strategy.query(&self.committee),
+                    query: self.strategy.query(&self.setup.committee),
                     batch: self.batch.max(1) as usize,
                     budget: self.queries as usize,
                     forest: ForestConfig {
-                        n_trees: self.trees as usize,
+                        n_trees: self.setup.trees as usize,
                         ..ForestConfig::default()
                     },
                     seed,
@@ -569,9 +539,9 @@ impl Kind for FilterEvalConfig {
         id: &str,
         inputs: &[InputTable],
     ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        check_inputs(inputs, &self.features)?;
+        check_inputs(inputs, &self.setup.features)?;
         let train =
-            self.labelled as usize - (self.labelled as f64 * self.test_fraction).round() as usize;
+            self.setup.labelled as usize - (self.setup.labelled as f64 * self.setup.test_fraction).round() as usize;
         if (self.initial + self.queries) as usize > train {
             return Err(SchemaProblem {
                 field: Some("queries"),
@@ -617,7 +587,7 @@ impl Kind for FilterEvalConfig {
 
 impl TableStage for FilterEvalConfig {
     fn progress(&self) -> Option<(u64, &'static str)> {
-        Some((u64::from(self.repetitions), "repetitions"))
+        Some((u64::from(self.setup.repetitions), "repetitions"))
     }
 
     fn side_files(&self, ctx: &StageContext) -> Vec<std::path::PathBuf> {
@@ -625,7 +595,7 @@ impl TableStage for FilterEvalConfig {
     }
 
     fn run(&self, input: &TableInput<'_>) -> Result<TableOutput, String> {
-        let data = super::learn_input::candidates(input, &self.features)?;
+        let data = super::learn_input::candidates(input, &self.setup.features)?;
         let model = model_path(input.ctx);
         let out = FilterEvalConfig::run(self, &data, &input.schemas(), &model, input.tick)?;
         Ok(TableOutput::one_each(

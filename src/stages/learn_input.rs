@@ -12,7 +12,11 @@ use std::collections::HashSet;
 use datafusion::arrow::array::{Array, BooleanArray, Float64Array, RecordBatch, UInt64Array};
 use datafusion::arrow::datatypes::DataType;
 
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
 use super::{InputTable, SchemaProblem, TableInput};
+use crate::learn::committee::CommitteeConfig;
 use crate::table::cols::col;
 
 /// The default `features` list of a learning config: the featurize stage's 9 columns.
@@ -38,6 +42,53 @@ pub const DEFAULT_TEST_FRACTION: f64 = 0.2;
 pub const DEFAULT_HELDOUT: u32 = 2000;
 /// Trees of the learner (scikit-learn's default).
 pub const DEFAULT_TREES: u32 = 100;
+
+/// What both learning experiments share: the repetitions and their splits, the learner and its
+/// features. `active_learning` and `filter_eval` flatten it into their configs, so a pipeline
+/// file gives these keys beside the kind's own; experiments with the same values draw the same
+/// splits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(default)]
+pub struct LearnSetup {
+    /// Paired repetitions: repetition r draws its split from seed `seed + r`, so experiments
+    /// with the same seed and sizes share their splits.
+    #[schemars(range(min = 1, max = 10000))]
+    pub repetitions: u32,
+    /// The first repetition's seed.
+    pub seed: u64,
+    /// Candidates in the labelled set (train + test).
+    #[schemars(range(min = 4))]
+    pub labelled: u32,
+    /// Share of the labelled set used for testing (and, in `filter_eval`, for choosing the
+    /// recall threshold).
+    #[schemars(range(min = 0.01, max = 0.9))]
+    pub test_fraction: f64,
+    /// Held-out candidates, outside the labelled set and the pool: a large-sample evaluation.
+    #[schemars(range(min = 1))]
+    pub heldout: u32,
+    /// The committee, when a strategy is `qbc`.
+    pub committee: CommitteeConfig,
+    /// Trees of the learner (scikit-learn default 100; every other setting is sklearn's).
+    #[schemars(range(min = 1, max = 2000))]
+    pub trees: u32,
+    /// The feature columns, in the model's order.
+    pub features: Vec<String>,
+}
+
+impl Default for LearnSetup {
+    fn default() -> Self {
+        LearnSetup {
+            repetitions: DEFAULT_REPETITIONS,
+            seed: DEFAULT_SEED,
+            labelled: DEFAULT_LABELLED,
+            test_fraction: DEFAULT_TEST_FRACTION,
+            heldout: DEFAULT_HELDOUT,
+            committee: CommitteeConfig::default(),
+            trees: DEFAULT_TREES,
+            features: default_features(),
+        }
+    }
+}
 
 /// Which input is which: (features table, labels table).
 pub fn check_inputs(
