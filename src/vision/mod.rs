@@ -7,6 +7,7 @@
 
 pub mod boxes;
 pub mod color;
+mod mask;
 pub mod next_row;
 pub mod onnx;
 pub mod refine;

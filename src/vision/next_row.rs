@@ -60,7 +60,8 @@
 //! here because no crate finds small objects this way; the labelling is the detector's own.
 
 use super::Detection;
-use super::color::{ColorParams, Comp, components};
+use super::color::ColorParams;
+use super::mask::{Comp, components};
 use super::refine::Grid;
 use crate::io::image::RgbImage;
 

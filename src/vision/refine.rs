@@ -35,7 +35,7 @@
 //! refinement; the connected components and morphology are the detector's own.
 
 use super::Detection;
-use super::color::{Comp, components, morph};
+use super::mask::{Comp, components, morph};
 use crate::geometry::{Intrinsics, Pose};
 use crate::io::image::DepthImage;
 

@@ -1,0 +1,309 @@
+/// 3×3 closing: dilation then erosion, each separable (rows, then columns). The image border
+/// counts as background for the erosion, so nothing grows into the edge.
+pub(super) fn close(mask: &mut [u8], tmp: &mut Vec<u8>, w: usize, h: usize) {
+    tmp.clear();
+    tmp.resize(w * h, 0);
+    morph(mask, tmp, w, h, true);
+    morph(mask, tmp, w, h, false);
+}
+
+/// One 3×3 dilation (`dilate`) or erosion of `mask`, separable; outside the image counts as
+/// background for the dilation and as foreground for the erosion.
+pub(super) fn morph(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: `morph_avx2` only requires AVX2, which the CPU has just reported.
+        return unsafe { morph_avx2(mask, tmp, w, h, dilate) };
+    }
+    morph_any(mask, tmp, w, h, dilate)
+}
+
+/// [`morph_any`] compiled for AVX2 (32 cells a step; the same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn morph_avx2(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate: bool) {
+    morph_any(mask, tmp, w, h, dilate)
+}
+
+#[inline(always)]
+pub(super) fn morph_any(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate: bool) {
+    if dilate {
+        morph_op::<true>(mask, tmp, w, h);
+    } else {
+        morph_op::<false>(mask, tmp, w, h);
+    }
+}
+
+/// [`morph`] for one operation, with the image edges handled apart so that the inner loops over
+/// whole rows have no branches (they vectorise; a check per pixel made this several times
+/// slower).
+#[inline(always)]
+fn morph_op<const DILATE: bool>(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize) {
+    let op = |a: u8, b: u8| if DILATE { a | b } else { a & b };
+    let edge = if DILATE { 0 } else { 1 };
+    if w == 0 || h == 0 || mask.len() < w * h || tmp.len() < w * h {
+        return;
+    }
+    for (src, dst) in mask.chunks_exact(w).zip(tmp.chunks_exact_mut(w)).take(h) {
+        if w == 1 {
+            dst[0] = op(op(edge, src[0]), edge);
+            continue;
+        }
+        dst[0] = op(op(edge, src[0]), src[1]);
+        dst[w - 1] = op(op(src[w - 2], src[w - 1]), edge);
+        for (d, s) in dst[1..w - 1].iter_mut().zip(src.windows(3)) {
+            *d = op(op(s[0], s[1]), s[2]);
+        }
+    }
+    for y in 0..h {
+        let row = |r: usize| &tmp[r * w..(r + 1) * w];
+        let out = &mut mask[y * w..(y + 1) * w];
+        match (y > 0, y + 1 < h) {
+            (true, true) => {
+                let (u, m, d) = (row(y - 1), row(y), row(y + 1));
+                for (((o, &u), &m), &d) in out.iter_mut().zip(u).zip(m).zip(d) {
+                    *o = op(op(u, m), d);
+                }
+            }
+            (up, down) => {
+                let m = row(y);
+                for (x, o) in out.iter_mut().enumerate() {
+                    let u = if up { tmp[(y - 1) * w + x] } else { edge };
+                    let d = if down { tmp[(y + 1) * w + x] } else { edge };
+                    *o = op(op(u, m[x]), d);
+                }
+            }
+        }
+    }
+}
+
+/// A component's extent in reduced pixels (inclusive) and its pixel count.
+#[derive(Debug, Clone, Copy)]
+pub struct Comp {
+    pub x0: u32,
+    pub y0: u32,
+    pub x1: u32,
+    pub y1: u32,
+    pub area: u32,
+}
+
+fn find(parent: &mut [u32], mut i: u32) -> u32 {
+    while parent[i as usize] != i {
+        let g = parent[parent[i as usize] as usize];
+        parent[i as usize] = g;
+        i = g;
+    }
+    i
+}
+
+/// Two-pass 8-connected labelling with union-find; labels are 1-based and dense, in raster
+/// order of each component's first pixel.
+pub(super) fn components(
+    mask: &[u8],
+    w: usize,
+    h: usize,
+    labels: &mut Vec<u32>,
+    parent: &mut Vec<u32>,
+) -> Vec<Comp> {
+    labels.clear();
+    labels.resize(w * h, 0);
+    parent.clear();
+    parent.push(0);
+    for y in 0..h {
+        let row = &mask[y * w..(y + 1) * w];
+        let mut x = next_set(row, 0);
+        while x < w {
+            let mut best = 0u32;
+            let mut neigh = [0u32; 4];
+            if x > 0 {
+                neigh[0] = labels[y * w + x - 1];
+            }
+            if y > 0 {
+                neigh[1] = labels[(y - 1) * w + x];
+                if x > 0 {
+                    neigh[2] = labels[(y - 1) * w + x - 1];
+                }
+                if x + 1 < w {
+                    neigh[3] = labels[(y - 1) * w + x + 1];
+                }
+            }
+            for &l in &neigh {
+                if l != 0 {
+                    let r = find(parent, l);
+                    if best == 0 {
+                        best = r;
+                    } else if r != best {
+                        let (a, b) = (best.min(r), best.max(r));
+                        parent[b as usize] = a;
+                        best = a;
+                    }
+                }
+            }
+            if best == 0 {
+                best = parent.len() as u32;
+                parent.push(best);
+            }
+            labels[y * w + x] = best;
+            x = next_set(row, x + 1);
+        }
+    }
+    // Dense relabelling.
+    let mut dense = vec![0u32; parent.len()];
+    let mut comps: Vec<Comp> = Vec::new();
+    for y in 0..h {
+        let row = &mask[y * w..(y + 1) * w];
+        let mut x = next_set(row, 0);
+        while x < w {
+            let l = labels[y * w + x];
+            let root = find(parent, l) as usize;
+            if dense[root] == 0 {
+                comps.push(Comp {
+                    x0: x as u32,
+                    y0: y as u32,
+                    x1: x as u32,
+                    y1: y as u32,
+                    area: 0,
+                });
+                dense[root] = comps.len() as u32;
+            }
+            let d = dense[root];
+            labels[y * w + x] = d;
+            let c = &mut comps[d as usize - 1];
+            c.x0 = c.x0.min(x as u32);
+            c.x1 = c.x1.max(x as u32);
+            c.y1 = y as u32;
+            c.area += 1;
+            x = next_set(row, x + 1);
+        }
+    }
+    comps
+}
+
+/// The first position at or after `x` where `row` is not 0 (`row.len()` if none), eight bytes
+/// at a time: masks are mostly background, and labelling skipped it one pixel at a time.
+fn next_set(row: &[u8], mut x: usize) -> usize {
+    while let Some(bytes) = row.get(x..x + 8) {
+        let word = u64::from_le_bytes(bytes.try_into().expect("eight bytes"));
+        if word != 0 {
+            return x + (word.trailing_zeros() / 8) as usize;
+        }
+        x += 8;
+    }
+    while x < row.len() && row[x] == 0 {
+        x += 1;
+    }
+    x.min(row.len())
+}
+
+/// Remove mask pixels on strong edges of the redness (r − g) channel (Sobel magnitude / 8 ≥ `edge_max`):
+/// the rim of a front apple against one behind it, which colour alone cannot separate.
+pub(super) fn cut_edges(mask: &mut [u8], red: &[u8], w: usize, h: usize, edge_max: f32) {
+    let t = (edge_max.clamp(0.0, 1e6) * 8.0) as i64;
+    let t2 = t * t;
+    for y in 1..h.saturating_sub(1) {
+        for x in 1..w - 1 {
+            let i = y * w + x;
+            if mask[i] == 0 {
+                continue;
+            }
+            let v = |dx: isize, dy: isize| red[(i as isize + dy * w as isize + dx) as usize] as i32;
+            let gx = v(1, -1) + 2 * v(1, 0) + v(1, 1) - v(-1, -1) - 2 * v(-1, 0) - v(-1, 1);
+            let gy = v(-1, 1) + 2 * v(0, 1) + v(1, 1) - v(-1, -1) - 2 * v(0, -1) - v(1, -1);
+            if (gx as i64) * (gx as i64) + (gy as i64) * (gy as i64) >= t2 {
+                // Marked 2 so that later pixels still see the original neighbourhood.
+                mask[i] = 2;
+            }
+        }
+    }
+    for m in mask.iter_mut() {
+        if *m == 2 {
+            *m = 0;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dilation_and_erosion_match_their_definition_at_every_pixel_and_edge() {
+        let mut r = crate::learn::rng::Rng::new(12, 0);
+        for (w, h) in [(1, 1), (1, 5), (5, 1), (2, 2), (17, 9), (64, 33)] {
+            let mask: Vec<u8> = (0..w * h).map(|_| (r.below(3) > 0) as u8).collect();
+            for dilate in [true, false] {
+                // 3×3 neighbourhood; outside is 0 for the dilation and 1 for the erosion.
+                let at = |x: isize, y: isize| {
+                    if x < 0 || y < 0 || x >= w as isize || y >= h as isize {
+                        (!dilate) as u8
+                    } else {
+                        mask[y as usize * w + x as usize]
+                    }
+                };
+                let mut got = mask.clone();
+                morph(&mut got, &mut vec![0; w * h], w, h, dilate);
+                for y in 0..h as isize {
+                    for x in 0..w as isize {
+                        let n = (-1..=1).flat_map(|dy| (-1..=1).map(move |dx| (dx, dy)));
+                        let mut vals = n.map(|(dx, dy)| at(x + dx, y + dy));
+                        let want = if dilate {
+                            vals.any(|v| v == 1)
+                        } else {
+                            vals.all(|v| v == 1)
+                        };
+                        let i = y as usize * w + x as usize;
+                        assert_eq!(got[i], want as u8, "{w}×{h} dilate {dilate} at ({x}, {y})");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn labelling_matches_a_flood_fill_on_sparse_and_dense_masks() {
+        let mut r = crate::learn::rng::Rng::new(13, 0);
+        for (w, h, ones) in [(1, 1, 2), (7, 3, 2), (37, 21, 10), (64, 40, 2), (45, 30, 1)] {
+            // About one pixel in `ones` set (clusters through the 8-neighbourhood).
+            let mask: Vec<u8> = (0..w * h).map(|_| (r.below(ones) == 0) as u8).collect();
+            let (mut labels, mut parent) = (Vec::new(), Vec::new());
+            let comps = components(&mask, w, h, &mut labels, &mut parent);
+            // Flood fill in raster order: the same dense labels and extents.
+            let mut want = vec![0u32; w * h];
+            let mut n = 0;
+            for start in 0..w * h {
+                if mask[start] == 0 || want[start] != 0 {
+                    continue;
+                }
+                n += 1;
+                let (mut area, mut stack) = (0, vec![start]);
+                want[start] = n;
+                let (mut x0, mut x1, mut y1) = (usize::MAX, 0, 0);
+                while let Some(i) = stack.pop() {
+                    let (x, y) = (i % w, i / w);
+                    (area, x0, x1, y1) = (area + 1, x0.min(x), x1.max(x), y1.max(y));
+                    for (dx, dy) in (-1isize..=1).flat_map(|a| (-1isize..=1).map(move |b| (a, b))) {
+                        let (nx, ny) = (x as isize + dx, y as isize + dy);
+                        if nx < 0 || ny < 0 || nx >= w as isize || ny >= h as isize {
+                            continue;
+                        }
+                        let j = ny as usize * w + nx as usize;
+                        if mask[j] == 1 && want[j] == 0 {
+                            want[j] = n;
+                            stack.push(j);
+                        }
+                    }
+                }
+                let c = comps[n as usize - 1];
+                assert_eq!(
+                    (c.area, c.x0, c.x1, c.y0, c.y1),
+                    (area, x0 as u32, x1 as u32, (start / w) as u32, y1 as u32)
+                );
+            }
+            assert_eq!(labels, want, "{w}×{h}");
+            assert_eq!(comps.len(), n as usize);
+        }
+        assert_eq!(next_set(&[0; 20], 3), 20);
+        assert_eq!(next_set(&[0, 0, 0, 0, 0, 0, 0, 0, 0, 1], 0), 9);
+        assert_eq!(next_set(&[1, 0, 0, 0, 0, 0, 0, 0, 0, 1], 1), 9);
+    }
+}
