@@ -6,19 +6,22 @@
 //!
 //! One call is three steps, each public so it can be tested and reused on its own:
 //!
-//! 1. [`letterbox`]: the frame is resized (bilinear, aspect kept) into the model's `S × S`
-//!    input and centred on grey (114/255) padding, as Ultralytics' `LetterBox` does; the
-//!    [`Letterbox`] it returns says how model pixels map back to frame pixels.
+//! 1. [`letterbox`](fn@letterbox): the frame is resized (bilinear, aspect kept) into the
+//!    model's `S × S` input and centred on grey (114/255) padding, as Ultralytics' `LetterBox`
+//!    does; the [`Letterbox`] it returns says how model pixels map back to frame pixels.
 //! 2. [`YoloModel::run`]: tract runs the model on that `[1, 3, S, S]` tensor and returns the raw
 //!    `[4 + C, N]` output.
-//! 3. [`decode`]: per anchor the best allowed class, the confidence threshold, the map back to
-//!    frame pixels, class-wise NMS and the cap on the number of detections.
+//! 3. [`decode`](fn@decode): per anchor the best allowed class, the confidence threshold, the
+//!    map back to frame pixels, class-wise NMS and the cap on the number of detections.
 //!
 //! The expected model layout is that of `yolo export model=yolov8n.pt format=onnx imgsz=640`:
 //! input `[1, 3, S, S]` `f32` (RGB, 0..1), one output `[1, 4 + C, N]` `f32` whose rows are
 //! `cx, cy, w, h` in model pixels followed by one score row per class (no objectness), one
 //! column per anchor. Any class count is accepted: COCO's 80 (apple is class 47) or a
 //! single-class apple model.
+
+mod decode;
+mod letterbox;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -27,10 +30,10 @@ use thiserror::Error;
 use tract_onnx::prelude::*;
 
 use crate::io::image::RgbImage;
-use crate::vision::boxes::{Detection, nms};
+use crate::vision::boxes::Detection;
 
-/// The value padded pixels get in the model input: Ultralytics' grey 114, scaled to 0..1.
-pub const PAD_VALUE: f32 = 114.0 / 255.0;
+pub use decode::decode;
+pub use letterbox::{Letterbox, PAD_VALUE, letterbox};
 
 /// How to fix a model whose layout is not the expected one.
 const EXPORT_FIX: &str = "export a YOLOv8/YOLO11 detection model with \
@@ -59,29 +62,6 @@ impl Default for YoloOptions {
             nms_iou: 0.7,
             max_detections: 300,
         }
-    }
-}
-
-/// Where a frame went in the model input: model px = frame px × `scale` + pad.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Letterbox {
-    /// Model pixels per frame pixel, `min(S / width, S / height)`.
-    pub scale: f32,
-    /// Columns of padding left of the image, model pixels.
-    pub pad_x: f32,
-    /// Rows of padding above the image, model pixels.
-    pub pad_y: f32,
-}
-
-impl Letterbox {
-    /// A model-pixel point in frame pixels (not clipped to the frame).
-    pub fn to_frame(&self, x: f32, y: f32) -> (f32, f32) {
-        ((x - self.pad_x) / self.scale, (y - self.pad_y) / self.scale)
-    }
-
-    /// A frame-pixel point in model pixels.
-    pub fn to_model(&self, x: f32, y: f32) -> (f32, f32) {
-        (x * self.scale + self.pad_x, y * self.scale + self.pad_y)
     }
 }
 
@@ -295,8 +275,9 @@ impl YoloModel {
         Ok(())
     }
 
-    /// Runs the model on a letterboxed input (`3 × S × S` values, CHW, as [`letterbox`] makes)
-    /// and returns the raw output, `(4 + C) × N` values laid out `[4 + C, N]`.
+    /// Runs the model on a letterboxed input (`3 × S × S` values, CHW, as
+    /// [`letterbox`](fn@letterbox) makes) and returns the raw output, `(4 + C) × N` values laid
+    /// out `[4 + C, N]`.
     pub fn run(&self, input: Vec<f32>) -> Result<Vec<f32>, OnnxError> {
         let s = self.size as usize;
         if input.len() != 3 * s * s {
@@ -357,160 +338,6 @@ impl YoloModel {
     }
 }
 
-/// One output sample of a 1-D bilinear resize: the two source offsets and the weight of the
-/// second. Half-pixel centres, edges clamped (OpenCV's `INTER_LINEAR`).
-fn taps(dst: usize, src: usize, stride: usize) -> Vec<(usize, usize, f32)> {
-    let ratio = src as f32 / dst as f32;
-    (0..dst)
-        .map(|d| {
-            let s = ((d as f32 + 0.5) * ratio - 0.5).max(0.0);
-            let i0 = (s as usize).min(src - 1);
-            let i1 = (i0 + 1).min(src - 1);
-            let f = if i1 == i0 { 0.0 } else { s - i0 as f32 };
-            (i0 * stride, i1 * stride, f)
-        })
-        .collect()
-}
-
-/// Letterboxes a frame into an `S × S` model input, as Ultralytics does.
-///
-/// `scale = min(S / width, S / height)`; the image is resized bilinearly to
-/// `round(width × scale) × round(height × scale)` and placed at `((S − new) / 2)` on each axis
-/// (rounded down when the padding is odd, the extra row or column going to the bottom or
-/// right, as Ultralytics places it); the rest is [`PAD_VALUE`]. The result is CHW, RGB in
-/// 0..1. An empty image, or one whose `data` is shorter than `width × height × 3`, gives an
-/// all-padding input ([`YoloModel::detect`] rejects such images first).
-pub fn letterbox(img: &RgbImage, size: u32) -> (Vec<f32>, Letterbox) {
-    let s = size as usize;
-    let plane = s * s;
-    let mut out = vec![PAD_VALUE; 3 * plane];
-    let (w, h) = (img.width as usize, img.height as usize);
-    let identity = Letterbox {
-        scale: 1.0,
-        pad_x: 0.0,
-        pad_y: 0.0,
-    };
-    if s == 0 || w == 0 || h == 0 || img.data.len() < w * h * 3 {
-        return (out, identity);
-    }
-    let scale = f64::min(s as f64 / w as f64, s as f64 / h as f64);
-    let nw = ((w as f64 * scale).round() as usize).clamp(1, s);
-    let nh = ((h as f64 * scale).round() as usize).clamp(1, s);
-    let (left, top) = ((s - nw) / 2, (s - nh) / 2);
-
-    let cols = taps(nw, w, 3);
-    let rows = taps(nh, h, w * 3);
-    let (r_plane, rest) = out.split_at_mut(plane);
-    let (g_plane, b_plane) = rest.split_at_mut(plane);
-    let norm = 1.0 / 255.0;
-    for (dy, &(o0, o1, fy)) in rows.iter().enumerate() {
-        let row0 = &img.data[o0..o0 + w * 3];
-        let row1 = &img.data[o1..o1 + w * 3];
-        let base = (top + dy) * s + left;
-        let r_out = &mut r_plane[base..base + nw];
-        let g_out = &mut g_plane[base..base + nw];
-        let b_out = &mut b_plane[base..base + nw];
-        for (i, &(a, b, fx)) in cols.iter().enumerate() {
-            let sample = |c: usize| {
-                let t0 = row0[a + c] as f32;
-                let t = t0 + (row0[b + c] as f32 - t0) * fx;
-                let u0 = row1[a + c] as f32;
-                let u = u0 + (row1[b + c] as f32 - u0) * fx;
-                (t + (u - t) * fy) * norm
-            };
-            r_out[i] = sample(0);
-            g_out[i] = sample(1);
-            b_out[i] = sample(2);
-        }
-    }
-    let lb = Letterbox {
-        scale: scale as f32,
-        pad_x: left as f32,
-        pad_y: top as f32,
-    };
-    (out, lb)
-}
-
-/// Decodes a raw YOLOv8/YOLO11 output into frame-pixel detections.
-///
-/// `output` is `[4 + classes, n]` row-major: `cx, cy, w, h` in model pixels, then one score
-/// row per class. Per anchor the best class among `opts.classes` (all when empty) gives the
-/// confidence (unlike Ultralytics, which takes the best of all classes and then filters, so an
-/// apple scored just under an orange is still an apple here); anchors below
-/// `opts.min_confidence` go; boxes are mapped back through `lb` and clipped to the
-/// `frame_w × frame_h` frame, and those left empty (wholly in the padding) go; then class-wise
-/// NMS at `opts.nms_iou` and the `opts.max_detections` most confident. NaN scores never pass.
-/// An `output` shorter than `(4 + classes) × n` decodes to nothing.
-pub fn decode(
-    output: &[f32],
-    classes: usize,
-    n: usize,
-    lb: &Letterbox,
-    frame_w: u32,
-    frame_h: u32,
-    opts: &YoloOptions,
-) -> Vec<Detection> {
-    let Some(len) = (4 + classes).checked_mul(n) else {
-        return Vec::new();
-    };
-    if classes == 0 || n == 0 || output.len() < len {
-        return Vec::new();
-    }
-    let mut best = vec![f32::NEG_INFINITY; n];
-    let mut best_class = vec![0u32; n];
-    let mut consider = |c: usize| {
-        let row = &output[(4 + c) * n..(5 + c) * n];
-        for ((b, bc), &score) in best.iter_mut().zip(best_class.iter_mut()).zip(row) {
-            if score > *b {
-                *b = score;
-                *bc = c as u32;
-            }
-        }
-    };
-    if opts.classes.is_empty() {
-        (0..classes).for_each(&mut consider);
-    } else {
-        opts.classes
-            .iter()
-            .map(|&c| c as usize)
-            .filter(|&c| c < classes)
-            .for_each(&mut consider);
-    }
-
-    let (fw, fh) = (frame_w as f32, frame_h as f32);
-    let mut dets = Vec::new();
-    for (a, (&confidence, &class_id)) in best.iter().zip(&best_class).enumerate() {
-        // False when either side is NaN.
-        let passes = confidence >= opts.min_confidence;
-        if !passes {
-            continue;
-        }
-        let (cx, cy, w, h) = (
-            output[a],
-            output[n + a],
-            output[2 * n + a],
-            output[3 * n + a],
-        );
-        let (x0, y0) = lb.to_frame(cx - w * 0.5, cy - h * 0.5);
-        let (x1, y1) = lb.to_frame(cx + w * 0.5, cy + h * 0.5);
-        let d = Detection {
-            x0: x0.clamp(0.0, fw),
-            y0: y0.clamp(0.0, fh),
-            x1: x1.clamp(0.0, fw),
-            y1: y1.clamp(0.0, fh),
-            confidence,
-            class_id,
-        };
-        // Also drops NaN coordinates.
-        if d.x1 > d.x0 && d.y1 > d.y0 {
-            dets.push(d);
-        }
-    }
-    let mut kept = nms(dets, opts.nms_iou, true);
-    kept.truncate(opts.max_detections);
-    kept
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -521,7 +348,7 @@ mod tests {
             .join(name)
     }
 
-    fn solid(w: u32, h: u32, rgb: [u8; 3]) -> RgbImage {
+    pub(super) fn solid(w: u32, h: u32, rgb: [u8; 3]) -> RgbImage {
         RgbImage {
             width: w,
             height: h,
@@ -529,16 +356,7 @@ mod tests {
         }
     }
 
-    fn at(chw: &[f32], size: u32, c: usize, y: usize, x: usize) -> f32 {
-        let s = size as usize;
-        chw[c * s * s + y * s + x]
-    }
-
-    fn close(a: f32, b: f32) -> bool {
-        (a - b).abs() < 1e-6
-    }
-
-    fn opts(classes: &[u32], min_confidence: f32) -> YoloOptions {
+    pub(super) fn opts(classes: &[u32], min_confidence: f32) -> YoloOptions {
         YoloOptions {
             classes: classes.to_vec(),
             min_confidence,
@@ -548,244 +366,13 @@ mod tests {
     }
 
     /// Detections as (class, confidence rounded to 1e-4, box) for exact comparison.
-    fn summary(dets: &[Detection]) -> Vec<(u32, f32, [f32; 4])> {
+    pub(super) fn summary(dets: &[Detection]) -> Vec<(u32, f32, [f32; 4])> {
         dets.iter()
             .map(|d| {
                 let c = (d.confidence * 1e4).round() / 1e4;
                 (d.class_id, c, d.rect())
             })
             .collect()
-    }
-
-    // ---- letterbox ----
-
-    #[test]
-    fn letterbox_1080p_into_640() {
-        let mut img = solid(1920, 1080, [0, 0, 0]);
-        // Destination column 100 samples source column 3·100 + 1 exactly (ratio 3, half-pixel
-        // centres); the same for rows.
-        let (sx, sy) = (301usize, 601usize);
-        let i = (sy * 1920 + sx) * 3;
-        img.data[i..i + 3].copy_from_slice(&[200, 100, 50]);
-        let (chw, lb) = letterbox(&img, 640);
-        assert_eq!(chw.len(), 3 * 640 * 640);
-        assert!((lb.scale - 1.0 / 3.0).abs() < 1e-7, "{}", lb.scale);
-        assert_eq!(lb.pad_x, 0.0);
-        assert_eq!(lb.pad_y, (640.0 - 360.0) / 2.0);
-        // Padding above and below the 360 image rows, in every channel.
-        for c in 0..3 {
-            for y in [0, 139, 500, 639] {
-                assert_eq!(at(&chw, 640, c, y, 320), PAD_VALUE, "c{c} y{y}");
-            }
-            assert_eq!(at(&chw, 640, c, 140, 320), 0.0);
-            assert_eq!(at(&chw, 640, c, 499, 320), 0.0);
-        }
-        let (dx, dy) = (100, 200 + 140);
-        assert!(close(at(&chw, 640, 0, dy, dx), 200.0 / 255.0));
-        assert!(close(at(&chw, 640, 1, dy, dx), 100.0 / 255.0));
-        assert!(close(at(&chw, 640, 2, dy, dx), 50.0 / 255.0));
-        assert_eq!(at(&chw, 640, 0, dy, dx + 1), 0.0);
-        assert_eq!(at(&chw, 640, 0, dy - 1, dx), 0.0);
-        // The mapping agrees with where the pixel landed (pixel centres).
-        let (mx, my) = lb.to_model(sx as f32 + 0.5, sy as f32 + 0.5);
-        assert!((mx - (dx as f32 + 0.5)).abs() < 1e-3 && (my - (dy as f32 + 0.5)).abs() < 1e-3);
-        let (fx, fy) = lb.to_frame(mx, my);
-        assert!((fx - 301.5).abs() < 1e-3 && (fy - 601.5).abs() < 1e-3);
-    }
-
-    #[test]
-    fn letterbox_taller_than_wide_pads_left_and_right() {
-        let img = solid(480, 640, [255, 128, 0]);
-        let (chw, lb) = letterbox(&img, 320);
-        assert_eq!(lb.scale, 0.5);
-        assert_eq!((lb.pad_x, lb.pad_y), (40.0, 0.0));
-        for y in [0, 160, 319] {
-            assert_eq!(at(&chw, 320, 0, y, 39), PAD_VALUE);
-            assert_eq!(at(&chw, 320, 2, y, 280), PAD_VALUE);
-            assert!(close(at(&chw, 320, 0, y, 40), 1.0));
-            assert!(close(at(&chw, 320, 1, y, 279), 128.0 / 255.0));
-            assert_eq!(at(&chw, 320, 2, y, 150), 0.0);
-        }
-    }
-
-    #[test]
-    fn letterbox_odd_padding_goes_to_the_bottom() {
-        // 100×36 into 64: scale 0.64, 64×23 image, 41 rows of padding: 20 above, 21 below.
-        let (chw, lb) = letterbox(&solid(100, 36, [255, 255, 255]), 64);
-        assert_eq!((lb.pad_x, lb.pad_y), (0.0, 20.0));
-        assert_eq!(at(&chw, 64, 0, 19, 10), PAD_VALUE);
-        assert!(close(at(&chw, 64, 0, 20, 10), 1.0));
-        assert!(close(at(&chw, 64, 0, 42, 10), 1.0));
-        assert_eq!(at(&chw, 64, 0, 43, 10), PAD_VALUE);
-    }
-
-    #[test]
-    fn letterbox_of_a_malformed_image_is_all_padding() {
-        let img = RgbImage {
-            width: 10,
-            height: 10,
-            data: vec![0; 5],
-        };
-        let (chw, _) = letterbox(&img, 8);
-        assert!(chw.iter().all(|&v| v == PAD_VALUE));
-        let (chw, _) = letterbox(&solid(0, 0, [0; 3]), 8);
-        assert_eq!(chw.len(), 3 * 64);
-    }
-
-    #[test]
-    fn letterbox_upscales_a_small_image_bilinearly() {
-        // 2×1 black|white into 4: scale 2, 4×2 image at rows 1..3; half-pixel centres give
-        // source x = -0.25, 0.25, 0.75, 1.25 → 0, 0.25, 0.75, 1 (edges clamped).
-        let img = RgbImage {
-            width: 2,
-            height: 1,
-            data: vec![0, 0, 0, 255, 255, 255],
-        };
-        let (chw, lb) = letterbox(&img, 4);
-        assert_eq!((lb.scale, lb.pad_x, lb.pad_y), (2.0, 0.0, 1.0));
-        for (x, want) in [0.0, 63.75, 191.25, 255.0].into_iter().enumerate() {
-            assert!(close(at(&chw, 4, 0, 1, x), want / 255.0), "x{x}");
-            assert!(close(at(&chw, 4, 0, 2, x), want / 255.0), "x{x}");
-        }
-        assert_eq!(at(&chw, 4, 0, 0, 0), PAD_VALUE);
-        assert_eq!(at(&chw, 4, 0, 3, 0), PAD_VALUE);
-    }
-
-    // ---- decode ----
-
-    /// One anchor of a hand-made output: cx, cy, w, h, [(class, score)].
-    type Anchor<'a> = (f32, f32, f32, f32, &'a [(usize, f32)]);
-
-    /// A `[4 + classes, n]` output from anchors.
-    fn table(classes: usize, anchors: &[Anchor]) -> Vec<f32> {
-        let n = anchors.len();
-        let mut out = vec![0.0; (4 + classes) * n];
-        for (a, &(cx, cy, w, h, scores)) in anchors.iter().enumerate() {
-            for (r, v) in [cx, cy, w, h].into_iter().enumerate() {
-                out[r * n + a] = v;
-            }
-            for &(c, s) in scores {
-                out[(4 + c) * n + a] = s;
-            }
-        }
-        out
-    }
-
-    const IDENTITY: Letterbox = Letterbox {
-        scale: 1.0,
-        pad_x: 0.0,
-        pad_y: 0.0,
-    };
-
-    #[test]
-    fn decode_maps_boxes_back_through_the_letterbox() {
-        // 1920×1080 into 640: scale 1/3, pad_y 140.
-        let lb = Letterbox {
-            scale: 1.0 / 3.0,
-            pad_x: 0.0,
-            pad_y: 140.0,
-        };
-        let out = table(1, &[(320.0, 320.0, 60.0, 30.0, &[(0, 0.9)])]);
-        let d = decode(&out, 1, 1, &lb, 1920, 1080, &opts(&[], 0.5));
-        assert_eq!(d.len(), 1);
-        // Model box [290, 305, 350, 335] → frame x 870..1050, y (305-140)·3 = 495..585.
-        let r = d[0].rect();
-        let want = [870.0, 495.0, 1050.0, 585.0];
-        for (g, w) in r.iter().zip(want) {
-            assert!((g - w).abs() < 1e-3, "{r:?} vs {want:?}");
-        }
-        assert_eq!((d[0].class_id, d[0].confidence), (0, 0.9));
-    }
-
-    #[test]
-    fn decode_takes_the_best_allowed_class_and_thresholds() {
-        let out = table(
-            3,
-            &[
-                (10.0, 10.0, 4.0, 4.0, &[(0, 0.9), (2, 0.6)]),
-                (50.0, 50.0, 4.0, 4.0, &[(1, 0.49)]),
-                (80.0, 80.0, 4.0, 4.0, &[(1, 0.5)]),
-            ],
-        );
-        let all = decode(&out, 3, 3, &IDENTITY, 100, 100, &opts(&[], 0.5));
-        assert_eq!(
-            summary(&all),
-            vec![
-                (0, 0.9, [8.0, 8.0, 12.0, 12.0]),
-                (1, 0.5, [78.0, 78.0, 82.0, 82.0]),
-            ]
-        );
-        // Only class 2: the first anchor's best allowed class is 2 at 0.6.
-        let two = decode(&out, 3, 3, &IDENTITY, 100, 100, &opts(&[2], 0.5));
-        assert_eq!(summary(&two), vec![(2, 0.6, [8.0, 8.0, 12.0, 12.0])]);
-        // Out-of-range classes match nothing.
-        assert!(decode(&out, 3, 3, &IDENTITY, 100, 100, &opts(&[7], 0.0)).is_empty());
-    }
-
-    #[test]
-    fn decode_nms_is_class_wise() {
-        let out = table(
-            2,
-            &[
-                (20.0, 20.0, 10.0, 10.0, &[(0, 0.7)]),
-                (21.0, 20.0, 10.0, 10.0, &[(1, 0.8)]),
-                (22.0, 20.0, 10.0, 10.0, &[(0, 0.9)]),
-            ],
-        );
-        let d = decode(&out, 2, 3, &IDENTITY, 100, 100, &opts(&[], 0.5));
-        // Different classes overlapping: both kept; same class: the best (0.9) kept.
-        assert_eq!(
-            summary(&d),
-            vec![
-                (0, 0.9, [17.0, 15.0, 27.0, 25.0]),
-                (1, 0.8, [16.0, 15.0, 26.0, 25.0]),
-            ]
-        );
-    }
-
-    #[test]
-    fn decode_clips_to_the_frame_caps_the_count_and_skips_nan() {
-        let out = table(
-            1,
-            &[
-                (95.0, 5.0, 20.0, 20.0, &[(0, 0.6)]), // crosses the top-right corner
-                (50.0, 50.0, 4.0, 4.0, &[(0, 0.9)]),  // inside
-                (150.0, 50.0, 4.0, 4.0, &[(0, 0.95)]), // wholly outside: dropped
-                (30.0, 30.0, 4.0, 4.0, &[(0, f32::NAN)]),
-                (70.0, 70.0, 4.0, 4.0, &[(0, 0.7)]),
-                (2.0, 78.0, 10.0, 10.0, &[(0, 0.65)]), // crosses the bottom-left corner
-            ],
-        );
-        let mut o = opts(&[], 0.5);
-        let d = decode(&out, 1, 6, &IDENTITY, 100, 80, &o);
-        assert_eq!(
-            summary(&d),
-            vec![
-                (0, 0.9, [48.0, 48.0, 52.0, 52.0]),
-                (0, 0.7, [68.0, 68.0, 72.0, 72.0]),
-                (0, 0.65, [0.0, 73.0, 7.0, 80.0]),
-                (0, 0.6, [85.0, 0.0, 100.0, 15.0]),
-            ]
-        );
-        o.max_detections = 2;
-        let d = decode(&out, 1, 6, &IDENTITY, 100, 80, &o);
-        assert_eq!(
-            summary(&d).iter().map(|s| s.1).collect::<Vec<_>>(),
-            [0.9, 0.7]
-        );
-        o.max_detections = 0;
-        assert!(decode(&out, 1, 6, &IDENTITY, 100, 80, &o).is_empty());
-    }
-
-    #[test]
-    fn decode_of_a_short_buffer_is_empty() {
-        let out = table(1, &[(50.0, 50.0, 4.0, 4.0, &[(0, 0.9)])]);
-        assert!(decode(&out[..4], 1, 1, &IDENTITY, 100, 100, &opts(&[], 0.1)).is_empty());
-        assert!(decode(&out, 1, usize::MAX, &IDENTITY, 100, 100, &opts(&[], 0.1)).is_empty());
-        assert_eq!(
-            decode(&out, 1, 1, &IDENTITY, 100, 100, &opts(&[], 0.1)).len(),
-            1
-        );
     }
 
     // ---- fixture models (tests/fixtures/onnx/make_models.py) ----
