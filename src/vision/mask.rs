@@ -195,6 +195,49 @@ fn next_set(row: &[u8], mut x: usize) -> usize {
     x.min(row.len())
 }
 
+/// Chamfer weights (3-4): distances are in thirds of a pixel.
+pub(super) const D1: u16 = 3;
+const D2: u16 = 4;
+
+/// The 3-4 chamfer distance transform of a `w × h` grid, in place: `dist` holds 0 on the
+/// background and at most `u16::MAX / 2` on the mask; each mask cell then holds its distance to
+/// the nearest background cell in thirds of a pixel ([`D1`] a step along a row or column, 4
+/// diagonally), one forward and one backward pass. The outermost rows and columns are not
+/// updated: the mask must have a frame of background.
+pub(super) fn chamfer(dist: &mut [u16], w: usize, h: usize) {
+    if w < 3 || h < 3 || dist.len() < w * h {
+        return;
+    }
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            let i = y * w + x;
+            if dist[i] == 0 {
+                continue;
+            }
+            let v = dist[i]
+                .min(dist[i - 1] + D1)
+                .min(dist[i - w] + D1)
+                .min(dist[i - w - 1] + D2)
+                .min(dist[i - w + 1] + D2);
+            dist[i] = v;
+        }
+    }
+    for y in (1..h - 1).rev() {
+        for x in (1..w - 1).rev() {
+            let i = y * w + x;
+            if dist[i] == 0 {
+                continue;
+            }
+            let v = dist[i]
+                .min(dist[i + 1] + D1)
+                .min(dist[i + w] + D1)
+                .min(dist[i + w + 1] + D2)
+                .min(dist[i + w - 1] + D2);
+            dist[i] = v;
+        }
+    }
+}
+
 /// Remove mask pixels on strong edges of the redness (r − g) channel (Sobel magnitude / 8 ≥ `edge_max`):
 /// the rim of a front apple against one behind it, which colour alone cannot separate.
 pub(super) fn cut_edges(mask: &mut [u8], red: &[u8], w: usize, h: usize, edge_max: f32) {
@@ -255,6 +298,41 @@ mod tests {
                         assert_eq!(got[i], want as u8, "{w}×{h} dilate {dilate} at ({x}, {y})");
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn the_chamfer_transform_is_the_3_4_distance_to_the_nearest_background_cell() {
+        let mut r = crate::learn::rng::Rng::new(14, 0);
+        for (w, h, gaps) in [(3, 3, 1), (3, 3, 2), (9, 4, 4), (23, 17, 12), (40, 31, 40)] {
+            // A frame of background around a mask with about one background cell in `gaps`.
+            let mask: Vec<bool> = (0..w * h)
+                .map(|i| {
+                    let (x, y) = (i % w, i / w);
+                    x > 0 && y > 0 && x + 1 < w && y + 1 < h && r.below(gaps) > 0
+                })
+                .collect();
+            let mut dist: Vec<u16> = mask
+                .iter()
+                .map(|&m| if m { u16::MAX / 2 } else { 0 })
+                .collect();
+            chamfer(&mut dist, w, h);
+            for (i, &m) in mask.iter().enumerate() {
+                let (x, y) = ((i % w) as i64, (i / w) as i64);
+                let want = if !m {
+                    0
+                } else {
+                    (0..w * h)
+                        .filter(|&j| !mask[j])
+                        .map(|j| {
+                            let (dx, dy) = ((x - (j % w) as i64).abs(), (y - (j / w) as i64).abs());
+                            4 * dx.min(dy) + 3 * (dx.max(dy) - dx.min(dy))
+                        })
+                        .min()
+                        .unwrap_or(0)
+                };
+                assert_eq!(dist[i] as i64, want, "{w}×{h} at ({x}, {y})");
             }
         }
     }

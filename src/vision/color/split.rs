@@ -1,10 +1,6 @@
 use super::{ColorParams, Scratch};
 use crate::vision::Detection;
-use crate::vision::mask::Comp;
-
-/// Chamfer weights (3-4): distances are in thirds of a pixel.
-const D1: u16 = 3;
-const D2: u16 = 4;
+use crate::vision::mask::{Comp, D1, chamfer};
 
 /// A candidate apple centre inside a component (box-local reduced pixels).
 #[derive(Debug, Clone, Copy)]
@@ -142,35 +138,7 @@ pub(super) fn split(
             *d = if m { u16::MAX / 2 } else { 0 };
         }
     }
-    // Forward and backward chamfer passes.
-    for by in 1..bh - 1 {
-        for bx in 1..bw - 1 {
-            let i = by * bw + bx;
-            if dist[i] == 0 {
-                continue;
-            }
-            let v = dist[i]
-                .min(dist[i - 1] + D1)
-                .min(dist[i - bw] + D1)
-                .min(dist[i - bw - 1] + D2)
-                .min(dist[i - bw + 1] + D2);
-            dist[i] = v;
-        }
-    }
-    for by in (1..bh - 1).rev() {
-        for bx in (1..bw - 1).rev() {
-            let i = by * bw + bx;
-            if dist[i] == 0 {
-                continue;
-            }
-            let v = dist[i]
-                .min(dist[i + 1] + D1)
-                .min(dist[i + bw] + D1)
-                .min(dist[i + bw + 1] + D2)
-                .min(dist[i + bw - 1] + D2);
-            dist[i] = v;
-        }
-    }
+    chamfer(dist, bw, bh);
     // Local maxima (plateaus keep their first pixel in raster order).
     let mut peaks: Vec<Peak> = Vec::new();
     let min_d = (p.min_radius_px * D1 as f32) as u16;
