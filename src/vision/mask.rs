@@ -7,6 +7,15 @@ pub(super) fn close(mask: &mut [u8], tmp: &mut Vec<u8>, w: usize, h: usize) {
     morph(mask, tmp, w, h, false);
 }
 
+/// 3×3 opening: erosion then dilation, each separable; specks and slivers go. Outside the image
+/// counts as foreground for the erosion ([`morph`]), so nothing erodes from the image edge.
+pub(super) fn open(mask: &mut [u8], tmp: &mut Vec<u8>, w: usize, h: usize) {
+    tmp.clear();
+    tmp.resize(w * h, 0);
+    morph(mask, tmp, w, h, false);
+    morph(mask, tmp, w, h, true);
+}
+
 /// One 3×3 dilation (`dilate`) or erosion of `mask`, separable; outside the image counts as
 /// background for the dilation and as foreground for the erosion.
 pub(super) fn morph(mask: &mut [u8], tmp: &mut [u8], w: usize, h: usize, dilate: bool) {
@@ -179,6 +188,29 @@ pub(super) fn components(
     comps
 }
 
+/// The component of a labelling that holds most of some cells, given `votes[l]`, the number of
+/// those cells with label `l` (`votes[0]`, the background's, does not count): its label and its
+/// votes, the lowest label of equals; `(0, 0)` when no component has a vote.
+pub(super) fn most_voted(votes: &[u32]) -> (u32, u32) {
+    let best = votes
+        .iter()
+        .enumerate()
+        .skip(1)
+        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)));
+    match best {
+        Some((label, &n)) if n > 0 => (label as u32, n),
+        _ => (0, 0),
+    }
+}
+
+/// One component of a labelling as a mask: 1 where `labels` (a labelling of `mask`'s grid) is
+/// `label`, 0 elsewhere.
+pub(super) fn keep_label(mask: &mut [u8], labels: &[u32], label: u32) {
+    for (m, &l) in mask.iter_mut().zip(labels) {
+        *m = (l == label) as u8;
+    }
+}
+
 /// The first position at or after `x` where `row` is not 0 (`row.len()` if none), eight bytes
 /// at a time: masks are mostly background, and labelling skipped it one pixel at a time.
 fn next_set(row: &[u8], mut x: usize) -> usize {
@@ -300,6 +332,30 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_component_with_most_votes_is_kept_alone() {
+        // The most votes win, the lowest label of equals; the background's votes never count.
+        assert_eq!(most_voted(&[9, 0, 3, 1, 3]), (2, 3));
+        assert_eq!(most_voted(&[9, 0, 0]), (0, 0));
+        assert_eq!(most_voted(&[]), (0, 0));
+        // Two components of a 4 × 3 mask; cells (0, 0), (3, 1) and (2, 2) vote.
+        #[rustfmt::skip]
+        let mut mask = vec![
+            1, 1, 0, 0,
+            0, 0, 0, 1,
+            0, 0, 1, 1,
+        ];
+        let (mut labels, mut parent) = (Vec::new(), Vec::new());
+        let comps = components(&mask, 4, 3, &mut labels, &mut parent);
+        let mut votes = vec![0; comps.len() + 1];
+        for i in [0, 7, 10] {
+            votes[labels[i] as usize] += 1;
+        }
+        assert_eq!(most_voted(&votes), (2, 2));
+        keep_label(&mut mask, &labels, 2);
+        assert_eq!(mask, [0, 0, 0, 0, 0, 0, 0, 1, 0, 0, 1, 1]);
     }
 
     #[test]

@@ -1,7 +1,7 @@
 use super::{Cand, NextRowParams, Scratch, Win, loose_window};
 use crate::io::image::RgbImage;
 use crate::vision::color::ColorParams;
-use crate::vision::mask::components;
+use crate::vision::mask::{components, most_voted};
 
 /// Step 2: the full-resolution box of a single apple's candidate, the mean (rounded) of the
 /// boxes of its loose masks, or `None` when the loose component is too small in all of them.
@@ -57,12 +57,7 @@ fn loose_box(
             }
         }
     }
-    votes[0] = 0;
-    let (best, &n) = votes
-        .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
-        .expect("votes has the background entry");
+    let (best, n) = most_voted(&votes);
     let (f, x, y) = (cand.f, cand.x, cand.y);
     if n == 0 {
         // No loose pixel under the candidate (its cells were filled by the closing, or their
@@ -74,7 +69,7 @@ fn loose_box(
             y1: f * (y + cand.h),
         });
     }
-    let c = &comps[best - 1];
+    let c = &comps[best as usize - 1];
     (c.area >= p.min_pixels).then(|| Win {
         x0: win.x0 + c.x0 as usize,
         y0: win.y0 + c.y0 as usize,

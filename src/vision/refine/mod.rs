@@ -40,7 +40,7 @@ mod register;
 mod seeds;
 
 use super::Detection;
-use super::mask::components;
+use super::mask::{components, keep_label, most_voted};
 use circle::{Patch, disc_box};
 
 pub use circle::{Circle, fit_circle};
@@ -354,17 +354,11 @@ fn refine_box(
             }
         }
     }
-    votes[0] = 0;
-    let (best, &n) = votes
-        .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))?;
+    let (best, n) = most_voted(&votes);
     if n == 0 {
         return None;
     }
-    for (m, &l) in s.win.iter_mut().zip(&s.labels) {
-        *m = (l == best as u32) as u8;
-    }
+    keep_label(&mut s.win, &s.labels, best);
     let patch = Patch {
         mask: &s.win,
         w: ww,

@@ -1,7 +1,7 @@
 use super::circle::{Patch, disc_box, fit_circle};
 use super::{Grid, RefineParams, Scratch, median};
 use crate::vision::Detection;
-use crate::vision::mask::{Comp, components, morph};
+use crate::vision::mask::{Comp, components, keep_label, open};
 
 /// Add boxes for apple-coloured components no box covers (see the module docs).
 pub(super) fn seeds(
@@ -27,10 +27,7 @@ pub(super) fn seeds(
         *c = (l != 0 && *c == 0) as u8;
     }
     // Opening: erosion (the image border does not erode), then dilation.
-    s.tmp.clear();
-    s.tmp.resize(w * h, 0);
-    morph(&mut s.cover, &mut s.tmp, w, h, false);
-    morph(&mut s.cover, &mut s.tmp, w, h, true);
+    open(&mut s.cover, &mut s.tmp, w, h);
     let comps = components(&s.cover, w, h, &mut s.labels, &mut s.parent);
     for (k, c) in comps.iter().enumerate() {
         if c.area < p.seed_min_area {
@@ -106,10 +103,7 @@ fn seed(
     if (piece.area as f64) < p.seed_min_fill * std::f64::consts::PI * rexp * rexp {
         return None;
     }
-    let keep = k as u32 + 1;
-    for (m, &l) in s.win.iter_mut().zip(&s.labels2) {
-        *m = (l == keep) as u8;
-    }
+    keep_label(&mut s.win, &s.labels2, k as u32 + 1);
     let patch = Patch {
         mask: &s.win,
         w: pw,
