@@ -1,63 +1,32 @@
 //! Apples of the next row: small red discs seen through the gaps of the front row, beyond the
-//! depth camera's range.
+//! depth camera's range, found after the depth refinement ([`super::refine`]).
 //!
-//! The colour detector and its depth refinement ([`super::refine`]) are built for the front row,
-//! whose apples are 60–110 px across at 0.9–1.4 m. The next row's apples are 14–21 px across at
-//! 4.7–5.2 m, so that its apples are most of the ground truth that is at least half visible, and
-//! they have no depth. This pass finds them, per frame, after the refinement:
+//! **Input**, per frame: the boxes found so far (`dets`, full-resolution pixels); the
+//! refinement's [`Grid`], of which the pass reads the detector's closed strict mask and the
+//! registered depth on the reduced grid; the colour image the grid was made from; the colour
+//! rule ([`ColorParams`]); and the detector's labelling of the strict mask when it has one
+//! ([`super::color::Scratch::mask_labels`]), else the mask is labelled here.
 //!
-//! 1. **Candidates**: the 8-connected components of the detector's closed strict mask on the
-//!    reduced grid that are small (at least `min_area` cells and `min_side` long, at most
-//!    `split_max` long), not already detected (at most `max_cover` of their cells inside the
-//!    ellipse inscribed in a detection's box, scaled by `cover_ellipse`), and not at a front-row
-//!    depth (at most `max_near` of their cells with a registered depth below `near_m`: the
-//!    pieces of front-row apples and leaves have depth, the next row has none).
-//! 2. **One apple** (longest side ≤ `single_max` cells, aspect ≤ `max_aspect`, filling at least
-//!    `min_fill` of its extent): in a window `margin_px` wider than the candidate, take the
-//!    extent, at full resolution, of the loose colour component (strict, or `r − g ≥ 0` and
-//!    `r − b ≥` a threshold; not closed, since a closing grows the box into the red around it
-//!    and joins it to a neighbour) holding most of the candidate's pixels, for each of the three
-//!    thresholds `single_rb_mins` (20, 30, 40); the box is their mean, side by side. On a 16 px
-//!    apple the JPEG's 4:2:0 chroma blurs the rim over 1–2 px, so that where one fixed threshold
-//!    puts the edge depends on the apple's colour and shading; the mean of three is a steadier
-//!    estimate of the edge than any one of them.
-//! 3. **A cluster** (longer than `single_max`): the loose pixels (`r − b ≥ loose_rb_min`) of
-//!    the candidate are split among the peaks of their distance transform (local maxima of at
-//!    least `peak_min_px`, `peak_sep_px` apart, the largest first), each pixel going to the peak
-//!    whose disc it is deepest in (a power diagram), but only when it lies within
-//!    `region_radius_scale` × the peak's radius + `region_margin_px` (1.4 r + 4 px) of the peak:
-//!    a piece too thin for a peak of its own (a sliver of another apple, a red leaf edge) would
-//!    otherwise stretch its neighbour's box past `max_long_px` or off the apple. Each region of
-//!    at least `region_min_px` pixels is an apple.
-//! 4. **Checks on every box**: at least `min_short_px` × `min_long_px` and at most
-//!    `max_long_px` long, a red channel that reaches `min_red` somewhere (an apple's lit side;
-//!    bark is dull) and varies by at least `min_red_std` (an apple is shaded; bark and posts
-//!    are flat).
+//! **What it does**: a candidate is a small component of the strict mask that the ellipses of
+//! `dets` leave mostly uncovered and that lies mostly without a front-row depth. A single
+//! apple's box is the mean of the extents, at full resolution, of the loose colour component
+//! under it at three thresholds (`single.rs`); a cluster is split among the peaks of its
+//! distance transform (`cluster.rs`); every box must pass checks on its size and on its red
+//! channel. [`NextRowParams`] documents each threshold.
 //!
-//! Boxes have confidence `confidence` (0.5). Their own pixels have no depth: the depth stage
-//! gives them `no_depth`, or `too_small` when its patch reaches the leaves around the gap. A
-//! few (0.8 % of the orchard's pool) still get a leaf's depth there and join the pool.
+//! **Output**: new boxes only (the caller adds them to `dets`), in full-resolution pixel edges
+//! inside the image, of confidence [`NextRowParams::confidence`], none two overlapping above
+//! [`NextRowParams::nms_iou`]. Their own pixels have no depth, so the depth stage mostly gives
+//! them `no_depth`, or `too_small` when its patch reaches the leaves around the gap.
 //!
-//! The constants were tuned on the built-in simulator, in a Python study over 60 quickstart frames
-//! and 102 orchard frames, for the detector's default grid of 2 × 2 pixels (with another
-//! `downsample` the pass finds nothing). On the whole runs they take the recall of apples at
-//! least half visible, both rows, from 0.55 to 0.83 on quickstart (precision 0.913 before and
-//! after) and from 0.47 to 0.81 on the orchard (precision 0.915 → 0.904). A second study over
-//! all 2,519 orchard frames (every candidate's features dumped once, the checks replayed
-//! offline, the result confirmed by whole runs) looser on size, shape, cover, depth and
-//! red (`min_red` 105 → 80), tighter on area, with a looser and unclosed window mask
-//! (`loose_rb_min` 40 → 30), takes the orchard's recall to 0.839 (precision 0.903; front row
-//! 0.898 → 0.899). A third study (every next-row candidate of the orchard dumped with its pixels,
-//! the pass replayed offline in Python on every third frame, the result confirmed by whole runs)
-//! found that 30 % of the next-row misses lay on clusters, often one apple with a thin red piece
-//! beside it that stretched its box, and, as the second study had, that box placement rather
-//! than the checks limited single apples. The region limit of step 3 and the mean of three
-//! thresholds in step 2 take the orchard's recall to 0.851 (precision 0.903 → 0.904, front row
-//! 0.899 unchanged, pool 32,587 → 32,606) and quickstart's, not used for the choice, from 0.852
-//! to 0.867 (precision
-//! 0.905 → 0.909, front row 0.895 unchanged). Each alone: the region limit 0.839 → 0.850 on the
-//! orchard's third (0.852 → 0.863 on quickstart), the mean 0.852 → 0.855 on quickstart. Written
-//! here because no crate finds small objects this way; the labelling is the detector's own.
+//! **Guarantees**: no boxes, and no panic, when the grid is not of 2 × 2 pixels (the sizes the
+//! constants are in), is empty or larger than the image, or its strict mask or depth is shorter
+//! than the grid or the image's data shorter than its size; boxes in `dets` that are not finite
+//! or lie outside the image cover nothing. The detector's labelling gives the same boxes as
+//! labelling the mask anew. The buffers in [`Scratch`] are reused from frame to frame.
+//!
+//! How the constants were chosen and what they measured: CHANGELOG.md, "Tuning notes: the
+//! next-row detector".
 
 mod cluster;
 mod single;
