@@ -1,5 +1,21 @@
-/// 3×3 closing: dilation then erosion, each separable (rows, then columns). The image border
-/// counts as background for the erosion, so nothing grows into the edge.
+//! Binary masks on the colour detector's reduced grid, and their labellings: the operations the
+//! detector ([`super::color`]), its depth refinement ([`super::refine`]) and the next-row pass
+//! ([`super::next_row`]) share.
+//!
+//! A mask is a row-major `w × h` slice of bytes, 1 on the mask and 0 off it. The 3×3
+//! morphology ([`morph`], and [`close`] and [`open`] built on it) looks only at the cells
+//! inside the image: outside counts as background for a dilation and as foreground for an
+//! erosion. [`components`] labels a mask 8-connected ([`Comp`]: each component's extent and
+//! area); [`most_voted`] and [`keep_label`] pick one component of a labelling. [`chamfer`] is
+//! the 3-4 distance transform, and [`cut_edges`] cuts a mask where a channel has a strong edge.
+//!
+//! The working buffers (`tmp`, `labels`, `parent`) are the caller's, so that a pass run frame
+//! after frame reuses them. [`morph`] is compiled for the baseline and for AVX2 and picks one at
+//! run time; both give the same bits.
+
+/// 3×3 closing: dilation then erosion, each separable (rows, then columns). Outside the image
+/// counts as foreground for the erosion ([`morph`]), so the closing keeps every mask cell, those
+/// at the image edge too.
 pub(super) fn close(mask: &mut [u8], tmp: &mut Vec<u8>, w: usize, h: usize) {
     tmp.clear();
     tmp.resize(w * h, 0);

@@ -3,7 +3,9 @@
 //! A detector turns one [`RgbImage`](crate::io::image::RgbImage) into [`Detection`]s in colour
 //! pixels. `color` segments apple colours at reduced resolution and splits touching apples (its
 //! [`refine`] and [`next_row`] passes use the depth image); `onnx`
-//! runs a YOLOv8/YOLO11-format model with tract. Both share [`boxes`] (IoU, NMS).
+//! runs a YOLOv8/YOLO11-format model with tract. Both share [`boxes`] (IoU, NMS); the colour
+//! detector and its depth passes share `mask` (morphology, labelling and the distance
+//! transform on the reduced grid).
 
 pub mod boxes;
 pub mod color;

@@ -1,3 +1,8 @@
+//! Step 1 of the colour detector (see [`super`]): each `factor × factor` block of the colour
+//! image averaged and classified, one reduced row at a time, into the scratch's strict mask,
+//! redness, brightness and, when asked for, loose mask. Compiled for the baseline and for AVX2,
+//! chosen at run time; both give the same bits.
+
 use super::{ColorParams, Scratch};
 use crate::io::image::RgbImage;
 
@@ -130,7 +135,7 @@ struct Rows<'a> {
     loose: Option<&'a mut [u8]>,
 }
 
-/// The colour rules (module docs, step 1) over one row of block means `(r, g, b)`: the strict
+/// The colour rules (the detector's module docs, step 1) over one row of block means `(r, g, b)`: the strict
 /// mask, redness `r − g` and brightness, and the loose mask when asked for. Non-short-circuit
 /// `&`/`|` keep the loop branch-free.
 #[inline(always)]

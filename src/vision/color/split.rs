@@ -1,3 +1,7 @@
+//! Steps 4 and 5 of the colour detector (see [`super`]): one component split into apples at the
+//! peaks of the chamfer distance transform of its bright core, and each apple's pixels, box and
+//! confidence from a marker-controlled watershed.
+
 use super::{ColorParams, Scratch};
 use crate::vision::Detection;
 use crate::vision::mask::{Comp, D1, chamfer};

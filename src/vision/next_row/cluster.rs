@@ -1,3 +1,6 @@
+//! Step 3 of the next-row pass (see [`super`]): a cluster's candidate split among the peaks of
+//! its exact distance transform, one box per region.
+
 use super::{Cand, NextRowParams, Scratch, Win, loose_window};
 use crate::io::image::RgbImage;
 use crate::vision::color::ColorParams;

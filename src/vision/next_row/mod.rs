@@ -7,12 +7,14 @@
 //! rule ([`ColorParams`]); and the detector's labelling of the strict mask when it has one
 //! ([`super::color::Scratch::mask_labels`]), else the mask is labelled here.
 //!
-//! **What it does**: a candidate is a small component of the strict mask that the ellipses of
-//! `dets` leave mostly uncovered and that lies mostly without a front-row depth. A single
-//! apple's box is the mean of the extents, at full resolution, of the loose colour component
-//! under it at three thresholds (`single.rs`); a cluster is split among the peaks of its
-//! distance transform (`cluster.rs`); every box must pass checks on its size and on its red
-//! channel. [`NextRowParams`] documents each threshold.
+//! **What it does** ([`NextRowParams`] documents each threshold):
+//!
+//! 1. **Candidates**: small components of the strict mask that the ellipses of `dets` leave
+//!    mostly uncovered and that lie mostly without a front-row depth.
+//! 2. **One apple** (`single.rs`): its box is the mean of the extents, at full resolution, of
+//!    the loose colour component under it at three thresholds.
+//! 3. **A cluster** (`cluster.rs`): split among the peaks of its distance transform.
+//! 4. **Checks** on every box: its size, and its red channel (bright somewhere, and shaded).
 //!
 //! **Output**: new boxes only (the caller adds them to `dets`), in full-resolution pixel edges
 //! inside the image, of confidence [`NextRowParams::confidence`], none two overlapping above

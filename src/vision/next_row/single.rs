@@ -1,3 +1,6 @@
+//! Step 2 of the next-row pass (see [`super`]): the box of a candidate that is one apple, from
+//! its loose colour masks at full resolution.
+
 use super::{Cand, NextRowParams, Scratch, Win, loose_window};
 use crate::io::image::RgbImage;
 use crate::vision::color::ColorParams;

@@ -1,3 +1,6 @@
+//! Step 3 of a model call (see [`super`]): the model's raw output decoded into frame-pixel
+//! detections.
+
 use super::{Letterbox, YoloOptions};
 use crate::vision::boxes::{Detection, nms};
 

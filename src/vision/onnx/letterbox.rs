@@ -1,3 +1,6 @@
+//! Step 1 of a model call (see [`super`]): the frame letterboxed into the model's square input,
+//! and the [`Letterbox`] that maps model pixels back to frame pixels.
+
 use crate::io::image::RgbImage;
 
 /// The value padded pixels get in the model input: Ultralytics' grey 114, scaled to 0..1.

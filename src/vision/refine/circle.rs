@@ -1,3 +1,7 @@
+//! The circle fits of steps 3 and 4 of the refinement (see [`super`]): a circle fitted to a
+//! component's boundary with its radius kept in range, and the box of its disc limited to the
+//! component.
+
 use super::{Grid, RefineParams};
 
 /// A fitted circle in reduced cells: centre and radius.

@@ -33,7 +33,8 @@
 //! development subset of frames, checked on held-out frames), where they take detection precision
 //! from 0.84 to 0.91 and front-row recall from 0.84 to 0.90; a real orchard may need other values
 //! (`apple_radius_m` in the pipeline file). Written here because no crate does depth-aware box
-//! refinement; the connected components and morphology are the detector's own.
+//! refinement; the connected components and morphology are the ones the detector uses
+//! (`vision::mask`).
 
 mod circle;
 mod register;

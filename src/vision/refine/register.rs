@@ -1,3 +1,7 @@
+//! Step 1 of the refinement (see [`super`]): the depth image registered into the colour
+//! detector's reduced grid. Compiled for the baseline and for AVX2, chosen at run time; both
+//! give the same bits.
+
 use super::Scratch;
 use crate::geometry::{Intrinsics, Pose};
 use crate::io::image::DepthImage;

@@ -1,9 +1,12 @@
+//! Step 4 of the refinement (see [`super`]): new boxes for the loose-mask components no box
+//! covers, when they are disc-like at a front-row depth.
+
 use super::circle::{Patch, disc_box, fit_circle};
 use super::{Grid, RefineParams, Scratch, median};
 use crate::vision::Detection;
 use crate::vision::mask::{Comp, components, keep_label, open};
 
-/// Add boxes for apple-coloured components no box covers (see the module docs).
+/// Add boxes for apple-coloured components no box covers (the refinement's module docs, step 4).
 pub(super) fn seeds(
     out: &mut Vec<Detection>,
     g: &Grid<'_>,
