@@ -1,66 +1,41 @@
 //! Apples of the next row: small red discs seen through the gaps of the front row, beyond the
-//! depth camera's range.
+//! depth camera's range, found after the depth refinement ([`super::refine`]).
 //!
-//! The colour detector and its depth refinement ([`super::refine`]) are built for the front row,
-//! whose apples are 60–110 px across at 0.9–1.4 m. The next row's apples are 14–21 px across at
-//! 4.7–5.2 m, so that its apples are most of the ground truth that is at least half visible, and
-//! they have no depth. This pass finds them, per frame, after the refinement:
+//! **Input**, per frame: the boxes found so far (`dets`, full-resolution pixels); the
+//! refinement's [`Grid`], of which the pass reads the detector's closed strict mask and the
+//! registered depth on the reduced grid; the colour image the grid was made from; the colour
+//! rule ([`ColorParams`]); and the detector's labelling of the strict mask when it has one
+//! ([`super::color::Scratch::mask_labels`]), else the mask is labelled here.
 //!
-//! 1. **Candidates**: the 8-connected components of the detector's closed strict mask on the
-//!    reduced grid that are small (at least `min_area` cells and `min_side` long, at most
-//!    `split_max` long), not already detected (at most `max_cover` of their cells inside the
-//!    ellipse inscribed in a detection's box, scaled by `cover_ellipse`), and not at a front-row
-//!    depth (at most `max_near` of their cells with a registered depth below `near_m`: the
-//!    pieces of front-row apples and leaves have depth, the next row has none).
-//! 2. **One apple** (longest side ≤ `single_max` cells, aspect ≤ `max_aspect`, filling at least
-//!    `min_fill` of its extent): in a window `margin_px` wider than the candidate, take the
-//!    extent, at full resolution, of the loose colour component (strict, or `r − g ≥ 0` and
-//!    `r − b ≥` a threshold; not closed, since a closing grows the box into the red around it
-//!    and joins it to a neighbour) holding most of the candidate's pixels, for each of the three
-//!    thresholds `single_rb_mins` (20, 30, 40); the box is their mean, side by side. On a 16 px
-//!    apple the JPEG's 4:2:0 chroma blurs the rim over 1–2 px, so that where one fixed threshold
-//!    puts the edge depends on the apple's colour and shading; the mean of three is a steadier
-//!    estimate of the edge than any one of them.
-//! 3. **A cluster** (longer than `single_max`): the loose pixels (`r − b ≥ loose_rb_min`) of
-//!    the candidate are split among the peaks of their distance transform (local maxima of at
-//!    least `peak_min_px`, `peak_sep_px` apart, the largest first), each pixel going to the peak
-//!    whose disc it is deepest in (a power diagram), but only when it lies within
-//!    `region_radius_scale` × the peak's radius + `region_margin_px` (1.4 r + 4 px) of the peak:
-//!    a piece too thin for a peak of its own (a sliver of another apple, a red leaf edge) would
-//!    otherwise stretch its neighbour's box past `max_long_px` or off the apple. Each region of
-//!    at least `region_min_px` pixels is an apple.
-//! 4. **Checks on every box**: at least `min_short_px` × `min_long_px` and at most
-//!    `max_long_px` long, a red channel that reaches `min_red` somewhere (an apple's lit side;
-//!    bark is dull) and varies by at least `min_red_std` (an apple is shaded; bark and posts
-//!    are flat).
+//! **What it does** ([`NextRowParams`] documents each threshold):
 //!
-//! Boxes have confidence `confidence` (0.5). Their own pixels have no depth: the depth stage
-//! gives them `no_depth`, or `too_small` when its patch reaches the leaves around the gap. A
-//! few (0.8 % of the orchard's pool) still get a leaf's depth there and join the pool.
+//! 1. **Candidates**: small components of the strict mask that the ellipses of `dets` leave
+//!    mostly uncovered and that lie mostly without a front-row depth.
+//! 2. **One apple** (`single.rs`): its box is the mean of the extents, at full resolution, of
+//!    the loose colour component under it at three thresholds.
+//! 3. **A cluster** (`cluster.rs`): split among the peaks of its distance transform.
+//! 4. **Checks** on every box: its size, and its red channel (bright somewhere, and shaded).
 //!
-//! The constants were tuned on the built-in simulator, in a Python study over 60 quickstart frames
-//! and 102 orchard frames, for the detector's default grid of 2 × 2 pixels (with another
-//! `downsample` the pass finds nothing). On the whole runs they take the recall of apples at
-//! least half visible, both rows, from 0.55 to 0.83 on quickstart (precision 0.913 before and
-//! after) and from 0.47 to 0.81 on the orchard (precision 0.915 → 0.904). A second study over
-//! all 2,519 orchard frames (every candidate's features dumped once, the checks replayed
-//! offline, the result confirmed by whole runs) looser on size, shape, cover, depth and
-//! red (`min_red` 105 → 80), tighter on area, with a looser and unclosed window mask
-//! (`loose_rb_min` 40 → 30), takes the orchard's recall to 0.839 (precision 0.903; front row
-//! 0.898 → 0.899). A third study (every next-row candidate of the orchard dumped with its pixels,
-//! the pass replayed offline in Python on every third frame, the result confirmed by whole runs)
-//! found that 30 % of the next-row misses lay on clusters, often one apple with a thin red piece
-//! beside it that stretched its box, and, as the second study had, that box placement rather
-//! than the checks limited single apples. The region limit of step 3 and the mean of three
-//! thresholds in step 2 take the orchard's recall to 0.851 (precision 0.903 → 0.904, front row
-//! 0.899 unchanged, pool 32,587 → 32,606) and quickstart's, not used for the choice, from 0.852
-//! to 0.867 (precision
-//! 0.905 → 0.909, front row 0.895 unchanged). Each alone: the region limit 0.839 → 0.850 on the
-//! orchard's third (0.852 → 0.863 on quickstart), the mean 0.852 → 0.855 on quickstart. Written
-//! here because no crate finds small objects this way; the labelling is the detector's own.
+//! **Output**: new boxes only (the caller adds them to `dets`), in full-resolution pixel edges
+//! inside the image, of confidence [`NextRowParams::confidence`], none two overlapping above
+//! [`NextRowParams::nms_iou`]. Their own pixels have no depth, so the depth stage mostly gives
+//! them `no_depth`, or `too_small` when its patch reaches the leaves around the gap.
+//!
+//! **Guarantees**: no boxes, and no panic, when the grid is not of 2 × 2 pixels (the sizes the
+//! constants are in), is empty or larger than the image, or its strict mask or depth is shorter
+//! than the grid or the image's data shorter than its size; boxes in `dets` that are not finite
+//! or lie outside the image cover nothing. The detector's labelling gives the same boxes as
+//! labelling the mask anew. The buffers in [`Scratch`] are reused from frame to frame.
+//!
+//! How the constants were chosen and what they measured: CHANGELOG.md, "Tuning notes: the
+//! next-row detector".
+
+mod cluster;
+mod single;
 
 use super::Detection;
-use super::color::{ColorParams, Comp, components};
+use super::color::ColorParams;
+use super::mask::{Comp, components};
 use super::refine::Grid;
 use crate::image::RgbImage;
 
@@ -299,11 +274,11 @@ pub fn next_row(
             f,
         };
         let boxes = if single {
-            single_apple(cand, labels, img, colour, p, s)
+            single::single_apple(cand, labels, img, colour, p, s)
                 .into_iter()
                 .collect()
         } else {
-            cluster(cand, labels, img, colour, p, s)
+            cluster::cluster(cand, labels, img, colour, p, s)
         };
         for b in boxes {
             if plausible(b, img, p) {
@@ -368,235 +343,6 @@ fn loose_window(win: Win, img: &RgbImage, colour: &ColorParams, rb_min: i32, s: 
         {
             let (r, g, b) = (px[0] as i32, px[1] as i32, px[2] as i32);
             *m = (colour.is_apple(r, g, b) || (r - g >= 0 && r - b >= rb_min)) as u8;
-        }
-    }
-}
-
-/// Step 2: the full-resolution box of a single apple's candidate, the mean (rounded) of the
-/// boxes of its loose masks, or `None` when the loose component is too small in all of them.
-fn single_apple(
-    cand: Cand,
-    labels: &[u32],
-    img: &RgbImage,
-    colour: &ColorParams,
-    p: &NextRowParams,
-    s: &mut Scratch,
-) -> Option<Win> {
-    let (mut sum, mut n) = ([0usize; 4], 0usize);
-    for &rb_min in &p.single_rb_mins {
-        if let Some(b) = loose_box(cand, labels, img, colour, rb_min, p, s) {
-            for (t, v) in sum.iter_mut().zip([b.x0, b.y0, b.x1, b.y1]) {
-                *t += v;
-            }
-            n += 1;
-        }
-    }
-    // Each side to the nearest pixel, halves up.
-    let mean = |t: usize| (2 * t + n) / (2 * n).max(1);
-    (n > 0).then(|| Win {
-        x0: mean(sum[0]),
-        y0: mean(sum[1]),
-        x1: mean(sum[2]),
-        y1: mean(sum[3]),
-    })
-}
-
-/// The box of a single apple's candidate in the loose mask of minimum `r − b` `rb_min`: the
-/// extent of the loose component holding most of the candidate's pixels, or `None` when that
-/// component is too small.
-fn loose_box(
-    cand: Cand,
-    labels: &[u32],
-    img: &RgbImage,
-    colour: &ColorParams,
-    rb_min: i32,
-    p: &NextRowParams,
-    s: &mut Scratch,
-) -> Option<Win> {
-    let win = cand.window(p.margin_px, img);
-    loose_window(win, img, colour, rb_min, s);
-    let (ww, wh) = (win.w(), win.h());
-    let comps = components(&s.win, ww, wh, &mut s.wlabels, &mut s.wparent);
-    // The component holding most of the candidate's pixels (the first of equals).
-    let mut votes = vec![0u32; comps.len() + 1];
-    for y in 0..wh {
-        for x in 0..ww {
-            if cand.holds((x, y), win, labels) {
-                votes[s.wlabels[y * ww + x] as usize] += 1;
-            }
-        }
-    }
-    votes[0] = 0;
-    let (best, &n) = votes
-        .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(&a.0)))
-        .expect("votes has the background entry");
-    let (f, x, y) = (cand.f, cand.x, cand.y);
-    if n == 0 {
-        // No loose pixel under the candidate (its cells were filled by the closing, or their
-        // block means are apple-coloured while no single pixel is): its cells.
-        return Some(Win {
-            x0: f * x,
-            y0: f * y,
-            x1: f * (x + cand.w),
-            y1: f * (y + cand.h),
-        });
-    }
-    let c = &comps[best - 1];
-    (c.area >= p.min_pixels).then(|| Win {
-        x0: win.x0 + c.x0 as usize,
-        y0: win.y0 + c.y0 as usize,
-        x1: win.x0 + c.x1 as usize + 1,
-        y1: win.y0 + c.y1 as usize + 1,
-    })
-}
-
-/// Step 3: the boxes of the apples of a cluster's candidate.
-fn cluster(
-    cand: Cand,
-    labels: &[u32],
-    img: &RgbImage,
-    colour: &ColorParams,
-    p: &NextRowParams,
-    s: &mut Scratch,
-) -> Vec<Win> {
-    let win = cand.window(2, img);
-    loose_window(win, img, colour, p.loose_rb_min, s);
-    let (ww, wh) = (win.w(), win.h());
-    for y in 0..wh {
-        for x in 0..ww {
-            if !cand.holds((x, y), win, labels) {
-                s.win[y * ww + x] = 0;
-            }
-        }
-    }
-    distance(&s.win, ww, wh, &mut s.dist, &mut s.edge);
-    // Peaks: local maxima over (2·⌊sep/2⌋ + 1)² pixels of at least peak_min_px.
-    let r = (p.peak_sep_px / 2.0).max(0.0) as isize;
-    let mut peaks: Vec<(f32, usize, usize)> = Vec::new();
-    for y in 0..wh {
-        for x in 0..ww {
-            let d = s.dist[y * ww + x];
-            if d < p.peak_min_px {
-                continue;
-            }
-            let mut top = true;
-            'n: for dy in -r..=r {
-                for dx in -r..=r {
-                    let (nx, ny) = (x as isize + dx, y as isize + dy);
-                    if nx >= 0
-                        && ny >= 0
-                        && (nx as usize) < ww
-                        && (ny as usize) < wh
-                        && s.dist[ny as usize * ww + nx as usize] > d
-                    {
-                        top = false;
-                        break 'n;
-                    }
-                }
-            }
-            if top {
-                peaks.push((d, x, y));
-            }
-        }
-    }
-    // The largest first (raster order among equals), then greedy suppression.
-    peaks.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let sep2 = p.peak_sep_px * p.peak_sep_px;
-    let mut keep: Vec<(f32, usize, usize)> = Vec::new();
-    for q in peaks {
-        let far = keep.iter().all(|k| {
-            let (dx, dy) = (q.1 as f32 - k.1 as f32, q.2 as f32 - k.2 as f32);
-            dx * dx + dy * dy >= sep2
-        });
-        if far {
-            keep.push(q);
-        }
-    }
-    if keep.is_empty() {
-        return Vec::new();
-    }
-    // Each pixel to the peak whose disc it is deepest in, when it is near enough to it.
-    let reach = |q: &(f32, usize, usize)| {
-        let r = p.region_radius_scale * q.0 + p.region_margin_px;
-        r * r
-    };
-    let mut ext = vec![(usize::MAX, usize::MAX, 0usize, 0usize, 0usize); keep.len()];
-    for y in 0..wh {
-        for x in 0..ww {
-            if s.win[y * ww + x] == 0 {
-                continue;
-            }
-            let mut best = (f32::INFINITY, 0usize, 0f32);
-            for (k, q) in keep.iter().enumerate() {
-                let (dx, dy) = (x as f32 - q.1 as f32, y as f32 - q.2 as f32);
-                let d2 = dx * dx + dy * dy;
-                let v = d2 - q.0 * q.0;
-                if v < best.0 {
-                    best = (v, k, d2);
-                }
-            }
-            if best.2 > reach(&keep[best.1]) {
-                continue;
-            }
-            let e = &mut ext[best.1];
-            *e = (e.0.min(x), e.1.min(y), e.2.max(x), e.3.max(y), e.4 + 1);
-        }
-    }
-    ext.into_iter()
-        .filter(|e| e.4 >= p.region_min_px.max(1))
-        .map(|e| Win {
-            x0: win.x0 + e.0,
-            y0: win.y0 + e.1,
-            x1: win.x0 + e.2 + 1,
-            y1: win.y0 + e.3 + 1,
-        })
-        .collect()
-}
-
-/// Exact Euclidean distance of every mask pixel to the nearest background pixel (0 on the
-/// background; outside the window counts as background), into `dist`. By brute force over the
-/// background pixels that touch the mask: windows are a few hundred pixels, and this runs for a
-/// few clusters a frame.
-fn distance(mask: &[u8], w: usize, h: usize, dist: &mut Vec<f32>, edge: &mut Vec<(u16, u16)>) {
-    dist.clear();
-    dist.resize(w * h, 0.0);
-    edge.clear();
-    let at = |x: isize, y: isize| {
-        x >= 0
-            && y >= 0
-            && (x as usize) < w
-            && (y as usize) < h
-            && mask[y as usize * w + x as usize] != 0
-    };
-    // Background pixels next to the mask, the window's outside included (as coordinates + 1).
-    for y in -1..=h as isize {
-        for x in -1..=w as isize {
-            if at(x, y) {
-                continue;
-            }
-            let touches = (-1..=1).any(|dy| (-1..=1).any(|dx| at(x + dx, y + dy)));
-            if touches {
-                edge.push(((x + 1) as u16, (y + 1) as u16));
-            }
-        }
-    }
-    for y in 0..h {
-        for x in 0..w {
-            if mask[y * w + x] == 0 {
-                continue;
-            }
-            let (px, py) = (x as i32 + 1, y as i32 + 1);
-            let d2 = edge
-                .iter()
-                .map(|&(ex, ey)| {
-                    let (dx, dy) = (px - ex as i32, py - ey as i32);
-                    dx * dx + dy * dy
-                })
-                .min()
-                .unwrap_or(0);
-            dist[y * w + x] = (d2 as f32).sqrt();
         }
     }
 }
