@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!--
-  The reference harvesting arm of reachflow (DESIGN.md §5): 5 DOF, two prismatic joints (along the
+  The reference harvesting arm of reachflow (docs/design.md §5): 5 DOF, two prismatic joints (along the
   aisle, +x, and toward the fruit wall, +z), then a planar shoulder–elbow–wrist chain revolving
   about x, the wrist holding the gripper horizontal (θ3 + θ4 + θ5 = 0). This file is the only
   place the arm's numbers live; reachflow reads them with urdf-rs.

@@ -1,4 +1,4 @@
-//! The exact oracle for the PPRRR arm family with a horizontal gripper (DESIGN.md §5).
+//! The exact oracle for the PPRRR arm family with a horizontal gripper (docs/design.md §5).
 //!
 //! The family: J1 prismatic along x (d1), J2 prismatic along z (d2), then three revolute joints
 //! about x with links along the local z (L1, L2) and a tool of length g along z. With the gripper
@@ -147,7 +147,7 @@ impl Pprrr {
         Ok(arm)
     }
 
-    /// The same arm under the margins of `collision: margin` (DESIGN.md §5): every joint range
+    /// The same arm under the margins of `collision: margin` (docs/design.md §5): every joint range
     /// narrowed by the joint margin and, with `clearance`, the wrist at least the clearance in
     /// front of the shoulder. Both stay exact: the narrowed ranges are limits like the arm's
     /// own, and the wrist's offset is r, so the clearance only shortens the d2 interval.

@@ -357,7 +357,7 @@ pub(crate) mod tests {
 
     #[test]
     fn forward_kinematics_matches_the_design_formula() {
-        // DESIGN.md §5: tip = (d1, 0.45 − h, 0.35 + d2 + r + 0.22),
+        // docs/design.md §5: tip = (d1, 0.45 − h, 0.35 + d2 + r + 0.22),
         // h = L1 sin θ3 + L2 sin(θ3+θ4), r = L1 cos θ3 + L2 cos(θ3+θ4).
         let c = reference();
         for q in [

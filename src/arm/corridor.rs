@@ -1,4 +1,4 @@
-//! The approach-corridor check (DESIGN.md §5), with a per-frame grid index of depth points.
+//! The approach-corridor check (docs/design.md §5), with a per-frame grid index of depth points.
 //!
 //! The gripper approaches a target along +z (from the platform toward the wall), so its corridor
 //! is the cylinder of radius `radius_m` around the axis through the target parallel to z, from
@@ -16,7 +16,7 @@
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-/// The corridor's margins (config values, DESIGN.md §5).
+/// The corridor's margins (config values, docs/design.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct CorridorConfig {

@@ -1,4 +1,4 @@
-//! The harvesting arm and its labelling oracles (DESIGN.md §5).
+//! The harvesting arm and its labelling oracles (docs/design.md §5).
 //!
 //! - [`chain`]: the arm as a serial chain read from a URDF (urdf-rs), forward kinematics.
 //! - [`analytic`]: the exact oracle for the PPRRR-with-horizontal-gripper family (checked against

@@ -1,6 +1,6 @@
 //! The command line: argument parsing, the commands, and the one place exit codes are decided.
 //!
-//! Exit codes (DESIGN.md §9): 0 ok, 1 failed, 2 usage or config error, 3 finished but input was
+//! Exit codes (docs/design.md §9): 0 ok, 1 failed, 2 usage or config error, 3 finished but input was
 //! lost (a corrupt log recovered in part). A closed stdout (`| head`) counts as success.
 
 mod inspect;

@@ -1,5 +1,5 @@
 //! Depth at a detection: from a colour pixel to a depth pixel, and the statistics of the depth
-//! patch there (DESIGN.md §4, §6).
+//! patch there (docs/design.md §4, §6).
 //!
 //! Pixel coordinates here are pixel-centre coordinates (pixel `i` spans `[i − 0.5, i + 0.5)`),
 //! the convention of CameraInfo's `cx`, `cy`.
@@ -331,7 +331,7 @@ fn d_local(img: &DepthImage, du: f64, dv: f64, z: f64, mapping: &Mapping, p: &Pa
     near as f64 / (side * side)
 }
 
-/// Kinect v2 depth intrinsics (DESIGN.md §3.3), for D_local under the scale mapping when the
+/// Kinect v2 depth intrinsics (docs/design.md §3.3), for D_local under the scale mapping when the
 /// bag has no depth CameraInfo.
 pub const KINECT_DEPTH: Intrinsics = Intrinsics {
     width: 512,

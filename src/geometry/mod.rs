@@ -1,6 +1,6 @@
 //! Camera geometry: pinhole intrinsics, rigid transforms and the calibration of a session.
 //!
-//! Conventions (DESIGN.md §4): camera frames are optical frames (x right, y down, z forward);
+//! Conventions (docs/design.md §4): camera frames are optical frames (x right, y down, z forward);
 //! a transform `a_from_b` maps points of frame `b` into frame `a`: `p_a = R·p_b + t`. Lens
 //! distortion is not modelled (the Kinect v2 bridge publishes rectified images; the simulator's
 //! cameras are ideal pinholes).

@@ -1,4 +1,4 @@
-//! Kinect image folders (DESIGN.md §3.2, the paper's own layout): date-stamped session folders
+//! Kinect image folders (docs/design.md §3.2, the paper's own layout): date-stamped session folders
 //! of colour BMP (1920×1080) and depth PNG (512×424, 16-bit mm) pairs, plus camera-calibration
 //! YAML files (ROS `camera_calibration` or OpenCV `FileStorage` format).
 //!

@@ -1,4 +1,4 @@
-//! Query by committee (DESIGN.md §7): a committee of forests, each grown on its own bootstrap
+//! Query by committee (docs/design.md §7): a committee of forests, each grown on its own bootstrap
 //! resample of the labelled set, and how much its members disagree about each pool row.
 //!
 //! - Vote entropy (the default): every member votes its most probable class; the score is the

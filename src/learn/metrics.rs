@@ -1,4 +1,4 @@
-//! Binary classification metrics with reachable as the positive class (DESIGN.md §7).
+//! Binary classification metrics with reachable as the positive class (docs/design.md §7).
 //!
 //! Written here rather than taken from smartcore: smartcore 0.7's metrics take `Vec`s of its own
 //! number traits and its ROC AUC has no tie handling; these are a few lines each, and the tests

@@ -1,4 +1,4 @@
-//! Learning which candidates are reachable (DESIGN.md §7).
+//! Learning which candidates are reachable (docs/design.md §7).
 //!
 //! - [`forest`]: the Random Forest with scikit-learn's default semantics and `predict_proba`,
 //!   deterministic for a seed whatever the thread count, saved to and loaded from JSON.

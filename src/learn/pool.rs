@@ -1,4 +1,4 @@
-//! The pool-based active-learning loop (DESIGN.md §7).
+//! The pool-based active-learning loop (docs/design.md §7).
 //!
 //! A round fits the learner (a Random Forest) on the labelled rows, evaluates it on the test rows
 //! (and on the held-out rows at checkpoints), scores the pool with the query strategy, takes the

@@ -1,4 +1,4 @@
-//! The splits of the paper's protocols (DESIGN.md §7), drawn per repetition seed.
+//! The splits of the paper's protocols (docs/design.md §7), drawn per repetition seed.
 //!
 //! Every candidate is shuffled with the seed's split stream; the first `labelled` form the
 //! labelled set (its last `test_fraction` is the test set, the rest is train), the next `heldout`

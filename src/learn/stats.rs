@@ -1,4 +1,4 @@
-//! The statistics the experiment tables report over repeated seeds (DESIGN.md §7): mean, sample
+//! The statistics the experiment tables report over repeated seeds (docs/design.md §7): mean, sample
 //! standard deviation and a 95 % Student-t interval; the paired Wilcoxon signed-rank test; Holm's
 //! step-down correction; the normalised area under a learning curve.
 //!

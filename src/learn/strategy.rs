@@ -1,4 +1,4 @@
-//! Query strategies over a pool's class probabilities (DESIGN.md §7): which candidates to ask the
+//! Query strategies over a pool's class probabilities (docs/design.md §7): which candidates to ask the
 //! oracle about next.
 //!
 //! Each strategy scores every pool row (higher = more informative) and [`select`] takes the

@@ -29,7 +29,7 @@ use crate::io::ground_truth::{GtApple, GtFrame};
 use crate::io::ros2::{CompressedImage, Header, Image, MsgType, TfMessage, Time, TransformStamped};
 use crate::io::ros2_writer::{Ros2Writer, Ros2WriterOptions};
 
-/// Colour intrinsics of the Kinect v2 (DESIGN.md §3.3): fx, fy, cx, cy.
+/// Colour intrinsics of the Kinect v2 (docs/design.md §3.3): fx, fy, cx, cy.
 pub const RGB_K: [f64; 4] = [1081.37, 1081.37, 959.5, 539.5];
 /// Depth intrinsics of the Kinect v2: fx, fy, cx, cy.
 pub const DEPTH_K: [f64; 4] = [365.5, 365.5, 257.0, 205.0];
@@ -516,7 +516,7 @@ pub fn record_sessions(
     Ok(out)
 }
 
-/// The image-folder layout of a session set (DESIGN.md §3.2), as the simulator writes it.
+/// The image-folder layout of a session set (docs/design.md §3.2), as the simulator writes it.
 pub const FOLDER_RGB_PATTERN: &str = "{session}/rgb_{frame}.bmp";
 /// Depth files of the folder layout.
 pub const FOLDER_DEPTH_PATTERN: &str = "{session}/depth_{frame}.png";

@@ -3,7 +3,7 @@
 //! The box centre (u, v) is mapped to a depth pixel by `mapping: scale` (the paper's
 //! u·512/1920, v·424/1080) or `mapping: registered` (both intrinsics and the colour–depth
 //! extrinsic from /tf_static); the median of the valid values of the 5×5 patch there is the
-//! depth; σ_Z and D_local come from the same place (DESIGN.md §6). Every detection keeps a row:
+//! depth; σ_Z and D_local come from the same place (docs/design.md §6). Every detection keeps a row:
 //! `status` says `ok`, `boundary`, `no_depth`, `out_of_range` or `too_small` (a box far smaller
 //! than an apple at that depth: the depth is something in front of it). Each row gets its
 //! stable `candidate_id`.

@@ -1,6 +1,6 @@
 //! `kind: featurize` — the 9-value feature vector of every accepted candidate (columnar).
 //!
-//! φ = [x, y, z, ‖p‖, θ_az, θ_el, σ_Z, A_bbox, D_local] in the arm frame (DESIGN.md §6):
+//! φ = [x, y, z, ‖p‖, θ_az, θ_el, σ_Z, A_bbox, D_local] in the arm frame (docs/design.md §6):
 //! θ_az = atan2(x, z), θ_el = atan2(−y, √(x² + z²)), σ_Z the population variance of the patch
 //! depths (m²), A_bbox the box area over the colour image area, D_local the share of the depth
 //! window near the candidate. Only candidates with `status = ok` are features — the others have

@@ -1,4 +1,4 @@
-//! `kind: filter_eval` — the classifier as a filter in front of the IK check (DESIGN.md §7; paper:
+//! `kind: filter_eval` — the classifier as a filter in front of the IK check (docs/design.md §7; paper:
 //! 38 % of candidates filtered before IK).
 //!
 //! Per repetition it trains the paper's model (entropy sampling, initial 50, 100 queries, on the

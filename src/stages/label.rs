@@ -1,4 +1,4 @@
-//! `kind: label` — the IK oracle's verdict on every accepted candidate (DESIGN.md §5).
+//! `kind: label` — the IK oracle's verdict on every accepted candidate (docs/design.md §5).
 //!
 //! A frame stage over a project stage's points: for each candidate with `status = ok` the
 //! oracle (`analytic` or `numeric`, see [`crate::arm`]) looks for a q that puts the gripper tip on

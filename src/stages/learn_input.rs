@@ -1,5 +1,5 @@
 //! What the learning experiments read: a featurize table and a label table, joined on
-//! `candidate_id` (DESIGN.md §6–§7).
+//! `candidate_id` (docs/design.md §6–§7).
 //!
 //! The two inputs may come in either order; the one with the feature columns is the features
 //! table, the one with `reachable` the labels. Rows are sorted by `candidate_id`, so a seed draws

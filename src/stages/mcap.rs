@@ -1,4 +1,4 @@
-//! `kind: mcap` — ROS 2 MCAP recordings as a frame source (DESIGN.md §3.1).
+//! `kind: mcap` — ROS 2 MCAP recordings as a frame source (docs/design.md §3.1).
 //!
 //! One file is one session. The source pairs colour and depth messages by header stamp and writes
 //! three tables: `<id>` (one row per paired frame, metadata only), `<id>_sessions` (one row per

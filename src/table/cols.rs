@@ -138,7 +138,7 @@ pub fn opt_f64(a: &Float64Array, i: usize) -> Option<f64> {
 }
 
 /// The stable 64-bit id of a candidate: the first 8 bytes (little-endian) of the blake3 hash of
-/// `session`, `frame` and `det` (DESIGN.md §8). The same detection always gets the same id,
+/// `session`, `frame` and `det` (docs/design.md §8). The same detection always gets the same id,
 /// across runs and machines.
 pub fn candidate_id(session: &str, frame: u32, det: u32) -> u64 {
     let mut h = blake3::Hasher::new();

@@ -89,7 +89,7 @@ fn perception_stages_measure_up_against_ground_truth() {
     );
     assert!(num(&geom) < 1e-9, "{geom}");
 
-    // Features: one row per ok point, definitions as in DESIGN.md §6.
+    // Features: one row per ok point, definitions as in docs/design.md §6.
     let feats = sql_csv(
         &run,
         "SELECT (SELECT count(*) FROM features) = (SELECT count(*) FROM points WHERE status = 'ok'), \

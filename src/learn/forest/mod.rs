@@ -1,5 +1,5 @@
 //! A Random Forest classifier with scikit-learn's default semantics and `predict_proba`
-//! (DESIGN.md §7).
+//! (docs/design.md §7).
 //!
 //! smartcore 0.7's forest has no class probabilities, which uncertainty sampling needs, so the
 //! forest is written here, following `sklearn.ensemble.RandomForestClassifier` with its defaults:

@@ -1,4 +1,4 @@
-//! The orchard scene: a trellised apple row seen by a Kinect v2 on a harvester (DESIGN.md §3.3).
+//! The orchard scene: a trellised apple row seen by a Kinect v2 on a harvester (docs/design.md §3.3).
 //!
 //! # Model
 //! * **Frames.** The world frame is the colour camera's optical frame at frame 0 of the session:

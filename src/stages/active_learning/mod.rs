@@ -1,4 +1,4 @@
-//! `kind: active_learning` — the paper's experiments (DESIGN.md §7): pool-based active learning
+//! `kind: active_learning` — the paper's experiments (docs/design.md §7): pool-based active learning
 //! with the IK oracle's labels, under protocol A (Table 1) and protocol B (the implementation
 //! setting), over repeated paired seeds, with the statistics to say which differences hold.
 //!
