@@ -212,7 +212,7 @@ impl TableStage for EnvelopeConfig {
             None => Vec::new(),
         };
         let dir = input.ctx.run_dir.join("_envelope").join(&input.ctx.id);
-        let schema = &input.outputs[0].schema;
+        let schema = input.first_schema()?;
         let batch = EnvelopeConfig::run(self, &rows, schema, &dir)?;
         Ok(TableOutput::one_each(vec![batch], ""))
     }

@@ -206,7 +206,7 @@ impl TableStage for FilterConfig {
         let t = input.first_input()?;
         let rows = (input.query)(&self.input_query(t))
             .map_err(|e| format!("reading `{t}` failed: {e}"))?;
-        let batch = FilterConfig::run(self, &rows, &input.outputs[0].schema)?;
+        let batch = FilterConfig::run(self, &rows, input.first_schema()?)?;
         Ok(TableOutput::one_each(vec![batch], ""))
     }
 }

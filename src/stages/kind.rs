@@ -215,6 +215,14 @@ impl TableInput<'_> {
             .ok_or_else(|| "has no input".to_string())
     }
 
+    /// The schema of the first declared table.
+    pub fn first_schema(&self) -> Result<&SchemaRef, String> {
+        self.outputs
+            .first()
+            .map(|d| &d.schema)
+            .ok_or_else(|| "declares no table".to_string())
+    }
+
     /// The output schemas, in declaration order.
     pub fn schemas(&self) -> Vec<SchemaRef> {
         self.outputs.iter().map(|d| d.schema.clone()).collect()
