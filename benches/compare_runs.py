@@ -24,7 +24,7 @@ import pyarrow.dataset as ds
 
 # Columns whose values are measured durations: they differ between any two runs.
 TIMING = re.compile(
-    r"(_ns$|^fit_ms|^score_ms|_us_|_us$|ms_saved|^oracle_us|^classifier_us|^ik_ms_per_frame|^seconds$)"
+    r"(^oracle_ns$|^fit_ms|^score_ms|_us_|_us$|ms_saved|^ik_ms_per_frame|^seconds$)"
 )
 # Files a stage writes beside its table are named by path, under the run directory: compared
 # from the run directory's own folder (`_previews/…`) on.
@@ -61,13 +61,13 @@ def compare(a: Path, b: Path) -> int:
             x = relative_paths(load(a, rec).to_pandas())
             y = relative_paths(load(b, tb[name]).to_pandas())
             cols = [c for c in x.columns if not TIMING.search(c)]
+            left_out = [c for c in x.columns if TIMING.search(c)]
             if len(x) != len(y):
                 problems.append(f"{name}: {len(x)} rows against {len(y)}")
                 continue
             x = x[cols].sort_values(cols, kind="stable").reset_index(drop=True)
             y = y[cols].sort_values(cols, kind="stable").reset_index(drop=True)
             diff = [c for c in cols if not x[c].equals(y[c])]
-            left_out = sorted(set(rec_col["name"] for rec_col in rec["schema"]) - set(cols))
             compared += 1
             if diff:
                 problems.append(f"{name}: columns differ: {', '.join(diff)}")
