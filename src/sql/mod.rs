@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use datafusion::arrow::array::RecordBatch;
-use datafusion::arrow::datatypes::{DataType, Schema, SchemaRef};
+use datafusion::arrow::datatypes::{DataType, SchemaRef};
 use datafusion::common::tree_node::TreeNodeRecursion;
 use datafusion::datasource::MemTable;
 use datafusion::datasource::file_format::parquet::ParquetFormat;
@@ -98,18 +98,10 @@ pub async fn register(
     let schema = t.arrow_schema()?;
     let mut opts =
         ListingOptions::new(Arc::new(ParquetFormat::default())).with_file_extension(".parquet");
-    let file_schema = if t.by_session {
+    if t.by_session {
         opts = opts.with_table_partition_cols(vec![("session".to_string(), DataType::Utf8)]);
-        let fields: Vec<_> = schema
-            .fields()
-            .iter()
-            .filter(|f| f.name() != "session")
-            .cloned()
-            .collect();
-        Arc::new(Schema::new(fields))
-    } else {
-        schema
-    };
+    }
+    let file_schema = crate::table::file_schema(&schema, t.by_session);
     let url = format!("{}/", dir.display());
     ctx.register_listing_table(name, url, opts, Some(file_schema), None)
         .await

@@ -8,11 +8,10 @@
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
 use datafusion::arrow::array::{Array, AsArray, RecordBatch};
 use datafusion::arrow::compute::filter_record_batch;
-use datafusion::arrow::datatypes::{Schema, SchemaRef};
+use datafusion::arrow::datatypes::SchemaRef;
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
@@ -150,18 +149,7 @@ impl TableWriter {
             path: tmp_dir.clone(),
             source,
         })?;
-        let file_schema = if decl.by_session {
-            let fields: Vec<_> = decl
-                .schema
-                .fields()
-                .iter()
-                .filter(|f| f.name() != "session")
-                .cloned()
-                .collect();
-            Arc::new(Schema::new(fields))
-        } else {
-            decl.schema.clone()
-        };
+        let file_schema = decl.file_schema();
         Ok(Self {
             final_dir: run_dir.join(&decl.name),
             decl: decl.clone(),

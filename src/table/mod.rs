@@ -34,6 +34,28 @@ impl TableDecl {
     }
 }
 
+/// The columns a table's files hold: its schema without `session` when it is partitioned by
+/// session (the Hive path holds that column, as DataFusion reads it).
+pub fn file_schema(schema: &SchemaRef, by_session: bool) -> SchemaRef {
+    if !by_session {
+        return schema.clone();
+    }
+    let fields: Vec<_> = schema
+        .fields()
+        .iter()
+        .filter(|f| f.name() != "session")
+        .cloned()
+        .collect();
+    Arc::new(Schema::new(fields))
+}
+
+impl TableDecl {
+    /// The columns this table's files hold ([`file_schema`]).
+    pub fn file_schema(&self) -> SchemaRef {
+        file_schema(&self.schema, self.by_session)
+    }
+}
+
 /// A config problem found while declaring output schemas: which field, and what is wrong.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SchemaProblem {
