@@ -308,7 +308,7 @@ pub fn render(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use datafusion::arrow::datatypes::Field;
+    use datafusion::arrow::datatypes::{Field, Schema};
 
     #[test]
     fn a_query_is_planned_over_the_schemas_alone() {
