@@ -337,7 +337,7 @@ pub fn null_count(a: &dyn Array) -> usize {
 mod tests {
     use super::*;
     use datafusion::arrow::array::{StringArray, UInt32Array};
-    use datafusion::arrow::datatypes::{DataType, Field, Schema};
+    use datafusion::arrow::datatypes::{DataType, Field};
     use std::sync::Arc;
 
     fn batch(decl: &TableDecl, session: &str, values: &[u32]) -> RecordBatch {
