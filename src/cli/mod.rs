@@ -210,8 +210,13 @@ pub fn main() -> i32 {
                 eprint!("{d}");
                 return EXIT_USAGE;
             }
+            let busy = matches!(
+                e.downcast_ref::<runner::RunError>(),
+                Some(runner::RunError::Busy { .. })
+            );
             let code = if e.downcast_ref::<ConfigError>().is_some()
                 || e.downcast_ref::<UsageError>().is_some()
+                || busy
             {
                 EXIT_USAGE
             } else {

@@ -16,6 +16,8 @@ use crate::table::TableDecl;
 /// A run in progress: the pipeline, the manifest as it is rewritten after every node, and what
 /// earlier steps left for later ones (keys, indexes, files, outcomes).
 pub(super) struct Ctx<'a> {
+    /// The run directory's writer lock, held as long as the run.
+    _lock: std::fs::File,
     pub(super) p: &'a Pipeline,
     pub(super) opts: RunOptions,
     pub(super) manifest: Manifest,
@@ -130,7 +132,8 @@ fn claim_run_dir(dir: &Path) -> Result<(), RunError> {
         what,
     };
     let mut entries = std::fs::read_dir(dir).map_err(|e| refuse(format!("cannot list it: {e}")))?;
-    if let Some(first) = entries.next() {
+    let first = entries.find(|e| e.as_ref().map_or(true, |e| e.file_name() != LOCK_FILE));
+    if let Some(first) = first {
         let first = first.map_err(|e| refuse(format!("cannot list it: {e}")))?;
         return Err(refuse(format!(
             "it is not a reachflow run (no {}) and it is not empty (it holds `{}`): a run replaces \
@@ -145,28 +148,101 @@ fn claim_run_dir(dir: &Path) -> Result<(), RunError> {
         .map_err(|e| refuse(format!("cannot write {}: {e}", manifest::FILE_NAME)))
 }
 
+/// The file whose OS lock makes one run the only writer of a run directory.
+pub const LOCK_FILE: &str = ".reachflow.lock";
+
+/// Take the writer lock of `dir` (an OS file lock, released when the process ends, however it
+/// ends), or say which run holds it. The holder's pid and start time are written into the file
+/// for that message.
+fn lock(dir: &Path) -> Result<std::fs::File, RunError> {
+    use std::io::{Read, Seek, Write};
+    let path = dir.join(LOCK_FILE);
+    let failed = |e: std::io::Error| RunError::RunDir {
+        path: dir.to_path_buf(),
+        what: format!("cannot lock it through {LOCK_FILE}: {e}"),
+    };
+    let mut f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(failed)?;
+    match f.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let mut holder = String::new();
+            let _ = f.read_to_string(&mut holder);
+            return Err(RunError::Busy {
+                path: dir.to_path_buf(),
+                holder: describe_holder(&holder),
+            });
+        }
+        Err(std::fs::TryLockError::Error(e)) => return Err(failed(e)),
+    }
+    let me = format!(
+        "pid {} since_unix_s {}\n",
+        std::process::id(),
+        now_ms() / 1000
+    );
+    f.set_len(0)
+        .and_then(|_| f.rewind())
+        .and_then(|_| f.write_all(me.as_bytes()))
+        .map_err(failed)?;
+    Ok(f)
+}
+
+/// "pid N, since T" from a lock file's `pid N since_unix_s S`.
+fn describe_holder(text: &str) -> String {
+    let words: Vec<&str> = text.split_whitespace().collect();
+    let value = |key: &str| {
+        words
+            .windows(2)
+            .find(|w| w[0] == key)
+            .and_then(|w| w[1].parse::<i64>().ok())
+    };
+    let since = value("since_unix_s")
+        .and_then(datafusion::arrow::temporal_conversions::timestamp_s_to_datetime)
+        .map(|t| format!(", since {t} UTC"))
+        .unwrap_or_default();
+    match value("pid") {
+        Some(pid) => format!("pid {pid}{since}"),
+        None => "its pid is not recorded".to_string(),
+    }
+}
+
 /// Open (or claim) `p`'s run directory and read its manifest: stages no longer in the pipeline
-/// are forgotten, and leftovers of an interrupted run are removed.
+/// are forgotten, and leftovers of an interrupted run are removed. The run holds the directory's
+/// writer lock from here on; a second run on it fails at once ([`RunError::Busy`]).
 pub(super) fn open(p: &Pipeline, opts: RunOptions) -> Result<Ctx<'_>, RunError> {
     std::fs::create_dir_all(&p.run_dir).map_err(|e| RunError::RunDir {
         path: p.run_dir.clone(),
         what: format!("cannot create it: {e}"),
     })?;
+    let lock_existed = p.run_dir.join(LOCK_FILE).exists();
+    let lock = lock(&p.run_dir)?;
+    // A folder that is refused keeps nothing of this run.
+    let refused = |e: RunError| {
+        if !lock_existed {
+            let _ = std::fs::remove_file(p.run_dir.join(LOCK_FILE));
+        }
+        e
+    };
     let mut manifest = match Manifest::read(&p.run_dir) {
         Ok(Some(m)) => m,
         // A folder without a manifest becomes a run only while it is empty: every table replaces
         // the folder of its name, which in a user's folder (`run_dir: .`) could be their data.
         Ok(None) => {
-            claim_run_dir(&p.run_dir)?;
+            claim_run_dir(&p.run_dir).map_err(refused)?;
             Manifest::default()
         }
         Err(source) => {
             // Not necessarily reachflow's: the folder may be someone else's, so nothing in it
             // is replaced.
-            return Err(RunError::Manifest {
+            return Err(refused(RunError::Manifest {
                 path: p.run_dir.clone(),
                 source,
-            });
+            }));
         }
     };
     manifest.reachflow_version = crate::VERSION.to_string();
@@ -177,6 +253,7 @@ pub(super) fn open(p: &Pipeline, opts: RunOptions) -> Result<Ctx<'_>, RunError> 
     // Forget stages that are no longer in the pipeline file.
     manifest.stages.retain(|id, _| p.node(id).is_some());
     Ok(Ctx {
+        _lock: lock,
         p,
         opts,
         manifest,

@@ -71,6 +71,18 @@ pub enum RunError {
         #[source]
         source: TableError,
     },
+    /// Another reachflow run is writing the run directory.
+    #[error(
+        "{} is being written by another reachflow run ({holder}); wait for it to finish, or \
+         give this pipeline another `run_dir`",
+        path.display()
+    )]
+    Busy {
+        /// The run directory.
+        path: PathBuf,
+        /// Which run holds it: "pid N, since T".
+        holder: String,
+    },
     /// The run directory or manifest could not be written.
     #[error("run directory {}: {what}", path.display())]
     RunDir {

@@ -394,3 +394,43 @@ fn a_table_damaged_on_disk_is_reported_by_sql_and_made_again_by_the_next_run() {
     assert_eq!(statuses(&o.stdout)[1], ("quality".into(), true));
     assert_eq!(sql_csv(&r, "SELECT count(*) AS n FROM quality"), "n\n4\n");
 }
+
+/// A second run on a run directory that another run is writing stops at once with exit code 2,
+/// naming the directory and the other run; once that run is over, the directory is usable.
+#[test]
+fn a_second_writer_of_a_run_directory_is_refused() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    write_bag(&bags, &small_spec("one", 3));
+    let p = pipeline(dir.path(), "", STAGES);
+    let args = ["run", p.to_str().unwrap(), "--progress", "quiet"];
+    let first = cli(dir.path(), &args);
+    assert_eq!(first.code, 0, "{first:?}");
+    let lock_path = dir.path().join("run").join(".reachflow.lock");
+    let text = std::fs::read_to_string(&lock_path).expect("the run leaves its lock file");
+    assert!(text.starts_with("pid "), "{text}");
+
+    // This test process stands in for a run in progress: it holds the OS lock.
+    let held = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .open(&lock_path)
+        .unwrap();
+    held.lock().expect("lock the run directory");
+    std::fs::write(&lock_path, "pid 4242 since_unix_s 1798052645\n").unwrap();
+    let second = cli(dir.path(), &args);
+    assert_eq!(second.code, 2, "{second:?}");
+    assert!(
+        second
+            .stderr
+            .contains("is being written by another reachflow run (pid 4242, since 2026-12-23"),
+        "{}",
+        second.stderr
+    );
+    assert!(second.stderr.contains("run"), "{}", second.stderr);
+    held.unlock().unwrap();
+    drop(held);
+    let third = cli(dir.path(), &args);
+    assert_eq!(third.code, 0, "{third:?}");
+}
