@@ -367,10 +367,21 @@ fn cmd_run(pipeline: &Path, force: bool, progress: ProgressArg) -> Result<i32> {
             .iter()
             .map(|(t, n)| format!("{t}: {n} rows"))
             .collect();
-        let status = if o.ran {
-            format!("ran in {:.2} s", o.seconds)
-        } else {
-            "unchanged, skipped".to_string()
+        let status = match (o.ran, o.sessions) {
+            (true, Some(c)) if c.kept > 0 || c.removed > 0 => {
+                let removed = match c.removed {
+                    0 => String::new(),
+                    r => format!(", {r} removed"),
+                };
+                format!(
+                    "ran in {:.2} s ({} of {} sessions{removed})",
+                    o.seconds,
+                    c.processed,
+                    c.processed + c.kept
+                )
+            }
+            (true, _) => format!("ran in {:.2} s", o.seconds),
+            (false, _) => "unchanged, skipped".to_string(),
         };
         writeln!(
             out,

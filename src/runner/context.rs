@@ -22,6 +22,8 @@ pub(super) struct Ctx<'a> {
     pub(super) opts: RunOptions,
     pub(super) manifest: Manifest,
     pub(super) keys: HashMap<String, String>,
+    /// Per source and frame stage: each session's key, by session.
+    pub(super) session_keys: HashMap<String, BTreeMap<String, String>>,
     pub(super) indexes: HashMap<String, Arc<Vec<SessionIndex>>>,
     pub(super) files: HashMap<String, Vec<PathBuf>>,
     pub(super) outcomes: Vec<NodeOutcome>,
@@ -61,7 +63,64 @@ impl Ctx<'_> {
         }
     }
 
-    fn save(&mut self) -> Result<(), RunError> {
+    /// Take a fresh source's session keys from its record; false when the record has none (a
+    /// manifest of an earlier version), and the source must run to make them.
+    pub(super) fn load_session_keys(&mut self, n: &Node) -> bool {
+        let Some(rec) = self.manifest.stages.get(&n.id) else {
+            return false;
+        };
+        if rec.sessions.is_empty() {
+            return false;
+        }
+        let keys = rec
+            .sessions
+            .iter()
+            .map(|(s, p)| (s.clone(), p.key.clone()))
+            .collect();
+        self.session_keys.insert(n.id.clone(), keys);
+        true
+    }
+
+    /// Whether the frame stage `n`'s partitions of `session` were made under `key` and hold on
+    /// disk the rows recorded for them.
+    pub(super) fn fresh_part(&self, n: &Node, session: &str, key: &str) -> bool {
+        if self.opts.force {
+            return false;
+        }
+        let Some(rec) = self.manifest.stages.get(&n.id) else {
+            return false;
+        };
+        let Some(part) = rec.sessions.get(session).filter(|p| p.key == key) else {
+            return false;
+        };
+        n.outputs.iter().all(|t| {
+            let (Some(table), Some(&rows)) = (rec.tables.get(&t.name), part.rows.get(&t.name))
+            else {
+                return false;
+            };
+            let dir = self
+                .run_dir()
+                .join(&table.path)
+                .join(format!("session={session}"));
+            if rows == 0 && !dir.exists() {
+                return true;
+            }
+            // A partition changed on disk since it was written is made again.
+            match crate::store::parquet::check_table(&dir, rows) {
+                Ok(()) => true,
+                Err(e) => {
+                    eprintln!(
+                        "warning: table `{}`, session `{session}`: {e}; stage `{}` processes it \
+                         again",
+                        t.name, n.id
+                    );
+                    false
+                }
+            }
+        })
+    }
+
+    pub(super) fn save(&mut self) -> Result<(), RunError> {
         self.manifest
             .write(&self.p.run_dir)
             .map(|_| ())
@@ -84,7 +143,17 @@ impl Ctx<'_> {
             ran: false,
             rows,
             seconds: 0.0,
+            sessions: None,
         });
+    }
+
+    /// Report `n` as run in `seconds`, with the rows its record holds.
+    pub(super) fn ran(&mut self, n: &Node, seconds: f64) {
+        self.skip(n);
+        if let Some(o) = self.outcomes.last_mut() {
+            o.ran = true;
+            o.seconds = seconds;
+        }
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -111,6 +180,7 @@ impl Ctx<'_> {
                 finished_unix_ms: now_ms(),
                 seconds,
                 lost,
+                sessions: BTreeMap::new(),
             },
         );
         self.outcomes.push(NodeOutcome {
@@ -119,6 +189,7 @@ impl Ctx<'_> {
             ran: true,
             rows,
             seconds,
+            sessions: None,
         });
         self.save()
     }
@@ -258,13 +329,14 @@ pub(super) fn open(p: &Pipeline, opts: RunOptions) -> Result<Ctx<'_>, RunError> 
         opts,
         manifest,
         keys: HashMap::new(),
+        session_keys: HashMap::new(),
         indexes: HashMap::new(),
         files: HashMap::new(),
         outcomes: Vec::new(),
     })
 }
 
-fn now_ms() -> u64 {
+pub(super) fn now_ms() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_millis() as u64)

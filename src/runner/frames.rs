@@ -3,10 +3,13 @@
 //! Frames stream from each session in partitions on a reading thread of their own, one
 //! partition ahead of the stages; every frame of a partition is decoded once (in parallel) with
 //! the union of what the stages need, and each stage turns the partition into rows, in
-//! topological order, reading the rows its frame-stage inputs produced. Only stale stages write;
-//! a stale stage's fresh ancestors are recomputed for the pass (they are deterministic).
+//! topological order, reading the rows its frame-stage inputs produced. Only the sessions for
+//! which some stage is stale are read ([`sessions`]), and only stale stages write, a session's
+//! partitions at a time; a stale stage's fresh ancestors are recomputed for the pass (they are
+//! deterministic).
 
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
@@ -14,8 +17,9 @@ use datafusion::arrow::array::RecordBatch;
 use rayon::prelude::*;
 
 use super::context::Ctx;
-use super::plan::{input_keys, node_key, root_source, to_compute};
+use super::plan::{root_source, to_compute};
 use super::progress::Task;
+use super::sessions::{self, SessionPlan};
 use super::sources::{index_all, read_options_of, report_lost, spec_of};
 use super::{RunError, node_err};
 use crate::config::Node;
@@ -24,7 +28,7 @@ use crate::io::frame::{self, Frame, Needs};
 use crate::io::mcap_reader::{self, RawFrame, ReadError, ReadOptions, SessionIndex};
 use crate::io::mcap_scan::Mode;
 use crate::stages::{FrameStage, Operator, Partition, Role, StageContext};
-use crate::store::manifest::{Lost, LostPlace, TableRecord};
+use crate::store::manifest::{Lost, LostPlace};
 use crate::store::parquet::TableWriter;
 
 /// Frames lost to damage during a pass (`on_corrupt: recover`).
@@ -34,37 +38,48 @@ struct PassLoss {
     places: Vec<LostPlace>,
 }
 
-/// Run one frame pass over `group` (the frame stages of one source, in order): the stale
-/// stages, and the ancestors whose rows they read, over every session of the source.
+/// Run one frame pass over `group` (the frame stages of one source, in order): over the
+/// sessions for which some member is stale, the stale members and the ancestors whose rows they
+/// read. Each session's partitions are moved into the tables and recorded as the session ends.
 pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
     let start = Instant::now();
-    let stale = stale_members(cx, group);
-    if stale.is_empty() {
-        return Ok(());
-    }
     let first = group[0];
     let no_source = || node_err(first, "has no source upstream");
     let root = root_source(cx.p, first).ok_or_else(no_source)?;
     let opts = read_options_of(&spec_of(root).ok_or_else(no_source)?);
-    let indexes = match cx.indexes.get(&root.id) {
-        Some(i) => i.clone(),
-        None => {
-            let files = cx.files.get(&root.id).cloned().unwrap_or_default();
-            Arc::new(index_all(root, &files, &opts, cx.opts.progress)?)
-        }
-    };
+    let plan = SessionPlan::of(cx, group, root);
+    sessions::remove_gone(cx, group, &plan)?;
+    if plan.is_fresh() {
+        return sessions::finish(cx, group, &plan, 0.0);
+    }
+    let todo: BTreeMap<&str, &Vec<&Node>> = plan
+        .sessions
+        .iter()
+        .filter(|(_, m)| !m.is_empty())
+        .map(|(s, m)| (s.as_str(), m))
+        .collect();
+    let indexes = indexes_of(cx, root, &todo, &opts)?;
+    let stale = plan.stale_members(group);
     let mut running = build_operators(cx, &to_compute(group, &stale), &stale)?;
     let needs = running
         .iter()
         .fold(Needs::default(), |a, r| a.union(r.cfg.needs()));
-    let total: u64 = indexes.iter().map(|i| i.frames.len() as u64).sum();
+    let todo_indexes: Vec<&SessionIndex> = indexes
+        .iter()
+        .filter(|i| todo.contains_key(i.session.as_str()))
+        .collect();
+    let total: u64 = todo_indexes.iter().map(|i| i.frames.len() as u64).sum();
     let label: Vec<&str> = stale.iter().map(|n| n.id.as_str()).collect();
     let task = Task::new(cx.opts.progress, &label.join("+"), total, "frames");
-    let mut loss = PassLoss::default();
+    let mut lost = Lost::default();
     // Colour buffers of decoded frames, handed back by the stages to the decoding of the next
     // partitions.
     let spare: Mutex<Vec<Vec<u8>>> = Mutex::new(Vec::new());
-    for idx in indexes.iter() {
+    for idx in &todo_indexes {
+        let here = todo[idx.session.as_str()];
+        for r in running.iter_mut() {
+            r.write_now = r.writer.is_some() && here.iter().any(|s| s.id == r.node.id);
+        }
         let pass = SessionPass {
             root,
             idx,
@@ -73,26 +88,63 @@ pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
             spare: &spare,
             task: &task,
         };
+        let mut loss = PassLoss::default();
         pass.stream(&mut running, &mut loss)?;
-        close_session(&mut running, &idx.session)?;
+        let written = close_session(&mut running, &idx.session)?;
+        let session_lost = (loss.frames > 0).then(|| Lost {
+            frames: loss.frames,
+            places: loss.places,
+            ..Lost::default()
+        });
+        if let Some(l) = &session_lost {
+            lost.add(l);
+        }
+        sessions::record_session(cx, group, &idx.session, &written, session_lost)?;
     }
-    task.finish(&format!("{total} frames"));
-    record(cx, root, running, loss, start.elapsed().as_secs_f64())
-}
-
-/// Give every member its key and return the stale ones; the fresh ones are recorded as skipped.
-fn stale_members<'p>(cx: &mut Ctx<'_>, group: &[&'p Node]) -> Vec<&'p Node> {
-    let mut stale = Vec::new();
-    for n in group {
-        let (key, _) = node_key(n, &cx.keys);
-        cx.keys.insert(n.id.clone(), key.clone());
-        if cx.fresh(n, &key) {
-            cx.skip(n);
-        } else {
-            stale.push(*n);
+    let kept = plan.sessions.len() - todo.len();
+    task.finish(&format!(
+        "{total} frames; {} of {} sessions processed, {kept} unchanged",
+        todo.len(),
+        plan.sessions.len()
+    ));
+    if lost.any() {
+        report_lost(&root.id, &lost);
+    }
+    for r in running {
+        if let Some(w) = r.writer {
+            w.finish().map_err(|source| RunError::Table {
+                id: r.node.id.clone(),
+                source,
+            })?;
         }
     }
-    stale
+    sessions::finish(cx, group, &plan, start.elapsed().as_secs_f64())
+}
+
+/// The indexes of the source `root` holding (at least) the sessions of `todo`: the source's own
+/// when it ran in this run, else those of the sessions' recordings, indexed now.
+fn indexes_of(
+    cx: &Ctx<'_>,
+    root: &Node,
+    todo: &BTreeMap<&str, &Vec<&Node>>,
+    opts: &ReadOptions,
+) -> Result<Arc<Vec<SessionIndex>>, RunError> {
+    if let Some(i) = cx.indexes.get(&root.id) {
+        return Ok(i.clone());
+    }
+    let files: Vec<PathBuf> = cx
+        .manifest
+        .stages
+        .get(&root.id)
+        .map(|r| {
+            r.sessions
+                .iter()
+                .filter(|(s, _)| todo.contains_key(s.as_str()))
+                .map(|(_, p)| PathBuf::from(&p.file))
+                .collect()
+        })
+        .unwrap_or_default();
+    Ok(Arc::new(index_all(root, &files, opts, cx.opts.progress)?))
 }
 
 /// Build the operators of `compute` (in order), with a table writer for each stale one.
@@ -110,16 +162,15 @@ fn build_operators<'n>(
             .outputs
             .first()
             .ok_or_else(|| node_err(n, "declares no table"))?;
-        let writer =
-            match stale.iter().any(|s| s.id == n.id) {
-                true => Some(TableWriter::create(cx.run_dir(), decl).map_err(|source| {
-                    RunError::Table {
-                        id: n.id.clone(),
-                        source,
-                    }
-                })?),
-                false => None,
-            };
+        let writer = match stale.iter().any(|s| s.id == n.id) {
+            true => Some(
+                TableWriter::partitions(cx.run_dir(), decl).map_err(|source| RunError::Table {
+                    id: n.id.clone(),
+                    source,
+                })?,
+            ),
+            false => None,
+        };
         let (upstream, upstream_ids) = upstream_positions(cx, n, &running)?;
         running.push(Running {
             ctx: StageContext {
@@ -129,6 +180,7 @@ fn build_operators<'n>(
             node: n,
             cfg,
             writer,
+            write_now: false,
             upstream,
             upstream_ids,
         });
@@ -249,52 +301,23 @@ impl SessionPass<'_> {
     }
 }
 
-/// The session is complete: write its files' footers now, so that their buffered row groups do
-/// not stay in memory for the rest of the pass.
-fn close_session(running: &mut [Running<'_>], session: &str) -> Result<(), RunError> {
-    for r in running.iter_mut() {
+/// The session is complete: move the partitions written for it into their tables (which also
+/// frees their buffered row groups), and return each written member with its rows.
+fn close_session<'n>(
+    running: &mut [Running<'n>],
+    session: &str,
+) -> Result<Vec<(&'n Node, u64)>, RunError> {
+    let mut written = Vec::new();
+    for r in running.iter_mut().filter(|r| r.write_now) {
         if let Some(w) = r.writer.as_mut() {
-            w.close_session(session).map_err(|source| RunError::Table {
+            let rows = w.close_session(session).map_err(|source| RunError::Table {
                 id: r.node.id.clone(),
                 source,
             })?;
+            written.push((r.node, rows));
         }
     }
-    Ok(())
-}
-
-/// Finish the stale stages' tables and record them; the pass's loss is recorded once.
-fn record(
-    cx: &mut Ctx<'_>,
-    root: &Node,
-    running: Vec<Running<'_>>,
-    loss: PassLoss,
-    seconds: f64,
-) -> Result<(), RunError> {
-    let mut lost = (loss.frames > 0).then(|| Lost {
-        frames: loss.frames,
-        places: loss.places,
-        ..Lost::default()
-    });
-    if let Some(l) = &lost {
-        report_lost(&root.id, l);
-    }
-    for r in running {
-        let n = r.node;
-        let Some(writer) = r.writer else {
-            continue;
-        };
-        let rows = writer.finish().map_err(|source| RunError::Table {
-            id: n.id.clone(),
-            source,
-        })?;
-        let decl = &n.outputs[0];
-        let tables = BTreeMap::from([(decl.name.clone(), TableRecord::of(decl, rows))]);
-        let inputs = input_keys(n, &cx.keys);
-        let key = cx.keys.get(&n.id).cloned().unwrap_or_default();
-        cx.record(n, key, inputs, tables, seconds, lost.take())?;
-    }
-    Ok(())
+    Ok(written)
 }
 
 /// How many frames are decoded and processed together.
@@ -309,6 +332,8 @@ struct Running<'n> {
     node: &'n Node,
     cfg: Box<dyn FrameStage>,
     writer: Option<TableWriter>,
+    /// Whether its rows of the current session are written (it is stale for the session).
+    write_now: bool,
     /// Positions in `running` of this stage's frame-stage inputs, in `inputs` order.
     upstream: Vec<usize>,
     /// Their ids.
@@ -408,7 +433,7 @@ fn run_partition(
             .cfg
             .run(&part, &r.node.outputs[0].schema, &r.ctx)
             .map_err(|e| node_err(r.node, e))?;
-        if let Some(w) = r.writer.as_mut() {
+        if let Some(w) = r.writer.as_mut().filter(|_| r.write_now) {
             w.write(&batch).map_err(|source| RunError::Table {
                 id: r.node.id.clone(),
                 source,

@@ -15,6 +15,7 @@ mod context;
 mod frames;
 pub mod plan;
 pub mod progress;
+mod sessions;
 mod sources;
 mod tables;
 
@@ -30,6 +31,7 @@ use crate::store::manifest::{self, Lost, ManifestError};
 use crate::store::parquet::TableError;
 use plan::Step;
 pub use progress::ProgressMode;
+pub use sessions::SessionCounts;
 
 /// How to run.
 #[derive(Debug, Clone, Copy)]
@@ -132,6 +134,8 @@ pub struct NodeOutcome {
     pub rows: BTreeMap<String, u64>,
     /// Seconds it took this time.
     pub seconds: f64,
+    /// For a frame stage: how many sessions it processed, kept and removed.
+    pub sessions: Option<SessionCounts>,
 }
 
 /// The result of a run.
@@ -168,11 +172,7 @@ pub fn run(p: &Pipeline, opts: RunOptions) -> Result<RunSummary, RunError> {
     let mut lost = Lost::default();
     for rec in cx.manifest.stages.values() {
         if let Some(l) = &rec.lost {
-            lost.bytes += l.bytes;
-            lost.chunks += l.chunks;
-            lost.messages += l.messages;
-            lost.frames += l.frames;
-            lost.places.extend(l.places.iter().cloned());
+            lost.add(l);
         }
     }
     let _ = std::fs::remove_dir(p.run_dir.join(".tmp"));

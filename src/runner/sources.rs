@@ -19,7 +19,7 @@ use crate::io::mcap_scan::Mode;
 use crate::stages::folders::FoldersSourceConfig;
 use crate::stages::mcap::{McapSourceConfig, OnCorrupt};
 use crate::stages::{Operator, SourceSpec};
-use crate::store::manifest::{self, Lost, LostPlace, TableRecord};
+use crate::store::manifest::{self, Lost, LostPlace, SessionPart, TableRecord};
 
 fn read_options(c: &McapSourceConfig) -> ReadOptions {
     ReadOptions {
@@ -135,7 +135,7 @@ fn run_folders(cx: &mut Ctx<'_>, n: &Node, c: &FoldersSourceConfig) -> Result<()
         v.sort();
         v
     };
-    if cx.fresh(n, &key) && !imported(&import_dir).is_empty() {
+    if cx.fresh(n, &key) && !imported(&import_dir).is_empty() && cx.load_session_keys(n) {
         cx.files.insert(n.id.clone(), imported(&import_dir));
         cx.skip(n);
         return Ok(());
@@ -177,10 +177,15 @@ fn glob_files(n: &Node, patterns: &[String]) -> Result<Vec<PathBuf>, RunError> {
     Ok(files)
 }
 
-/// The marker `generate:` leaves once every session is recorded; it holds the generate config,
-/// so an interrupted recording or a changed config records again instead of reading a partial
-/// or stale set.
+/// The marker `generate:` leaves in `out_dir`: for each session it recorded, what the session's
+/// content depends on. A session is recorded again only when that changed or its file is gone,
+/// so growing `sessions` records just the new ones, and an interrupted recording resumes.
 const GENERATED_MARKER: &str = ".reachflow-generated.json";
+
+/// What one generated session's content depends on.
+fn generated_entry(frames: u32, seed: u64) -> serde_json::Value {
+    serde_json::json!({"frames": frames, "seed": seed, "simulator": crate::sim::SIMULATOR_VERSION})
+}
 
 fn source_files(
     n: &Node,
@@ -189,37 +194,62 @@ fn source_files(
 ) -> Result<Vec<PathBuf>, RunError> {
     let mut files = glob_files(n, &c.paths)?;
     if let Some(g) = &c.generate {
-        let marker = Path::new(&g.out_dir).join(GENERATED_MARKER);
-        let wanted = serde_json::json!({"generate": g, "simulator": crate::sim::SIMULATOR_VERSION})
-            .to_string();
-        let done = std::fs::read_to_string(&marker).is_ok_and(|m| m == wanted);
-        if !done || files.is_empty() {
-            if !files.is_empty() {
-                eprintln!(
-                    "[{}] {} holds an incomplete or differently configured recording; recording it again",
-                    n.id, g.out_dir
-                );
-            }
-            let counts = match g.total_frames {
-                Some(t) => crate::sim::split_frames(t, g.sessions),
-                None => vec![g.frames_per_session; g.sessions as usize],
-            };
+        let out = Path::new(&g.out_dir);
+        std::fs::create_dir_all(out)
+            .map_err(|e| node_err(n, format!("cannot create {}: {e}", out.display())))?;
+        let marker = out.join(GENERATED_MARKER);
+        let mut recorded: serde_json::Map<String, serde_json::Value> =
+            std::fs::read_to_string(&marker)
+                .ok()
+                .and_then(|m| serde_json::from_str(&m).ok())
+                .unwrap_or_default();
+        let counts = match g.total_frames {
+            Some(t) => crate::sim::split_frames(t, g.sessions),
+            None => vec![g.frames_per_session; g.sessions as usize],
+        };
+        let todo: Vec<(usize, u32)> = counts
+            .iter()
+            .enumerate()
+            .filter(|&(s, &frames)| {
+                let name = crate::sim::session_file_name(s);
+                recorded.get(&name) != Some(&generated_entry(frames, g.seed))
+                    || !out.join(&name).is_file()
+            })
+            .map(|(s, &frames)| (s, frames))
+            .collect();
+        let wanted: Vec<String> = (0..counts.len())
+            .map(crate::sim::session_file_name)
+            .collect();
+        let extra = recorded.keys().any(|k| !wanted.contains(k));
+        if !todo.is_empty() || extra || files.is_empty() {
             let task = Task::new(
                 progress,
                 &format!("{} generate", n.id),
-                counts.iter().map(|&c| u64::from(c)).sum(),
+                todo.iter().map(|&(_, f)| u64::from(f)).sum(),
                 "frames",
             );
-            let _ = std::fs::remove_file(&marker);
-            let written =
-                crate::sim::record_sessions(Path::new(&g.out_dir), &counts, g.seed, &|k| {
-                    task.inc(k)
-                })
-                .map_err(|e| node_err(n, format!("cannot record the built-in sessions: {e}")))?;
+            for &(s, frames) in &todo {
+                let name = crate::sim::session_file_name(s);
+                if out.join(&name).is_file() {
+                    eprintln!(
+                        "[{}] {}: {name} is incomplete or was recorded with another \
+                         configuration; recording it again",
+                        n.id, g.out_dir
+                    );
+                }
+                // Forgotten first: a recording cut short is recorded again.
+                recorded.remove(&name);
+                write_marker(n, &marker, &recorded)?;
+                crate::sim::record_session(out, s, frames, g.seed, &|k| task.inc(k)).map_err(
+                    |e| node_err(n, format!("cannot record the built-in sessions: {e}")),
+                )?;
+                recorded.insert(name, generated_entry(frames, g.seed));
+            }
             // Sessions of an earlier, larger recording in `out_dir` are not part of this one.
+            recorded.retain(|k, _| wanted.contains(k));
             let canon = |p: &Path| std::fs::canonicalize(p).ok();
-            let kept: Vec<PathBuf> = written.iter().filter_map(|w| canon(w)).collect();
-            let out_canon = canon(Path::new(&g.out_dir));
+            let kept: Vec<PathBuf> = wanted.iter().filter_map(|w| canon(&out.join(w))).collect();
+            let out_canon = canon(out);
             for f in glob_files(n, &c.paths)? {
                 let Some(fc) = canon(&f) else { continue };
                 let stale = !kept.contains(&fc)
@@ -231,11 +261,11 @@ fn source_files(
                     let _ = std::fs::remove_file(&f);
                 }
             }
-            std::fs::write(&marker, &wanted)
-                .map_err(|e| node_err(n, format!("cannot write {}: {e}", marker.display())))?;
+            write_marker(n, &marker, &recorded)?;
             task.finish(&format!(
-                "recorded {} sessions into {}",
-                written.len(),
+                "recorded {} of {} sessions into {}",
+                todo.len(),
+                counts.len(),
                 g.out_dir
             ));
             files = glob_files(n, &c.paths)?;
@@ -264,6 +294,16 @@ fn source_files(
         ));
     }
     Ok(files)
+}
+
+fn write_marker(
+    n: &Node,
+    marker: &Path,
+    recorded: &serde_json::Map<String, serde_json::Value>,
+) -> Result<(), RunError> {
+    let text = serde_json::to_string_pretty(recorded).unwrap_or_default();
+    std::fs::write(marker, text + "\n")
+        .map_err(|e| node_err(n, format!("cannot write {}: {e}", marker.display())))
 }
 
 pub(super) fn index_all(
@@ -361,7 +401,7 @@ fn run_source(cx: &mut Ctx<'_>, n: &Node, c: &McapSourceConfig) -> Result<(), Ru
     let key = combined_key(&config_hash(n), &inputs);
     cx.keys.insert(n.id.clone(), key.clone());
     cx.files.insert(n.id.clone(), files.clone());
-    if cx.fresh(n, &key) {
+    if cx.fresh(n, &key) && cx.load_session_keys(n) {
         cx.skip(n);
         if let Some(l) = cx.manifest.stages.get(&n.id).and_then(|r| r.lost.clone()) {
             report_lost(&n.id, &l);
@@ -394,8 +434,58 @@ fn finish_source(
     if let Some(l) = &lost {
         report_lost(&n.id, l);
     }
+    let parts = session_parts(n, &indexes, &inputs, &opts)?;
+    cx.session_keys.insert(
+        n.id.clone(),
+        parts
+            .iter()
+            .map(|(s, p)| (s.clone(), p.key.clone()))
+            .collect(),
+    );
     cx.indexes.insert(n.id.clone(), Arc::new(indexes));
-    cx.record(n, key, inputs, tables, start.elapsed().as_secs_f64(), lost)
+    cx.record(n, key, inputs, tables, start.elapsed().as_secs_f64(), lost)?;
+    if let Some(rec) = cx.manifest.stages.get_mut(&n.id) {
+        rec.sessions = parts;
+    }
+    cx.save()
+}
+
+/// Each session's own key: the build, how the source reads a recording (its topics, pairing
+/// and damage handling, not where it finds or how it generates recordings: adding a path or a
+/// generated session changes no other session's key), the session's name and its recording's
+/// content (hashed here when `inputs` holds no content hash of it: a `folders` source keys its
+/// image files, not the recording it imported them into).
+fn session_parts(
+    n: &Node,
+    indexes: &[SessionIndex],
+    inputs: &BTreeMap<String, String>,
+    opts: &ReadOptions,
+) -> Result<BTreeMap<String, SessionPart>, RunError> {
+    let config = manifest::hash_bytes(format!("{}:{opts:?}", n.kind).as_bytes());
+    let mut parts = BTreeMap::new();
+    for idx in indexes {
+        let hash = match inputs.get(&format!("file:{}", idx.file.display())) {
+            Some(h) => h.clone(),
+            None => manifest::hash_file(&idx.file).map_err(|e| RunError::Read {
+                id: n.id.clone(),
+                source: ReadError::Io {
+                    file: idx.file.clone(),
+                    source: e,
+                },
+            })?,
+        };
+        let of = BTreeMap::from([
+            ("session".to_string(), idx.session.clone()),
+            ("content".to_string(), hash),
+        ]);
+        let part = SessionPart {
+            key: combined_key(&config, &of),
+            file: idx.file.display().to_string(),
+            ..SessionPart::default()
+        };
+        parts.insert(idx.session.clone(), part);
+    }
+    Ok(parts)
 }
 
 pub(super) fn report_lost(id: &str, l: &Lost) {

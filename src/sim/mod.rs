@@ -502,18 +502,38 @@ pub fn record_sessions(
         .map_err(|e| format!("cannot create {}: {e}", out_dir.display()))?;
     let mut out = Vec::new();
     for (s, &frames) in frames.iter().enumerate() {
-        let name = format!("session-{s:02}");
-        let path = out_dir.join(format!("{name}.mcap"));
-        let tmp = out_dir.join(format!(".{name}.mcap.tmp"));
-        let mut spec = SessionSpec::kinect(&name, frames, seed);
-        spec.session = s as u32;
-        spec.start_ns += s as i64 * 3_600_000_000_000;
-        write_session(&tmp, &spec, progress)?;
-        std::fs::rename(&tmp, &path)
-            .map_err(|e| format!("cannot rename into {}: {e}", path.display()))?;
-        out.push(path);
+        out.push(record_session(out_dir, s, frames, seed, progress)?);
     }
     Ok(out)
+}
+
+/// The file name [`record_sessions`] gives session `s`.
+pub fn session_file_name(s: usize) -> String {
+    format!("session-{s:02}.mcap")
+}
+
+/// Record session `s` of a set [`record_sessions`] makes (its content depends only on `s`,
+/// `frames`, `seed` and [`SIMULATOR_VERSION`], not on the set's size) into `out_dir`, through a
+/// temporary file. Returns its path.
+pub fn record_session(
+    out_dir: &Path,
+    s: usize,
+    frames: u32,
+    seed: u64,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<PathBuf, String> {
+    std::fs::create_dir_all(out_dir)
+        .map_err(|e| format!("cannot create {}: {e}", out_dir.display()))?;
+    let name = format!("session-{s:02}");
+    let path = out_dir.join(session_file_name(s));
+    let tmp = out_dir.join(format!(".{name}.mcap.tmp"));
+    let mut spec = SessionSpec::kinect(&name, frames, seed);
+    spec.session = s as u32;
+    spec.start_ns += s as i64 * 3_600_000_000_000;
+    write_session(&tmp, &spec, progress)?;
+    std::fs::rename(&tmp, &path)
+        .map_err(|e| format!("cannot rename into {}: {e}", path.display()))?;
+    Ok(path)
 }
 
 /// The image-folder layout of a session set (docs/design.md §3.2), as the simulator writes it.

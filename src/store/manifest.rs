@@ -93,6 +93,33 @@ pub struct StageRecord {
     /// Input lost to corruption (sources with `on_corrupt: recover`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lost: Option<Lost>,
+    /// Per session, for sources and frame stages: the session's own cache key, so that a run
+    /// re-processes only the sessions whose key changed (see [`SessionPart`]).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub sessions: BTreeMap<String, SessionPart>,
+}
+
+/// One session of a source or frame stage.
+///
+/// A source's part keys the session's recording (its content and the source's config) and names
+/// its file; a frame stage's part keys what made its `session=<s>` partitions (the stage's config,
+/// the build, its inputs' parts for the session) and counts their rows. A frame stage's
+/// partitions of a session are written and recorded together, after which the manifest is saved:
+/// an interrupted run resumes at the first session not recorded.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct SessionPart {
+    /// The session's cache key: equal keys mean the same partitions.
+    pub key: String,
+    /// The recording (sources only).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub file: String,
+    /// Rows of the session's partition, per table (frame stages only).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub rows: BTreeMap<String, u64>,
+    /// Frames of the session lost to damage (frame stages, `on_corrupt: recover`): kept on the
+    /// first frame stage of a pass that wrote the session, so a run counts them once.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lost: Option<Lost>,
 }
 
 /// What was lost reading damaged input.
@@ -111,6 +138,15 @@ pub struct Lost {
 }
 
 impl Lost {
+    /// Add `other` to this.
+    pub fn add(&mut self, other: &Lost) {
+        self.bytes += other.bytes;
+        self.chunks += other.chunks;
+        self.messages += other.messages;
+        self.frames += other.frames;
+        self.places.extend(other.places.iter().cloned());
+    }
+
     /// Whether anything was lost.
     pub fn any(&self) -> bool {
         self.bytes > 0

@@ -4,6 +4,11 @@
 //! renames it into `<run>/<table>/` in one step, so a reader (or a re-run after a crash) only ever
 //! sees complete tables. Session-partitioned tables keep `session` in the path
 //! (`session=<s>/part-00000.parquet`), not in the files, as Hive layouts do.
+//!
+//! A writer made by [`TableWriter::partitions`] replaces one session's partition at a time
+//! instead: each `session=<s>/` folder moves into the table when its session is closed, and the
+//! table's other partitions stay as they are. Frame stages write that way, so a run re-processes
+//! only the sessions whose input changed.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -131,6 +136,11 @@ pub struct TableWriter {
     /// Sessions whose file is complete ([`TableWriter::close_session`]).
     closed: std::collections::BTreeSet<String>,
     rows: u64,
+    /// Rows written per session.
+    session_rows: BTreeMap<String, u64>,
+    /// Move each session's partition into the table when it is closed
+    /// ([`TableWriter::partitions`]).
+    per_session: bool,
 }
 
 impl TableWriter {
@@ -158,7 +168,44 @@ impl TableWriter {
             writers: BTreeMap::new(),
             closed: Default::default(),
             rows: 0,
+            session_rows: BTreeMap::new(),
+            per_session: false,
         })
+    }
+
+    /// Start replacing partitions of the session-partitioned table `decl`, one session at a
+    /// time: [`TableWriter::close_session`] moves the session's new partition into the table (or
+    /// removes its old one when the session has no rows now). Partitions of sessions never
+    /// written are kept.
+    pub fn partitions(run_dir: &Path, decl: &TableDecl) -> Result<Self, TableError> {
+        let mut w = Self::create(run_dir, decl)?;
+        if !decl.by_session {
+            return Err(w.data_err(
+                "only a table partitioned by session can be written a session at a time",
+            ));
+        }
+        w.per_session = true;
+        Ok(w)
+    }
+
+    /// Remove the partition of `session` from the table `decl` of the run at `run_dir` (a session
+    /// whose recording is gone). Nothing happens when it has none.
+    pub fn remove_partition(
+        run_dir: &Path,
+        decl: &TableDecl,
+        session: &str,
+    ) -> Result<(), TableError> {
+        let dir = run_dir
+            .join(&decl.name)
+            .join(format!("session={}", safe_partition_value(session)));
+        match std::fs::remove_dir_all(&dir) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => Err(TableError::Io {
+                table: decl.name.clone(),
+                path: dir,
+                source: e,
+            }),
+            _ => Ok(()),
+        }
     }
 
     fn data_err(&self, what: impl ToString) -> TableError {
@@ -259,6 +306,7 @@ impl TableWriter {
                     what: e.to_string(),
                 })?;
             self.rows += file_batch.num_rows() as u64;
+            *self.session_rows.entry(s).or_default() += file_batch.num_rows() as u64;
         }
         Ok(())
     }
@@ -266,8 +314,11 @@ impl TableWriter {
     /// Close the file of `session` now (its rows are complete): an open file keeps its row
     /// group's encoded pages in memory until it is closed, so a run closes each session's files
     /// when it moves to the next session instead of holding every session's until the end.
-    /// Writing rows of that session afterwards is an error.
-    pub fn close_session(&mut self, session: &str) -> Result<(), TableError> {
+    /// Writing rows of that session afterwards is an error. Returns the session's row count.
+    ///
+    /// A writer made by [`TableWriter::partitions`] also moves the session's partition into the
+    /// table now, replacing the one there (two renames: the old partition aside, the new one in).
+    pub fn close_session(&mut self, session: &str) -> Result<u64, TableError> {
         let key = safe_partition_value(session);
         if let Some(w) = self.writers.remove(&key) {
             w.close().map_err(|e| TableError::Data {
@@ -276,7 +327,43 @@ impl TableWriter {
             })?;
         }
         if self.decl.by_session {
-            self.closed.insert(key);
+            self.closed.insert(key.clone());
+        }
+        if self.per_session {
+            self.commit_partition(&key)?;
+        }
+        Ok(self.session_rows.get(&key).copied().unwrap_or(0))
+    }
+
+    /// Move the written partition of `key` into the table, replacing the one there; a session
+    /// without rows loses its old partition.
+    fn commit_partition(&self, key: &str) -> Result<(), TableError> {
+        let part = format!("session={key}");
+        let new = self.tmp_dir.join(&part);
+        let target = self.final_dir.join(&part);
+        let io = |path: &Path, source| TableError::Io {
+            table: self.decl.name.clone(),
+            path: path.to_path_buf(),
+            source,
+        };
+        std::fs::create_dir_all(&self.final_dir).map_err(|e| io(&self.final_dir, e))?;
+        let trash = self.tmp_dir.join(format!("{part}.old"));
+        let had_old = match std::fs::rename(&target, &trash) {
+            Ok(()) => true,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
+            Err(e) => return Err(io(&target, e)),
+        };
+        if new.exists()
+            && let Err(e) = std::fs::rename(&new, &target)
+        {
+            // Put the previous partition back rather than leave the session without one.
+            if had_old {
+                let _ = std::fs::rename(&trash, &target);
+            }
+            return Err(io(&new, e));
+        }
+        if had_old {
+            let _ = std::fs::remove_dir_all(&trash);
         }
         Ok(())
     }
@@ -284,6 +371,9 @@ impl TableWriter {
     /// Close the files and move the table into place, replacing any older version. Returns the
     /// row count.
     pub fn finish(mut self) -> Result<u64, TableError> {
+        if self.per_session {
+            return self.finish_partitions();
+        }
         if !self.decl.by_session && self.writers.is_empty() {
             self.writer(None)?; // an empty table is still a readable file with its schema
         }
@@ -314,6 +404,23 @@ impl TableWriter {
         if let Some(trash) = old {
             let _ = std::fs::remove_dir_all(trash);
         }
+        Ok(self.rows)
+    }
+}
+
+impl TableWriter {
+    /// [`TableWriter::finish`] of a writer made by [`TableWriter::partitions`]: commit the
+    /// sessions still open, and make sure the table's folder exists (a table of no rows).
+    fn finish_partitions(mut self) -> Result<u64, TableError> {
+        let open: Vec<String> = self.writers.keys().cloned().collect();
+        for s in open {
+            self.close_session(&s)?;
+        }
+        std::fs::create_dir_all(&self.final_dir).map_err(|source| TableError::Io {
+            table: self.decl.name.clone(),
+            path: self.final_dir.clone(),
+            source,
+        })?;
         Ok(self.rows)
     }
 }

@@ -387,7 +387,8 @@ fn a_table_damaged_on_disk_is_reported_by_sql_and_made_again_by_the_next_run() {
     let o = run();
     assert_eq!(o.code, 0, "{o:?}");
     assert!(
-        o.stderr.contains("stage `quality` runs again"),
+        o.stderr.contains("session `one`")
+            && o.stderr.contains("stage `quality` processes it again"),
         "{}",
         o.stderr
     );
@@ -433,4 +434,154 @@ fn a_second_writer_of_a_run_directory_is_refused() {
     drop(held);
     let third = cli(dir.path(), &args);
     assert_eq!(third.code, 0, "{third:?}");
+}
+
+/// The line of stage `id` in a run's summary.
+fn status_of<'a>(stdout: &'a str, id: &str) -> &'a str {
+    stdout
+        .lines()
+        .find(|l| l.split_whitespace().next() == Some(id))
+        .unwrap_or("")
+}
+
+#[test]
+fn adding_a_session_processes_only_that_session_and_a_gone_one_loses_its_partitions() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    write_bag(&bags, &small_spec("alpha", 6));
+    let beta = write_bag(&bags, &small_spec("beta", 4));
+    let p = pipeline(dir.path(), "", STAGES);
+    let run = || {
+        let o = cli(
+            dir.path(),
+            &["run", p.to_str().unwrap(), "--progress", "quiet"],
+        );
+        assert_eq!(o.code, 0, "{o:?}");
+        o.stdout
+    };
+    run();
+    let runs = dir.path().join("run");
+    let alpha_part = runs.join("quality/session=alpha/part-00000.parquet");
+    let alpha_bytes = std::fs::read(&alpha_part).unwrap();
+    let alpha_modified = std::fs::metadata(&alpha_part).unwrap().modified().unwrap();
+
+    // A third session: only it goes through the frame stages; the table stage reads all three.
+    write_bag(&bags, &small_spec("gamma", 5));
+    let out = run();
+    let quality = status_of(&out, "quality");
+    assert!(quality.contains("(1 of 3 sessions)"), "{out}");
+    assert!(status_of(&out, "per_session").contains("ran in"), "{out}");
+    assert_eq!(std::fs::read(&alpha_part).unwrap(), alpha_bytes);
+    assert_eq!(
+        std::fs::metadata(&alpha_part).unwrap().modified().unwrap(),
+        alpha_modified,
+        "alpha's partition is kept, not rewritten"
+    );
+    let csv = sql_csv(&runs, "SELECT session, n FROM per_session ORDER BY session");
+    assert_eq!(csv, "session,n\nalpha,6\nbeta,4\ngamma,5\n");
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(runs.join("manifest.json")).unwrap())
+            .unwrap();
+    let q = &m["stages"]["quality"];
+    assert_eq!(q["tables"]["quality"]["rows"], 15);
+    assert_eq!(q["sessions"]["gamma"]["rows"]["quality"], 5);
+    assert_eq!(
+        m["stages"]["frames"]["sessions"]["gamma"]["key"]
+            .as_str()
+            .unwrap()
+            .len(),
+        64
+    );
+
+    // A recording removed: its partitions go, nothing else is processed.
+    std::fs::remove_file(&beta).unwrap();
+    let out = run();
+    assert!(
+        status_of(&out, "quality").contains("(0 of 2 sessions, 1 removed)"),
+        "{out}"
+    );
+    assert!(!runs.join("quality/session=beta").exists());
+    let csv = sql_csv(&runs, "SELECT count(*) AS n FROM quality");
+    assert_eq!(csv, "n\n11\n");
+
+    // Nothing changed: nothing runs.
+    let out = run();
+    assert!(statuses(&out).iter().all(|(_, ran)| !ran), "{out}");
+}
+
+#[test]
+fn a_run_cut_short_resumes_at_the_first_session_it_did_not_record() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    write_bag(&bags, &small_spec("alpha", 6));
+    write_bag(&bags, &small_spec("beta", 4));
+    let p = pipeline(dir.path(), "", STAGES);
+    let run = || {
+        let o = cli(
+            dir.path(),
+            &["run", p.to_str().unwrap(), "--progress", "quiet"],
+        );
+        assert_eq!(o.code, 0, "{o:?}");
+        o.stdout
+    };
+    run();
+    // As a run killed after recording alpha leaves it: beta's partition not moved in, and not
+    // in the manifest (which is saved after every session).
+    let runs = dir.path().join("run");
+    let path = runs.join("manifest.json");
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let q = m["stages"]["quality"].as_object_mut().unwrap();
+    q["sessions"].as_object_mut().unwrap().remove("beta");
+    q.insert("key".into(), "".into());
+    std::fs::write(&path, serde_json::to_string_pretty(&m).unwrap()).unwrap();
+    std::fs::remove_dir_all(runs.join("quality/session=beta")).unwrap();
+
+    let out = run();
+    assert!(
+        status_of(&out, "quality").contains("(1 of 2 sessions)"),
+        "{out}"
+    );
+    let csv = sql_csv(
+        &runs,
+        "SELECT session, count(*) AS n FROM quality GROUP BY session ORDER BY session",
+    );
+    assert_eq!(csv, "session,n\nalpha,6\nbeta,4\n");
+}
+
+#[test]
+fn growing_a_generated_set_records_only_the_new_sessions() {
+    let dir = tmp();
+    let data = dir.path().join("bags");
+    let generate = |sessions: u32| {
+        format!(
+            "    generate:\n      sessions: {sessions}\n      frames_per_session: 2\n      seed: 3\n      out_dir: \"{}\"\n",
+            data.display()
+        )
+    };
+    let run = |sessions: u32| {
+        let p = pipeline(dir.path(), &generate(sessions), STAGES);
+        let o = cli(
+            dir.path(),
+            &["run", p.to_str().unwrap(), "--progress", "quiet"],
+        );
+        assert_eq!(o.code, 0, "{o:?}");
+        o.stdout
+    };
+    run(2);
+    let first = data.join("session-00.mcap");
+    let modified = std::fs::metadata(&first).unwrap().modified().unwrap();
+    let out = run(3);
+    assert!(data.join("session-02.mcap").is_file());
+    assert_eq!(
+        std::fs::metadata(&first).unwrap().modified().unwrap(),
+        modified,
+        "session-00 is not recorded again"
+    );
+    assert!(
+        status_of(&out, "quality").contains("(1 of 3 sessions)"),
+        "{out}"
+    );
 }
