@@ -618,6 +618,15 @@ impl Kind for DetectConfig {
         Ok(vec![TableDecl::by_session(id, fields())])
     }
 
+    /// The ONNX model's content is in the cache key: replacing the file re-runs the stage.
+    fn hashed_files(&self) -> Vec<(&'static str, &str)> {
+        self.model
+            .as_deref()
+            .map(|m| ("model_blake3", m))
+            .into_iter()
+            .collect()
+    }
+
     fn operator(&self) -> Result<Operator, String> {
         Ok(Operator::Frame(Box::new(self.build()?)))
     }
