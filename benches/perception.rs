@@ -70,6 +70,7 @@ fn perception(c: &mut Criterion) {
     let opts = RunOptions {
         force: true,
         progress: ProgressMode::Quiet,
+        cluster: None,
     };
     let mut g = c.benchmark_group("perception");
     g.throughput(Throughput::Elements(u64::from(FRAMES)));
@@ -92,7 +93,7 @@ fn perception(c: &mut Criterion) {
         let p = pipeline(out.path(), &bags, color);
         g.bench_function(name, |b| {
             b.iter(|| {
-                let s = runner::run(&p, opts).expect("run");
+                let s = runner::run(&p, opts.clone()).expect("run");
                 assert_eq!(s.outcomes.len(), 5);
             })
         });

@@ -54,6 +54,18 @@ enum Command {
         /// lines, or nothing.
         #[arg(long, value_enum, default_value = "auto")]
         progress: ProgressArg,
+        /// Run the frame passes on the Ballista cluster whose scheduler is at df://HOST:PORT
+        /// (started with `reachflow cluster scheduler`): one task per session. Its executors
+        /// must see the recordings and the run directory at the same paths, in the same
+        /// working folder.
+        #[arg(long, value_name = "df://HOST:PORT")]
+        cluster: Option<String>,
+    },
+    /// Start a node of a Ballista cluster (reachflow's own binary, so every node knows the
+    /// pipeline kinds): one scheduler, and executors on the machines that run sessions.
+    Cluster {
+        #[command(subcommand)]
+        node: ClusterNode,
     },
     /// Check pipeline files without reading data: keys, types, kinds, inputs, cycles, columns.
     Validate {
@@ -87,6 +99,10 @@ enum Command {
         /// Write the result to this file instead of stdout.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Run the query on the Ballista cluster whose scheduler is at df://HOST:PORT; its
+        /// executors read the run's files at the same paths.
+        #[arg(long, value_name = "df://HOST:PORT")]
+        cluster: Option<String>,
     },
     /// Export one table of a run as Parquet, CSV or NDJSON files for other tools (pandas,
     /// polars, DuckDB, Spark). The same is possible in SQL: `COPY (SELECT …) TO 'dir/' STORED AS
@@ -171,6 +187,46 @@ enum Command {
 enum Layout {
     Mcap,
     Folders,
+}
+
+/// A node of a Ballista cluster.
+#[derive(Debug, Subcommand)]
+enum ClusterNode {
+    /// The scheduler: takes `reachflow run --cluster` and `reachflow sql --cluster` jobs and
+    /// hands their tasks to executors. Ballista has no authentication: bind it to a private
+    /// address.
+    Scheduler {
+        /// Where it listens.
+        #[arg(long, default_value = "127.0.0.1:50050", value_name = "HOST:PORT")]
+        bind: std::net::SocketAddr,
+        /// Seconds without a heartbeat after which an executor is taken for dead and its tasks
+        /// run on another.
+        #[arg(long, default_value_t = 30, value_name = "SECONDS")]
+        executor_timeout: u64,
+    },
+    /// An executor: runs tasks (a session of a frame pass, a part of a query) for a
+    /// scheduler. Start it in the working folder of the runs it serves, on storage that holds
+    /// their recordings and run directories at the same paths.
+    Executor {
+        /// The scheduler's address.
+        #[arg(long, default_value = "127.0.0.1:50050", value_name = "HOST:PORT")]
+        scheduler: String,
+        /// Where it serves task results to the scheduler and clients.
+        #[arg(long, default_value = "127.0.0.1:50051", value_name = "HOST:PORT")]
+        bind: std::net::SocketAddr,
+        /// Tasks it runs at once (default: one; a session's stages use every core).
+        #[arg(long, default_value_t = 1, value_name = "N")]
+        concurrency: usize,
+        /// Bytes its query memory pool may hold (default: Ballista's).
+        #[arg(long, value_name = "BYTES")]
+        memory_limit: Option<u64>,
+        /// Folder for its scratch files (default: a folder under the system's temp folder).
+        #[arg(long, value_name = "DIR")]
+        work_dir: Option<PathBuf>,
+        /// Seconds between its heartbeats to the scheduler.
+        #[arg(long, default_value_t = 5, value_name = "SECONDS")]
+        heartbeat: u64,
+    },
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -263,7 +319,9 @@ fn dispatch(cli: Cli) -> Result<i32> {
             pipeline,
             force,
             progress,
-        } => cmd_run(&pipeline, force, progress),
+            cluster,
+        } => cmd_run(&pipeline, force, progress, cluster),
+        Command::Cluster { node } => cmd_cluster(node),
         Command::Validate { files } => cmd_validate(&files),
         Command::Stages { kind, json_schema } => cmd_stages(kind.as_deref(), json_schema),
         Command::Report { run } => {
@@ -309,7 +367,9 @@ fn dispatch(cli: Cli) -> Result<i32> {
             query,
             format,
             out,
+            cluster,
         } => cmd_sql(
+            cluster.as_deref(),
             run.as_deref(),
             file.as_deref(),
             query.as_deref(),
@@ -345,8 +405,70 @@ fn dispatch(cli: Cli) -> Result<i32> {
     }
 }
 
-fn cmd_run(pipeline: &Path, force: bool, progress: ProgressArg) -> Result<i32> {
+fn cmd_cluster(node: ClusterNode) -> Result<i32> {
+    use crate::runner::cluster::serve;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")?;
+    match node {
+        ClusterNode::Scheduler {
+            bind,
+            executor_timeout,
+        } => rt.block_on(async {
+            let o = serve::SchedulerOptions {
+                bind,
+                executor_timeout_s: executor_timeout,
+            };
+            let addr = serve::start_scheduler(&o).await.map_err(|e| anyhow!(e))?;
+            println!(
+                "reachflow scheduler listening on {addr}: reachflow run PIPELINE --cluster df://{addr}"
+            );
+            tokio::signal::ctrl_c()
+                .await
+                .context("cannot wait for Ctrl-C")?;
+            Ok(EXIT_OK)
+        }),
+        ClusterNode::Executor {
+            scheduler,
+            bind,
+            concurrency,
+            memory_limit,
+            work_dir,
+            heartbeat,
+        } => {
+            let work_dir = work_dir.unwrap_or_else(|| {
+                std::env::temp_dir().join(format!("reachflow-executor-{}", bind.port()))
+            });
+            let o = serve::ExecutorOptions {
+                scheduler: scheduler.clone(),
+                bind,
+                concurrency,
+                memory_limit,
+                work_dir,
+                heartbeat_s: heartbeat,
+            };
+            println!(
+                "reachflow executor on {bind} for the scheduler at {scheduler} ({concurrency} \
+                 tasks at once, scratch in {})",
+                o.work_dir.display()
+            );
+            rt.block_on(serve::run_executor(&o)).map_err(|e| anyhow!(e))?;
+            Ok(EXIT_OK)
+        }
+    }
+}
+
+fn cmd_run(
+    pipeline: &Path,
+    force: bool,
+    progress: ProgressArg,
+    cluster: Option<String>,
+) -> Result<i32> {
     let p = config::load(pipeline)?;
+    if let Some(c) = &cluster {
+        crate::runner::cluster::scheduler_url(c).map_err(UsageError)?;
+    }
     let mode = match progress {
         ProgressArg::Auto => ProgressMode::Auto,
         ProgressArg::Lines => ProgressMode::Lines,
@@ -357,6 +479,7 @@ fn cmd_run(pipeline: &Path, force: bool, progress: ProgressArg) -> Result<i32> {
         RunOptions {
             force,
             progress: mode,
+            cluster,
         },
     )?;
     let mut out = std::io::stdout().lock();
@@ -739,6 +862,7 @@ fn cmd_export(
 }
 
 fn cmd_sql(
+    cluster: Option<&str>,
     run: Option<&Path>,
     file: Option<&Path>,
     query: Option<&str>,
@@ -758,7 +882,22 @@ fn cmd_sql(
     let manifest = read_manifest(&run_dir)?;
     let rt = crate::sql::runtime()?;
     let (schema, batches) = rt.block_on(async {
-        let ctx = crate::sql::open_run(&run_dir, &manifest).await?;
+        let ctx = match cluster {
+            None => datafusion::prelude::SessionContext::new(),
+            Some(address) => {
+                use ballista::prelude::SessionContextExt;
+                let url = crate::runner::cluster::scheduler_url(address)
+                    .map_err(crate::sql::SqlError::Run)?;
+                datafusion::prelude::SessionContext::remote(&url)
+                    .await
+                    .map_err(|e| {
+                        crate::sql::SqlError::Run(format!(
+                            "cannot reach the cluster at {address}: {e}"
+                        ))
+                    })?
+            }
+        };
+        let ctx = crate::sql::open_run_in(ctx, &run_dir, &manifest).await?;
         crate::sql::collect(&ctx, &sql).await
     })?;
     let bytes = crate::sql::render(&schema, &batches, format)?;

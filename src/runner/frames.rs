@@ -22,7 +22,7 @@ use super::progress::Task;
 use super::sessions::{self, SessionPlan};
 use super::sources::{index_all, read_options_of, report_lost, spec_of};
 use super::{RunError, node_err};
-use crate::config::Node;
+use crate::config::{Node, Pipeline};
 use crate::geometry::SessionCalib;
 use crate::io::frame::{self, Frame, Needs};
 use crate::io::mcap_reader::{self, RawFrame, ReadError, ReadOptions, SessionIndex};
@@ -60,7 +60,19 @@ pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
         .collect();
     let indexes = indexes_of(cx, root, &todo, &opts)?;
     let stale = plan.stale_members(group);
-    let mut running = build_operators(cx, &to_compute(group, &stale), &stale)?;
+    let compute = to_compute(group, &stale);
+    if let Some(url) = cx.opts.cluster.clone() {
+        return run_on_cluster(
+            cx,
+            group,
+            &plan,
+            (&compute, &stale),
+            (&todo, indexes.as_slice()),
+            &url,
+            start,
+        );
+    }
+    let mut running = build_operators(cx.p, &compute, &stale)?;
     let needs = running
         .iter()
         .fold(Needs::default(), |a, r| a.union(r.cfg.needs()));
@@ -121,6 +133,215 @@ pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
     sessions::finish(cx, group, &plan, start.elapsed().as_secs_f64())
 }
 
+/// The pass on a Ballista cluster: one partition per session to process, each run by an
+/// executor ([`run_session`]), which moves the session's partitions into the tables itself;
+/// the sessions are recorded here from what the executors report.
+fn run_on_cluster(
+    cx: &mut Ctx<'_>,
+    group: &[&Node],
+    plan: &SessionPlan<'_>,
+    (compute, stale): (&[&Node], &[&Node]),
+    (todo, indexes): (&BTreeMap<&str, &Vec<&Node>>, &[SessionIndex]),
+    url: &str,
+    start: Instant,
+) -> Result<(), RunError> {
+    let cwd = std::env::current_dir().unwrap_or_default();
+    let pipeline_file = std::fs::canonicalize(&cx.p.file).unwrap_or_else(|_| cx.p.file.clone());
+    let work: Vec<SessionWork> = indexes
+        .iter()
+        .filter_map(|idx| {
+            let here = todo.get(idx.session.as_str())?;
+            Some(SessionWork {
+                pipeline_file: pipeline_file.clone(),
+                cwd: cwd.clone(),
+                compute: compute.iter().map(|n| n.id.clone()).collect(),
+                write: here
+                    .iter()
+                    .filter(|n| stale.iter().any(|s| s.id == n.id))
+                    .map(|n| n.id.clone())
+                    .collect(),
+                session: idx.session.clone(),
+                file: idx.file.clone(),
+            })
+        })
+        .collect();
+    let frames: u64 = indexes
+        .iter()
+        .filter(|i| todo.contains_key(i.session.as_str()))
+        .map(|i| i.frames.len() as u64)
+        .sum();
+    let label: Vec<&str> = stale.iter().map(|n| n.id.as_str()).collect();
+    let task = Task::new(
+        cx.opts.progress,
+        &format!("{} on {url}", label.join("+")),
+        work.len() as u64,
+        "sessions",
+    );
+    let done = super::cluster::run_sessions(url, work).map_err(|what| {
+        node_err(
+            group[0],
+            format!("the cluster at {url} did not finish the pass: {what}"),
+        )
+    })?;
+    let mut lost = Lost::default();
+    for d in done {
+        let written: Vec<(&Node, u64)> = d
+            .written
+            .iter()
+            .filter_map(|(id, rows)| group.iter().find(|n| &n.id == id).map(|n| (*n, *rows)))
+            .collect();
+        if let Some(l) = &d.lost {
+            lost.add(l);
+        }
+        sessions::record_session(cx, group, &d.session, &written, d.lost)?;
+        task.inc(1);
+    }
+    task.finish(&format!(
+        "{frames} frames; {} of {} sessions processed on the cluster, {} unchanged",
+        todo.len(),
+        plan.sessions.len(),
+        plan.sessions.len() - todo.len()
+    ));
+    if lost.any() {
+        if let Some(root) = root_source(cx.p, group[0]) {
+            report_lost(&root.id, &lost);
+        }
+    }
+    sessions::finish(cx, group, plan, start.elapsed().as_secs_f64())
+}
+
+/// One session of a frame pass, as a cluster's executor is given it.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct SessionWork {
+    /// The pipeline file (absolute), loaded again by the executor.
+    pub pipeline_file: PathBuf,
+    /// The working directory of the run, which the pipeline's relative paths are relative to.
+    pub cwd: PathBuf,
+    /// The frame stages to run, in order (the stale ones and the ancestors they read).
+    pub compute: Vec<String>,
+    /// The frame stages whose partitions of the session are written.
+    pub write: Vec<String>,
+    /// The session.
+    pub session: String,
+    /// Its recording.
+    pub file: PathBuf,
+}
+
+/// What an executor made of one session: the partitions it moved into the tables (stage id and
+/// rows, in pass order) and the frames it lost to damage.
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct SessionDone {
+    /// The session.
+    pub session: String,
+    /// Stage id and rows, per written stage.
+    pub written: Vec<(String, u64)>,
+    /// Frames lost (`on_corrupt: recover`).
+    pub lost: Option<Lost>,
+}
+
+/// Run one session of a frame pass where a cluster's executor runs it: load the pipeline, index
+/// the recording, run the stages and move the written partitions into the tables (through
+/// temporary folders and renames: a retried task replaces, never duplicates).
+pub fn run_session(work: &SessionWork) -> Result<SessionDone, RunError> {
+    let here = std::env::current_dir().unwrap_or_default();
+    let same = |a: &std::path::Path, b: &std::path::Path| {
+        std::fs::canonicalize(a).ok() == std::fs::canonicalize(b).ok()
+    };
+    if !same(&here, &work.cwd) {
+        return Err(RunError::Node {
+            role: "stage",
+            id: work.compute.first().cloned().unwrap_or_default(),
+            what: format!(
+                "this executor runs in {}, the run in {}: start executors in the run's working \
+                 folder (the pipeline's paths are relative to it), on shared storage at the same \
+                 path",
+                here.display(),
+                work.cwd.display()
+            ),
+        });
+    }
+    let p = crate::config::load(&work.pipeline_file).map_err(|e| RunError::Node {
+        role: "stage",
+        id: work.compute.first().cloned().unwrap_or_default(),
+        what: format!(
+            "the executor cannot load {}: {e}",
+            work.pipeline_file.display()
+        ),
+    })?;
+    let mut compute: Vec<&Node> = Vec::new();
+    for id in &work.compute {
+        let n = p.node(id).ok_or_else(|| RunError::Node {
+            role: "stage",
+            id: id.clone(),
+            what: format!(
+                "is not in {} as the executor reads it",
+                work.pipeline_file.display()
+            ),
+        })?;
+        compute.push(n);
+    }
+    let first = *compute.first().ok_or_else(|| RunError::Node {
+        role: "stage",
+        id: String::new(),
+        what: "a session was given no stage to run".into(),
+    })?;
+    let no_source = || node_err(first, "has no source upstream");
+    let root = root_source(&p, first).ok_or_else(no_source)?;
+    let opts = read_options_of(&spec_of(root).ok_or_else(no_source)?);
+    let quiet = super::ProgressMode::Quiet;
+    let indexes = index_all(root, std::slice::from_ref(&work.file), &opts, quiet)?;
+    let idx = indexes
+        .iter()
+        .find(|i| i.session == work.session)
+        .ok_or_else(|| {
+            node_err(
+                root,
+                format!(
+                    "{} no longer holds session `{}`",
+                    work.file.display(),
+                    work.session
+                ),
+            )
+        })?;
+    let stale: Vec<&Node> = compute
+        .iter()
+        .copied()
+        .filter(|n| work.write.contains(&n.id))
+        .collect();
+    let mut running = build_operators(&p, &compute, &stale)?;
+    for r in running.iter_mut() {
+        r.write_now = r.writer.is_some();
+    }
+    let needs = running
+        .iter()
+        .fold(Needs::default(), |a, r| a.union(r.cfg.needs()));
+    let task = Task::new(quiet, "", 0, "frames");
+    let spare: Mutex<Vec<Vec<u8>>> = Mutex::new(Vec::new());
+    let pass = SessionPass {
+        root,
+        idx,
+        opts: &opts,
+        needs,
+        spare: &spare,
+        task: &task,
+    };
+    let mut loss = PassLoss::default();
+    pass.stream(&mut running, &mut loss)?;
+    let written = close_session(&mut running, &idx.session)?;
+    Ok(SessionDone {
+        session: idx.session.clone(),
+        written: written
+            .into_iter()
+            .map(|(n, rows)| (n.id.clone(), rows))
+            .collect(),
+        lost: (loss.frames > 0).then(|| Lost {
+            frames: loss.frames,
+            places: loss.places,
+            ..Lost::default()
+        }),
+    })
+}
+
 /// The indexes of the source `root` holding (at least) the sessions of `todo`: the source's own
 /// when it ran in this run, else those of the sessions' recordings, indexed now.
 fn indexes_of(
@@ -149,7 +370,7 @@ fn indexes_of(
 
 /// Build the operators of `compute` (in order), with a table writer for each stale one.
 fn build_operators<'n>(
-    cx: &Ctx<'_>,
+    p: &Pipeline,
     compute: &[&'n Node],
     stale: &[&Node],
 ) -> Result<Vec<Running<'n>>, RunError> {
@@ -163,18 +384,18 @@ fn build_operators<'n>(
             .first()
             .ok_or_else(|| node_err(n, "declares no table"))?;
         let writer = match stale.iter().any(|s| s.id == n.id) {
-            true => Some(
-                TableWriter::partitions(cx.run_dir(), decl).map_err(|source| RunError::Table {
+            true => Some(TableWriter::partitions(&p.run_dir, decl).map_err(|source| {
+                RunError::Table {
                     id: n.id.clone(),
                     source,
-                })?,
-            ),
+                }
+            })?),
             false => None,
         };
-        let (upstream, upstream_ids) = upstream_positions(cx, n, &running)?;
+        let (upstream, upstream_ids) = upstream_positions(p, n, &running)?;
         running.push(Running {
             ctx: StageContext {
-                run_dir: cx.run_dir().to_path_buf(),
+                run_dir: p.run_dir.clone(),
                 id: n.id.clone(),
             },
             node: n,
@@ -190,7 +411,7 @@ fn build_operators<'n>(
 
 /// Where in `running` the frame-stage inputs of `n` are, and their ids.
 fn upstream_positions(
-    cx: &Ctx<'_>,
+    p: &Pipeline,
     n: &Node,
     running: &[Running<'_>],
 ) -> Result<(Vec<usize>, Vec<String>), RunError> {
@@ -202,7 +423,7 @@ fn upstream_positions(
                 upstream.push(i);
                 ids.push(u.clone());
             }
-            None if cx.p.node(u).is_some_and(|m| m.role == Role::Frame) => {
+            None if p.node(u).is_some_and(|m| m.role == Role::Frame) => {
                 return Err(node_err(
                     n,
                     format!(

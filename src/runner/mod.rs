@@ -11,6 +11,7 @@
 //! every node, and a node whose cache key (version and build, config, inputs) is unchanged and
 //! whose tables exist is skipped unless `force` is set.
 
+pub mod cluster;
 mod context;
 mod frames;
 pub mod plan;
@@ -34,12 +35,15 @@ pub use progress::ProgressMode;
 pub use sessions::SessionCounts;
 
 /// How to run.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Default)]
 pub struct RunOptions {
     /// Re-run every node even when its cache key is unchanged.
     pub force: bool,
     /// How to show progress.
     pub progress: ProgressMode,
+    /// Run frame passes on the Ballista cluster whose scheduler is at this `df://HOST:PORT`
+    /// (see [`cluster`]); `None`: in this process.
+    pub cluster: Option<String>,
 }
 
 /// Why a run failed.
@@ -212,8 +216,8 @@ mod tests {
         let p = crate::config::load(&file).expect("the pipeline validates");
         assert!(crate::stages::kind_doc("frame_index").is_some());
         let opts = super::RunOptions {
-            force: false,
             progress: super::ProgressMode::Quiet,
+            ..Default::default()
         };
         let summary = super::run(&p, opts).expect("runs");
         let rows: u64 = summary

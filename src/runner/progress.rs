@@ -10,9 +10,10 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// How progress is shown.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ProgressMode {
     /// Bars when stderr is a terminal, log lines when not.
+    #[default]
     Auto,
     /// Log lines only.
     Lines,

@@ -67,7 +67,16 @@ pub fn runtime() -> Result<tokio::runtime::Runtime, SqlError> {
 
 /// Register the tables of a run (as its manifest lists them) in a new session.
 pub async fn open_run(run_dir: &Path, manifest: &Manifest) -> Result<SessionContext, SqlError> {
-    let ctx = SessionContext::new();
+    open_run_in(SessionContext::new(), run_dir, manifest).await
+}
+
+/// Register the tables of a run in `ctx` (a local session, or one whose queries run on a
+/// Ballista cluster, whose executors then read the tables' files at the same paths).
+pub async fn open_run_in(
+    ctx: SessionContext,
+    run_dir: &Path,
+    manifest: &Manifest,
+) -> Result<SessionContext, SqlError> {
     for (name, t) in manifest.tables() {
         // One missing table should not make the others unqueryable.
         if let Err(e) = register(&ctx, run_dir, name, t).await {

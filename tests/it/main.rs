@@ -1,6 +1,7 @@
 //! reachflow's integration tests: one binary, helpers in `common`.
 
 mod arm;
+mod cluster;
 mod common;
 mod config;
 mod folders;

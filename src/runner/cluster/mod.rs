@@ -1,0 +1,304 @@
+//! The frame pass on an Apache DataFusion Ballista cluster.
+//!
+//! `reachflow run PIPELINE --cluster df://HOST:PORT` turns each frame pass into one physical
+//! plan, [`SessionsExec`], with one partition per session to process, and submits it to the
+//! cluster's scheduler. Each partition runs on an executor: it loads the pipeline, runs the pass's
+//! frame stages over its session ([`super::frames::run_session`]) and moves the session's
+//! `session=<s>` partitions into the run's tables itself (a temporary folder and a rename, so a
+//! task Ballista retries replaces what an earlier attempt wrote, never adds to it). It returns one
+//! small row per written table; the run that submitted the plan records the sessions in the
+//! manifest from those rows. [`ReachCodec`] carries the plan to the scheduler and executors, which
+//! are reachflow's own binary (`reachflow cluster scheduler`, `reachflow cluster executor`,
+//! [`serve`]), so the codec and every kind are on every node.
+//!
+//! Executors read the recordings and write the run directory at the paths the submitting run
+//! sees, in its working folder: one machine, or storage shared at the same paths (NFS). Table
+//! stages and experiments run in the submitting process.
+
+mod codec;
+mod exec;
+pub mod serve;
+
+use std::sync::Arc;
+
+use ballista_core::extension::SessionConfigExt;
+use datafusion::arrow::array::{Array, AsArray};
+use datafusion::prelude::SessionConfig;
+
+pub use codec::ReachCodec;
+pub use exec::SessionsExec;
+
+use super::frames::{SessionDone, SessionWork};
+
+/// `http://HOST:PORT` from a `df://HOST:PORT` (or `http://`, or bare `HOST:PORT`) address.
+pub fn scheduler_url(address: &str) -> Result<String, String> {
+    let rest = address
+        .strip_prefix("df://")
+        .or_else(|| address.strip_prefix("http://"))
+        .unwrap_or(address);
+    let (host, port) = rest.rsplit_once(':').ok_or_else(|| {
+        format!(
+            "`{address}` is not a scheduler address: give df://HOST:PORT, e.g. df://127.0.0.1:50050"
+        )
+    })?;
+    let port: u16 = port
+        .trim_end_matches('/')
+        .parse()
+        .map_err(|_| format!("`{address}`: the port `{port}` is not a number from 1 to 65535"))?;
+    if host.is_empty() || port == 0 {
+        return Err(format!(
+            "`{address}` is not a scheduler address: give df://HOST:PORT, e.g. df://127.0.0.1:50050"
+        ));
+    }
+    Ok(format!("http://{host}:{port}"))
+}
+
+/// How many times the sessions still missing a result are submitted.
+const ATTEMPTS: usize = 3;
+
+/// Run `work` (one session each) on the cluster at `address` and return what the executors
+/// made of each session, in `work`'s order.
+///
+/// Ballista retries a task whose executor died while running it. A result that was lost after
+/// its task finished (its executor died before the result was fetched) fails the job's stream:
+/// the sessions without a result are then submitted again (their partitions are replaced, not
+/// added to), up to [`ATTEMPTS`] times in all.
+pub fn run_sessions(address: &str, work: Vec<SessionWork>) -> Result<Vec<SessionDone>, String> {
+    if work.is_empty() {
+        return Ok(Vec::new());
+    }
+    let url = scheduler_url(address)?;
+    let order: Vec<String> = work.iter().map(|w| w.session.clone()).collect();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("cannot start the async runtime: {e}"))?;
+    let mut done: Vec<SessionDone> = Vec::new();
+    let mut remaining = work;
+    for attempt in 1..=ATTEMPTS {
+        let (batches, failure) = rt.block_on(submit(url.clone(), remaining.clone()));
+        for b in batches {
+            done.extend(decode(&b)?);
+        }
+        remaining.retain(|w| !done.iter().any(|d| d.session == w.session));
+        match failure {
+            None if remaining.is_empty() => break,
+            None => {
+                return Err(format!(
+                    "the cluster gave no result for {} sessions",
+                    remaining.len()
+                ));
+            }
+            Some(e) if remaining.is_empty() => {
+                eprintln!("warning: the cluster's job ended with an error after every result: {e}");
+                break;
+            }
+            Some(e) if attempt == ATTEMPTS => return Err(e),
+            Some(e) => eprintln!(
+                "warning: the cluster lost the results of {} sessions ({e}); submitting them again",
+                remaining.len()
+            ),
+        }
+    }
+    done.sort_by_key(|d| order.iter().position(|s| *s == d.session));
+    Ok(done)
+}
+
+/// The sessions a batch of [`SessionsExec`] reports.
+fn decode(b: &datafusion::arrow::array::RecordBatch) -> Result<Vec<SessionDone>, String> {
+    let json = b
+        .column_by_name(exec::DONE_COLUMN)
+        .and_then(|c| c.as_string_opt::<i32>().cloned())
+        .ok_or("the cluster answered with a batch that is not reachflow's")?;
+    (0..json.len())
+        .map(|i| {
+            serde_json::from_str(json.value(i))
+                .map_err(|e| format!("the cluster answered with an unreadable row: {e}"))
+        })
+        .collect()
+}
+
+/// Submit `work` and read its results until the stream ends or fails: the batches read, and
+/// the failure if there was one.
+async fn submit(
+    url: String,
+    work: Vec<SessionWork>,
+) -> (Vec<datafusion::arrow::array::RecordBatch>, Option<String>) {
+    use futures::StreamExt;
+    let codec = Arc::new(ReachCodec::default());
+    let config = SessionConfig::new_with_ballista()
+        .with_ballista_physical_extension_codec(codec.clone())
+        .with_ballista_job_name("reachflow frame pass")
+        // One session per task: a long session does not hold back the others.
+        .set_usize("ballista.scheduler.max_partitions_per_task", 1);
+    let plan = Arc::new(SessionsExec::new(work));
+    let stream = ballista_core::execution_plans::execute_physical_plan::<
+        datafusion_proto::protobuf::PhysicalPlanNode,
+    >(
+        url.clone(),
+        &config.ballista_config(),
+        plan,
+        codec.as_ref(),
+        uuid_like(),
+        config,
+    )
+    .await;
+    let mut stream = match stream {
+        Ok(s) => s,
+        Err(e) => {
+            return (
+                Vec::new(),
+                Some(format!(
+                    "{e} (is a scheduler running at {url}, with executors?)"
+                )),
+            );
+        }
+    };
+    let mut batches = Vec::new();
+    while let Some(b) = stream.next().await {
+        match b {
+            Ok(b) => batches.push(b),
+            Err(e) => return (batches, Some(e.to_string())),
+        }
+    }
+    (batches, None)
+}
+
+/// A session id for the job, unique enough: the process and the time.
+fn uuid_like() -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    format!("reachflow-{}-{nanos}", std::process::id())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_scheduler_address_is_df_host_port() {
+        assert_eq!(
+            scheduler_url("df://127.0.0.1:50050").unwrap(),
+            "http://127.0.0.1:50050"
+        );
+        assert_eq!(scheduler_url("node7:6000").unwrap(), "http://node7:6000");
+        let e = scheduler_url("df://node7").unwrap_err();
+        assert!(e.contains("df://HOST:PORT"), "{e}");
+        let e = scheduler_url("df://node7:http").unwrap_err();
+        assert!(e.contains("not a number"), "{e}");
+    }
+}
+
+#[cfg(test)]
+mod cluster_tests {
+    //! The frame pass on a cluster started in this process (a scheduler and two executors on
+    //! 127.0.0.1, free ports) against the same pipeline run locally.
+
+    use super::serve::{ExecutorOptions, SchedulerOptions, start_scheduler};
+    use crate::runner::{ProgressMode, RunOptions};
+    use crate::sim::{SceneKind, SessionSpec, write_session};
+
+    fn free_port() -> Option<u16> {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").ok()?;
+        Some(l.local_addr().ok()?.port())
+    }
+
+    /// Every table of a run as sorted CSV, by name.
+    fn tables(run: &std::path::Path) -> Vec<(String, String)> {
+        let m = crate::store::manifest::Manifest::read(run)
+            .expect("manifest")
+            .expect("a run");
+        let rt = crate::sql::runtime().expect("runtime");
+        let mut out = Vec::new();
+        for (name, t) in m.tables() {
+            let order: Vec<String> = (1..=t.schema.len()).map(|i| i.to_string()).collect();
+            let q = format!("SELECT * FROM {name} ORDER BY {}", order.join(", "));
+            let (schema, batches) = rt
+                .block_on(async {
+                    let ctx = crate::sql::open_run(run, &m).await?;
+                    crate::sql::collect(&ctx, &q).await
+                })
+                .expect("query");
+            let csv = crate::sql::render(&schema, &batches, crate::sql::Format::Csv).expect("csv");
+            out.push((name.to_string(), String::from_utf8_lossy(&csv).into_owned()));
+        }
+        out
+    }
+
+    #[test]
+    fn a_pass_on_an_in_process_cluster_writes_the_tables_a_local_run_writes() {
+        let Some(ports) = (0..2).map(|_| free_port()).collect::<Option<Vec<u16>>>() else {
+            eprintln!("skipped: cannot bind a port on 127.0.0.1");
+            return;
+        };
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .build()
+            .expect("runtime");
+        let scheduler = rt.block_on(start_scheduler(&SchedulerOptions {
+            bind: "127.0.0.1:0".parse().expect("address"),
+            executor_timeout_s: 30,
+        }));
+        let Ok(scheduler) = scheduler else {
+            eprintln!("skipped: cannot start a scheduler on 127.0.0.1: {scheduler:?}");
+            return;
+        };
+        let dir = tempfile::tempdir().expect("temp dir");
+        for (i, port) in ports.iter().enumerate() {
+            let o = ExecutorOptions {
+                scheduler: scheduler.to_string(),
+                bind: format!("127.0.0.1:{port}").parse().expect("address"),
+                concurrency: 1,
+                memory_limit: None,
+                work_dir: dir.path().join(format!("executor-{i}")),
+                heartbeat_s: 1,
+            };
+            rt.spawn(async move { super::serve::run_executor(&o).await });
+        }
+        let bags = dir.path().join("bags");
+        std::fs::create_dir_all(&bags).expect("bags dir");
+        for (s, name) in ["s1", "s2", "s3"].iter().enumerate() {
+            let mut spec = SessionSpec::kinect(name, 4 + s as u32, 11);
+            spec.rgb_size = (64, 48);
+            spec.depth_size = (32, 24);
+            spec.scene = SceneKind::Pattern;
+            write_session(&bags.join(format!("{name}.mcap")), &spec, &|_| {}).expect("session");
+        }
+        let pipeline = |run: &str| {
+            let file = dir.path().join(format!("{run}.yaml"));
+            let text = format!(
+                "name: t\nrun_dir: {}\nsources:\n  - {{id: frames, kind: mcap, paths: [\"{}/*.mcap\"]}}\n\
+                 stages:\n  - {{id: quality, kind: frame_quality, inputs: [frames]}}\n  \
+                 - {{id: numbered, kind: frame_index, inputs: [frames], offset: 7}}\n",
+                dir.path().join(run).display(),
+                bags.display()
+            );
+            std::fs::write(&file, text).expect("pipeline file");
+            crate::config::load(&file).expect("the pipeline validates")
+        };
+        let local = crate::runner::run(
+            &pipeline("local"),
+            RunOptions {
+                progress: ProgressMode::Quiet,
+                ..Default::default()
+            },
+        )
+        .expect("local run");
+        let on_cluster = crate::runner::run(
+            &pipeline("cluster"),
+            RunOptions {
+                progress: ProgressMode::Quiet,
+                cluster: Some(format!("df://{scheduler}")),
+                ..Default::default()
+            },
+        )
+        .expect("cluster run");
+        assert_eq!(local.outcomes.len(), on_cluster.outcomes.len());
+        let a = tables(&dir.path().join("local"));
+        let b = tables(&dir.path().join("cluster"));
+        assert_eq!(a.len(), 5, "{a:?}");
+        assert_eq!(a, b);
+    }
+}

@@ -1,0 +1,104 @@
+//! A Ballista scheduler and executors inside reachflow's binary, with [`ReachCodec`] installed:
+//! `reachflow cluster scheduler` and `reachflow cluster executor`.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use ballista_core::config::TaskSchedulingPolicy;
+use ballista_executor::executor_process::{ExecutorProcessConfig, start_executor_process};
+use ballista_scheduler::cluster::BallistaCluster;
+use ballista_scheduler::config::SchedulerConfig;
+use ballista_scheduler::scheduler_process::{create_scheduler, start_grpc_service_with_listener};
+use datafusion_proto::protobuf::{LogicalPlanNode, PhysicalPlanNode};
+
+use super::ReachCodec;
+
+/// How a scheduler runs.
+#[derive(Debug, Clone)]
+pub struct SchedulerOptions {
+    /// Where it listens (port 0: any free port).
+    pub bind: SocketAddr,
+    /// Seconds without a heartbeat after which an executor is taken for dead and its tasks are
+    /// run elsewhere.
+    pub executor_timeout_s: u64,
+}
+
+/// How an executor runs.
+#[derive(Debug, Clone)]
+pub struct ExecutorOptions {
+    /// The scheduler's address (`HOST:PORT`).
+    pub scheduler: String,
+    /// Where it serves its results (Arrow Flight).
+    pub bind: SocketAddr,
+    /// Tasks (sessions) it runs at once.
+    pub concurrency: usize,
+    /// Bytes its DataFusion memory pool may hold (`None`: Ballista's default).
+    pub memory_limit: Option<u64>,
+    /// Folder for its scratch files.
+    pub work_dir: std::path::PathBuf,
+    /// Seconds between its heartbeats.
+    pub heartbeat_s: u64,
+}
+
+/// Start a scheduler on the current tokio runtime; returns the address it listens on once it
+/// does. It serves until the process ends.
+pub async fn start_scheduler(o: &SchedulerOptions) -> Result<SocketAddr, String> {
+    let listener = tokio::net::TcpListener::bind(o.bind)
+        .await
+        .map_err(|e| format!("cannot listen on {}: {e}", o.bind))?;
+    let addr = listener.local_addr().map_err(|e| e.to_string())?;
+    let config = SchedulerConfig {
+        bind_host: addr.ip().to_string(),
+        bind_port: addr.port(),
+        external_host: addr.ip().to_string(),
+        scheduling_policy: TaskSchedulingPolicy::PullStaged,
+        executor_timeout_seconds: o.executor_timeout_s.max(1),
+        expire_dead_executor_interval_seconds: (o.executor_timeout_s / 3).clamp(1, 15),
+        no_executors_grace_period_seconds: o.executor_timeout_s.max(1),
+        override_physical_codec: Some(Arc::new(ReachCodec::default())),
+        ..SchedulerConfig::default()
+    };
+    let cluster = BallistaCluster::new_from_config(&config)
+        .await
+        .map_err(|e| format!("cannot set up the scheduler: {e}"))?;
+    let scheduler =
+        create_scheduler::<LogicalPlanNode, PhysicalPlanNode>(cluster, Arc::new(config))
+            .await
+            .map_err(|e| format!("cannot start the scheduler: {e}"))?;
+    tokio::spawn(async move {
+        if let Err(e) = start_grpc_service_with_listener(listener, scheduler).await {
+            eprintln!("error: the scheduler stopped: {e}");
+        }
+    });
+    Ok(addr)
+}
+
+/// Run an executor on the current tokio runtime until the process is stopped (Ctrl-C or
+/// SIGTERM: it then tells the scheduler it leaves).
+pub async fn run_executor(o: &ExecutorOptions) -> Result<(), String> {
+    let (host, port) = o
+        .scheduler
+        .rsplit_once(':')
+        .and_then(|(h, p)| Some((h.to_string(), p.parse::<u16>().ok()?)))
+        .ok_or_else(|| format!("`{}` is not HOST:PORT", o.scheduler))?;
+    std::fs::create_dir_all(&o.work_dir)
+        .map_err(|e| format!("cannot create {}: {e}", o.work_dir.display()))?;
+    let config = ExecutorProcessConfig {
+        bind_host: o.bind.ip().to_string(),
+        external_host: Some(o.bind.ip().to_string()),
+        port: o.bind.port(),
+        scheduler_host: host,
+        scheduler_port: port,
+        scheduler_connect_timeout_seconds: 30,
+        vcores: o.concurrency.max(1),
+        task_scheduling_policy: TaskSchedulingPolicy::PullStaged,
+        work_dir: Some(o.work_dir.display().to_string()),
+        executor_heartbeat_interval_seconds: o.heartbeat_s.max(1),
+        memory_pool_size: o.memory_limit,
+        override_physical_codec: Some(Arc::new(ReachCodec::default())),
+        ..ExecutorProcessConfig::default()
+    };
+    start_executor_process(Arc::new(config))
+        .await
+        .map_err(|e| format!("the executor stopped: {e}"))
+}

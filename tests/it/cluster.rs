@@ -1,0 +1,248 @@
+//! A Ballista cluster of reachflow processes on 127.0.0.1 (free ports): a scheduler and two
+//! executors run quickstart's frame stages; every table equals a local run's, also when an
+//! executor is killed in the middle of the pass.
+
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use crate::common::{cli, tmp};
+
+/// A child process killed when the test ends, however it ends.
+struct Node(Child);
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> Option<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").ok()?;
+    Some(l.local_addr().ok()?.port())
+}
+
+fn spawn(cwd: &Path, args: &[&str], log: &Path) -> Node {
+    let err = std::fs::File::create(log).expect("log file");
+    Node(
+        Command::new(env!("CARGO_BIN_EXE_reachflow"))
+            .args(args)
+            .current_dir(cwd)
+            .stdout(Stdio::null())
+            .stderr(err)
+            .spawn()
+            .expect("start reachflow"),
+    )
+}
+
+fn listening(port: u16, within: Duration) -> bool {
+    let start = Instant::now();
+    while start.elapsed() < within {
+        if std::net::TcpStream::connect(("127.0.0.1", port)).is_ok() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    false
+}
+
+/// quickstart.yaml's sources and frame stages (its table stages and experiments left out: they
+/// run in the submitting process either way), with a small generated set and `run_dir`.
+fn quickstart_frames(dir: &Path, run: &str) -> std::path::PathBuf {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/quickstart.yaml"),
+    )
+    .expect("quickstart.yaml");
+    let drop = [
+        "envelope",
+        "session_summary",
+        "al",
+        "filter_eval",
+        "al_corridor",
+        "filter_eval_corridor",
+    ];
+    let mut out = String::new();
+    let mut skipping = false;
+    for line in text.lines() {
+        if let Some(id) = line.strip_prefix("  - id: ") {
+            skipping = drop.contains(&id.trim());
+        } else if !line.starts_with(' ') {
+            skipping = line.starts_with("report:");
+        }
+        if !skipping {
+            out.push_str(line);
+            out.push('\n');
+        }
+    }
+    let out = out
+        .replace("runs/quickstart", &dir.join(run).display().to_string())
+        .replace("data/quickstart", &dir.join("data").display().to_string())
+        .replace("sessions: 2", "sessions: 4")
+        .replace("frames_per_session: 60", "frames_per_session: 8");
+    let file = dir.join(format!("{run}.yaml"));
+    std::fs::write(&file, out).expect("pipeline file");
+    file
+}
+
+/// Every table of a run as CSV sorted row by row, timing columns left out and the run's own
+/// folder written as `RUN`.
+fn tables(dir: &Path, run: &str) -> Vec<(String, String)> {
+    let run_dir = dir.join(run);
+    let m: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run_dir.join("manifest.json")).expect("manifest"),
+    )
+    .expect("manifest json");
+    let mut out = Vec::new();
+    for stage in m["stages"].as_object().expect("stages").values() {
+        for (name, t) in stage["tables"].as_object().expect("tables") {
+            let cols: Vec<String> = t["schema"]
+                .as_array()
+                .expect("schema")
+                .iter()
+                .filter_map(|c| c["name"].as_str())
+                .filter(|c| *c != "oracle_ns")
+                .map(|c| format!("\"{c}\""))
+                .collect();
+            let order: Vec<String> = (1..=cols.len()).map(|i| i.to_string()).collect();
+            let q = format!(
+                "SELECT {} FROM {name} ORDER BY {}",
+                cols.join(", "),
+                order.join(", ")
+            );
+            let o = cli(
+                dir,
+                &[
+                    "sql",
+                    "--run",
+                    run_dir.to_str().unwrap(),
+                    "--format",
+                    "csv",
+                    &q,
+                ],
+            );
+            assert_eq!(o.code, 0, "{name}: {o:?}");
+            let csv = o.stdout.replace(&run_dir.display().to_string(), "RUN");
+            out.push((name.clone(), csv));
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn quickstart_frames_on_a_two_executor_cluster_equal_a_local_run_even_when_an_executor_dies() {
+    let Some([sched, e1, e2]) = (0..3)
+        .map(|_| free_port())
+        .collect::<Option<Vec<u16>>>()
+        .and_then(|v| <[u16; 3]>::try_from(v).ok())
+    else {
+        eprintln!("skipped: cannot bind a port on 127.0.0.1");
+        return;
+    };
+    let dir = tmp();
+    let d = dir.path();
+    let sched_addr = format!("127.0.0.1:{sched}");
+    let _scheduler = spawn(
+        d,
+        &[
+            "cluster",
+            "scheduler",
+            "--bind",
+            &sched_addr,
+            "--executor-timeout",
+            "3",
+        ],
+        &d.join("scheduler.log"),
+    );
+    assert!(
+        listening(sched, Duration::from_secs(30)),
+        "the scheduler did not listen: {}",
+        std::fs::read_to_string(d.join("scheduler.log")).unwrap_or_default()
+    );
+    let executor = |port: u16, name: &str| {
+        let bind = format!("127.0.0.1:{port}");
+        let work = d.join(format!("{name}-work"));
+        let args = [
+            "cluster",
+            "executor",
+            "--scheduler",
+            &sched_addr,
+            "--bind",
+            &bind,
+            "--heartbeat",
+            "1",
+            "--work-dir",
+            work.to_str().unwrap(),
+        ];
+        spawn(d, &args, &d.join(format!("{name}.log")))
+    };
+    let mut first = executor(e1, "executor-1");
+    let _second = executor(e2, "executor-2");
+    assert!(
+        listening(e1, Duration::from_secs(30)),
+        "executor 1 did not listen"
+    );
+    assert!(
+        listening(e2, Duration::from_secs(30)),
+        "executor 2 did not listen"
+    );
+
+    let local = quickstart_frames(d, "local");
+    let o = cli(d, &["run", local.to_str().unwrap(), "--progress", "quiet"]);
+    assert_eq!(o.code, 0, "{o:?}");
+    let want = tables(d, "local");
+    assert!(want.len() >= 15, "{want:?}");
+
+    let cluster_url = format!("df://{sched_addr}");
+    let on_cluster = quickstart_frames(d, "cluster");
+    let args = [
+        "run",
+        on_cluster.to_str().unwrap(),
+        "--progress",
+        "lines",
+        "--cluster",
+        &cluster_url,
+    ];
+    let o = cli(d, &args);
+    assert_eq!(o.code, 0, "{o:?}");
+    assert!(o.stderr.contains("on the cluster"), "{}", o.stderr);
+    assert_eq!(
+        tables(d, "cluster"),
+        want,
+        "the cluster's tables are the local run's"
+    );
+
+    // Again, every session, with executor 1 killed as soon as the pass has started: its task
+    // runs again on executor 2 and nothing is written twice or lost.
+    let mut args = args.to_vec();
+    args.push("--force");
+    let mut run = Command::new(env!("CARGO_BIN_EXE_reachflow"))
+        .args(&args)
+        .current_dir(d)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start the run");
+    let started = Instant::now();
+    let work1 = d.join("executor-1-work");
+    while started.elapsed() < Duration::from_secs(60)
+        && !std::fs::read_dir(d.join("cluster/.tmp")).is_ok_and(|mut e| e.next().is_some())
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = first.0.kill();
+    let _ = first.0.wait();
+    let _ = work1;
+    let o = run.wait_with_output().expect("the run ends");
+    assert!(
+        o.status.success(),
+        "the run with a killed executor failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(
+        tables(d, "cluster"),
+        want,
+        "equal tables after an executor died"
+    );
+}
