@@ -199,9 +199,10 @@ enum ClusterNode {
         /// Where it listens.
         #[arg(long, default_value = "127.0.0.1:50050", value_name = "HOST:PORT")]
         bind: std::net::SocketAddr,
-        /// Seconds without a heartbeat after which an executor is taken for dead and its tasks
-        /// run on another.
-        #[arg(long, default_value_t = 30, value_name = "SECONDS")]
+        /// Seconds without word from an executor after which it is taken for dead and its
+        /// tasks run on another. A busy executor is heard from between its tasks, so keep this
+        /// above the longest session's time on one executor.
+        #[arg(long, default_value_t = 180, value_name = "SECONDS")]
         executor_timeout: u64,
     },
     /// An executor: runs tasks (a session of a frame pass, a part of a query) for a

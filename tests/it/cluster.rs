@@ -68,7 +68,7 @@ fn quickstart_frames(dir: &Path, run: &str) -> std::path::PathBuf {
         if let Some(id) = line.strip_prefix("  - id: ") {
             skipping = drop.contains(&id.trim());
         } else if !line.starts_with(' ') {
-            skipping = line.starts_with("report:");
+            skipping = line.starts_with("report:") || line.starts_with("experiments:");
         }
         if !skipping {
             out.push_str(line);
@@ -142,16 +142,19 @@ fn quickstart_frames_on_a_two_executor_cluster_equal_a_local_run_even_when_an_ex
     };
     let dir = tmp();
     let d = dir.path();
+    // Every process works in the repository (the pipeline's default arm, data/arms/, is
+    // relative to it); the pipelines, recordings and runs are in the temp folder.
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR"));
     let sched_addr = format!("127.0.0.1:{sched}");
     let _scheduler = spawn(
-        d,
+        repo,
         &[
             "cluster",
             "scheduler",
             "--bind",
             &sched_addr,
             "--executor-timeout",
-            "3",
+            "15",
         ],
         &d.join("scheduler.log"),
     );
@@ -175,7 +178,7 @@ fn quickstart_frames_on_a_two_executor_cluster_equal_a_local_run_even_when_an_ex
             "--work-dir",
             work.to_str().unwrap(),
         ];
-        spawn(d, &args, &d.join(format!("{name}.log")))
+        spawn(repo, &args, &d.join(format!("{name}.log")))
     };
     let mut first = executor(e1, "executor-1");
     let _second = executor(e2, "executor-2");
@@ -189,7 +192,10 @@ fn quickstart_frames_on_a_two_executor_cluster_equal_a_local_run_even_when_an_ex
     );
 
     let local = quickstart_frames(d, "local");
-    let o = cli(d, &["run", local.to_str().unwrap(), "--progress", "quiet"]);
+    let o = cli(
+        repo,
+        &["run", local.to_str().unwrap(), "--progress", "quiet"],
+    );
     assert_eq!(o.code, 0, "{o:?}");
     let want = tables(d, "local");
     assert!(want.len() >= 15, "{want:?}");
@@ -204,7 +210,7 @@ fn quickstart_frames_on_a_two_executor_cluster_equal_a_local_run_even_when_an_ex
         "--cluster",
         &cluster_url,
     ];
-    let o = cli(d, &args);
+    let o = cli(repo, &args);
     assert_eq!(o.code, 0, "{o:?}");
     assert!(o.stderr.contains("on the cluster"), "{}", o.stderr);
     assert_eq!(
@@ -219,21 +225,27 @@ fn quickstart_frames_on_a_two_executor_cluster_equal_a_local_run_even_when_an_ex
     args.push("--force");
     let mut run = Command::new(env!("CARGO_BIN_EXE_reachflow"))
         .args(&args)
-        .current_dir(d)
+        .current_dir(repo)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .expect("start the run");
+    // Killed once it is writing a session (its temporary folders carry its pid).
     let started = Instant::now();
-    let work1 = d.join("executor-1-work");
-    while started.elapsed() < Duration::from_secs(60)
-        && !std::fs::read_dir(d.join("cluster/.tmp")).is_ok_and(|mut e| e.next().is_some())
-    {
-        std::thread::sleep(Duration::from_millis(20));
+    let pid = format!("-{}-", first.0.id());
+    let busy = || {
+        std::fs::read_dir(d.join("cluster/.tmp")).is_ok_and(|entries| {
+            entries
+                .flatten()
+                .any(|e| e.file_name().to_string_lossy().contains(&pid))
+        })
+    };
+    while started.elapsed() < Duration::from_secs(60) && !busy() {
+        std::thread::sleep(Duration::from_millis(10));
     }
+    let was_busy = busy();
     let _ = first.0.kill();
     let _ = first.0.wait();
-    let _ = work1;
     let o = run.wait_with_output().expect("the run ends");
     assert!(
         o.status.success(),

@@ -18,8 +18,9 @@ use super::ReachCodec;
 pub struct SchedulerOptions {
     /// Where it listens (port 0: any free port).
     pub bind: SocketAddr,
-    /// Seconds without a heartbeat after which an executor is taken for dead and its tasks are
-    /// run elsewhere.
+    /// Seconds without word from an executor after which it is taken for dead and its tasks are
+    /// run elsewhere. An executor whose task slots are all busy does not poll, so this must be
+    /// longer than the longest task (a session's pass on one executor).
     pub executor_timeout_s: u64,
 }
 
