@@ -202,10 +202,10 @@ fn run_on_cluster(
         plan.sessions.len(),
         plan.sessions.len() - todo.len()
     ));
-    if lost.any() {
-        if let Some(root) = root_source(cx.p, group[0]) {
-            report_lost(&root.id, &lost);
-        }
+    if lost.any()
+        && let Some(root) = root_source(cx.p, group[0])
+    {
+        report_lost(&root.id, &lost);
     }
     sessions::finish(cx, group, plan, start.elapsed().as_secs_f64())
 }

@@ -223,7 +223,7 @@ fn quickstart_frames_on_a_two_executor_cluster_equal_a_local_run_even_when_an_ex
     // runs again on executor 2 and nothing is written twice or lost.
     let mut args = args.to_vec();
     args.push("--force");
-    let mut run = Command::new(env!("CARGO_BIN_EXE_reachflow"))
+    let run = Command::new(env!("CARGO_BIN_EXE_reachflow"))
         .args(&args)
         .current_dir(repo)
         .stdout(Stdio::piped())
@@ -251,6 +251,11 @@ fn quickstart_frames_on_a_two_executor_cluster_equal_a_local_run_even_when_an_ex
         o.status.success(),
         "the run with a killed executor failed: {}",
         String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(was_busy, "executor 1 was killed while writing a session");
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("on the cluster"),
+        "the pass ran on the cluster"
     );
     assert_eq!(
         tables(d, "cluster"),
