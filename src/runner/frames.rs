@@ -100,14 +100,7 @@ pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
             spare: &spare,
             task: &task,
         };
-        let mut loss = PassLoss::default();
-        pass.stream(&mut running, &mut loss)?;
-        let written = close_session(&mut running, &idx.session)?;
-        let session_lost = (loss.frames > 0).then(|| Lost {
-            frames: loss.frames,
-            places: loss.places,
-            ..Lost::default()
-        });
+        let (written, session_lost) = pass.run(&mut running)?;
         if let Some(l) = &session_lost {
             lost.add(l);
         }
@@ -325,20 +318,14 @@ pub fn run_session(work: &SessionWork) -> Result<SessionDone, RunError> {
         spare: &spare,
         task: &task,
     };
-    let mut loss = PassLoss::default();
-    pass.stream(&mut running, &mut loss)?;
-    let written = close_session(&mut running, &idx.session)?;
+    let (written, lost) = pass.run(&mut running)?;
     Ok(SessionDone {
         session: idx.session.clone(),
         written: written
             .into_iter()
             .map(|(n, rows)| (n.id.clone(), rows))
             .collect(),
-        lost: (loss.frames > 0).then(|| Lost {
-            frames: loss.frames,
-            places: loss.places,
-            ..Lost::default()
-        }),
+        lost,
     })
 }
 
@@ -448,7 +435,27 @@ struct SessionPass<'a> {
     task: &'a Task,
 }
 
+/// The stages whose partitions of a session were written, with their rows, in pass order.
+type Written<'n> = Vec<(&'n Node, u64)>;
+
 impl SessionPass<'_> {
+    /// Stream the session through `running` and move the written partitions into their
+    /// tables: each written stage with its rows, and the frames lost to damage.
+    fn run<'n>(
+        &self,
+        running: &mut [Running<'n>],
+    ) -> Result<(Written<'n>, Option<Lost>), RunError> {
+        let mut loss = PassLoss::default();
+        self.stream(running, &mut loss)?;
+        let written = close_session(running, &self.idx.session)?;
+        let lost = (loss.frames > 0).then(|| Lost {
+            frames: loss.frames,
+            places: loss.places,
+            ..Lost::default()
+        });
+        Ok((written, lost))
+    }
+
     /// Stream the session's frames through `running`. Reading and decoding run on a thread of
     /// their own, one partition ahead of the stages: the MCAP walk and its chunk decompression
     /// are serial, and on the main thread they left the cores idle for an eighth of the pass.
@@ -524,10 +531,7 @@ impl SessionPass<'_> {
 
 /// The session is complete: move the partitions written for it into their tables (which also
 /// frees their buffered row groups), and return each written member with its rows.
-fn close_session<'n>(
-    running: &mut [Running<'n>],
-    session: &str,
-) -> Result<Vec<(&'n Node, u64)>, RunError> {
+fn close_session<'n>(running: &mut [Running<'n>], session: &str) -> Result<Written<'n>, RunError> {
     let mut written = Vec::new();
     for r in running.iter_mut().filter(|r| r.write_now) {
         if let Some(w) = r.writer.as_mut() {

@@ -444,22 +444,29 @@ fn status_of<'a>(stdout: &'a str, id: &str) -> &'a str {
         .unwrap_or("")
 }
 
+/// Sessions alpha (6 frames) and beta (4) in `dir/bags`, STAGES over them, and the recording of
+/// beta.
+fn alpha_and_beta(dir: &std::path::Path) -> (std::path::PathBuf, std::path::PathBuf) {
+    let bags = dir.join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    write_bag(&bags, &small_spec("alpha", 6));
+    let beta = write_bag(&bags, &small_spec("beta", 4));
+    (pipeline(dir, "", STAGES), beta)
+}
+
+/// Run `p` in `dir`, expect success, return stdout.
+fn run_ok(dir: &std::path::Path, p: &std::path::Path) -> String {
+    let o = cli(dir, &["run", p.to_str().unwrap(), "--progress", "quiet"]);
+    assert_eq!(o.code, 0, "{o:?}");
+    o.stdout
+}
+
 #[test]
 fn adding_a_session_processes_only_that_session_and_a_gone_one_loses_its_partitions() {
     let dir = tmp();
     let bags = dir.path().join("bags");
-    std::fs::create_dir_all(&bags).unwrap();
-    write_bag(&bags, &small_spec("alpha", 6));
-    let beta = write_bag(&bags, &small_spec("beta", 4));
-    let p = pipeline(dir.path(), "", STAGES);
-    let run = || {
-        let o = cli(
-            dir.path(),
-            &["run", p.to_str().unwrap(), "--progress", "quiet"],
-        );
-        assert_eq!(o.code, 0, "{o:?}");
-        o.stdout
-    };
+    let (p, beta) = alpha_and_beta(dir.path());
+    let run = || run_ok(dir.path(), &p);
     run();
     let runs = dir.path().join("run");
     let alpha_part = runs.join("quality/session=alpha/part-00000.parquet");
@@ -513,19 +520,8 @@ fn adding_a_session_processes_only_that_session_and_a_gone_one_loses_its_partiti
 #[test]
 fn a_run_cut_short_resumes_at_the_first_session_it_did_not_record() {
     let dir = tmp();
-    let bags = dir.path().join("bags");
-    std::fs::create_dir_all(&bags).unwrap();
-    write_bag(&bags, &small_spec("alpha", 6));
-    write_bag(&bags, &small_spec("beta", 4));
-    let p = pipeline(dir.path(), "", STAGES);
-    let run = || {
-        let o = cli(
-            dir.path(),
-            &["run", p.to_str().unwrap(), "--progress", "quiet"],
-        );
-        assert_eq!(o.code, 0, "{o:?}");
-        o.stdout
-    };
+    let (p, _) = alpha_and_beta(dir.path());
+    let run = || run_ok(dir.path(), &p);
     run();
     // As a run killed after recording alpha leaves it: beta's partition not moved in, and not
     // in the manifest (which is saved after every session).
@@ -562,13 +558,10 @@ fn growing_a_generated_set_records_only_the_new_sessions() {
         )
     };
     let run = |sessions: u32| {
-        let p = pipeline(dir.path(), &generate(sessions), STAGES);
-        let o = cli(
+        run_ok(
             dir.path(),
-            &["run", p.to_str().unwrap(), "--progress", "quiet"],
-        );
-        assert_eq!(o.code, 0, "{o:?}");
-        o.stdout
+            &pipeline(dir.path(), &generate(sessions), STAGES),
+        )
     };
     run(2);
     let first = data.join("session-00.mcap");
