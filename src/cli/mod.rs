@@ -885,18 +885,9 @@ fn cmd_sql(
     let (schema, batches) = rt.block_on(async {
         let ctx = match cluster {
             None => datafusion::prelude::SessionContext::new(),
-            Some(address) => {
-                use ballista::prelude::SessionContextExt;
-                let url = crate::runner::cluster::scheduler_url(address)
-                    .map_err(crate::sql::SqlError::Run)?;
-                datafusion::prelude::SessionContext::remote(&url)
-                    .await
-                    .map_err(|e| {
-                        crate::sql::SqlError::Run(format!(
-                            "cannot reach the cluster at {address}: {e}"
-                        ))
-                    })?
-            }
+            Some(address) => crate::runner::cluster::remote_context(address)
+                .await
+                .map_err(crate::sql::SqlError::Run)?,
         };
         let ctx = crate::sql::open_run_in(ctx, &run_dir, &manifest).await?;
         crate::sql::collect(&ctx, &sql).await

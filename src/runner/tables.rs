@@ -59,7 +59,13 @@ fn execute(
     ctx: &StageContext,
 ) -> Result<Vec<Vec<RecordBatch>>, RunError> {
     let rt = crate::sql::runtime().map_err(|e| node_err(n, e.to_string()))?;
-    let session = SessionContext::new();
+    // On a cluster, the stage's queries run there too (its executors read the tables' files).
+    let session = match &cx.opts.cluster {
+        None => SessionContext::new(),
+        Some(address) => rt
+            .block_on(super::cluster::remote_context(address))
+            .map_err(|e| node_err(n, e))?,
+    };
     let registered: Vec<(String, TableRecord)> = n
         .inputs
         .iter()

@@ -47,8 +47,9 @@ fn listening(port: u16, within: Duration) -> bool {
     false
 }
 
-/// quickstart.yaml's sources and frame stages (its table stages and experiments left out: they
-/// run in the submitting process either way), with a small generated set and `run_dir`.
+/// quickstart.yaml's sources, frame stages and its `sql` table stage (the envelope and the
+/// experiments left out: their work runs in the submitting process either way), with a small
+/// generated set and `run_dir`.
 fn quickstart_frames(dir: &Path, run: &str) -> std::path::PathBuf {
     let text = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/quickstart.yaml"),
@@ -56,7 +57,6 @@ fn quickstart_frames(dir: &Path, run: &str) -> std::path::PathBuf {
     .expect("quickstart.yaml");
     let drop = [
         "envelope",
-        "session_summary",
         "al",
         "filter_eval",
         "al_corridor",

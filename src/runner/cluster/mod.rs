@@ -12,8 +12,9 @@
 //! [`serve`]), so the codec and every kind are on every node.
 //!
 //! Executors read the recordings and write the run directory at the paths the submitting run
-//! sees, in its working folder: one machine, or storage shared at the same paths (NFS). Table
-//! stages and experiments run in the submitting process.
+//! sees, in its working folder: one machine, or storage shared at the same paths (NFS). The
+//! queries of table stages and experiments run on the cluster as well ([`remote_context`]);
+//! their own computation (an experiment's learning loops) runs in the submitting process.
 
 mod codec;
 mod exec;
@@ -51,6 +52,15 @@ pub fn scheduler_url(address: &str) -> Result<String, String> {
         ));
     }
     Ok(format!("http://{host}:{port}"))
+}
+
+/// A DataFusion session whose queries run on the cluster at `address`.
+pub async fn remote_context(address: &str) -> Result<datafusion::prelude::SessionContext, String> {
+    use ballista::prelude::SessionContextExt;
+    let url = scheduler_url(address)?;
+    datafusion::prelude::SessionContext::remote(&url)
+        .await
+        .map_err(|e| format!("cannot reach the cluster at {address}: {e}"))
 }
 
 /// How many times the sessions still missing a result are submitted.
