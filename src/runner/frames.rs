@@ -148,11 +148,7 @@ fn run_on_cluster(
                 pipeline_file: pipeline_file.clone(),
                 cwd: cwd.clone(),
                 compute: compute.iter().map(|n| n.id.clone()).collect(),
-                write: here
-                    .iter()
-                    .filter(|n| stale.iter().any(|s| s.id == n.id))
-                    .map(|n| n.id.clone())
-                    .collect(),
+                write: here.iter().map(|n| n.id.clone()).collect(),
                 session: idx.session.clone(),
                 file: idx.file.clone(),
             })

@@ -233,7 +233,6 @@ pub(super) fn record_session(
                 ..SessionPart::default()
             },
         );
-        total(n, rec);
     }
     for n in group {
         if let Some(rec) = cx.manifest.stages.get_mut(&n.id) {
