@@ -6,7 +6,7 @@
 //! that predicts no positive is 0, the AUC of a one-class test set is undefined).
 
 /// The metrics of one evaluation.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Metrics {
     /// Share of rows predicted right.
     pub accuracy: f64,

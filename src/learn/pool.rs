@@ -95,7 +95,7 @@ pub struct Spec {
 }
 
 /// One point of the learning curve: the learner after `queries` queries.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Point {
     /// The round (0 = the initial fit).
     pub round: usize,
@@ -116,7 +116,7 @@ pub struct Point {
 }
 
 /// One query: which row was asked in which round, and what the loop knew then.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Asked {
     /// The round whose model chose it.
     pub round: usize,

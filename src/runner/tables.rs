@@ -11,12 +11,13 @@ use std::time::Instant;
 use datafusion::arrow::array::RecordBatch;
 use datafusion::prelude::SessionContext;
 
+use super::cluster::ClusterLoops;
 use super::context::{Ctx, write_table};
 use super::plan::node_key;
 use super::progress::Task;
 use super::{RunError, node_err};
 use crate::config::Node;
-use crate::stages::{Operator, StageContext, TableInput, TableOutput, TableStage};
+use crate::stages::{Operator, RemoteLoops, StageContext, TableInput, TableOutput, TableStage};
 use crate::store::manifest::TableRecord;
 use crate::table::{InputTable, TableDecl};
 
@@ -102,12 +103,21 @@ fn execute(
         }
     };
     let inputs = input_tables(cx, n);
+    // On a cluster, an experiment's loops run on its executors.
+    let remote = cx.opts.cluster.as_ref().map(|address| ClusterLoops {
+        address: address.clone(),
+        node: n.id.clone(),
+        kind: n.config.name().to_string(),
+        fields: n.config.fields(),
+        run_dir: cx.run_dir().to_path_buf(),
+    });
     let input = TableInput {
         ctx,
         inputs: &inputs,
         outputs: &n.outputs,
         query: &query,
         tick: &tick,
+        remote: remote.as_ref().map(|r| r as &dyn RemoteLoops),
     };
     let TableOutput { tables, done } = op.run(&input).map_err(|e| node_err(n, e))?;
     if let Some(t) = &task {

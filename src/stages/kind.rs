@@ -190,6 +190,38 @@ pub trait TableStage: Send + Sync {
 
     /// One list of batches per declared output table, in declaration order.
     fn run(&self, input: &TableInput<'_>) -> Result<TableOutput, String>;
+
+    /// Loop `index` of the stage's independent loops on `data`, its result encoded for
+    /// [`RemoteLoops::run`] to hand back: what a cluster's executor runs. A stage whose run
+    /// hands loops to [`TableInput::remote`] implements it; the others have no loops to give.
+    fn run_loop(&self, _data: &LoopData, _index: usize) -> Result<Vec<u8>, String> {
+        Err("this kind has no loops to run on a cluster".into())
+    }
+}
+
+/// What an experiment's loops learn from: the feature matrix and the oracle's labels (the rest of
+/// its candidates' columns stay with the run that builds the tables).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LoopData {
+    /// Features, row-major, `d` a row.
+    pub x: Vec<f64>,
+    /// Number of features.
+    pub d: usize,
+    /// The oracle's label per row (1 = reachable).
+    pub y: Vec<u32>,
+}
+
+/// Runs a table stage's independent loops somewhere else: on a cluster's executors, when the run
+/// has `--cluster`. The runner makes one for the node being run.
+pub trait RemoteLoops: Sync {
+    /// Run loops `0..count` of the node on `data`, each through [`TableStage::run_loop`] of the
+    /// node's config on some executor; loop `i`'s result at `i`. `tick` is called once a loop.
+    fn run(
+        &self,
+        data: &LoopData,
+        count: usize,
+        tick: &(dyn Fn() + Sync),
+    ) -> Result<Vec<Vec<u8>>, String>;
 }
 
 /// What a table stage sees when it runs.
@@ -204,6 +236,8 @@ pub struct TableInput<'a> {
     pub query: &'a dyn Fn(&str) -> Result<Vec<RecordBatch>, String>,
     /// Counts one unit of the stage's [`TableStage::progress`].
     pub tick: &'a (dyn Fn() + Sync),
+    /// Where its independent loops run when not here (a cluster), if anywhere.
+    pub remote: Option<&'a dyn RemoteLoops>,
 }
 
 impl TableInput<'_> {

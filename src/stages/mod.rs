@@ -17,8 +17,8 @@ use serde_json::Value;
 pub use crate::table::{InputTable, SchemaProblem, TableDecl, cols, frames_input, require_columns};
 pub use describe::describe;
 pub use kind::{
-    FrameStage, Kind, Operator, Partition, Role, SourceSpec, StageContext, TableInput, TableOutput,
-    TableStage, canonical,
+    FrameStage, Kind, LoopData, Operator, Partition, RemoteLoops, Role, SourceSpec, StageContext,
+    TableInput, TableOutput, TableStage, canonical,
 };
 
 /// What `reachflow stages` shows for a kind.
@@ -79,6 +79,11 @@ macro_rules! registry {
             /// How the runner drives it.
             pub fn role(&self) -> Role {
                 match self { $($(#[$attr])* KindConfig::$variant(_) => <$module::$config as Kind>::ROLE,)* }
+            }
+
+            /// The kind-specific fields as [`Self::parse`] reads them back (defaults filled in).
+            pub fn fields(&self) -> Value {
+                match self { $($(#[$attr])* KindConfig::$variant(c) => serde_json::to_value(c).unwrap_or(Value::Null),)* }
             }
 
             /// The canonical config (defaults filled in, files hashed), hashed for caching.

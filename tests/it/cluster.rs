@@ -47,10 +47,9 @@ fn listening(port: u16, within: Duration) -> bool {
     false
 }
 
-/// quickstart.yaml's sources, frame stages and its `sql` table stage (the envelope and the
-/// experiments left out: their work runs in the submitting process either way), with a small
-/// generated set and `run_dir`.
-fn quickstart_frames(dir: &Path, run: &str) -> std::path::PathBuf {
+/// quickstart.yaml's sources, frame stages and its `sql` table stage, with a small generated set,
+/// `run_dir` and one small `active_learning` experiment (whose loops run on the cluster).
+fn quickstart_small(dir: &Path, run: &str) -> std::path::PathBuf {
     let text = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/quickstart.yaml"),
     )
@@ -79,11 +78,33 @@ fn quickstart_frames(dir: &Path, run: &str) -> std::path::PathBuf {
         .replace("runs/quickstart", &dir.join(run).display().to_string())
         .replace("data/quickstart", &dir.join("data").display().to_string())
         .replace("sessions: 2", "sessions: 4")
-        .replace("frames_per_session: 60", "frames_per_session: 8");
+        .replace("frames_per_session: 60", "frames_per_session: 8")
+        + "experiments:
+  - id: al
+    kind: active_learning
+    inputs: [features, labels]
+    repetitions: 2
+    labelled: 60
+    test_fraction: 0.25
+    heldout: 20
+    trees: 10
+    committee: {members: 3, trees: 5}
+    protocol_a: {initial_sizes: [4, 8], budgets: [5, 10], heldout_every: 5}
+    protocol_b: {pool: null, batch: 5, rounds: 2}
+";
     let file = dir.join(format!("{run}.yaml"));
     std::fs::write(&file, out).expect("pipeline file");
     file
 }
+
+/// Columns that hold measured durations, different in every run.
+const TIMING: &[&str] = &[
+    "oracle_ns",
+    "fit_ms",
+    "score_ms",
+    "fit_ms_mean",
+    "score_ms_mean",
+];
 
 /// Every table of a run as CSV sorted row by row, timing columns left out and the run's own
 /// folder written as `RUN`.
@@ -101,7 +122,7 @@ fn tables(dir: &Path, run: &str) -> Vec<(String, String)> {
                 .expect("schema")
                 .iter()
                 .filter_map(|c| c["name"].as_str())
-                .filter(|c| *c != "oracle_ns")
+                .filter(|c| !TIMING.contains(c))
                 .map(|c| format!("\"{c}\""))
                 .collect();
             let order: Vec<String> = (1..=cols.len()).map(|i| i.to_string()).collect();
@@ -131,7 +152,7 @@ fn tables(dir: &Path, run: &str) -> Vec<(String, String)> {
 }
 
 #[test]
-fn quickstart_frames_on_a_two_executor_cluster_equal_a_local_run_even_when_an_executor_dies() {
+fn quickstart_on_a_two_executor_cluster_equals_a_local_run_even_when_an_executor_dies() {
     let Some([sched, e1, e2]) = (0..3)
         .map(|_| free_port())
         .collect::<Option<Vec<u16>>>()
@@ -191,7 +212,7 @@ fn quickstart_frames_on_a_two_executor_cluster_equal_a_local_run_even_when_an_ex
         "executor 2 did not listen"
     );
 
-    let local = quickstart_frames(d, "local");
+    let local = quickstart_small(d, "local");
     let o = cli(
         repo,
         &["run", local.to_str().unwrap(), "--progress", "quiet"],
@@ -201,7 +222,7 @@ fn quickstart_frames_on_a_two_executor_cluster_equal_a_local_run_even_when_an_ex
     assert!(want.len() >= 15, "{want:?}");
 
     let cluster_url = format!("df://{sched_addr}");
-    let on_cluster = quickstart_frames(d, "cluster");
+    let on_cluster = quickstart_small(d, "cluster");
     let args = [
         "run",
         on_cluster.to_str().unwrap(),
@@ -213,6 +234,11 @@ fn quickstart_frames_on_a_two_executor_cluster_equal_a_local_run_even_when_an_ex
     let o = cli(repo, &args);
     assert_eq!(o.code, 0, "{o:?}");
     assert!(o.stderr.contains("on the cluster"), "{}", o.stderr);
+    assert!(
+        o.stderr.contains("its loops on the cluster"),
+        "the experiment's loops ran on the cluster: {}",
+        o.stderr
+    );
     assert_eq!(
         tables(d, "cluster"),
         want,

@@ -1,4 +1,5 @@
-//! [`ReachCodec`]: Ballista's physical codec, plus reachflow's [`SessionsExec`].
+//! [`ReachCodec`]: Ballista's physical codec, plus reachflow's plans ([`PartsExec`] of sessions
+//! or of an experiment's loops).
 
 use std::sync::Arc;
 
@@ -7,18 +8,46 @@ use datafusion::error::{DataFusionError, Result};
 use datafusion::execution::TaskContext;
 use datafusion::physical_plan::ExecutionPlan;
 use datafusion_proto::physical_plan::{PhysicalExtensionCodec, PhysicalProtoConverterExtension};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
 
-use super::exec::SessionsExec;
-use crate::runner::frames::SessionWork;
+use super::exec::{Parts, PartsExec};
+use super::{LoopParts, SessionParts};
 
-/// Marks an encoded [`SessionsExec`]: a protobuf message never starts with a zero byte, so
+/// Mark an encoded plan of reachflow's: a protobuf message never starts with a zero byte, so
 /// Ballista's own nodes (which go through the same codec) cannot be taken for one.
-const TAG: &[u8] = b"\0reachflow-sessions-v1\0";
+const SESSIONS: &[u8] = b"\0reachflow-sessions-v2\0";
+const LOOPS: &[u8] = b"\0reachflow-loops-v1\0";
 
 /// The codec the scheduler, the executors and the submitting run share.
 #[derive(Debug, Default)]
 pub struct ReachCodec {
     inner: BallistaPhysicalExtensionCodec,
+}
+
+/// The plan of the parts encoded (as CBOR) in `bytes`.
+fn decode<P: Parts + DeserializeOwned>(bytes: &[u8]) -> Result<Arc<dyn ExecutionPlan>> {
+    let parts: P = ciborium::from_reader(bytes).map_err(|e| {
+        DataFusionError::Internal(format!(
+            "a reachflow plan that this build cannot read: {e} (run the same reachflow build on \
+             every node)"
+        ))
+    })?;
+    Ok(Arc::new(PartsExec::new(parts)))
+}
+
+/// Append `tag` and `node`'s parts (as CBOR) to `buf`, if `node` is a plan of `P`.
+fn encode<P: Parts + Serialize>(
+    node: &Arc<dyn ExecutionPlan>,
+    tag: &[u8],
+    buf: &mut Vec<u8>,
+) -> Option<Result<()>> {
+    let exec = node.downcast_ref::<PartsExec<P>>()?;
+    buf.extend_from_slice(tag);
+    Some(
+        ciborium::into_writer(exec.parts(), &mut *buf)
+            .map_err(|e| DataFusionError::Internal(e.to_string())),
+    )
 }
 
 impl PhysicalExtensionCodec for ReachCodec {
@@ -29,17 +58,12 @@ impl PhysicalExtensionCodec for ReachCodec {
         ctx: &TaskContext,
         proto_converter: &dyn PhysicalProtoConverterExtension,
     ) -> Result<Arc<dyn ExecutionPlan>> {
-        match buf.strip_prefix(TAG) {
-            Some(json) => {
-                let work: Vec<SessionWork> = serde_json::from_slice(json).map_err(|e| {
-                    DataFusionError::Internal(format!(
-                        "a reachflow frame pass that this build cannot read: {e} (run the same \
-                         reachflow build on every node)"
-                    ))
-                })?;
-                Ok(Arc::new(SessionsExec::new(work)))
-            }
-            None => self.inner.try_decode(buf, inputs, ctx, proto_converter),
+        if let Some(b) = buf.strip_prefix(SESSIONS) {
+            decode::<SessionParts>(b)
+        } else if let Some(b) = buf.strip_prefix(LOOPS) {
+            decode::<LoopParts>(b)
+        } else {
+            self.inner.try_decode(buf, inputs, ctx, proto_converter)
         }
     }
 
@@ -49,13 +73,8 @@ impl PhysicalExtensionCodec for ReachCodec {
         buf: &mut Vec<u8>,
         proto_converter: &dyn PhysicalProtoConverterExtension,
     ) -> Result<()> {
-        match node.downcast_ref::<SessionsExec>() {
-            Some(exec) => {
-                buf.extend_from_slice(TAG);
-                serde_json::to_writer(&mut *buf, exec.work())
-                    .map_err(|e| DataFusionError::Internal(e.to_string()))
-            }
-            None => self.inner.try_encode(node, buf, proto_converter),
-        }
+        encode::<SessionParts>(&node, SESSIONS, buf)
+            .or_else(|| encode::<LoopParts>(&node, LOOPS, buf))
+            .unwrap_or_else(|| self.inner.try_encode(node, buf, proto_converter))
     }
 }

@@ -1,10 +1,11 @@
-//! [`SessionsExec`]: a frame pass as a physical plan, one partition per session.
+//! [`PartsExec`]: reachflow's independent work as a physical plan, one partition per part (a
+//! frame pass's session, an experiment's loop), each yielding one row.
 
 use std::fmt;
 use std::sync::{Arc, LazyLock};
 
-use datafusion::arrow::array::{RecordBatch, StringArray};
-use datafusion::arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use datafusion::arrow::array::{AsArray, BinaryArray, RecordBatch, UInt64Array};
+use datafusion::arrow::datatypes::{DataType, Field, Schema, SchemaRef, UInt64Type};
 use datafusion::common::tree_node::TreeNodeRecursion;
 use datafusion::error::{DataFusionError, Result};
 use datafusion::execution::{SendableRecordBatchStream, TaskContext};
@@ -15,56 +16,84 @@ use datafusion::physical_plan::{
     DisplayAs, DisplayFormatType, ExecutionPlan, Partitioning, PlanProperties,
 };
 
-use crate::runner::frames::{SessionWork, run_session};
-
-/// The one column of the plan's rows: a session's [`crate::runner::frames::SessionDone`] as JSON.
-pub const DONE_COLUMN: &str = "session_done";
+/// The column naming which part a row answers for ([`Parts::run`]'s key).
+const PART_COLUMN: &str = "part";
+/// The column holding a part's result, encoded by its [`Parts`].
+const RESULT_COLUMN: &str = "result";
 
 static SCHEMA: LazyLock<SchemaRef> = LazyLock::new(|| {
-    Arc::new(Schema::new(vec![Field::new(
-        DONE_COLUMN,
-        DataType::Utf8,
-        false,
-    )]))
+    Arc::new(Schema::new(vec![
+        Field::new(PART_COLUMN, DataType::UInt64, false),
+        Field::new(RESULT_COLUMN, DataType::Binary, false),
+    ]))
 });
 
-/// A frame pass over some sessions: partition `i` runs `work[i]` and yields one row.
-#[derive(Debug, Clone)]
-pub struct SessionsExec {
-    work: Arc<Vec<SessionWork>>,
+/// Independent pieces of work that an executor runs one at a time.
+pub trait Parts: fmt::Debug + Send + Sync + 'static {
+    /// What the plan is called in Ballista's logs.
+    const NAME: &'static str;
+
+    /// How many parts there are: the plan's partitions.
+    fn count(&self) -> usize;
+
+    /// Run part `i` (blocking: the stages use rayon): its key, stable across resubmissions, and
+    /// its encoded result.
+    fn run(&self, i: usize) -> std::result::Result<(u64, Vec<u8>), String>;
+}
+
+/// `parts` as a plan: partition `i` runs part `i` and yields one row.
+#[derive(Debug)]
+pub struct PartsExec<P: Parts> {
+    parts: Arc<P>,
     properties: Arc<PlanProperties>,
 }
 
-impl SessionsExec {
-    /// The pass over `work`, a session each.
-    pub fn new(work: Vec<SessionWork>) -> Self {
+impl<P: Parts> PartsExec<P> {
+    /// The plan of `parts`.
+    pub fn new(parts: P) -> Self {
         let properties = PlanProperties::new(
             EquivalenceProperties::new(SCHEMA.clone()),
-            Partitioning::UnknownPartitioning(work.len().max(1)),
+            Partitioning::UnknownPartitioning(parts.count().max(1)),
             EmissionType::Final,
             Boundedness::Bounded,
         );
         Self {
-            work: Arc::new(work),
+            parts: Arc::new(parts),
             properties: Arc::new(properties),
         }
     }
 
-    /// The sessions' work, in partition order.
-    pub fn work(&self) -> &[SessionWork] {
-        &self.work
+    /// The parts, in partition order.
+    pub fn parts(&self) -> &P {
+        &self.parts
     }
 }
 
-impl DisplayAs for SessionsExec {
+/// The (key, result) rows of a batch of a [`PartsExec`].
+pub fn rows(b: &RecordBatch) -> std::result::Result<Vec<(u64, Vec<u8>)>, String> {
+    let not_ours = "the cluster answered with a batch that is not reachflow's";
+    let keys = b
+        .column_by_name(PART_COLUMN)
+        .and_then(|c| c.as_primitive_opt::<UInt64Type>())
+        .ok_or(not_ours)?;
+    let results = b
+        .column_by_name(RESULT_COLUMN)
+        .and_then(|c| c.as_binary_opt::<i32>())
+        .ok_or(not_ours)?;
+    Ok((0..b.num_rows())
+        .map(|i| (keys.value(i), results.value(i).to_vec()))
+        .collect())
+}
+
+impl<P: Parts> DisplayAs for PartsExec<P> {
     fn fmt_as(&self, _t: DisplayFormatType, f: &mut fmt::Formatter) -> fmt::Result {
-        write!(f, "SessionsExec: {} sessions", self.work.len())
+        write!(f, "{}: {} parts", P::NAME, self.parts.count())
     }
 }
 
-impl ExecutionPlan for SessionsExec {
+impl<P: Parts> ExecutionPlan for PartsExec<P> {
     fn name(&self) -> &str {
-        "SessionsExec"
+        P::NAME
     }
 
     fn properties(&self) -> &Arc<PlanProperties> {
@@ -89,32 +118,33 @@ impl ExecutionPlan for SessionsExec {
         Ok(self)
     }
 
-    /// Run partition `partition`'s session on a blocking thread (the stages use rayon) and
-    /// yield its one row. A stage's error fails the job (retrying would fail the same way).
+    /// Run part `partition` on a blocking thread and yield its one row. A part's error fails the
+    /// job (retrying would fail the same way).
     fn execute(
         &self,
         partition: usize,
         _context: Arc<TaskContext>,
     ) -> Result<SendableRecordBatchStream> {
-        let work = self.work.get(partition).cloned().ok_or_else(|| {
-            DataFusionError::Execution(format!(
-                "SessionsExec has {} partitions, not {}",
-                self.work.len(),
+        if partition >= self.parts.count() {
+            return Err(DataFusionError::Execution(format!(
+                "{} has {} partitions, not {}",
+                P::NAME,
+                self.parts.count(),
                 partition + 1
-            ))
-        })?;
+            )));
+        }
+        let parts = self.parts.clone();
         let once = futures::stream::once(async move {
-            let done = tokio::task::spawn_blocking(move || run_session(&work))
+            let (key, result) = tokio::task::spawn_blocking(move || parts.run(partition))
                 .await
-                .map_err(|e| {
-                    DataFusionError::Execution(format!("the session's task stopped: {e}"))
-                })?
-                .map_err(|e| DataFusionError::Execution(e.to_string()))?;
-            let json = serde_json::to_string(&done)
-                .map_err(|e| DataFusionError::Execution(e.to_string()))?;
+                .map_err(|e| DataFusionError::Execution(format!("the part's task stopped: {e}")))?
+                .map_err(DataFusionError::Execution)?;
             RecordBatch::try_new(
                 SCHEMA.clone(),
-                vec![Arc::new(StringArray::from(vec![json]))],
+                vec![
+                    Arc::new(UInt64Array::from(vec![key])),
+                    Arc::new(BinaryArray::from(vec![result.as_slice()])),
+                ],
             )
             .map_err(DataFusionError::from)
         });

@@ -1,35 +1,45 @@
-//! The frame pass on an Apache DataFusion Ballista cluster.
+//! A run's independent work on an Apache DataFusion Ballista cluster.
 //!
 //! `reachflow run PIPELINE --cluster df://HOST:PORT` turns each frame pass into one physical
-//! plan, [`SessionsExec`], with one partition per session to process, and submits it to the
-//! cluster's scheduler. Each partition runs on an executor: it loads the pipeline, runs the pass's
-//! frame stages over its session ([`super::frames::run_session`]) and moves the session's
-//! `session=<s>` partitions into the run's tables itself (a temporary folder and a rename, so a
-//! task Ballista retries replaces what an earlier attempt wrote, never adds to it). It returns one
-//! small row per written table; the run that submitted the plan records the sessions in the
-//! manifest from those rows. [`ReachCodec`] carries the plan to the scheduler and executors, which
-//! are reachflow's own binary (`reachflow cluster scheduler`, `reachflow cluster executor`,
-//! [`serve`]), so the codec and every kind are on every node.
+//! plan, a [`PartsExec`] of [`SessionParts`], with one partition per session to process, and
+//! submits it to the cluster's scheduler. Each partition runs on an executor: it loads the
+//! pipeline, runs the pass's frame stages over its session ([`super::frames::run_session`]) and
+//! moves the session's `session=<s>` partitions into the run's tables itself (a temporary folder
+//! and a rename, so a task Ballista retries replaces what an earlier attempt wrote, never adds to
+//! it). It returns one small row per written table; the run that submitted the plan records the
+//! sessions in the manifest from those rows.
 //!
-//! Executors read the recordings and write the run directory at the paths the submitting run
-//! sees, in its working folder: one machine, or storage shared at the same paths (NFS). The
-//! queries of table stages and experiments run on the cluster as well ([`remote_context`]);
-//! their own computation (an experiment's learning loops) runs in the submitting process.
+//! An experiment's learning loops (one per seed, protocol, strategy and initial size) go the same
+//! way, as a plan of [`LoopParts`]: the run writes the loops' features and labels once into the
+//! run directory, each partition runs one loop on an executor and returns its curve and queries,
+//! and the run builds the experiment's tables from them as it would from loops run here
+//! ([`ClusterLoops`]). The queries of table stages and experiments run on the cluster as well
+//! ([`remote_context`]).
+//!
+//! [`ReachCodec`] carries the plans to the scheduler and executors, which are reachflow's own
+//! binary (`reachflow cluster scheduler`, `reachflow cluster executor`, [`serve`]), so the codec
+//! and every kind are on every node. Executors read the recordings and write the run directory at
+//! the paths the submitting run sees, in its working folder: one machine, or storage shared at
+//! the same paths (NFS).
 
 mod codec;
 mod exec;
+mod loops;
 pub mod serve;
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use ballista_core::extension::SessionConfigExt;
-use datafusion::arrow::array::{Array, AsArray};
+use datafusion::arrow::array::RecordBatch;
+use datafusion::physical_plan::ExecutionPlan;
 use datafusion::prelude::SessionConfig;
 
 pub use codec::ReachCodec;
-pub use exec::SessionsExec;
+pub use exec::{Parts, PartsExec};
+pub use loops::{ClusterLoops, LoopParts};
 
-use super::frames::{SessionDone, SessionWork};
+use super::frames::{SessionDone, SessionWork, run_session};
 
 /// `http://HOST:PORT` from a `df://HOST:PORT` (or `http://`, or bare `HOST:PORT`) address.
 pub fn scheduler_url(address: &str) -> Result<String, String> {
@@ -63,40 +73,90 @@ pub async fn remote_context(address: &str) -> Result<datafusion::prelude::Sessio
         .map_err(|e| format!("cannot reach the cluster at {address}: {e}"))
 }
 
-/// How many times the sessions still missing a result are submitted.
+/// How many times the parts still missing a result are submitted.
 const ATTEMPTS: usize = 3;
 
 /// Run `work` (one session each) on the cluster at `address` and return what the executors
 /// made of each session, in `work`'s order.
+pub fn run_sessions(address: &str, work: Vec<SessionWork>) -> Result<Vec<SessionDone>, String> {
+    let keys: Vec<u64> = (0..work.len() as u64).collect();
+    let results = run_parts(address, "reachflow frame pass", &keys, &|| {}, |keys| {
+        SessionParts(
+            keys.iter()
+                .map(|&k| (k, work[k as usize].clone()))
+                .collect(),
+        )
+    })?;
+    results
+        .values()
+        .map(|bytes| {
+            serde_json::from_slice(bytes)
+                .map_err(|e| format!("the cluster answered with an unreadable session: {e}"))
+        })
+        .collect()
+}
+
+/// A frame pass's sessions as [`Parts`]: the key is the session's place in the pass.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct SessionParts(pub Vec<(u64, SessionWork)>);
+
+impl Parts for SessionParts {
+    const NAME: &'static str = "SessionsExec";
+
+    fn count(&self) -> usize {
+        self.0.len()
+    }
+
+    fn run(&self, i: usize) -> Result<(u64, Vec<u8>), String> {
+        let (key, work) = &self.0[i];
+        let done = run_session(work).map_err(|e| e.to_string())?;
+        let json = serde_json::to_vec(&done).map_err(|e| e.to_string())?;
+        Ok((*key, json))
+    }
+}
+
+/// Run the parts `keys` on the cluster at `address` as the plan `plan(keys)` makes of them, and
+/// return each part's result by key. `tick` is called once a result arrives.
 ///
 /// Ballista retries a task whose executor died while running it. A result that was lost after
 /// its task finished (its executor died before the result was fetched) fails the job's stream:
-/// the sessions without a result are then submitted again (their partitions are replaced, not
-/// added to), up to [`ATTEMPTS`] times in all.
-pub fn run_sessions(address: &str, work: Vec<SessionWork>) -> Result<Vec<SessionDone>, String> {
-    if work.is_empty() {
-        return Ok(Vec::new());
+/// the parts without a result are then submitted again (a part replaces what an earlier attempt
+/// wrote, never adds to it), up to [`ATTEMPTS`] times in all.
+fn run_parts<P: Parts>(
+    address: &str,
+    job: &str,
+    keys: &[u64],
+    tick: &(dyn Fn() + Sync),
+    plan: impl Fn(&[u64]) -> P,
+) -> Result<BTreeMap<u64, Vec<u8>>, String> {
+    let mut done: BTreeMap<u64, Vec<u8>> = BTreeMap::new();
+    if keys.is_empty() {
+        return Ok(done);
     }
     let url = scheduler_url(address)?;
-    let order: Vec<String> = work.iter().map(|w| w.session.clone()).collect();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
         .map_err(|e| format!("cannot start the async runtime: {e}"))?;
-    let mut done: Vec<SessionDone> = Vec::new();
-    let mut remaining = work;
+    let mut remaining: Vec<u64> = keys.to_vec();
     for attempt in 1..=ATTEMPTS {
-        let (batches, failure) = rt.block_on(submit(url.clone(), remaining.clone()));
-        for b in batches {
-            done.extend(decode(&b)?);
-        }
-        remaining.retain(|w| !done.iter().any(|d| d.session == w.session));
+        let exec: Arc<dyn ExecutionPlan> = Arc::new(PartsExec::new(plan(&remaining)));
+        let failure = rt.block_on(submit(url.clone(), job, exec, &mut |b| {
+            for (key, result) in exec::rows(b)? {
+                if done.insert(key, result).is_none() {
+                    tick();
+                }
+            }
+            Ok(())
+        }));
+        remaining.retain(|k| !done.contains_key(k));
         match failure {
             None if remaining.is_empty() => break,
             None => {
                 return Err(format!(
-                    "the cluster gave no result for {} sessions",
-                    remaining.len()
+                    "the cluster gave no result for {} of {} parts",
+                    remaining.len(),
+                    keys.len()
                 ));
             }
             Some(e) if remaining.is_empty() => {
@@ -105,43 +165,29 @@ pub fn run_sessions(address: &str, work: Vec<SessionWork>) -> Result<Vec<Session
             }
             Some(e) if attempt == ATTEMPTS => return Err(e),
             Some(e) => eprintln!(
-                "warning: the cluster lost the results of {} sessions ({e}); submitting them again",
+                "warning: the cluster lost the results of {} parts ({e}); submitting them again",
                 remaining.len()
             ),
         }
     }
-    done.sort_by_key(|d| order.iter().position(|s| *s == d.session));
     Ok(done)
 }
 
-/// The sessions a batch of [`SessionsExec`] reports.
-fn decode(b: &datafusion::arrow::array::RecordBatch) -> Result<Vec<SessionDone>, String> {
-    let json = b
-        .column_by_name(exec::DONE_COLUMN)
-        .and_then(|c| c.as_string_opt::<i32>().cloned())
-        .ok_or("the cluster answered with a batch that is not reachflow's")?;
-    (0..json.len())
-        .map(|i| {
-            serde_json::from_str(json.value(i))
-                .map_err(|e| format!("the cluster answered with an unreadable row: {e}"))
-        })
-        .collect()
-}
-
-/// Submit `work` and read its results until the stream ends or fails: the batches read, and
-/// the failure if there was one.
+/// Submit `plan` and hand its batches to `on_batch` until the stream ends or fails: the failure,
+/// if there was one.
 async fn submit(
     url: String,
-    work: Vec<SessionWork>,
-) -> (Vec<datafusion::arrow::array::RecordBatch>, Option<String>) {
+    job: &str,
+    plan: Arc<dyn ExecutionPlan>,
+    on_batch: &mut dyn FnMut(&RecordBatch) -> Result<(), String>,
+) -> Option<String> {
     use futures::StreamExt;
     let codec = Arc::new(ReachCodec::default());
     let config = SessionConfig::new_with_ballista()
         .with_ballista_physical_extension_codec(codec.clone())
-        .with_ballista_job_name("reachflow frame pass")
-        // One session per task: a long session does not hold back the others.
+        .with_ballista_job_name(job)
+        // One part per task: a long part does not hold back the others.
         .set_usize("ballista.scheduler.max_partitions_per_task", 1);
-    let plan = Arc::new(SessionsExec::new(work));
     let stream = ballista_core::execution_plans::execute_physical_plan::<
         datafusion_proto::protobuf::PhysicalPlanNode,
     >(
@@ -156,22 +202,21 @@ async fn submit(
     let mut stream = match stream {
         Ok(s) => s,
         Err(e) => {
-            return (
-                Vec::new(),
-                Some(format!(
-                    "{e} (is a scheduler running at {url}, with executors?)"
-                )),
-            );
+            return Some(format!(
+                "{e} (is a scheduler running at {url}, with executors?)"
+            ));
         }
     };
-    let mut batches = Vec::new();
     while let Some(b) = stream.next().await {
-        match b {
-            Ok(b) => batches.push(b),
-            Err(e) => return (batches, Some(e.to_string())),
+        let b = match b {
+            Ok(b) => b,
+            Err(e) => return Some(e.to_string()),
+        };
+        if let Err(e) = on_batch(&b) {
+            return Some(e);
         }
     }
-    (batches, None)
+    None
 }
 
 /// A session id for the job, unique enough: the process and the time.

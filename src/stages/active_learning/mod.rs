@@ -34,6 +34,7 @@ use columns::{curves_fields, decl, queries_fields, splits_fields, summary_fields
 
 use crate::table::cols::{bools, f64_opt, f64s, strs, u32_opt, u32s, u64s};
 use super::learn_input::{Candidates, LearnSetup, check_inputs};
+use super::{LoopData, RemoteLoops};
 use super::{InputTable, SchemaProblem, TableDecl};
 use crate::learn::committee::CommitteeConfig;
 use crate::learn::forest::ForestConfig;
@@ -251,7 +252,7 @@ pub fn table_names(id: &str) -> Vec<String> {
 }
 
 /// One loop to run.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 struct Task {
     rep: usize,
     protocol: ProtocolName,
@@ -260,6 +261,7 @@ struct Task {
 }
 
 /// One loop's result.
+#[derive(Serialize, Deserialize)]
 struct Done {
     task: Task,
     curve: Vec<Point>,
@@ -403,6 +405,45 @@ impl ActiveLearningConfig {
         }
     }
 
+    /// Repetition `rep`'s split of the labelled rows.
+    fn split(&self, y: &[u32], rep: usize) -> Result<Split, String> {
+        protocol::draw(y, &self.split_config(), self.setup.seed + rep as u64)
+            .map_err(|e| e.to_string())
+    }
+
+    /// Run loop `t` on the rows `x` (`d` features each) with labels `y`, split as `s`.
+    fn run_task(
+        &self,
+        x: &[f64],
+        d: usize,
+        y: &[u32],
+        s: &Split,
+        t: &Task,
+    ) -> Result<Done, String> {
+        let sets = match t.protocol {
+            ProtocolName::A => Sets {
+                initial: &s.train[..t.init],
+                pool: &s.train[t.init..],
+                test: &s.test,
+                heldout: &s.heldout,
+            },
+            ProtocolName::B => Sets {
+                initial: &s.train,
+                pool: &s.rest,
+                test: &s.test,
+                heldout: &s.heldout,
+            },
+        };
+        let spec = self.spec(t, self.setup.seed + t.rep as u64);
+        let mut oracle = Oracle::new(y);
+        let out = pool::run(x, d, &mut oracle, sets, &spec).map_err(|e| e.to_string())?;
+        Ok(Done {
+            task: *t,
+            curve: out.curve,
+            asked: out.asked,
+        })
+    }
+
     /// How many loops [`Self::run`] runs.
     pub fn loop_count(&self) -> usize {
         self.tasks().len()
@@ -439,18 +480,19 @@ impl ActiveLearningConfig {
         v
     }
 
-    /// Run every loop on `data` and build the tables in the order of [`Self::outputs`].
+    /// Run every loop on `data` and build the tables in the order of [`Self::outputs`]. The
+    /// loops run here (rayon), or on `remote`'s executors when given: each is deterministic, so
+    /// the tables are the same either way.
     pub fn run(
         &self,
         data: &Candidates,
         schemas: &[SchemaRef],
         on_loop_done: &(dyn Fn() + Sync),
+        remote: Option<&dyn RemoteLoops>,
     ) -> Result<Vec<RecordBatch>, String> {
-        let split_cfg = self.split_config();
         let splits: Vec<Split> = (0..self.setup.repetitions as usize)
-            .map(|r| protocol::draw(&data.y, &split_cfg, self.setup.seed + r as u64))
-            .collect::<Result<_, _>>()
-            .map_err(|e| e.to_string())?;
+            .map(|r| self.split(&data.y, r))
+            .collect::<Result<_, _>>()?;
         if self.protocols.contains(&ProtocolName::B) {
             let need = (self.protocol_b.batch * self.protocol_b.rounds) as usize;
             if let Some(s) = splits.iter().find(|s| s.rest.len() < need) {
@@ -462,36 +504,47 @@ impl ActiveLearningConfig {
             }
         }
         let tasks = self.tasks();
-        let done: Vec<Done> = tasks
-            .par_iter()
-            .map(|t| {
-                let s = &splits[t.rep];
-                let sets = match t.protocol {
-                    ProtocolName::A => Sets {
-                        initial: &s.train[..t.init],
-                        pool: &s.train[t.init..],
-                        test: &s.test,
-                        heldout: &s.heldout,
-                    },
-                    ProtocolName::B => Sets {
-                        initial: &s.train,
-                        pool: &s.rest,
-                        test: &s.test,
-                        heldout: &s.heldout,
-                    },
-                };
-                let spec = self.spec(t, self.setup.seed + t.rep as u64);
-                let mut oracle = Oracle::new(&data.y);
-                let out = pool::run(&data.x, data.d, &mut oracle, sets, &spec)
-                    .map_err(|e| e.to_string())?;
-                on_loop_done();
-                Ok(Done {
-                    task: *t,
-                    curve: out.curve,
-                    asked: out.asked,
+        let done: Vec<Done> = match remote {
+            None => tasks
+                .par_iter()
+                .map(|t| {
+                    let d = self.run_task(&data.x, data.d, &data.y, &splits[t.rep], t)?;
+                    on_loop_done();
+                    Ok(d)
                 })
-            })
-            .collect::<Result<_, String>>()?;
+                .collect::<Result<_, String>>()?,
+            Some(remote) => {
+                let loop_data = LoopData {
+                    x: data.x.clone(),
+                    d: data.d,
+                    y: data.y.clone(),
+                };
+                let results = remote.run(&loop_data, tasks.len(), on_loop_done)?;
+                if results.len() != tasks.len() {
+                    return Err(format!(
+                        "the cluster returned {} loops' results for {} loops",
+                        results.len(),
+                        tasks.len()
+                    ));
+                }
+                tasks
+                    .iter()
+                    .zip(&results)
+                    .map(|(t, bytes)| {
+                        let d: Done = ciborium::from_reader(bytes.as_slice()).map_err(|e| {
+                            format!("a loop's result from the cluster is unreadable: {e}")
+                        })?;
+                        if d.task != *t {
+                            return Err(format!(
+                                "the cluster returned loop {:?} in the place of {t:?}",
+                                d.task
+                            ));
+                        }
+                        Ok(d)
+                    })
+                    .collect::<Result<_, String>>()?
+            }
+        };
         let batch = |schema: &SchemaRef, cols: Vec<ArrayRef>| {
             RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
         };
@@ -548,7 +601,26 @@ impl TableStage for ActiveLearningConfig {
 
     fn run(&self, input: &TableInput<'_>) -> Result<TableOutput, String> {
         let data = super::learn_input::candidates(input, &self.setup.features)?;
-        let out = ActiveLearningConfig::run(self, &data, &input.schemas(), input.tick)?;
-        Ok(TableOutput::one_each(out, format!("{} candidates", data.len())))
+        let out = ActiveLearningConfig::run(self, &data, &input.schemas(), input.tick, input.remote)?;
+        let place = if input.remote.is_some() {
+            ", its loops on the cluster"
+        } else {
+            ""
+        };
+        Ok(TableOutput::one_each(out, format!("{} candidates{place}", data.len())))
+    }
+
+    /// Loop `index` of [`ActiveLearningConfig::run`]'s loops (the same order), its [`Done`] as
+    /// CBOR.
+    fn run_loop(&self, data: &LoopData, index: usize) -> Result<Vec<u8>, String> {
+        let tasks = self.tasks();
+        let t = tasks.get(index).ok_or_else(|| {
+            format!("the experiment has {} loops, not {}", tasks.len(), index + 1)
+        })?;
+        let split = self.split(&data.y, t.rep)?;
+        let done = self.run_task(&data.x, data.d, &data.y, &split, t)?;
+        let mut out = Vec::new();
+        ciborium::into_writer(&done, &mut out).map_err(|e| e.to_string())?;
+        Ok(out)
     }
 }
