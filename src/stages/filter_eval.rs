@@ -32,7 +32,7 @@ use super::active_learning::StrategyName;
 use crate::table::cols::{f64_opt, strs, u32s};
 use super::label::{Collision, DEFAULT_URDF, LabelOracle, OracleKind};
 use super::learn_input::{Candidates, LearnSetup, check_inputs};
-use super::{InputTable, SchemaProblem, TableDecl};
+use super::{InputTable, LoopData, RemoteLoops, SchemaProblem, TableDecl};
 use crate::arm::margin::MarginConfig;
 use crate::arm::numeric::NumericConfig;
 use crate::learn::forest::{Forest, ForestConfig};
@@ -212,6 +212,7 @@ fn effect(p: &[f64], y: &[u32], t: f64) -> Effect {
 }
 
 /// One repetition's outcome.
+#[derive(Serialize, Deserialize)]
 struct Rep {
     model: Forest,
     /// The held-out rows (indices into the candidates).
@@ -236,69 +237,41 @@ impl FilterEvalConfig {
         schemas: &[SchemaRef],
         model_path: &Path,
         on_rep_done: &(dyn Fn() + Sync),
+        remote: Option<&dyn RemoteLoops>,
     ) -> Result<Vec<RecordBatch>, String> {
-        let split_cfg = SplitConfig {
-            labelled: self.setup.labelled as usize,
-            test_fraction: self.setup.test_fraction,
-            heldout: self.setup.heldout as usize,
-            pool: Some(0),
-        };
-        let reps: Vec<Rep> = (0..self.setup.repetitions as usize)
-            .into_par_iter()
-            .map(|r| {
-                let seed = self.setup.seed + r as u64;
-                let s = protocol::draw(&data.y, &split_cfg, seed).map_err(|e| e.to_string())?;
-                let k = self.initial as usize;
-                let spec = Spec {
-                    query: self.strategy.query(&self.setup.committee),
-                    batch: self.batch.max(1) as usize,
-                    budget: self.queries as usize,
-                    forest: ForestConfig {
-                        n_trees: self.setup.trees as usize,
-                        ..ForestConfig::default()
-                    },
-                    seed,
-                    heldout_at: Vec::new(),
-                };
-                let sets = Sets {
-                    initial: &s.train[..k],
-                    pool: &s.train[k..],
-                    test: &s.test,
-                    heldout: &[],
-                };
-                let out = pool::run(&data.x, data.d, &mut Oracle::new(&data.y), sets, &spec)
-                    .map_err(|e| e.to_string())?;
-                let p1 = |rows: &[usize]| -> Result<Vec<f64>, String> {
-                    let proba = out
-                        .model
-                        .predict_proba(&pool::gather(&data.x, data.d, rows))
-                        .map_err(|e| e.to_string())?;
-                    Ok(pool::p_one(&proba, 2))
-                };
-                let test_p = p1(&s.test)?;
-                let test_y: Vec<u32> = s.test.iter().map(|&i| data.y[i]).collect();
-                // The largest grid threshold whose test recall still meets the target.
-                let recall_threshold = grid()
-                    .into_iter()
-                    .filter(|&t| {
-                        // A test set without a reachable candidate certifies nothing: no
-                        // threshold above 0 (keep everything) is chosen then.
-                        let r = effect(&test_p, &test_y, t).recall;
-                        !r.is_nan() && r >= self.recall_target
-                    })
-                    .fold(0.0, f64::max);
-                let heldout_p = p1(&s.heldout)?;
-                let heldout_y = s.heldout.iter().map(|&i| data.y[i]).collect();
-                on_rep_done();
-                Ok(Rep {
-                    model: out.model,
-                    heldout: s.heldout,
-                    heldout_p,
-                    heldout_y,
-                    recall_threshold,
+        let reps: Vec<Rep> = match remote {
+            None => (0..self.setup.repetitions as usize)
+                .into_par_iter()
+                .map(|r| {
+                    let rep = self.rep(&data.x, data.d, &data.y, r)?;
+                    on_rep_done();
+                    Ok(rep)
                 })
-            })
-            .collect::<Result<_, String>>()?;
+                .collect::<Result<_, String>>()?,
+            Some(remote) => {
+                let loop_data = LoopData {
+                    x: data.x.clone(),
+                    d: data.d,
+                    y: data.y.clone(),
+                };
+                let count = self.setup.repetitions as usize;
+                let results = remote.run(&loop_data, count, on_rep_done)?;
+                if results.len() != count {
+                    return Err(format!(
+                        "the cluster returned {} repetitions' results for {count}",
+                        results.len()
+                    ));
+                }
+                results
+                    .iter()
+                    .map(|bytes| {
+                        ciborium::from_reader(bytes.as_slice()).map_err(|e| {
+                            format!("a repetition's result from the cluster is unreadable: {e}")
+                        })
+                    })
+                    .collect::<Result<_, String>>()?
+            }
+        };
         let first = reps.first().ok_or("no repetition ran")?;
         if let Some(dir) = model_path.parent() {
             std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
@@ -324,6 +297,67 @@ impl FilterEvalConfig {
             RecordBatch::try_new(summary_schema.clone(), summary).map_err(|e| e.to_string())?,
             RecordBatch::try_new(sweep_schema.clone(), sweep).map_err(|e| e.to_string())?,
         ])
+    }
+
+    /// Repetition `r` on the rows `x` (`d` features each) with labels `y`: train, choose the
+    /// recall threshold on test, score held-out.
+    fn rep(&self, x: &[f64], d: usize, y: &[u32], r: usize) -> Result<Rep, String> {
+        let split_cfg = SplitConfig {
+            labelled: self.setup.labelled as usize,
+            test_fraction: self.setup.test_fraction,
+            heldout: self.setup.heldout as usize,
+            pool: Some(0),
+        };
+        let seed = self.setup.seed + r as u64;
+        let s = protocol::draw(y, &split_cfg, seed).map_err(|e| e.to_string())?;
+        let k = self.initial as usize;
+        let spec = Spec {
+            query: self.strategy.query(&self.setup.committee),
+            batch: self.batch.max(1) as usize,
+            budget: self.queries as usize,
+            forest: ForestConfig {
+                n_trees: self.setup.trees as usize,
+                ..ForestConfig::default()
+            },
+            seed,
+            heldout_at: Vec::new(),
+        };
+        let sets = Sets {
+            initial: &s.train[..k],
+            pool: &s.train[k..],
+            test: &s.test,
+            heldout: &[],
+        };
+        let out = pool::run(x, d, &mut Oracle::new(y), sets, &spec)
+            .map_err(|e| e.to_string())?;
+        let p1 = |rows: &[usize]| -> Result<Vec<f64>, String> {
+            let proba = out
+                .model
+                .predict_proba(&pool::gather(x, d, rows))
+                .map_err(|e| e.to_string())?;
+            Ok(pool::p_one(&proba, 2))
+        };
+        let test_p = p1(&s.test)?;
+        let test_y: Vec<u32> = s.test.iter().map(|&i| y[i]).collect();
+        // The largest grid threshold whose test recall still meets the target.
+        let recall_threshold = grid()
+            .into_iter()
+            .filter(|&t| {
+                // A test set without a reachable candidate certifies nothing: no
+                // threshold above 0 (keep everything) is chosen then.
+                let r = effect(&test_p, &test_y, t).recall;
+                !r.is_nan() && r >= self.recall_target
+            })
+            .fold(0.0, f64::max);
+        let heldout_p = p1(&s.heldout)?;
+        let heldout_y = s.heldout.iter().map(|&i| y[i]).collect();
+        Ok(Rep {
+            model: out.model,
+            heldout: s.heldout,
+            heldout_p,
+            heldout_y,
+            recall_threshold,
+        })
     }
 
     fn cost(&self, kind: OracleKind, data: &Candidates, rows: &[usize]) -> Result<Cost, String> {
@@ -597,11 +631,38 @@ impl TableStage for FilterEvalConfig {
     fn run(&self, input: &TableInput<'_>) -> Result<TableOutput, String> {
         let data = super::learn_input::candidates(input, &self.setup.features)?;
         let model = model_path(input.ctx);
-        let out = FilterEvalConfig::run(self, &data, &input.schemas(), &model, input.tick)?;
+        let out = FilterEvalConfig::run(
+            self,
+            &data,
+            &input.schemas(),
+            &model,
+            input.tick,
+            input.remote,
+        )?;
+        let place = if input.remote.is_some() {
+            ", its repetitions on the cluster"
+        } else {
+            ""
+        };
         Ok(TableOutput::one_each(
             out,
-            format!("model written to {}", model.display()),
+            format!("model written to {}{place}", model.display()),
         ))
+    }
+
+    /// Repetition `index` of [`FilterEvalConfig::run`], its outcome as CBOR.
+    fn run_loop(&self, data: &LoopData, index: usize) -> Result<Vec<u8>, String> {
+        if index >= self.setup.repetitions as usize {
+            return Err(format!(
+                "the experiment has {} repetitions, not {}",
+                self.setup.repetitions,
+                index + 1
+            ));
+        }
+        let rep = self.rep(&data.x, data.d, &data.y, index)?;
+        let mut out = Vec::new();
+        ciborium::into_writer(&rep, &mut out).map_err(|e| e.to_string())?;
+        Ok(out)
     }
 }
 

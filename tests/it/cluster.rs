@@ -91,20 +91,38 @@ fn quickstart_small(dir: &Path, run: &str) -> std::path::PathBuf {
     committee: {members: 3, trees: 5}
     protocol_a: {initial_sizes: [4, 8], budgets: [5, 10], heldout_every: 5}
     protocol_b: {pool: null, batch: 5, rounds: 2}
+  - id: filter_eval
+    kind: filter_eval
+    inputs: [features, labels]
+    repetitions: 2
+    labelled: 60
+    test_fraction: 0.25
+    heldout: 20
+    trees: 10
+    initial: 4
+    queries: 10
+    cost_sample: 10
 ";
     let file = dir.join(format!("{run}.yaml"));
     std::fs::write(&file, out).expect("pipeline file");
     file
 }
 
-/// Columns that hold measured durations, different in every run.
-const TIMING: &[&str] = &[
-    "oracle_ns",
-    "fit_ms",
-    "score_ms",
-    "fit_ms_mean",
-    "score_ms_mean",
-];
+/// Whether column `c` holds measured durations, different in every run (the columns
+/// `benches/compare_runs.py` leaves out).
+fn timing(c: &str) -> bool {
+    [
+        "oracle_ns",
+        "fit_ms",
+        "score_ms",
+        "fit_ms_mean",
+        "score_ms_mean",
+    ]
+    .contains(&c)
+        || c.contains("_us_")
+        || c.contains("ms_saved")
+        || c.starts_with("ik_ms_per_frame")
+}
 
 /// Every table of a run as CSV sorted row by row, timing columns left out and the run's own
 /// folder written as `RUN`.
@@ -122,7 +140,7 @@ fn tables(dir: &Path, run: &str) -> Vec<(String, String)> {
                 .expect("schema")
                 .iter()
                 .filter_map(|c| c["name"].as_str())
-                .filter(|c| !TIMING.contains(c))
+                .filter(|c| !timing(c))
                 .map(|c| format!("\"{c}\""))
                 .collect();
             let order: Vec<String> = (1..=cols.len()).map(|i| i.to_string()).collect();
@@ -239,10 +257,22 @@ fn quickstart_on_a_two_executor_cluster_equals_a_local_run_even_when_an_executor
         "the experiment's loops ran on the cluster: {}",
         o.stderr
     );
+    assert!(
+        o.stderr.contains("its repetitions on the cluster"),
+        "filter_eval's repetitions ran on the cluster: {}",
+        o.stderr
+    );
     assert_eq!(
         tables(d, "cluster"),
         want,
         "the cluster's tables are the local run's"
+    );
+    let model = |run: &str| std::fs::read(d.join(run).join("_models/filter_eval.json")).ok();
+    assert!(model("local").is_some(), "filter_eval saved its model");
+    assert_eq!(
+        model("cluster"),
+        model("local"),
+        "filter_eval's model from the cluster is the local run's, byte for byte"
     );
 
     // Again, every session, with executor 1 killed as soon as the pass has started: its task
