@@ -103,6 +103,14 @@ enum Command {
         /// executors read the run's files at the same paths.
         #[arg(long, value_name = "df://HOST:PORT")]
         cluster: Option<String>,
+        /// Stop the query after this many seconds (exit 1). Default: no limit.
+        #[arg(long, value_name = "SECONDS", value_parser = parse_seconds)]
+        timeout: Option<std::time::Duration>,
+        /// Bytes DataFusion's memory pool may hold (sorts, joins and aggregations spill to disk,
+        /// then fail with exit 1), e.g. 4GiB or 500MB. Default: half the machine's memory. On a
+        /// cluster, each executor's own --memory-limit applies instead.
+        #[arg(long, value_name = "BYTES", value_parser = parse_bytes)]
+        memory_limit: Option<u64>,
     },
     /// Export one table of a run as Parquet, CSV or NDJSON files for other tools (pandas,
     /// polars, DuckDB, Spark). The same is possible in SQL: `COPY (SELECT …) TO 'dir/' STORED AS
@@ -218,8 +226,8 @@ enum ClusterNode {
         /// Tasks it runs at once (default: one; a session's stages use every core).
         #[arg(long, default_value_t = 1, value_name = "N")]
         concurrency: usize,
-        /// Bytes its query memory pool may hold (default: Ballista's).
-        #[arg(long, value_name = "BYTES")]
+        /// Bytes its query memory pool may hold, e.g. 8GiB (default: Ballista's).
+        #[arg(long, value_name = "BYTES", value_parser = parse_bytes)]
         memory_limit: Option<u64>,
         /// Folder for its scratch files (default: a folder under the system's temp folder).
         #[arg(long, value_name = "DIR")]
@@ -369,8 +377,15 @@ fn dispatch(cli: Cli) -> Result<i32> {
             format,
             out,
             cluster,
+            timeout,
+            memory_limit,
         } => cmd_sql(
             cluster.as_deref(),
+            crate::sql::Limits {
+                timeout,
+                memory: memory_limit.or_else(crate::sql::default_memory),
+                fix: crate::sql::Fix::Options,
+            },
             run.as_deref(),
             file.as_deref(),
             query.as_deref(),
@@ -862,8 +877,49 @@ fn cmd_export(
     Ok(EXIT_OK)
 }
 
+/// A duration in seconds (`--timeout`): a positive number, fractions allowed.
+fn parse_seconds(text: &str) -> std::result::Result<std::time::Duration, String> {
+    match text.trim().parse::<f64>() {
+        Ok(s) if s.is_finite() && s > 0.0 && s < 1e9 => Ok(std::time::Duration::from_secs_f64(s)),
+        _ => Err(format!(
+            "`{text}` is not a number of seconds above 0, e.g. 30 or 0.5"
+        )),
+    }
+}
+
+/// A byte count (`--memory-limit`): a whole number, with an optional unit: K/KB = 1000,
+/// KiB = 1024, likewise M, G and T (`4GiB`, `500MB`, `1073741824`).
+fn parse_bytes(text: &str) -> std::result::Result<u64, String> {
+    let bad = || {
+        format!(
+            "`{text}` is not a byte count: give a whole number with an optional unit, e.g. 4GiB, 500MB or 1073741824"
+        )
+    };
+    let t = text.trim();
+    let split = t.find(|c: char| !c.is_ascii_digit()).unwrap_or(t.len());
+    let (digits, unit) = t.split_at(split);
+    let n: u64 = digits.parse().map_err(|_| bad())?;
+    let scale: u64 = match unit.trim().to_ascii_lowercase().as_str() {
+        "" | "b" => 1,
+        "k" | "kb" => 1_000,
+        "kib" => 1 << 10,
+        "m" | "mb" => 1_000_000,
+        "mib" => 1 << 20,
+        "g" | "gb" => 1_000_000_000,
+        "gib" => 1 << 30,
+        "t" | "tb" => 1_000_000_000_000,
+        "tib" => 1 << 40,
+        _ => return Err(bad()),
+    };
+    match n.checked_mul(scale) {
+        Some(b) if b > 0 => Ok(b),
+        _ => Err(bad()),
+    }
+}
+
 fn cmd_sql(
     cluster: Option<&str>,
+    limits: crate::sql::Limits,
     run: Option<&Path>,
     file: Option<&Path>,
     query: Option<&str>,
@@ -882,16 +938,24 @@ fn cmd_sql(
     };
     let manifest = read_manifest(&run_dir)?;
     let rt = crate::sql::runtime()?;
-    let (schema, batches) = rt.block_on(async {
+    let result = rt.block_on(async {
         let ctx = match cluster {
-            None => datafusion::prelude::SessionContext::new(),
+            None => crate::sql::context(&limits)?,
             Some(address) => crate::runner::cluster::remote_context(address)
                 .await
                 .map_err(crate::sql::SqlError::Run)?,
         };
         let ctx = crate::sql::open_run_in(ctx, &run_dir, &manifest).await?;
-        crate::sql::collect(&ctx, &sql).await
-    })?;
+        crate::sql::collect_within(&ctx, &sql, &limits).await
+    });
+    let (schema, batches) = match result {
+        Ok(r) => r,
+        Err(e) => {
+            // A cancelled query's operator may still be inside one computation: do not wait.
+            rt.shutdown_background();
+            return Err(e.into());
+        }
+    };
     let bytes = crate::sql::render(&schema, &batches, format)?;
     match out {
         Some(path) => {

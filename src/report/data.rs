@@ -33,8 +33,9 @@ impl<'a> RunData<'a> {
     /// Open every table of the run's manifest.
     pub fn open(run_dir: &'a Path, manifest: &'a Manifest) -> Result<Self, String> {
         let rt = crate::sql::runtime().map_err(|e| e.to_string())?;
+        let ctx = crate::sql::context(&crate::sql::Limits::report()).map_err(|e| e.to_string())?;
         let ctx = rt
-            .block_on(crate::sql::open_run(run_dir, manifest))
+            .block_on(crate::sql::open_run_in(ctx, run_dir, manifest))
             .map_err(|e| format!("opening the tables of {}: {e}", run_dir.display()))?;
         Ok(RunData {
             run_dir,
@@ -55,7 +56,11 @@ impl<'a> RunData<'a> {
         sql: &str,
     ) -> Result<(datafusion::arrow::datatypes::SchemaRef, Vec<RecordBatch>), String> {
         self.rt
-            .block_on(crate::sql::collect(&self.ctx, sql))
+            .block_on(crate::sql::collect_within(
+                &self.ctx,
+                sql,
+                &crate::sql::Limits::report(),
+            ))
             .map_err(|e| format!("{what}: {e}"))
     }
 

@@ -21,6 +21,11 @@ use thiserror::Error;
 use crate::store::manifest::{Manifest, ManifestError, TableRecord};
 use crate::store::parquet::TableError;
 
+mod limits;
+mod render;
+pub use limits::{Fix, Limits, collect_within, context, default_memory, human_bytes};
+pub use render::{Format, render};
+
 /// Why a query failed.
 #[derive(Debug, Error)]
 pub enum SqlError {
@@ -42,6 +47,31 @@ pub enum SqlError {
         #[source]
         source: TableError,
     },
+    /// The query ran longer than its timeout.
+    #[error("the query ran longer than its time limit of {} s and was stopped; {fix}", limit.as_secs_f64())]
+    Timeout {
+        /// The limit.
+        limit: std::time::Duration,
+        /// How to raise it, or what to do instead.
+        fix: &'static str,
+    },
+    /// The query needed more memory than the pool holds.
+    #[error(
+        "the query needs more memory than its limit of {} and was stopped; {fix}. DataFusion \
+         said: {what}",
+        limits::human_bytes(*limit)
+    )]
+    Memory {
+        /// The pool's size, bytes.
+        limit: u64,
+        /// DataFusion's message.
+        what: String,
+        /// How to raise it, or what to do instead.
+        fix: &'static str,
+    },
+    /// DataFusion's memory pool is full (a [`SqlError::Memory`] once the limit is known).
+    #[error("{0}")]
+    Exhausted(String),
     /// Output could not be written.
     #[error("cannot write {}: {source}", path.display())]
     Io {
@@ -128,7 +158,13 @@ pub async fn collect(
     check_read_only(ctx, &plan).await?;
     let df = ctx.execute_logical_plan(plan).await.map_err(q)?;
     let schema: SchemaRef = Arc::new(df.schema().as_arrow().clone());
-    let batches = df.collect().await.map_err(q)?;
+    let batches = df.collect().await.map_err(|e| {
+        if limits::exhausted(&e) {
+            SqlError::Exhausted(e.to_string())
+        } else {
+            q(e)
+        }
+    })?;
     Ok((schema, batches))
 }
 
@@ -258,60 +294,6 @@ pub fn plan_schema(tables: &[(String, SchemaRef)], sql: &str) -> Result<SchemaRe
         let df = ctx.sql(sql).await.map_err(q)?;
         Ok(Arc::new(df.schema().as_arrow().clone()))
     })
-}
-
-/// Output formats of `reachflow sql`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Format {
-    /// An aligned text table.
-    Table,
-    /// CSV with a header row.
-    Csv,
-    /// One JSON object per line (NDJSON).
-    Json,
-}
-
-/// Render batches in `format`.
-pub fn render(
-    schema: &SchemaRef,
-    batches: &[RecordBatch],
-    format: Format,
-) -> Result<Vec<u8>, SqlError> {
-    let mut out = Vec::new();
-    match format {
-        Format::Table => {
-            let s = datafusion::arrow::util::pretty::pretty_format_batches(batches).map_err(q)?;
-            if batches.iter().all(|b| b.num_rows() == 0) {
-                let names: Vec<&str> = schema.fields().iter().map(|f| f.name().as_str()).collect();
-                out.extend_from_slice(
-                    format!("(no rows; columns: {})\n", names.join(", ")).as_bytes(),
-                );
-            } else {
-                out.extend_from_slice(s.to_string().as_bytes());
-                out.push(b'\n');
-            }
-        }
-        Format::Csv => {
-            let mut w = datafusion::arrow::csv::WriterBuilder::new()
-                .with_header(true)
-                .build(&mut out);
-            if batches.is_empty() {
-                w.write(&RecordBatch::new_empty(schema.clone()))
-                    .map_err(q)?;
-            }
-            for b in batches {
-                w.write(b).map_err(q)?;
-            }
-        }
-        Format::Json => {
-            let mut w = datafusion::arrow::json::LineDelimitedWriter::new(&mut out);
-            for b in batches {
-                w.write(b).map_err(q)?;
-            }
-            w.finish().map_err(q)?;
-        }
-    }
-    Ok(out)
 }
 
 #[cfg(test)]

@@ -160,6 +160,80 @@ fn query_errors_are_reported_not_panicked() {
 }
 
 #[test]
+fn queries_are_bounded_in_time_and_memory() {
+    let (dir, run) = small_run();
+    let r = run.to_str().unwrap();
+    // A query that would run for hours is stopped at its limit.
+    let started = std::time::Instant::now();
+    let o = cli(
+        dir.path(),
+        &[
+            "sql",
+            "--run",
+            r,
+            "--timeout",
+            "1",
+            "SELECT count(*) FROM generate_series(1, 1000000000000)",
+        ],
+    );
+    assert_eq!(o.code, 1, "{o:?}");
+    assert!(
+        o.stderr.contains("time limit of 1 s") && o.stderr.contains("--timeout"),
+        "{}",
+        o.stderr
+    );
+    // Generous: only a hang fails this.
+    assert!(started.elapsed().as_secs() < 60, "the timeout stopped it");
+    // One that needs more than the memory pool fails, naming the limit and the option.
+    let o = cli(
+        dir.path(),
+        &[
+            "sql",
+            "--run",
+            r,
+            "--memory-limit",
+            "1MiB",
+            "SELECT array_agg(value) FROM generate_series(1, 10000000)",
+        ],
+    );
+    assert_eq!(o.code, 1, "{o:?}");
+    assert!(
+        o.stderr.contains("memory than its limit of 1.0 MiB")
+            && o.stderr.contains("--memory-limit"),
+        "{}",
+        o.stderr
+    );
+    // Within the limits, the same command answers.
+    let o = cli(
+        dir.path(),
+        &[
+            "sql",
+            "--run",
+            r,
+            "--timeout",
+            "60",
+            "--memory-limit",
+            "1GiB",
+            "SELECT count(*) AS n FROM frames",
+            "--format",
+            "csv",
+        ],
+    );
+    assert_eq!(o.code, 0, "{o:?}");
+    assert_eq!(o.stdout, "n\n6\n");
+    for (flag, bad) in [
+        ("--timeout", "0"),
+        ("--timeout", "soon"),
+        ("--memory-limit", "lots"),
+        ("--memory-limit", "4XB"),
+    ] {
+        let o = cli(dir.path(), &["sql", "--run", r, flag, bad, "SELECT 1"]);
+        assert_eq!(o.code, 2, "{flag} {bad}: {o:?}");
+        assert!(o.stderr.contains(bad), "{}", o.stderr);
+    }
+}
+
+#[test]
 fn exports_read_back_with_independent_readers() {
     use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
     let (dir, run) = small_run();
