@@ -346,8 +346,7 @@ fn dispatch(cli: Cli) -> Result<i32> {
                 .filter(|p| p.run_dir.canonicalize().ok() == dir.canonicalize().ok())
                 .and_then(|p| p.report)
                 .and_then(|r| r.title);
-            let w =
-                crate::report::write(&dir, &manifest, title.as_deref()).map_err(|e| anyhow!(e))?;
+            let w = crate::report::write(&dir, title.as_deref()).map_err(|e| anyhow!(e))?;
             for f in &w.files {
                 println!("{}", f.display());
             }
@@ -533,9 +532,8 @@ fn cmd_run(
     }
     // The tables are written and kept either way: a report that cannot be drawn is a warning.
     if let Some(r) = p.report.as_ref().filter(|r| r.enabled) {
-        let written = read_manifest(&summary.run_dir).and_then(|m| {
-            crate::report::write(&summary.run_dir, &m, r.title.as_deref()).map_err(|e| anyhow!(e))
-        });
+        let written =
+            crate::report::write(&summary.run_dir, r.title.as_deref()).map_err(|e| anyhow!(e));
         match written {
             Ok(w) => {
                 writeln!(
@@ -752,6 +750,20 @@ fn run_dir_of(run: &Path) -> Result<PathBuf> {
     )
 }
 
+/// A reader's snapshot of the run at `run_dir`: its last committed tables, whatever a run
+/// writing meanwhile does.
+fn take_snapshot(run_dir: &Path) -> Result<crate::store::snapshot::Snapshot> {
+    use crate::store::snapshot::{Snapshot, SnapshotError};
+    Snapshot::take(run_dir).map_err(|e| match e {
+        SnapshotError::NotARun(_) => UsageError(format!(
+            "{} has no manifest.json; is it a run directory? (run a pipeline first)",
+            run_dir.display()
+        ))
+        .into(),
+        e => e.into(),
+    })
+}
+
 fn read_manifest(run_dir: &Path) -> Result<crate::store::manifest::Manifest> {
     crate::store::manifest::Manifest::read(run_dir)?.ok_or_else(|| {
         UsageError(format!(
@@ -771,7 +783,8 @@ fn cmd_export(
     out: &Path,
 ) -> Result<i32> {
     let run_dir = run_dir_of(run)?;
-    let manifest = read_manifest(&run_dir)?;
+    let snapshot = take_snapshot(&run_dir)?;
+    let manifest = snapshot.manifest();
     let tables = manifest.tables();
     let Some(rec) = tables.get(table) else {
         let names: Vec<&str> = tables.keys().copied().collect();
@@ -854,7 +867,7 @@ fn cmd_export(
     }
     let rt = crate::sql::runtime()?;
     let (_, batches) = rt.block_on(async {
-        let ctx = crate::sql::open_run(&run_dir, &manifest).await?;
+        let ctx = crate::sql::open_run(snapshot.root(), manifest).await?;
         crate::sql::collect(&ctx, &sql).await
     })?;
     let rows: u64 = batches
@@ -936,7 +949,7 @@ fn cmd_sql(
         (None, Some(q)) => q.to_string(),
         (None, None) => return Err(UsageError("give a query or -f FILE".into()).into()),
     };
-    let manifest = read_manifest(&run_dir)?;
+    let snapshot = take_snapshot(&run_dir)?;
     let rt = crate::sql::runtime()?;
     let result = rt.block_on(async {
         let ctx = match cluster {
@@ -945,7 +958,8 @@ fn cmd_sql(
                 .await
                 .map_err(crate::sql::SqlError::Run)?,
         };
-        let ctx = crate::sql::open_run_in(ctx, &run_dir, &manifest).await?;
+        let ctx = crate::sql::open_run_in(ctx, snapshot.root(), snapshot.manifest()).await?;
+        crate::sql::protect_run(&ctx, &run_dir, snapshot.manifest());
         crate::sql::collect_within(&ctx, &sql, &limits).await
     });
     let (schema, batches) = match result {

@@ -30,12 +30,13 @@ pub struct TextTable {
 }
 
 impl<'a> RunData<'a> {
-    /// Open every table of the run's manifest.
-    pub fn open(run_dir: &'a Path, manifest: &'a Manifest) -> Result<Self, String> {
+    /// Open every table of the run's manifest, reading the tables' folders under `tables` (the
+    /// run directory, or a reader's snapshot of it).
+    pub fn open(run_dir: &'a Path, tables: &Path, manifest: &'a Manifest) -> Result<Self, String> {
         let rt = crate::sql::runtime().map_err(|e| e.to_string())?;
         let ctx = crate::sql::context(&crate::sql::Limits::report()).map_err(|e| e.to_string())?;
         let ctx = rt
-            .block_on(crate::sql::open_run_in(ctx, run_dir, manifest))
+            .block_on(crate::sql::open_run_in(ctx, tables, manifest))
             .map_err(|e| format!("opening the tables of {}: {e}", run_dir.display()))?;
         Ok(RunData {
             run_dir,

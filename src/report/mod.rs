@@ -115,16 +115,15 @@ pub fn write_file(path: &Path, bytes: &[u8]) -> Result<(), String> {
     std::fs::rename(&tmp, path).map_err(|e| format!("cannot write {}: {e}", path.display()))
 }
 
-/// Write the report of the run in `run_dir` (whose manifest is `manifest`) into
-/// `run_dir/report/`, titled `title` (default `reachflow report: <pipeline>`).
-pub fn write(
-    run_dir: &Path,
-    manifest: &crate::store::manifest::Manifest,
-    title: Option<&str>,
-) -> Result<Written, String> {
+/// Write the report of the run in `run_dir` into `run_dir/report/`, titled `title` (default
+/// `reachflow report: <pipeline>`), from a snapshot of its tables
+/// ([`crate::store::snapshot`]), so a run writing meanwhile cannot change them under it.
+pub fn write(run_dir: &Path, title: Option<&str>) -> Result<Written, String> {
+    let snapshot = crate::store::snapshot::Snapshot::take(run_dir).map_err(|e| e.to_string())?;
+    let manifest = snapshot.manifest();
     let out = run_dir.join("report");
     std::fs::create_dir_all(&out).map_err(|e| format!("cannot create {}: {e}", out.display()))?;
-    let data = RunData::open(run_dir, manifest)?;
+    let data = RunData::open(run_dir, snapshot.root(), manifest)?;
     let mut sections = Vec::new();
     let mut missing = Vec::new();
 

@@ -11,6 +11,7 @@ use crate::config::{Node, Pipeline};
 use crate::io::mcap_reader::SessionIndex;
 use crate::store::manifest::{self, Lost, Manifest, StageRecord, TableRecord};
 use crate::store::parquet::TableWriter;
+use crate::store::snapshot::CommitGuard;
 use crate::table::TableDecl;
 
 /// A run in progress: the pipeline, the manifest as it is rewritten after every node, and what
@@ -120,6 +121,13 @@ impl Ctx<'_> {
         })
     }
 
+    /// Start a commit: the exclusive commit lock, held while tables move into place and the
+    /// manifest that records them is saved, so readers' snapshots see both or neither
+    /// ([`crate::store::snapshot`]).
+    pub(super) fn commit(&self) -> Result<CommitGuard, RunError> {
+        commit_lock(&self.p.run_dir)
+    }
+
     pub(super) fn save(&mut self) -> Result<(), RunError> {
         self.manifest
             .write(&self.p.run_dir)
@@ -203,7 +211,9 @@ fn claim_run_dir(dir: &Path) -> Result<(), RunError> {
         what,
     };
     let mut entries = std::fs::read_dir(dir).map_err(|e| refuse(format!("cannot list it: {e}")))?;
-    let first = entries.find(|e| e.as_ref().map_or(true, |e| e.file_name() != LOCK_FILE));
+    let ours =
+        |name: &std::ffi::OsStr| name == LOCK_FILE || name == crate::store::snapshot::COMMIT_LOCK;
+    let first = entries.find(|e| e.as_ref().map_or(true, |e| !ours(&e.file_name())));
     if let Some(first) = first {
         let first = first.map_err(|e| refuse(format!("cannot list it: {e}")))?;
         return Err(refuse(format!(
@@ -217,6 +227,17 @@ fn claim_run_dir(dir: &Path) -> Result<(), RunError> {
         .write(dir)
         .map(|_| ())
         .map_err(|e| refuse(format!("cannot write {}: {e}", manifest::FILE_NAME)))
+}
+
+/// The exclusive commit lock of `run_dir` (also taken where no [`Ctx`] is at hand).
+pub(super) fn commit_lock(run_dir: &Path) -> Result<CommitGuard, RunError> {
+    crate::store::snapshot::commit(run_dir).map_err(|e| RunError::RunDir {
+        path: run_dir.to_path_buf(),
+        what: format!(
+            "cannot take its commit lock ({}): {e}",
+            crate::store::snapshot::COMMIT_LOCK
+        ),
+    })
 }
 
 /// The file whose OS lock makes one run the only writer of a run directory.
@@ -343,13 +364,13 @@ pub(super) fn now_ms() -> u64 {
         .unwrap_or(0)
 }
 
-/// Write `batches` as `decl`'s table (atomically) and return its row count.
-pub(super) fn write_table(
+/// Write `batches` as `decl`'s table under `.tmp/`; [`finish_table`] moves it into place.
+pub(super) fn stage_table(
     run_dir: &Path,
     n: &Node,
     decl: &TableDecl,
     batches: impl Iterator<Item = datafusion::arrow::array::RecordBatch>,
-) -> Result<u64, RunError> {
+) -> Result<TableWriter, RunError> {
     let terr = |source| RunError::Table {
         id: n.id.clone(),
         source,
@@ -358,5 +379,14 @@ pub(super) fn write_table(
     for b in batches {
         w.write(&b).map_err(terr)?;
     }
-    w.finish().map_err(terr)
+    Ok(w)
+}
+
+/// Move a table written by [`stage_table`] into place (in a commit: [`Ctx::commit`]) and return
+/// its row count.
+pub(super) fn finish_table(n: &Node, w: TableWriter) -> Result<u64, RunError> {
+    w.finish().map_err(|source| RunError::Table {
+        id: n.id.clone(),
+        source,
+    })
 }

@@ -9,14 +9,14 @@
 //! deterministic).
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use datafusion::arrow::array::RecordBatch;
 use rayon::prelude::*;
 
-use super::context::Ctx;
+use super::context::{Ctx, commit_lock};
 use super::plan::{root_source, to_compute};
 use super::progress::Task;
 use super::sessions::{self, SessionPlan};
@@ -30,6 +30,7 @@ use crate::io::mcap_scan::Mode;
 use crate::stages::{FrameStage, Operator, Partition, Role, StageContext};
 use crate::store::manifest::{Lost, LostPlace};
 use crate::store::parquet::TableWriter;
+use crate::store::snapshot::CommitGuard;
 
 /// Frames lost to damage during a pass (`on_corrupt: recover`).
 #[derive(Default)]
@@ -72,7 +73,7 @@ pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
             start,
         );
     }
-    let mut running = build_operators(cx.p, &compute, &stale)?;
+    let mut running = build_operators(cx.p, &compute, &stale, false)?;
     let needs = running
         .iter()
         .fold(Needs::default(), |a, r| a.union(r.cfg.needs()));
@@ -100,7 +101,8 @@ pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
             spare: &spare,
             task: &task,
         };
-        let (written, session_lost) = pass.run(&mut running)?;
+        let run_dir = cx.p.run_dir.clone();
+        let (written, session_lost, _commit) = pass.run(&mut running, Some(&run_dir))?;
         if let Some(l) = &session_lost {
             lost.add(l);
         }
@@ -127,8 +129,8 @@ pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
 }
 
 /// The pass on a Ballista cluster: one partition per session to process, each run by an
-/// executor ([`run_session`]), which moves the session's partitions into the tables itself;
-/// the sessions are recorded here from what the executors report.
+/// executor ([`run_session`]), which stages the session's partitions; here each session's staged
+/// partitions move into the tables and the session is recorded, in one commit.
 fn run_on_cluster(
     cx: &mut Ctx<'_>,
     group: &[&Node],
@@ -182,6 +184,23 @@ fn run_on_cluster(
         if let Some(l) = &d.lost {
             lost.add(l);
         }
+        // The executor's staged partitions and the manifest's record of them in one commit.
+        let _commit = cx.commit()?;
+        for (id, dir) in &d.staged {
+            let n = group.iter().find(|n| &n.id == id).ok_or_else(|| {
+                node_err(group[0], format!("the cluster wrote unknown stage `{id}`"))
+            })?;
+            let decl = n
+                .outputs
+                .first()
+                .ok_or_else(|| node_err(n, "declares no table"))?;
+            TableWriter::commit_staged(cx.run_dir(), decl, &d.session, dir).map_err(|source| {
+                RunError::Table {
+                    id: n.id.clone(),
+                    source,
+                }
+            })?;
+        }
         sessions::record_session(cx, group, &d.session, &written, d.lost)?;
         task.inc(1);
     }
@@ -224,13 +243,18 @@ pub struct SessionDone {
     pub session: String,
     /// Stage id and rows, per written stage.
     pub written: Vec<(String, u64)>,
+    /// Stage id and the folder holding its staged partition of the session, per written stage:
+    /// the run moves them into the tables ([`TableWriter::commit_staged`]) as it records the
+    /// session.
+    pub staged: Vec<(String, PathBuf)>,
     /// Frames lost (`on_corrupt: recover`).
     pub lost: Option<Lost>,
 }
 
 /// Run one session of a frame pass where a cluster's executor runs it: load the pipeline, index
-/// the recording, run the stages and move the written partitions into the tables (through
-/// temporary folders and renames: a retried task replaces, never duplicates).
+/// the recording, run the stages and stage the written partitions under `<run>/.tmp/` for the
+/// submitting run to commit (a retried task stages afresh; only the result received is
+/// committed).
 pub fn run_session(work: &SessionWork) -> Result<SessionDone, RunError> {
     let here = std::env::current_dir().unwrap_or_default();
     let same = |a: &std::path::Path, b: &std::path::Path| {
@@ -297,7 +321,7 @@ pub fn run_session(work: &SessionWork) -> Result<SessionDone, RunError> {
         .copied()
         .filter(|n| work.write.contains(&n.id))
         .collect();
-    let mut running = build_operators(&p, &compute, &stale)?;
+    let mut running = build_operators(&p, &compute, &stale, true)?;
     for r in running.iter_mut() {
         r.write_now = r.writer.is_some();
     }
@@ -314,13 +338,24 @@ pub fn run_session(work: &SessionWork) -> Result<SessionDone, RunError> {
         spare: &spare,
         task: &task,
     };
-    let (written, lost) = pass.run(&mut running)?;
+    let (written, lost, _) = pass.run(&mut running, None)?;
+    let mut staged = Vec::new();
+    for r in running.iter_mut() {
+        if let Some(w) = r.writer.take() {
+            let dir = w.into_staged().map_err(|source| RunError::Table {
+                id: r.node.id.clone(),
+                source,
+            })?;
+            staged.push((r.node.id.clone(), dir));
+        }
+    }
     Ok(SessionDone {
         session: idx.session.clone(),
         written: written
             .into_iter()
             .map(|(n, rows)| (n.id.clone(), rows))
             .collect(),
+        staged,
         lost,
     })
 }
@@ -356,6 +391,7 @@ fn build_operators<'n>(
     p: &Pipeline,
     compute: &[&'n Node],
     stale: &[&Node],
+    staged: bool,
 ) -> Result<Vec<Running<'n>>, RunError> {
     let mut running: Vec<Running<'_>> = Vec::new();
     for &n in compute {
@@ -367,12 +403,16 @@ fn build_operators<'n>(
             .first()
             .ok_or_else(|| node_err(n, "declares no table"))?;
         let writer = match stale.iter().any(|s| s.id == n.id) {
-            true => Some(TableWriter::partitions(&p.run_dir, decl).map_err(|source| {
-                RunError::Table {
+            true => {
+                let w = match staged {
+                    true => TableWriter::staged(&p.run_dir, decl),
+                    false => TableWriter::partitions(&p.run_dir, decl),
+                };
+                Some(w.map_err(|source| RunError::Table {
                     id: n.id.clone(),
                     source,
-                }
-            })?),
+                })?)
+            }
             false => None,
         };
         let (upstream, upstream_ids) = upstream_positions(p, n, &running)?;
@@ -437,19 +477,22 @@ type Written<'n> = Vec<(&'n Node, u64)>;
 impl SessionPass<'_> {
     /// Stream the session through `running` and move the written partitions into their
     /// tables: each written stage with its rows, and the frames lost to damage.
+    /// The partitions move in a commit of the run at `commit_in`, which is returned for the
+    /// caller to hold while it records the session (none: an executor's staged writers).
     fn run<'n>(
         &self,
         running: &mut [Running<'n>],
-    ) -> Result<(Written<'n>, Option<Lost>), RunError> {
+        commit_in: Option<&Path>,
+    ) -> Result<(Written<'n>, Option<Lost>, Option<CommitGuard>), RunError> {
         let mut loss = PassLoss::default();
         self.stream(running, &mut loss)?;
-        let written = close_session(running, &self.idx.session)?;
+        let (written, commit) = close_session(running, &self.idx.session, commit_in)?;
         let lost = (loss.frames > 0).then(|| Lost {
             frames: loss.frames,
             places: loss.places,
             ..Lost::default()
         });
-        Ok((written, lost))
+        Ok((written, lost, commit))
     }
 
     /// Stream the session's frames through `running`. Reading and decoding run on a thread of
@@ -525,20 +568,38 @@ impl SessionPass<'_> {
     }
 }
 
-/// The session is complete: move the partitions written for it into their tables (which also
-/// frees their buffered row groups), and return each written member with its rows.
-fn close_session<'n>(running: &mut [Running<'n>], session: &str) -> Result<Written<'n>, RunError> {
+/// The session is complete: close the files written for it (which also frees their buffered
+/// row groups), then, in a commit of the run at `commit_in` (when given), move them into their
+/// tables. Returns each written member with its rows, and the commit, for the caller to hold
+/// until the manifest records the session.
+fn close_session<'n>(
+    running: &mut [Running<'n>],
+    session: &str,
+    commit_in: Option<&Path>,
+) -> Result<(Written<'n>, Option<CommitGuard>), RunError> {
     let mut written = Vec::new();
     for r in running.iter_mut().filter(|r| r.write_now) {
         if let Some(w) = r.writer.as_mut() {
-            let rows = w.close_session(session).map_err(|source| RunError::Table {
-                id: r.node.id.clone(),
-                source,
-            })?;
+            let rows = w
+                .close_session_files(session)
+                .map_err(|source| RunError::Table {
+                    id: r.node.id.clone(),
+                    source,
+                })?;
             written.push((r.node, rows));
         }
     }
-    Ok(written)
+    let commit = commit_in.map(commit_lock).transpose()?;
+    for r in running.iter_mut().filter(|r| r.write_now) {
+        if let Some(w) = r.writer.as_mut() {
+            w.commit_session(session)
+                .map_err(|source| RunError::Table {
+                    id: r.node.id.clone(),
+                    source,
+                })?;
+        }
+    }
+    Ok((written, commit))
 }
 
 /// How many frames are decoded and processed together.

@@ -173,6 +173,7 @@ pub(super) fn remove_gone(
     group: &[&Node],
     plan: &SessionPlan<'_>,
 ) -> Result<(), RunError> {
+    let _commit = cx.commit()?;
     for n in group {
         let Some(gone) = plan.gone.get(&n.id) else {
             continue;
@@ -196,7 +197,7 @@ pub(super) fn remove_gone(
 
 /// Record that the members `written` made their partitions of `session` (rows per member, in
 /// `written` order), and save the manifest: a run cut short after this resumes at the next
-/// session. The session's lost frames go to the first member written, and no other member of the
+/// session. The caller holds the commit in which the partitions moved into their tables. The session's lost frames go to the first member written, and no other member of the
 /// group keeps any for the session, so a run counts them once.
 pub(super) fn record_session(
     cx: &mut Ctx<'_>,
@@ -249,6 +250,7 @@ pub(super) fn finish(
     plan: &SessionPlan<'_>,
     seconds: f64,
 ) -> Result<(), RunError> {
+    let _commit = cx.commit()?;
     for n in group {
         let counts = plan.counts(n);
         if counts.processed == 0 && counts.removed == 0 {

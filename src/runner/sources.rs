@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use super::context::{Ctx, write_table};
+use super::context::{Ctx, finish_table, stage_table};
 use super::plan::{combined_key, config_hash};
 use super::progress::{ProgressMode, Task};
 use super::{RunError, node_err};
@@ -425,9 +425,18 @@ fn finish_source(
     let opts = opts.clone();
     let indexes = index_all(n, &files, &opts, cx.opts.progress)?;
     let batches = crate::stages::mcap::batches(&n.outputs, &indexes).map_err(|e| node_err(n, e))?;
-    let mut tables = BTreeMap::new();
+    let mut staged = Vec::new();
     for (decl, batch) in n.outputs.iter().zip(batches) {
-        let rows = write_table(cx.run_dir(), n, decl, std::iter::once(batch))?;
+        staged.push((
+            decl,
+            stage_table(cx.run_dir(), n, decl, std::iter::once(batch))?,
+        ));
+    }
+    // The tables and the manifest's record of them in one commit.
+    let _commit = cx.commit()?;
+    let mut tables = BTreeMap::new();
+    for (decl, w) in staged {
+        let rows = finish_table(n, w)?;
         tables.insert(decl.name.clone(), TableRecord::of(decl, rows));
     }
     let lost = source_lost(&indexes);

@@ -12,7 +12,7 @@ use datafusion::arrow::array::RecordBatch;
 use datafusion::prelude::SessionContext;
 
 use super::cluster::ClusterLoops;
-use super::context::{Ctx, write_table};
+use super::context::{Ctx, finish_table, stage_table};
 use super::plan::node_key;
 use super::progress::Task;
 use super::{RunError, node_err};
@@ -43,10 +43,16 @@ pub(super) fn run(cx: &mut Ctx<'_>, n: &Node) -> Result<(), RunError> {
         return Err(node_err(n, "declares no table"));
     }
     let produced = execute(cx, n, op.as_ref(), &ctx)?;
-    let mut tables = BTreeMap::new();
+    let mut staged = Vec::new();
     for (decl, batches) in n.outputs.iter().zip(produced) {
         let fixed = conform(n, decl, batches)?;
-        let rows = write_table(cx.run_dir(), n, decl, fixed.into_iter())?;
+        staged.push((decl, stage_table(cx.run_dir(), n, decl, fixed.into_iter())?));
+    }
+    // The tables and the manifest's record of them in one commit.
+    let _commit = cx.commit()?;
+    let mut tables = BTreeMap::new();
+    for (decl, w) in staged {
+        let rows = finish_table(n, w)?;
         tables.insert(decl.name.clone(), TableRecord::of(decl, rows));
     }
     cx.record(n, key, inputs, tables, start.elapsed().as_secs_f64(), None)

@@ -216,6 +216,9 @@ async fn check_read_only(ctx: &SessionContext, plan: &LogicalPlan) -> Result<(),
             }
         }
     }
+    if let Some(p) = ctx.state().config().get_extension::<Protected>() {
+        folders.extend(p.0.iter().cloned());
+    }
     for target in targets {
         // Where DataFusion will write: its own parse of the target (URL escapes, `file:` forms).
         let local = ListingTableUrl::parse(&target)
@@ -230,6 +233,25 @@ async fn check_read_only(ctx: &SessionContext, plan: &LogicalPlan) -> Result<(),
         }
     }
     Ok(())
+}
+
+/// Table folders a `COPY` may not write into besides those of the tables registered in a
+/// session: a run's own, when the session reads a snapshot of it.
+#[derive(Debug, Default)]
+struct Protected(Vec<(String, PathBuf)>);
+
+/// Refuse `COPY` into the folders of `run_dir`'s tables (as `manifest` lists them) in `ctx`,
+/// which reads them elsewhere (a reader's snapshot).
+pub fn protect_run(ctx: &SessionContext, run_dir: &Path, manifest: &Manifest) {
+    let folders = manifest
+        .tables()
+        .iter()
+        .map(|(name, t)| (name.to_string(), run_dir.join(&t.path)))
+        .collect();
+    ctx.state_ref()
+        .write()
+        .config_mut()
+        .set_extension(Arc::new(Protected(folders)));
 }
 
 /// The table (of `folders`: name and folder) whose folder holds `path`, or is `path`. `path`

@@ -141,6 +141,9 @@ pub struct TableWriter {
     /// Move each session's partition into the table when it is closed
     /// ([`TableWriter::partitions`]).
     per_session: bool,
+    /// Leave closed sessions' partitions in the writer's folder for another process to commit
+    /// ([`TableWriter::staged`]).
+    staged: bool,
 }
 
 impl TableWriter {
@@ -170,6 +173,7 @@ impl TableWriter {
             rows: 0,
             session_rows: BTreeMap::new(),
             per_session: false,
+            staged: false,
         })
     }
 
@@ -186,6 +190,45 @@ impl TableWriter {
         }
         w.per_session = true;
         Ok(w)
+    }
+
+    /// Start writing sessions' partitions of `decl` that another process moves into the table
+    /// ([`TableWriter::commit_staged`]): a cluster's executor writes them, the run that records
+    /// them in its manifest commits them. [`TableWriter::into_staged`] closes the files and
+    /// keeps them.
+    pub fn staged(run_dir: &Path, decl: &TableDecl) -> Result<Self, TableError> {
+        let mut w = Self::partitions(run_dir, decl)?;
+        w.per_session = false;
+        w.staged = true;
+        Ok(w)
+    }
+
+    /// Close a [`TableWriter::staged`] writer's files and keep them: the folder holding its
+    /// `session=<s>/` partitions, for [`TableWriter::commit_staged`].
+    pub fn into_staged(mut self) -> Result<PathBuf, TableError> {
+        for (_, w) in std::mem::take(&mut self.writers) {
+            w.close().map_err(|e| TableError::Data {
+                table: self.decl.name.clone(),
+                what: e.to_string(),
+            })?;
+        }
+        // Taken, so that drop leaves it.
+        Ok(std::mem::take(&mut self.tmp_dir))
+    }
+
+    /// Move the partition of `session` that a [`TableWriter::staged`] writer left in `staged`
+    /// into the table `decl` of the run at `run_dir`, replacing the one there (a session with no
+    /// rows loses its old partition), and remove `staged`.
+    pub fn commit_staged(
+        run_dir: &Path,
+        decl: &TableDecl,
+        session: &str,
+        staged: &Path,
+    ) -> Result<(), TableError> {
+        let key = safe_partition_value(session);
+        let r = commit_partition(decl, &run_dir.join(&decl.name), staged, &key);
+        let _ = std::fs::remove_dir_all(staged);
+        r
     }
 
     /// Remove the partition of `session` from the table `decl` of the run at `run_dir` (a session
@@ -319,6 +362,14 @@ impl TableWriter {
     /// A writer made by [`TableWriter::partitions`] also moves the session's partition into the
     /// table now, replacing the one there (two renames: the old partition aside, the new one in).
     pub fn close_session(&mut self, session: &str) -> Result<u64, TableError> {
+        let rows = self.close_session_files(session)?;
+        self.commit_session(session)?;
+        Ok(rows)
+    }
+
+    /// The first half of [`TableWriter::close_session`]: close the session's file (the
+    /// expensive part: its row groups are encoded and written) and return its row count.
+    pub fn close_session_files(&mut self, session: &str) -> Result<u64, TableError> {
         let key = safe_partition_value(session);
         if let Some(w) = self.writers.remove(&key) {
             w.close().map_err(|e| TableError::Data {
@@ -329,48 +380,30 @@ impl TableWriter {
         if self.decl.by_session {
             self.closed.insert(key.clone());
         }
-        if self.per_session {
-            self.commit_partition(&key)?;
-        }
         Ok(self.session_rows.get(&key).copied().unwrap_or(0))
     }
 
-    /// Move the written partition of `key` into the table, replacing the one there; a session
-    /// without rows loses its old partition.
-    fn commit_partition(&self, key: &str) -> Result<(), TableError> {
-        let part = format!("session={key}");
-        let new = self.tmp_dir.join(&part);
-        let target = self.final_dir.join(&part);
-        let io = |path: &Path, source| TableError::Io {
-            table: self.decl.name.clone(),
-            path: path.to_path_buf(),
-            source,
-        };
-        std::fs::create_dir_all(&self.final_dir).map_err(|e| io(&self.final_dir, e))?;
-        let trash = self.tmp_dir.join(format!("{part}.old"));
-        let had_old = match std::fs::rename(&target, &trash) {
-            Ok(()) => true,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
-            Err(e) => return Err(io(&target, e)),
-        };
-        if new.exists()
-            && let Err(e) = std::fs::rename(&new, &target)
-        {
-            // Put the previous partition back rather than leave the session without one.
-            if had_old {
-                let _ = std::fs::rename(&trash, &target);
-            }
-            return Err(io(&new, e));
-        }
-        if had_old {
-            let _ = std::fs::remove_dir_all(&trash);
+    /// The second half of [`TableWriter::close_session`]: for a writer made by
+    /// [`TableWriter::partitions`], move the session's closed partition into the table (two
+    /// renames, for a run's commit). Other writers keep it.
+    pub fn commit_session(&mut self, session: &str) -> Result<(), TableError> {
+        if self.per_session {
+            self.commit_partition(&safe_partition_value(session))?;
         }
         Ok(())
+    }
+
+    /// Move the written partition of `key` into the table, replacing the one there.
+    fn commit_partition(&self, key: &str) -> Result<(), TableError> {
+        commit_partition(&self.decl, &self.final_dir, &self.tmp_dir, key)
     }
 
     /// Close the files and move the table into place, replacing any older version. Returns the
     /// row count.
     pub fn finish(mut self) -> Result<u64, TableError> {
+        if self.staged {
+            return Err(self.data_err("a staged table is committed by the run, not finished"));
+        }
         if self.per_session {
             return self.finish_partitions();
         }
@@ -423,6 +456,45 @@ impl TableWriter {
         })?;
         Ok(self.rows)
     }
+}
+
+/// Move the partition of `key` written under `from` into the table folder `table_dir`,
+/// replacing the one there (two renames: the old partition aside, the new one in); a session
+/// without rows loses its old partition.
+fn commit_partition(
+    decl: &TableDecl,
+    table_dir: &Path,
+    from: &Path,
+    key: &str,
+) -> Result<(), TableError> {
+    let part = format!("session={key}");
+    let new = from.join(&part);
+    let target = table_dir.join(&part);
+    let io = |path: &Path, source| TableError::Io {
+        table: decl.name.clone(),
+        path: path.to_path_buf(),
+        source,
+    };
+    std::fs::create_dir_all(table_dir).map_err(|e| io(table_dir, e))?;
+    let trash = from.join(format!("{part}.old"));
+    let had_old = match std::fs::rename(&target, &trash) {
+        Ok(()) => true,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
+        Err(e) => return Err(io(&target, e)),
+    };
+    if new.exists()
+        && let Err(e) = std::fs::rename(&new, &target)
+    {
+        // Put the previous partition back rather than leave the session without one.
+        if had_old {
+            let _ = std::fs::rename(&trash, &target);
+        }
+        return Err(io(&new, e));
+    }
+    if had_old {
+        let _ = std::fs::remove_dir_all(&trash);
+    }
+    Ok(())
 }
 
 impl Drop for TableWriter {

@@ -234,6 +234,63 @@ fn queries_are_bounded_in_time_and_memory() {
 }
 
 #[test]
+fn readers_see_the_last_committed_tables_while_a_run_rewrites_them() {
+    let (dir, run) = small_run();
+    let r = run.to_str().unwrap();
+    // Two pipelines on one run directory: both sessions, and one (the other's partitions are
+    // removed). Runs of the two, one after the other, change every table's rows.
+    let both = dir.path().join("pipeline.yaml");
+    let one = dir.path().join("pipeline_one.yaml");
+    let text = std::fs::read_to_string(&both).unwrap();
+    std::fs::write(&one, text.replace("*.mcap", "north.mcap")).unwrap();
+    let start = |p: &std::path::Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_reachflow"))
+            .args(["run", p.to_str().unwrap(), "--progress", "quiet"])
+            .current_dir(dir.path())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("start the run")
+    };
+    let count = "SELECT (SELECT count(*) FROM detections) AS d, (SELECT count(*) FROM labels) AS l, \
+                 (SELECT count(*) FROM frames) AS f, (SELECT count(*) FROM frame_quality) AS q";
+    let mut writer = Some(start(&one));
+    let mut runs = 1;
+    let mut reads = 0;
+    let out = dir.path().join("export");
+    while reads < 40 || writer.is_some() {
+        let o = cli(dir.path(), &["sql", "--run", r, "--format", "csv", count]);
+        assert_eq!(o.code, 0, "a query while the run writes: {o:?}");
+        let o = cli(
+            dir.path(),
+            &[
+                "export",
+                r,
+                "--table",
+                "labels",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+        );
+        assert_eq!(o.code, 0, "an export while the run writes: {o:?}");
+        reads += 1;
+        if let Some(w) = writer.as_mut()
+            && let Ok(Some(status)) = w.try_wait()
+        {
+            assert!(status.success(), "the run failed beside the readers");
+            runs += 1;
+            writer = (reads < 40).then(|| start(if runs % 2 == 0 { &both } else { &one }));
+        }
+    }
+    assert!(runs >= 3, "{runs} runs beside {reads} reads");
+    // The readers' snapshots are gone with them.
+    let left = std::fs::read_dir(run.join(".readers"))
+        .map(|d| d.count())
+        .unwrap_or(0);
+    assert_eq!(left, 0, "snapshot folders left behind");
+}
+
+#[test]
 fn exports_read_back_with_independent_readers() {
     use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
     let (dir, run) = small_run();

@@ -4,10 +4,12 @@
 //! plan, a [`PartsExec`] of [`SessionParts`], with one partition per session to process, and
 //! submits it to the cluster's scheduler. Each partition runs on an executor: it loads the
 //! pipeline, runs the pass's frame stages over its session ([`super::frames::run_session`]) and
-//! moves the session's `session=<s>` partitions into the run's tables itself (a temporary folder
-//! and a rename, so a task Ballista retries replaces what an earlier attempt wrote, never adds to
-//! it). It returns one small row per written table; the run that submitted the plan records the
-//! sessions in the manifest from those rows.
+//! stages the session's `session=<s>` partitions in a folder of its own under `<run>/.tmp/` (a
+//! task Ballista retries stages afresh). It returns one small row: the written tables' rows and
+//! staged folders. The run that submitted the plan moves each session's staged partitions into
+//! its tables and records the session in the manifest in one commit
+//! ([`crate::store::snapshot`]), so nothing is added twice and readers never see a session half
+//! moved.
 //!
 //! An experiment's learning loops (one per seed, protocol, strategy and initial size) go the same
 //! way, as a plan of [`LoopParts`]: the run writes the loops' features and labels once into the
