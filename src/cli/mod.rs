@@ -277,7 +277,7 @@ pub fn main() -> i32 {
             }
             let busy = matches!(
                 e.downcast_ref::<runner::RunError>(),
-                Some(runner::RunError::Busy { .. })
+                Some(runner::RunError::Busy { .. } | runner::RunError::NoRoom { .. })
             );
             let code = if e.downcast_ref::<ConfigError>().is_some()
                 || e.downcast_ref::<UsageError>().is_some()
@@ -640,6 +640,14 @@ fn cmd_validate(files: &[PathBuf]) -> Result<i32> {
     for f in files {
         match config::load(f) {
             Ok(p) => {
+                let problems = crate::runner::check_resources(&p);
+                if !problems.is_empty() {
+                    for e in problems {
+                        eprintln!("error: {}: {e}", f.display());
+                    }
+                    code = EXIT_USAGE;
+                    continue;
+                }
                 let tables = p.tables();
                 println!(
                     "{}: ok ({} nodes, tables: {})",

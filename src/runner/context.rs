@@ -134,7 +134,10 @@ impl Ctx<'_> {
             .map(|_| ())
             .map_err(|e| RunError::RunDir {
                 path: self.p.run_dir.clone(),
-                what: format!("cannot write manifest.json: {e}"),
+                what: format!(
+                    "cannot write manifest.json: {e}{}",
+                    crate::store::disk::full_disk_hint(&e.to_string())
+                ),
             })
     }
 

@@ -97,6 +97,14 @@ pub enum RunError {
         /// What went wrong.
         what: String,
     },
+    /// A `generate:` section would record more than its disk has room for; nothing was recorded.
+    #[error("source `{id}`: {what}")]
+    NoRoom {
+        /// The source.
+        id: String,
+        /// The estimate, the free space and what to change.
+        what: String,
+    },
     /// The run directory holds a `manifest.json` that cannot be read; nothing in it is touched.
     #[error(
         "run directory {}: {source}; if this folder is a reachflow run, delete its {} (every \
@@ -111,6 +119,25 @@ pub enum RunError {
         #[source]
         source: ManifestError,
     },
+}
+
+/// What `p` would need that this machine does not have, checked without running anything (for
+/// `run` and `validate`): each `generate:` section's recording against its disk's free space.
+pub fn check_resources(p: &Pipeline) -> Vec<RunError> {
+    p.nodes
+        .iter()
+        .filter_map(|n| match &n.config {
+            crate::stages::KindConfig::Mcap(c) => {
+                sources::generate_fits(c)
+                    .err()
+                    .map(|what| RunError::NoRoom {
+                        id: n.id.clone(),
+                        what,
+                    })
+            }
+            _ => None,
+        })
+        .collect()
 }
 
 pub(crate) fn node_err(n: &Node, what: impl Into<String>) -> RunError {
@@ -162,6 +189,10 @@ impl RunSummary {
 
 /// Run `p`: every step of its plan, in order.
 pub fn run(p: &Pipeline, opts: RunOptions) -> Result<RunSummary, RunError> {
+    // Before anything is written: recordings that would not fit are refused whole.
+    if let Some(e) = check_resources(p).into_iter().next() {
+        return Err(e);
+    }
     let mut cx = context::open(p, opts)?;
     for step in plan::plan(p) {
         match step {

@@ -187,6 +187,76 @@ fn generated_entry(frames: u32, seed: u64) -> serde_json::Value {
     serde_json::json!({"frames": frames, "seed": seed, "simulator": crate::sim::SIMULATOR_VERSION})
 }
 
+/// The marker's sessions: file name → what its content depends on.
+type Marker = serde_json::Map<String, serde_json::Value>;
+
+/// What `g` has recorded (its marker), each session's frame count, and the sessions it still
+/// has to record (index, frames): those whose frame count or seed changed, or whose file is
+/// missing.
+fn generate_plan(g: &crate::stages::mcap::Generate) -> (Marker, Vec<u32>, Vec<(usize, u32)>) {
+    let out = Path::new(&g.out_dir);
+    let recorded: Marker = std::fs::read_to_string(out.join(GENERATED_MARKER))
+        .ok()
+        .and_then(|m| serde_json::from_str(&m).ok())
+        .unwrap_or_default();
+    let counts = match g.total_frames {
+        Some(t) => crate::sim::split_frames(t, g.sessions),
+        None => vec![g.frames_per_session; g.sessions as usize],
+    };
+    let todo: Vec<(usize, u32)> = counts
+        .iter()
+        .enumerate()
+        .filter(|&(s, &frames)| {
+            let name = crate::sim::session_file_name(s);
+            recorded.get(&name) != Some(&generated_entry(frames, g.seed))
+                || !out.join(&name).is_file()
+        })
+        .map(|(s, &frames)| (s, frames))
+        .collect();
+    (recorded, counts, todo)
+}
+
+/// Whether the sessions `c`'s `generate:` still has to record fit on the disk of its `out_dir`,
+/// at [`crate::sim::RECORDED_BYTES_PER_FRAME`]; the message has the estimate and the free space.
+pub(super) fn generate_fits(c: &McapSourceConfig) -> Result<(), String> {
+    let Some(g) = &c.generate else {
+        return Ok(());
+    };
+    // A huge count is not planned session by session (a list of a billion entries).
+    let (frames, sessions): (u64, u64) = if g.total_frames.is_none() && g.sessions > 100_000 {
+        (
+            u64::from(g.sessions) * u64::from(g.frames_per_session),
+            u64::from(g.sessions),
+        )
+    } else {
+        let (_, _, todo) = generate_plan(g);
+        (
+            todo.iter().map(|&(_, f)| u64::from(f)).sum(),
+            todo.len() as u64,
+        )
+    };
+    let need = frames.saturating_mul(crate::sim::RECORDED_BYTES_PER_FRAME);
+    let Some(free) = crate::store::disk::available(Path::new(&g.out_dir)) else {
+        return Ok(());
+    };
+    if need <= free {
+        return Ok(());
+    }
+    let h = crate::sql::human_bytes;
+    let about = match need {
+        u64::MAX => "more than 16 EiB".to_string(),
+        n => format!("about {}", h(n)),
+    };
+    Err(format!(
+        "`generate:` would record {sessions} sessions, {frames} frames, {about} into {} \
+         ({} KB a frame), but its disk has {} free; lower `sessions`, `frames_per_session` or \
+         `total_frames`, free space there, or record elsewhere (`out_dir`)",
+        g.out_dir,
+        crate::sim::RECORDED_BYTES_PER_FRAME / 1000,
+        h(free)
+    ))
+}
+
 fn source_files(
     n: &Node,
     c: &McapSourceConfig,
@@ -198,25 +268,7 @@ fn source_files(
         std::fs::create_dir_all(out)
             .map_err(|e| node_err(n, format!("cannot create {}: {e}", out.display())))?;
         let marker = out.join(GENERATED_MARKER);
-        let mut recorded: serde_json::Map<String, serde_json::Value> =
-            std::fs::read_to_string(&marker)
-                .ok()
-                .and_then(|m| serde_json::from_str(&m).ok())
-                .unwrap_or_default();
-        let counts = match g.total_frames {
-            Some(t) => crate::sim::split_frames(t, g.sessions),
-            None => vec![g.frames_per_session; g.sessions as usize],
-        };
-        let todo: Vec<(usize, u32)> = counts
-            .iter()
-            .enumerate()
-            .filter(|&(s, &frames)| {
-                let name = crate::sim::session_file_name(s);
-                recorded.get(&name) != Some(&generated_entry(frames, g.seed))
-                    || !out.join(&name).is_file()
-            })
-            .map(|(s, &frames)| (s, frames))
-            .collect();
+        let (mut recorded, counts, todo) = generate_plan(g);
         let wanted: Vec<String> = (0..counts.len())
             .map(crate::sim::session_file_name)
             .collect();

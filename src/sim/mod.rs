@@ -507,6 +507,11 @@ pub fn record_sessions(
     Ok(out)
 }
 
+/// Bytes a recorded built-in frame takes on disk, for estimates before recording: measured
+/// 2026-12-24 at 442 KB (`data/quickstart`, 53,088,383 B for 120 frames) and 443 KB
+/// (`data/orchard`, 1,115,894,860 B for 2,519 frames), with 4 % to spare.
+pub const RECORDED_BYTES_PER_FRAME: u64 = 460_000;
+
 /// The file name [`record_sessions`] gives session `s`.
 pub fn session_file_name(s: usize) -> String {
     format!("session-{s:02}.mcap")

@@ -155,7 +155,7 @@ pub(super) fn exhausted(e: &DataFusionError) -> bool {
 
 /// `bytes` for people: "12.0 GiB".
 pub fn human_bytes(bytes: u64) -> String {
-    let units = ["B", "KiB", "MiB", "GiB", "TiB"];
+    let units = ["B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];
     let mut v = bytes as f64;
     let mut u = 0;
     while v >= 1024.0 && u + 1 < units.len() {

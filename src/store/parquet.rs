@@ -74,7 +74,11 @@ pub fn check_table(dir: &Path, rows: u64) -> Result<(), TableError> {
 #[derive(Debug, Error)]
 pub enum TableError {
     /// A filesystem operation failed.
-    #[error("cannot write table `{table}` at {}: {source}", path.display())]
+    #[error(
+        "cannot write table `{table}` at {}: {source}{}",
+        path.display(),
+        super::disk::full_disk_hint(&source.to_string())
+    )]
     Io {
         /// Table name.
         table: String,
@@ -84,7 +88,10 @@ pub enum TableError {
         source: std::io::Error,
     },
     /// Parquet or Arrow refused the data.
-    #[error("cannot write table `{table}`: {what}")]
+    #[error(
+        "cannot write table `{table}`: {what}{}",
+        super::disk::full_disk_hint(what)
+    )]
     Data {
         /// Table name.
         table: String,

@@ -4,6 +4,7 @@ mod arm;
 mod cluster;
 mod common;
 mod config;
+mod disk;
 mod folders;
 mod layers;
 mod learning;
