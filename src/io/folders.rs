@@ -165,8 +165,27 @@ pub struct Pattern {
 }
 
 impl Pattern {
-    /// Compile `text`; it must contain `{session}` and `{frame}`.
+    /// Compile `text`; it must contain `{session}` and `{frame}` once each, and no other
+    /// `{name}` (a brace not around a name is taken as it is).
     pub fn new(text: &str) -> Result<Self, String> {
+        let names = Regex::new(r"\{([A-Za-z_][A-Za-z0-9_]*)\}").map_err(|e| e.to_string())?;
+        let mut seen: Vec<&str> = Vec::new();
+        for c in names.captures_iter(text) {
+            let name = c.get(1).map_or("", |m| m.as_str());
+            if name != "session" && name != "frame" {
+                return Err(format!(
+                    "pattern `{text}` has `{{{name}}}`: the captures are `{{session}}` and \
+                     `{{frame}}` only"
+                ));
+            }
+            if seen.contains(&name) {
+                return Err(format!(
+                    "pattern `{text}` has `{{{name}}}` twice: `{{session}}` and `{{frame}}` go in \
+                     once each"
+                ));
+            }
+            seen.push(name);
+        }
         if !text.contains("{session}") || !text.contains("{frame}") {
             return Err(format!(
                 "pattern `{text}` needs both `{{session}}` and `{{frame}}`"
@@ -209,7 +228,14 @@ impl Pattern {
                     .name("session")
                     .map(|m| m.as_str().to_string())
                     .unwrap_or_default();
-                if let Some(frame) = c.name("frame").and_then(|m| m.as_str().parse::<u64>().ok()) {
+                if let Some(digits) = c.name("frame").map(|m| m.as_str()) {
+                    let frame = digits.parse::<u64>().map_err(|_| {
+                        format!(
+                            "{}: frame number {digits} is too large (at most {})",
+                            p.display(),
+                            u64::MAX
+                        )
+                    })?;
                     out.push((session, frame, p));
                 }
             }
@@ -255,11 +281,17 @@ pub fn sessions(spec: &FolderSpec) -> Result<Vec<FolderSession>, String> {
                 frames: BTreeMap::new(),
             });
             let slot = e.frames.entry(f).or_default();
-            if is_rgb {
-                slot.0 = Some(p);
-            } else {
-                slot.1 = Some(p);
+            let place = if is_rgb { &mut slot.0 } else { &mut slot.1 };
+            if let Some(earlier) = place.as_ref() {
+                // `rgb_1.bmp` and `rgb_01.bmp`: one would silently replace the other.
+                return Err(format!(
+                    "{} and {} are both frame {f} of session `{}`: keep one of them",
+                    earlier.display(),
+                    p.display(),
+                    e.name
+                ));
             }
+            *place = Some(p);
         }
     }
     Ok(by.into_values().collect())
@@ -330,6 +362,46 @@ pub fn import(
             "no files match `{}` or `{}` (relative to the working directory)",
             spec.rgb, spec.depth
         ));
+    }
+    let paired = |s: &FolderSession| {
+        s.frames
+            .values()
+            .filter(|(r, d)| r.is_some() && d.is_some())
+            .count()
+    };
+    if list.iter().all(|s| paired(s) == 0) {
+        let count = |rgb: bool| -> usize {
+            list.iter()
+                .flat_map(|s| s.frames.values())
+                .filter(|(r, d)| if rgb { r.is_some() } else { d.is_some() })
+                .count()
+        };
+        return Err(format!(
+            "no frame has both a colour and a depth file: `{}` matches {} files and `{}` {}, \
+             paired by equal `{{session}}` and `{{frame}}` captures; check that both patterns \
+             capture the same session and frame names",
+            spec.rgb,
+            count(true),
+            spec.depth,
+            count(false)
+        ));
+    }
+    // Frames are stamped at `frame × frame_period_ms`; a number that would overflow the stamp
+    // (past the year 2262) is refused, not wrapped.
+    let t_max = (i64::MAX - 2_000_000_000) as f64;
+    for s in &list {
+        if let Some((&k, (r, d))) = s.frames.iter().next_back()
+            && !(k as f64 * spec.frame_period_ms * 1e6 < t_max)
+        {
+            let file = r.as_ref().or(d.as_ref()).map(|p| p.display().to_string());
+            return Err(format!(
+                "{}: frame {k} of session `{}` would be stamped past the year 2262 at {} ms a \
+                 frame; number frames from 0 (or give a smaller --frame-period-ms)",
+                file.unwrap_or_default(),
+                s.name,
+                spec.frame_period_ms
+            ));
+        }
     }
     // Two sessions whose names clean up alike ("a b" and "a_b") would be written into one file,
     // the second replacing the first: refuse before writing anything.

@@ -238,3 +238,104 @@ fn a_calibration_without_a_size_gets_the_images_size() {
     assert_eq!((rgb.width, rgb.height), base.rgb_size);
     assert_eq!((depth.width, depth.height), base.depth_size);
 }
+
+#[test]
+fn patterns_with_an_unknown_or_repeated_capture_are_refused_by_name() {
+    let dir = tmp();
+    sim::write_folders(dir.path(), &small_spec("base", 0), &[2], 4, &|_| {}).unwrap();
+    let out = dir.path().join("mcap");
+    for (rgb, says) in [
+        (
+            "{session}/rgb_{x}.bmp",
+            "has `{x}`: the captures are `{session}` and `{frame}` only",
+        ),
+        ("{session}/rgb_{frame}_{frame}.bmp", "has `{frame}` twice"),
+    ] {
+        let mut s = spec_for(dir.path());
+        s.rgb = format!("{}/{rgb}", dir.path().display());
+        let e = folders::import(&s, &out, &|_| {}).unwrap_err();
+        assert!(e.contains(says), "{rgb}: {e}");
+        assert!(
+            !e.contains("regex") && !e.contains("duplicate capture"),
+            "{e}"
+        );
+    }
+    assert!(!out.exists(), "nothing is written");
+}
+
+#[test]
+fn frame_numbers_that_collide_or_overflow_are_refused_not_dropped() {
+    let dir = tmp();
+    let sessions =
+        sim::write_folders(dir.path(), &small_spec("base", 0), &[2], 4, &|_| {}).unwrap();
+    let s0 = &sessions[0];
+    let first = |prefix: &str| {
+        std::fs::read_dir(s0)
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with(prefix))
+            .min()
+            .unwrap()
+    };
+    let out = dir.path().join("mcap");
+    // `rgb_01.bmp` beside `rgb_1.bmp`: the same frame twice.
+    let rgb = first("rgb_");
+    let name = rgb.file_name().unwrap().to_string_lossy().into_owned();
+    let twin = s0.join(name.replace("rgb_", "rgb_0"));
+    std::fs::copy(&rgb, &twin).unwrap();
+    let e = folders::import(&spec_for(dir.path()), &out, &|_| {}).unwrap_err();
+    assert!(e.contains("are both frame") && e.contains(&name), "{e}");
+    std::fs::remove_file(&twin).unwrap();
+    // A number past u64, and one whose stamp would overflow.
+    let huge = s0.join("rgb_99999999999999999999999.bmp");
+    std::fs::copy(&rgb, &huge).unwrap();
+    let e = folders::import(&spec_for(dir.path()), &out, &|_| {}).unwrap_err();
+    assert!(
+        e.contains("rgb_99999999999999999999999.bmp") && e.contains("too large"),
+        "{e}"
+    );
+    std::fs::remove_file(&huge).unwrap();
+    let depth = first("depth_");
+    std::fs::copy(&rgb, s0.join("rgb_9000000000000.bmp")).unwrap();
+    std::fs::copy(&depth, s0.join("depth_9000000000000.png")).unwrap();
+    let e = folders::import(&spec_for(dir.path()), &out, &|_| {}).unwrap_err();
+    assert!(
+        e.contains("frame 9000000000000") && e.contains("2262"),
+        "{e}"
+    );
+    assert!(!out.exists(), "nothing is written");
+}
+
+#[test]
+fn an_import_that_pairs_no_frame_fails_instead_of_writing_empty_sessions() {
+    let dir = tmp();
+    sim::write_folders(dir.path(), &small_spec("base", 0), &[2], 4, &|_| {}).unwrap();
+    // A typo in the depth pattern: the colour files match, no depth file does.
+    let mut s = spec_for(dir.path());
+    s.depth = format!("{}/{{session}}/dpth_{{frame}}.png", dir.path().display());
+    let out = dir.path().join("mcap");
+    let e = folders::import(&s, &out, &|_| {}).unwrap_err();
+    assert!(
+        e.contains("no frame has both a colour and a depth file"),
+        "{e}"
+    );
+    let o = cli(
+        dir.path(),
+        &[
+            "import",
+            "--rgb",
+            &s.rgb,
+            "--depth",
+            &s.depth,
+            "--rgb-calibration",
+            s.rgb_calibration.to_str().unwrap(),
+            "--depth-calibration",
+            s.depth_calibration.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_ne!(o.code, 0, "{o:?}");
+    assert!(o.stderr.contains("no frame has both"), "{}", o.stderr);
+}
