@@ -391,7 +391,7 @@ pub fn import(
     let t_max = (i64::MAX - 2_000_000_000) as f64;
     for s in &list {
         if let Some((&k, (r, d))) = s.frames.iter().next_back()
-            && !(k as f64 * spec.frame_period_ms * 1e6 < t_max)
+            && (k as f64 * spec.frame_period_ms * 1e6 >= t_max || spec.frame_period_ms.is_nan())
         {
             let file = r.as_ref().or(d.as_ref()).map(|p| p.display().to_string());
             return Err(format!(
