@@ -714,7 +714,7 @@ fn run_partition(
         let batch = r
             .cfg
             .run(&part, &r.node.outputs[0].schema, &r.ctx)
-            .map_err(|e| node_err(r.node, e))?;
+            .map_err(|e| node_err(r.node, format!("{e} (in {})", idx.file.display())))?;
         if let Some(w) = r.writer.as_mut().filter(|_| r.write_now) {
             w.write(&batch).map_err(|source| RunError::Table {
                 id: r.node.id.clone(),

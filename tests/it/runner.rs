@@ -578,3 +578,32 @@ fn growing_a_generated_set_records_only_the_new_sessions() {
         "{out}"
     );
 }
+
+#[test]
+fn a_stage_error_names_the_session_and_its_recording() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    // The orchard scene (two Kinect-size frames): the detector finds apples, so the depth stage
+    // needs the depth camera's calibration, which the source is told to read from a topic the
+    // bag lacks.
+    let spec = reachflow::sim::SessionSpec::kinect("north", 2, 11);
+    let bag = write_bag(&bags, &spec);
+    let p = pipeline(
+        dir.path(),
+        "    topics: {depth_info: [/nope/camera_info]}\n",
+        "stages:\n  - {id: detections, kind: detect, inputs: [frames]}\n  - {id: candidates, kind: depth, inputs: [detections], mapping: registered}\n",
+    );
+    let o = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
+    assert_eq!(o.code, 1, "{o:?}");
+    assert!(
+        o.stderr.contains("stage `candidates`")
+            && o.stderr.contains("session `north`")
+            && o.stderr.contains(&bag.display().to_string()),
+        "{}",
+        o.stderr
+    );
+}
