@@ -839,6 +839,26 @@ fn cmd_export(
         .with_context(|| format!("cannot resolve {}", out.display()))?;
     refuse_inside_a_table(&dir)?;
     let quoted = |p: &Path| p.display().to_string().replace('\'', "''");
+    // What earlier exports of this table into this folder wrote goes first, whichever layout
+    // they had: a plain file beside partition folders would be read as one data set.
+    let mut marker = ExportMarker::read(&dir);
+    for name in marker.0.remove(table).unwrap_or_default() {
+        let p = dir.join(&name);
+        // Only names directly in the folder (a marker is not trusted with paths).
+        if name.contains(['/', '\\']) || name.starts_with('.') {
+            continue;
+        }
+        let gone = if p.is_dir() {
+            std::fs::remove_dir_all(&p)
+        } else {
+            std::fs::remove_file(&p)
+        };
+        if let Err(e) = gone
+            && e.kind() != std::io::ErrorKind::NotFound
+        {
+            return Err(anyhow!("cannot replace {}: {e}", p.display()));
+        }
+    }
     let target = match partition_by {
         // A folder: DataFusion names the files inside each partition, so an earlier export's
         // partition folders are removed first (else both sets of files would be read).
@@ -887,6 +907,17 @@ fn cmd_export(
                 .map(|a| a.value(0))
         })
         .unwrap_or(0);
+    let wrote: Vec<String> = match partition_by {
+        Some(col) => std::fs::read_dir(&dir)
+            .with_context(|| format!("cannot list {}", dir.display()))?
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with(&format!("{col}=")))
+            .collect(),
+        None => vec![format!("{table}.{}", format.extension())],
+    };
+    marker.0.insert(table.to_string(), wrote);
+    marker.write(&dir)?;
     eprintln!(
         "wrote {rows} rows of `{table}` to {} ({}{})",
         dir.display(),
@@ -896,6 +927,29 @@ fn cmd_export(
             .unwrap_or_default()
     );
     Ok(EXIT_OK)
+}
+
+/// What `reachflow export` wrote into a folder, per table (`.reachflow-export.json`), so the
+/// next export of a table replaces exactly that.
+#[derive(Debug, Default, serde::Serialize, serde::Deserialize)]
+struct ExportMarker(std::collections::BTreeMap<String, Vec<String>>);
+
+impl ExportMarker {
+    const FILE: &'static str = ".reachflow-export.json";
+
+    /// The folder's marker; none (or an unreadable one) is empty.
+    fn read(dir: &Path) -> Self {
+        std::fs::read_to_string(dir.join(Self::FILE))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or_default()
+    }
+
+    fn write(&self, dir: &Path) -> Result<()> {
+        let path = dir.join(Self::FILE);
+        std::fs::write(&path, serde_json::to_string_pretty(self)?)
+            .with_context(|| format!("cannot write {}", path.display()))
+    }
 }
 
 /// A duration in seconds (`--timeout`): a positive number, fractions allowed.

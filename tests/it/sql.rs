@@ -511,3 +511,47 @@ fn sql_and_export_never_change_the_runs_tables() {
     }
     assert_eq!(count(), before);
 }
+
+#[test]
+fn an_export_replaces_what_the_last_export_of_its_table_wrote_in_either_layout() {
+    let (dir, run) = small_run();
+    let r = run.to_str().unwrap();
+    let out = dir.path().join("exports");
+    let o = out.to_str().unwrap();
+    let entries = || {
+        let mut v: Vec<String> = std::fs::read_dir(&out)
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| !n.starts_with('.'))
+            .collect();
+        v.sort();
+        v
+    };
+    let export = |extra: &[&str]| {
+        let mut args = vec!["export", r, "--table", "frames", "--out", o];
+        args.extend_from_slice(extra);
+        let x = cli(dir.path(), &args);
+        assert_eq!(x.code, 0, "{x:?}");
+    };
+    // Another table's export in the same folder is left alone throughout.
+    let x = cli(
+        dir.path(),
+        &["export", r, "--table", "frame_quality", "--out", o],
+    );
+    assert_eq!(x.code, 0, "{x:?}");
+    export(&["--partition-by", "session"]);
+    assert_eq!(
+        entries(),
+        ["frame_quality.parquet", "session=north", "session=south"]
+    );
+    // A plain export of the same table replaces the partition folders.
+    export(&[]);
+    assert_eq!(entries(), ["frame_quality.parquet", "frames.parquet"]);
+    // And a partitioned one the plain file.
+    export(&["--partition-by", "session"]);
+    assert_eq!(
+        entries(),
+        ["frame_quality.parquet", "session=north", "session=south"]
+    );
+}
