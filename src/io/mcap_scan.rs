@@ -11,7 +11,7 @@
 //! On damage the walk either stops with the offset ([`Mode::Fail`]) or ([`Mode::Recover`]) counts
 //! the damaged record as lost and continues: a bad chunk is skipped whole (its CRC can't vouch for
 //! any of it), a bad length is re-synchronised by searching forward for the next record that
-//! parses, and a truncated tail is counted as lost. Nothing here panics on any input.
+//! parses, and a truncated tail is counted as lost (a chunk cut short is a lost chunk). Nothing here panics on any input.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -110,7 +110,8 @@ pub struct WalkReport {
     pub orphan_messages: u64,
     /// Damaged places, in file order.
     pub damage: Vec<Damage>,
-    /// Chunks given up.
+    /// Chunks given up: ones that do not open (header, decompression, size or CRC), and ones
+    /// whose record runs past the end of the file (cut short, or a damaged length).
     pub lost_chunks: u64,
     /// Whether the data section ended properly (DataEnd or Footer seen).
     pub complete: bool,
@@ -232,6 +233,18 @@ fn read_u64(buf: &[u8], at: usize) -> Option<u64> {
     Some(u64::from_le_bytes(b.try_into().ok()?))
 }
 
+/// The log times a chunk's header gives for its messages (its first two fields), as text, from
+/// the start of its body; `None` when the body is too short to hold them.
+fn chunk_span(body: &[u8]) -> Option<String> {
+    let secs = |ns: u64| format!("{}.{:09} s", ns / 1_000_000_000, ns % 1_000_000_000);
+    let (start, end) = (read_u64(body, 0)?, read_u64(body, 8)?);
+    Some(format!(
+        "logged {} to {} by its header",
+        secs(start),
+        secs(end)
+    ))
+}
+
 impl<'b> Walker<'b> {
     fn damage(&mut self, offset: usize, bytes: usize, what: String) -> Result<(), WalkError> {
         match self.mode {
@@ -287,10 +300,18 @@ impl<'b> Walker<'b> {
             let body_start = pos + 9;
             let avail = (buf.len() - body_start) as u64;
             if len > avail {
-                let what = format!(
+                let mut what = format!(
                     "{} record at byte {pos} declares {len} bytes but only {avail} remain (truncated or corrupt length)",
                     op_name(op)
                 );
+                if op == OP_CHUNK {
+                    // The chunk is given up whole, like one that does not open: count it, and
+                    // say which messages went with it as far as its header still tells.
+                    self.report.lost_chunks += 1;
+                    if let Some(span) = chunk_span(&buf[body_start..]) {
+                        what.push_str(&format!("; its messages, {span}, are lost"));
+                    }
+                }
                 if self.mode == Mode::Fail {
                     return self.damage(pos, 0, what);
                 }

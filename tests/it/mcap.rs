@@ -650,3 +650,57 @@ fn an_uncalibrated_camera_info_is_passed_over_not_taken_as_damage() {
     assert!(idx.rgb_info.is_none() && idx.depth_info.is_some());
     assert!(idx.report.damage.is_empty());
 }
+
+/// The top-level records of an MCAP file: (offset, opcode, body length), up to the footer.
+fn top_records(bytes: &[u8]) -> Vec<(usize, u8, usize)> {
+    let mut out = Vec::new();
+    let mut pos = 8;
+    while pos + 9 <= bytes.len() {
+        let op = bytes[pos];
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        out.push((pos, op, len));
+        if op == 0x02 {
+            break;
+        }
+        pos += 9 + len;
+    }
+    out
+}
+
+#[test]
+fn a_chunk_cut_by_one_byte_counts_as_one_unreadable_chunk() {
+    let dir = tmp();
+    let (path, spec) = chunky_bag(dir.path(), "cut", 12);
+    let bytes = std::fs::read(&path).unwrap();
+    let (at, _, len) = *top_records(&bytes)
+        .iter()
+        .rfind(|r| r.1 == 0x06)
+        .expect("a chunk");
+    truncate(&path, at + 9 + len - 1);
+
+    let idx = mcap_reader::index_file(&path, &opts(Mode::Recover)).expect("recover");
+    assert_eq!(idx.report.lost_chunks, 1, "{:?}", idx.report);
+    assert_eq!(idx.frames.len(), 11, "the last frame was in the cut chunk");
+    assert_eq!(idx.report.damage.len(), 1, "{:?}", idx.report.damage);
+    let place = &idx.report.damage[0];
+    assert_eq!(place.offset, at as u64);
+    // The place says which messages went with the chunk: those logged in the span its header
+    // gives, which holds the last frame.
+    let last = spec.start_ns + 1_000_000 + (11.0 * spec.period_ms * 1e6) as i64;
+    let secs = format!("{}.", last / 1_000_000_000);
+    assert!(
+        place.what.contains("truncated")
+            && place.what.contains("logged")
+            && place.what.contains(&secs),
+        "{}",
+        place.what
+    );
+
+    let out = cli(dir.path(), &["inspect", path.to_str().unwrap()]);
+    assert_eq!(out.code, 3, "{out:?}");
+    assert!(
+        out.stdout.contains("1 chunk(s) unreadable"),
+        "{}",
+        out.stdout
+    );
+}
