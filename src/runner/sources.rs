@@ -420,10 +420,11 @@ pub(super) fn index_all(
 fn source_lost(indexes: &[SessionIndex]) -> Option<Lost> {
     let mut l = Lost::default();
     for idx in indexes {
-        let (b, c, m) = idx.lost();
+        let (b, c, m, f) = idx.lost();
         l.bytes += b;
         l.chunks += c;
         l.messages += m;
+        l.frames += f;
         for d in &idx.report.damage {
             l.places.push(LostPlace {
                 file: idx.file.display().to_string(),

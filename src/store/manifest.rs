@@ -131,7 +131,8 @@ pub struct Lost {
     pub chunks: u64,
     /// Messages that did not decode.
     pub messages: u64,
-    /// Frames dropped because an image did not decode.
+    /// Frames lost because an image did not decode: its CDR message, when the source indexed
+    /// it, or its pixels, when a frame stage decoded it.
     pub frames: u64,
     /// Each damaged place.
     pub places: Vec<LostPlace>,

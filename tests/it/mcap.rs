@@ -704,3 +704,61 @@ fn a_chunk_cut_by_one_byte_counts_as_one_unreadable_chunk() {
         out.stdout
     );
 }
+
+/// Overwrite with 0xFFFFFFFF the length of CDR strings `value` (with its NUL) in `bytes`,
+/// so that the message holding it no longer decodes; `which` picks the occurrences (in file
+/// order) to break. Returns how many occurrences there are.
+fn break_cdr_string(bytes: &mut [u8], value: &str, which: &[usize]) -> usize {
+    let mut s = ((value.len() + 1) as u32).to_le_bytes().to_vec();
+    s.extend(value.as_bytes());
+    s.push(0);
+    let at: Vec<usize> = bytes
+        .windows(s.len())
+        .enumerate()
+        .filter(|(_, w)| *w == s)
+        .map(|(i, _)| i)
+        .collect();
+    for &k in which {
+        bytes[at[k]..at[k] + 4].copy_from_slice(&[0xFF; 4]);
+    }
+    at.len()
+}
+
+#[test]
+fn images_whose_cdr_does_not_decode_count_the_frames_they_cost() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    let mut spec = small_spec("garbled", 6);
+    spec.rgb_encoding = RgbEncoding::RawBgr8;
+    spec.topics.0 = "/kinect2/hd/image_color".into();
+    spec.writer.chunked = false; // messages outside chunks: no CRC notices the change
+    let path = write_bag(&bags, &spec);
+    let mut bytes = std::fs::read(&path).unwrap();
+    // Frame 1 loses its colour image, frame 3 both of its images: two frames, three messages.
+    assert_eq!(break_cdr_string(&mut bytes, "bgr8", &[1, 3]), 6);
+    assert_eq!(break_cdr_string(&mut bytes, "16UC1", &[3]), 6);
+    std::fs::write(&path, &bytes).unwrap();
+
+    let idx = mcap_reader::index_file(&path, &opts(Mode::Recover)).expect("recover");
+    assert_eq!(idx.frames.len(), 4);
+    assert_eq!(idx.lost_messages, 3);
+    assert_eq!(idx.lost_frames, 2);
+
+    let p = pipeline(dir.path(), "    on_corrupt: recover\n", "");
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
+    assert_eq!(out.code, 3, "{out:?}");
+    assert!(
+        out.stderr.contains("3 messages, 2 frames"),
+        "{}",
+        out.stderr
+    );
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("run/manifest.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(manifest["stages"]["frames"]["lost"]["frames"], 2);
+}

@@ -159,6 +159,9 @@ fn index_inner(
     let mut session_name: Option<String> = None;
     let mut rgb: Vec<(String, MsgMeta)> = Vec::new();
     let mut depth: Vec<(String, MsgMeta)> = Vec::new();
+    // Colour and depth messages whose CDR did not decode, stamped with their log times.
+    let mut lost_rgb: Vec<(String, MsgMeta)> = Vec::new();
+    let mut lost_depth: Vec<(String, MsgMeta)> = Vec::new();
     let mut rgb_info: Option<(usize, Intrinsics)> = None;
     let mut depth_info: Option<(usize, Intrinsics)> = None;
     let mut transforms: Vec<ros2::TransformStamped> = Vec::new();
@@ -263,6 +266,24 @@ fn index_inner(
                 Err(e) => {
                     lost_messages += 1;
                     bad_messages.push(bad(e));
+                    let meta = MsgMeta {
+                        ordinal: m.ordinal,
+                        offset: m.offset,
+                        rank,
+                        stamp_ns: lt,
+                        log_time_ns: lt,
+                        encoding: String::new(),
+                        width: None,
+                        height: None,
+                        bytes: m.data.len() as u64,
+                        msg_type,
+                    };
+                    let list = if role == RoleKind::Rgb {
+                        &mut lost_rgb
+                    } else {
+                        &mut lost_depth
+                    };
+                    list.push((m.channel.topic.clone(), meta));
                 }
             },
             RoleKind::RgbInfo | RoleKind::DepthInfo => match ros2::CameraInfo::decode(m.data) {
@@ -390,6 +411,11 @@ fn index_inner(
         });
     }
     let (mut frames, unpaired) = pair(&rgb, &depth, opts.sync_tolerance_ms);
+    let lost_frames = frames_lost(
+        on_topic(lost_rgb, &rgb_topic),
+        on_topic(lost_depth, &depth_topic),
+        opts.sync_tolerance_ms,
+    );
     gt.sort_unstable();
     for f in &mut frames {
         let stamp = rgb[f.rgb].stamp_ns;
@@ -419,8 +445,27 @@ fn index_inner(
         unpaired,
         report,
         lost_messages,
+        lost_frames,
         time_range,
     })
+}
+
+/// The lost messages of one role on the topic its messages are taken from (`topic`; when none
+/// of its messages decoded, the best-ranked topic among the lost), sorted by stamp.
+fn on_topic(mut lost: Vec<(String, MsgMeta)>, topic: &str) -> Vec<MsgMeta> {
+    if topic.is_empty() {
+        return choose_topic(lost).1;
+    }
+    lost.retain(|(t, _)| t == topic);
+    choose_topic(lost).1
+}
+
+/// Frames lost to colour and depth messages whose CDR did not decode (each stamped with its log
+/// time, as its header stamp went with it): one for each such message, but one for a colour and
+/// a depth message that pair by log time, the two halves of one frame.
+fn frames_lost(rgb: Vec<MsgMeta>, depth: Vec<MsgMeta>, sync_tolerance_ms: f64) -> u64 {
+    let (both, _) = pair(&rgb, &depth, sync_tolerance_ms);
+    (rgb.len() + depth.len() - both.len()) as u64
 }
 
 pub(super) fn with_hint(what: String, mode: Mode) -> String {

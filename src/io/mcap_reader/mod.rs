@@ -239,17 +239,22 @@ pub struct SessionIndex {
     pub report: WalkReport,
     /// Role messages whose CDR payload did not decode (recover mode).
     pub lost_messages: u64,
+    /// Frames those messages cost: one for each colour or depth message of the session's topics,
+    /// but one for a colour and a depth message logged within `sync_tolerance_ms` of each other
+    /// (the two halves of one frame, paired by log time: their stamps are lost with them).
+    pub lost_frames: u64,
     /// First and last log time.
     pub time_range: Option<(i64, i64)>,
 }
 
 impl SessionIndex {
-    /// Bytes, chunks and messages lost, for the manifest and stderr.
-    pub fn lost(&self) -> (u64, u64, u64) {
+    /// Bytes, chunks, messages and frames lost, for the manifest and stderr.
+    pub fn lost(&self) -> (u64, u64, u64, u64) {
         (
             self.report.lost_bytes(),
             self.report.lost_chunks,
             self.lost_messages,
+            self.lost_frames,
         )
     }
 }
