@@ -137,17 +137,20 @@ pub fn run(file: &Path) -> Result<i32> {
     }
     writeln!(
         out,
-        "damage:   {} place(s), {} bytes, {} chunk(s) unreadable",
+        "damage:   {} place(s), {} bytes, {} record(s), {} chunk(s) unreadable",
         report.damage.len(),
         report.lost_bytes(),
+        report.lost_records(),
         report.lost_chunks
     )?;
     for d in &report.damage {
-        writeln!(
-            out,
-            "  byte {}: {} ({} bytes lost)",
-            d.offset, d.what, d.bytes
-        )?;
+        let given_up = match (d.records, d.bytes) {
+            (0, 0) => String::new(),
+            (0, b) => format!(" ({b} bytes lost)"),
+            (1, _) => " (1 record lost)".to_string(),
+            (r, _) => format!(" ({r} records lost)"),
+        };
+        writeln!(out, "  byte {}: {}{given_up}", d.offset, d.what)?;
     }
     Ok(super::EXIT_INPUT_LOST)
 }

@@ -90,13 +90,19 @@ pub enum Event<'a> {
     },
 }
 
-/// One damaged place.
+/// One damaged place, with what was given up there in the unit that applies: the file's bytes
+/// (`bytes`), or records (`records`) where the file's bytes were read but records in them were
+/// not usable. Inside a chunk a record's bytes are the chunk's uncompressed ones, which are not
+/// the file's, so they are counted in records.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Damage {
     /// Byte offset in the file.
     pub offset: u64,
-    /// Bytes given up at that place.
+    /// Bytes of the file given up at that place (0 where records are counted instead).
     pub bytes: u64,
+    /// Records given up at that place whose bytes the walk read: a record inside a chunk that
+    /// opened, or (for the ROS 2 reader) a message whose payload does not decode.
+    pub records: u64,
     /// What was wrong.
     pub what: String,
 }
@@ -110,6 +116,9 @@ pub struct WalkReport {
     pub orphan_messages: u64,
     /// Damaged places, in file order.
     pub damage: Vec<Damage>,
+    /// Message records inside chunks that opened, given up (they did not parse, or overran the
+    /// chunk): messages lost, whose channel is not known.
+    pub lost_message_records: u64,
     /// Chunks given up: ones that do not open (header, decompression, size or CRC), and ones
     /// whose record runs past the end of the file (cut short, or a damaged length).
     pub lost_chunks: u64,
@@ -118,9 +127,14 @@ pub struct WalkReport {
 }
 
 impl WalkReport {
-    /// Bytes given up in all.
+    /// Bytes of the file given up in all.
     pub fn lost_bytes(&self) -> u64 {
         self.damage.iter().map(|d| d.bytes).sum()
+    }
+
+    /// Records given up in all whose bytes were read (see [`Damage::records`]).
+    pub fn lost_records(&self) -> u64 {
+        self.damage.iter().map(|d| d.records).sum()
     }
 }
 
@@ -246,18 +260,39 @@ fn chunk_span(body: &[u8]) -> Option<String> {
 }
 
 impl<'b> Walker<'b> {
+    /// The file's `bytes` at `offset` given up.
     fn damage(&mut self, offset: usize, bytes: usize, what: String) -> Result<(), WalkError> {
+        self.give_up(Damage {
+            offset: offset as u64,
+            bytes: bytes as u64,
+            records: 0,
+            what,
+        })
+    }
+
+    /// One record (opcode `op`) inside the chunk at `offset` given up, the chunk read.
+    fn lost_record(&mut self, offset: usize, op: u8, what: String) -> Result<(), WalkError> {
+        self.give_up(Damage {
+            offset: offset as u64,
+            bytes: 0,
+            records: 1,
+            what,
+        })?;
+        if op == OP_MESSAGE {
+            self.report.lost_message_records += 1;
+        }
+        Ok(())
+    }
+
+    /// Stop on `d` ([`Mode::Fail`]), or count it and go on.
+    fn give_up(&mut self, d: Damage) -> Result<(), WalkError> {
         match self.mode {
             Mode::Fail => Err(WalkError::Corrupt {
-                offset: offset as u64,
-                what,
+                offset: d.offset,
+                what: d.what,
             }),
             Mode::Recover => {
-                self.report.damage.push(Damage {
-                    offset: offset as u64,
-                    bytes: bytes as u64,
-                    what,
-                });
+                self.report.damage.push(d);
                 Ok(())
             }
         }
@@ -497,7 +532,7 @@ impl<'b> Walker<'b> {
         } else {
             split_records(&plain)
         };
-        if let Some((_, _, what)) = problems.first()
+        if let Some((_, what)) = problems.first()
             && self.mode == Mode::Fail
         {
             return Ok(Err(RecordProblem(format!("chunk: {what}"))));
@@ -509,12 +544,9 @@ impl<'b> Walker<'b> {
         }
         // Damaged records inside a sound chunk cost only themselves (and what follows an
         // overrun); the chunk's other records have been handed out.
-        for (_, bytes, what) in problems {
-            self.damage(
-                offset,
-                bytes,
-                format!("chunk at byte {offset}: {what} (its other records were kept)"),
-            )?;
+        for (op, what) in problems {
+            let what = format!("chunk at byte {offset}: {what}; its other records were kept");
+            self.lost_record(offset, op, what)?;
         }
         // Kept for the next chunks only up to a size, so that the buffers kept stay within
         // about `AHEAD_BYTES` whatever the chunks' sizes.
@@ -697,8 +729,8 @@ fn finish_chunk(
 /// Split decompressed chunk bytes into records, borrowing from `plain`. A record that does not
 /// parse is left out and the split goes on (its length framed it, and the chunk's CRC held); a
 /// record that overruns the chunk ends the split. Either way the records before stay, and each
-/// problem comes back as (chunk byte, bytes given up, what).
-fn split_records(plain: &[u8]) -> (Vec<Record<'_>>, Vec<(usize, usize, String)>) {
+/// problem comes back as the opcode of the one record given up, and what was wrong.
+fn split_records(plain: &[u8]) -> (Vec<Record<'_>>, Vec<(u8, String)>) {
     let mut out = Vec::new();
     let mut problems = Vec::new();
     let mut pos = 0usize;
@@ -706,7 +738,7 @@ fn split_records(plain: &[u8]) -> (Vec<Record<'_>>, Vec<(usize, usize, String)>)
         let op = plain[pos];
         let Some(len) = read_u64(plain, pos + 1) else {
             let what = format!("record header cut short at chunk byte {pos}");
-            problems.push((pos, plain.len() - pos, what));
+            problems.push((op, what));
             break;
         };
         let start = pos + 9;
@@ -715,7 +747,7 @@ fn split_records(plain: &[u8]) -> (Vec<Record<'_>>, Vec<(usize, usize, String)>)
                 "inner {} record at chunk byte {pos} overruns the chunk",
                 op_name(op)
             );
-            problems.push((pos, plain.len() - pos, what));
+            problems.push((op, what));
             break;
         }
         let body = &plain[start..start + len as usize];
@@ -723,8 +755,7 @@ fn split_records(plain: &[u8]) -> (Vec<Record<'_>>, Vec<(usize, usize, String)>)
             match mcap::parse_record(op, body) {
                 Ok(rec) => out.push(rec),
                 Err(e) => problems.push((
-                    pos,
-                    9 + len as usize,
+                    op,
                     format!(
                         "inner {} record at chunk byte {pos} does not parse: {e}",
                         op_name(op)
@@ -822,7 +853,9 @@ mod tests {
             assert_eq!(report.lost_chunks, 0);
             assert_eq!(report.damage.len(), 1, "{:?}", report.damage);
             assert_eq!(report.damage[0].offset, chunk_at as u64);
-            assert_eq!(report.damage[0].bytes, 19);
+            // One message record given up, counted as one; its 19 bytes were the chunk's.
+            assert_eq!((report.damage[0].records, report.damage[0].bytes), (1, 0));
+            assert_eq!(report.lost_message_records, 1);
             assert!(report.damage[0].what.contains("does not parse"));
             let e = walk_with(&file, Mode::Fail, parallel, &mut |_| Ok(())).unwrap_err();
             assert!(matches!(e, WalkError::Corrupt { offset, .. } if offset == chunk_at as u64));

@@ -686,6 +686,7 @@ fn run_partition(
                     file: idx.file.display().to_string(),
                     offset,
                     bytes: 0,
+                    records: 0,
                     what: e.to_string(),
                 });
             }

@@ -430,6 +430,7 @@ fn source_lost(indexes: &[SessionIndex]) -> Option<Lost> {
                 file: idx.file.display().to_string(),
                 offset: d.offset,
                 bytes: d.bytes,
+                records: d.records,
                 what: d.what.clone(),
             });
         }
@@ -556,9 +557,12 @@ pub(super) fn report_lost(id: &str, l: &Lost) {
         l.bytes, l.chunks, l.messages, l.frames
     );
     for p in &l.places {
-        eprintln!(
-            "  {}: byte {}: {} ({} bytes)",
-            p.file, p.offset, p.what, p.bytes
-        );
+        let given_up = match (p.records, p.bytes) {
+            (0, 0) => String::new(),
+            (0, b) => format!(" ({b} bytes)"),
+            (1, _) => " (1 record)".to_string(),
+            (r, _) => format!(" ({r} records)"),
+        };
+        eprintln!("  {}: byte {}: {}{given_up}", p.file, p.offset, p.what);
     }
 }

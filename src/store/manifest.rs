@@ -165,8 +165,12 @@ pub struct LostPlace {
     pub file: String,
     /// Byte offset.
     pub offset: u64,
-    /// Bytes given up there.
+    /// Bytes of the file given up there (0 where records are counted instead).
     pub bytes: u64,
+    /// Records given up there whose bytes were read: one inside a chunk, or a message whose
+    /// payload does not decode.
+    #[serde(default)]
+    pub records: u64,
     /// What was wrong.
     pub what: String,
 }

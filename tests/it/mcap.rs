@@ -762,3 +762,63 @@ fn images_whose_cdr_does_not_decode_count_the_frames_they_cost() {
     .unwrap();
     assert_eq!(manifest["stages"]["frames"]["lost"]["frames"], 2);
 }
+
+#[test]
+fn a_message_record_that_does_not_parse_inside_a_chunk_counts_as_one_record_not_bytes() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    let mut spec = small_spec("inner", 4);
+    spec.writer.compression = None; // the chunk's records are the file's bytes
+    let path = write_bag(&bags, &spec);
+    let mut bytes = std::fs::read(&path).unwrap();
+    // The first chunk's first message record, cut to 10 bytes (too short for a message
+    // header); what it held stays behind as a user-defined record, which readers skip, so the
+    // chunk's framing holds. The chunk's CRC is cleared (0: none), as if written without one.
+    let (chunk, _, _) = *top_records(&bytes).iter().find(|r| r.1 == 0x06).unwrap();
+    let body = chunk + 9;
+    bytes[body + 24..body + 28].copy_from_slice(&[0; 4]);
+    let records = body + 32 + 8; // times, sizes, CRC, "" compression, records' length
+    let mut pos = records;
+    while bytes[pos] != 0x05 {
+        pos += 9 + u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+    }
+    let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap());
+    bytes[pos + 1..pos + 9].copy_from_slice(&10u64.to_le_bytes());
+    bytes[pos + 19] = 0x80;
+    bytes[pos + 20..pos + 28].copy_from_slice(&(len - 19).to_le_bytes());
+    std::fs::write(&path, &bytes).unwrap();
+
+    let idx = mcap_reader::index_file(&path, &opts(Mode::Recover)).expect("recover");
+    assert_eq!(idx.report.damage.len(), 1, "{:?}", idx.report.damage);
+    let place = &idx.report.damage[0];
+    assert_eq!(
+        (place.offset, place.records, place.bytes),
+        (chunk as u64, 1, 0)
+    );
+    assert_eq!(idx.lost().2, 1, "one message lost");
+
+    let out = cli(dir.path(), &["inspect", path.to_str().unwrap()]);
+    assert_eq!(out.code, 3, "{out:?}");
+    assert!(
+        out.stdout
+            .contains("0 bytes, 1 record(s), 0 chunk(s) unreadable")
+            && out.stdout.contains("does not parse")
+            && out.stdout.contains("(1 record lost)"),
+        "{}",
+        out.stdout
+    );
+    let p = pipeline(dir.path(), "    on_corrupt: recover\n", "");
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
+    assert_eq!(out.code, 3, "{out:?}");
+    assert!(
+        out.stderr
+            .contains("lost input: 0 bytes, 0 chunks, 1 messages")
+            && out.stderr.contains("(1 record)"),
+        "{}",
+        out.stderr
+    );
+}

@@ -236,9 +236,12 @@ fn index_inner(
             });
             return Err("stop".into());
         }
+        // The message was read; what is lost is one record (its bytes, in a chunk, are not the
+        // file's to count).
         let bad = |what: String| mcap_scan::Damage {
             offset: m.offset,
-            bytes: m.data.len() as u64,
+            bytes: 0,
+            records: 1,
             what: format!("{} message on `{}`: {what}", role.name(), m.channel.topic),
         };
         match role {

@@ -248,12 +248,13 @@ pub struct SessionIndex {
 }
 
 impl SessionIndex {
-    /// Bytes, chunks, messages and frames lost, for the manifest and stderr.
+    /// Bytes (of the file), chunks, messages (whose CDR did not decode, or whose record inside
+    /// a chunk did not parse) and frames lost, for the manifest and stderr.
     pub fn lost(&self) -> (u64, u64, u64, u64) {
         (
             self.report.lost_bytes(),
             self.report.lost_chunks,
-            self.lost_messages,
+            self.lost_messages + self.report.lost_message_records,
             self.lost_frames,
         )
     }
