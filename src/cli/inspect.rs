@@ -53,7 +53,7 @@ pub fn run(file: &Path) -> Result<i32> {
                 t.last = t.last.max(m.log_time);
                 t.bytes += m.data.len() as u64;
             }
-            Event::Metadata { name, entries } => {
+            Event::Metadata { name, entries, .. } => {
                 if name == "session" {
                     session = entries.get("name").cloned();
                 }
@@ -77,6 +77,10 @@ pub fn run(file: &Path) -> Result<i32> {
     };
     let mut report = report;
     if let Ok(idx) = crate::io::mcap_reader::index_file(file, &opts) {
+        // No `session` metadata record (or a damaged one): the name a run gives the session.
+        if session.is_none() {
+            session = Some(format!("{} (from the file name)", idx.session));
+        }
         for d in idx.report.damage {
             if !report.damage.contains(&d) {
                 report.damage.push(d);

@@ -87,6 +87,8 @@ pub enum Event<'a> {
         name: &'a str,
         /// Its key–value pairs.
         entries: &'a std::collections::BTreeMap<String, String>,
+        /// Byte offset of the record.
+        offset: u64,
     },
 }
 
@@ -119,6 +121,9 @@ pub struct WalkReport {
     /// Message records inside chunks that opened, given up (they did not parse, or overran the
     /// chunk): messages lost, whose channel is not known.
     pub lost_message_records: u64,
+    /// Offsets of the metadata records given up, in file order: what they held (a session's
+    /// name, say) is missing, and a reader taking it from them can say so.
+    pub lost_metadata: Vec<u64>,
     /// Chunks given up: ones that do not open (header, decompression, size or CRC), and ones
     /// whose record runs past the end of the file (cut short, or a damaged length).
     pub lost_chunks: u64,
@@ -339,6 +344,9 @@ impl<'b> Walker<'b> {
                     "{} record at byte {pos} declares {len} bytes but only {avail} remain (truncated or corrupt length)",
                     op_name(op)
                 );
+                if op == OP_METADATA {
+                    self.report.lost_metadata.push(pos as u64);
+                }
                 if op == OP_CHUNK {
                     // The chunk is given up whole, like one that does not open: count it, and
                     // say which messages went with it as far as its header still tells.
@@ -368,6 +376,9 @@ impl<'b> Walker<'b> {
                 }
                 OP_SCHEMA | OP_CHANNEL | OP_MESSAGE | OP_METADATA => {
                     if let Err(RecordProblem(what)) = self.record(op, body, pos, visit)? {
+                        if op == OP_METADATA {
+                            self.report.lost_metadata.push(pos as u64);
+                        }
                         self.damage(pos, next - pos, what)?;
                     }
                 }
@@ -611,6 +622,7 @@ impl<'b> Walker<'b> {
                 visit(Event::Metadata {
                     name: &m.name,
                     entries: &m.metadata,
+                    offset: offset as u64,
                 })
                 .map_err(WalkError::Visitor)?;
             }

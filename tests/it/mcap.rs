@@ -582,7 +582,11 @@ fn walk_record(buf: &[u8], mode: Mode, walk: Walk) -> (Vec<String>, String) {
                 m.data.len(),
                 blake3::hash(m.data)
             ),
-            Event::Metadata { name, entries } => format!("{name} {entries:?}"),
+            Event::Metadata {
+                name,
+                entries,
+                offset,
+            } => format!("{offset} {name} {entries:?}"),
         });
         Ok(())
     };
@@ -821,4 +825,61 @@ fn a_message_record_that_does_not_parse_inside_a_chunk_counts_as_one_record_not_
         "{}",
         out.stderr
     );
+}
+
+#[test]
+fn a_damaged_session_metadata_record_names_the_session_after_its_file_visibly() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    let made = write_bag(dir.path(), &small_spec("orchard_a", 2));
+    let path = bags.join("recorded.mcap");
+    std::fs::copy(&made, &path).unwrap();
+    let good = std::fs::read(&path).unwrap();
+    let intact = mcap_reader::index_file(&path, &opts(Mode::Fail)).unwrap();
+    assert_eq!(intact.session, "orchard_a", "named by its metadata record");
+    let (meta, _, _) = *top_records(&good).iter().find(|r| r.1 == 0x0C).unwrap();
+    let body = meta + 9;
+    assert_eq!(&good[body + 4..body + 11], b"session");
+    let key = body + good[body..].windows(4).position(|w| w == b"name").unwrap();
+
+    // The record's name length runs past it (it does not parse), or its `name` key has a
+    // flipped bit (it parses, and names nothing).
+    let mut cut = good.clone();
+    cut[body..body + 4].copy_from_slice(&1000u32.to_le_bytes());
+    let mut flipped = good.clone();
+    flipped[key + 1] ^= 0x01;
+    let warning = format!("byte {meta}: the session is named `recorded` after its file");
+    for (how, bytes) in [("does not parse", cut), ("flipped key", flipped)] {
+        std::fs::write(&path, &bytes).unwrap();
+        let err = mcap_reader::index_file(&path, &opts(Mode::Fail)).expect_err(how);
+        let msg = err.to_string();
+        assert!(
+            msg.contains("recorded.mcap") && msg.contains(&format!("corrupt at byte {meta}")),
+            "{how}: {msg}"
+        );
+        let idx = mcap_reader::index_file(&path, &opts(Mode::Recover)).expect(how);
+        assert_eq!(idx.session, "recorded", "{how}");
+
+        let out = cli(dir.path(), &["inspect", path.to_str().unwrap()]);
+        assert_eq!(out.code, 3, "{how}: {out:?}");
+        assert!(
+            out.stdout
+                .contains("session:  recorded (from the file name)")
+                && out.stdout.contains(&warning),
+            "{how}: {}",
+            out.stdout
+        );
+        let p = pipeline(dir.path(), "    on_corrupt: recover\n", "");
+        let out = cli(
+            dir.path(),
+            &["run", p.to_str().unwrap(), "--progress", "quiet"],
+        );
+        assert_eq!(out.code, 3, "{how}: {out:?}");
+        assert!(
+            out.stderr.contains("recorded.mcap: ") && out.stderr.contains(&warning),
+            "{how}: {}",
+            out.stderr
+        );
+    }
 }

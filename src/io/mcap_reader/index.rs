@@ -157,6 +157,8 @@ fn index_inner(
     let buf: &[u8] = &map;
     let file = path.to_path_buf();
     let mut session_name: Option<String> = None;
+    // The first `session` metadata record that names no session (a damaged `name` key, say).
+    let mut nameless: Option<u64> = None;
     let mut rgb: Vec<(String, MsgMeta)> = Vec::new();
     let mut depth: Vec<(String, MsgMeta)> = Vec::new();
     // Colour and depth messages whose CDR did not decode, stamped with their log times.
@@ -174,11 +176,27 @@ fn index_inner(
 
     let mut visit = |ev: Event<'_>| -> Result<(), String> {
         let m = match ev {
-            Event::Metadata { name, entries } => {
-                if name == "session"
-                    && let Some(n) = entries.get("name")
-                {
-                    session_name = Some(n.clone());
+            Event::Metadata {
+                name,
+                entries,
+                offset,
+            } => {
+                if name == "session" {
+                    match entries.get("name").filter(|n| !n.is_empty()) {
+                        Some(n) => session_name = Some(n.clone()),
+                        None => {
+                            nameless = nameless.or(Some(offset));
+                            bad_messages.push(mcap_scan::Damage {
+                                offset,
+                                bytes: 0,
+                                records: 1,
+                                what: format!(
+                                    "the `session` metadata record at byte {offset} names no \
+                                     session: it has no `name` entry (damaged?)"
+                                ),
+                            });
+                        }
+                    }
                 }
                 return Ok(());
             }
@@ -382,6 +400,32 @@ fn index_inner(
             what: with_hint(first.what.clone(), opts.mode),
         });
     }
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "session".into());
+    if session_name.is_none() {
+        // A name the file meant to give may have been lost with a damaged metadata record:
+        // the fallback is said at that place, not taken silently.
+        let damaged = report
+            .lost_metadata
+            .first()
+            .copied()
+            .into_iter()
+            .chain(nameless)
+            .min();
+        if let Some(at) = damaged {
+            bad_messages.push(mcap_scan::Damage {
+                offset: at,
+                bytes: 0,
+                records: 0,
+                what: format!(
+                    "the session is named `{stem}` after its file, not by its `session` \
+                     metadata record: the metadata record at byte {at} is damaged"
+                ),
+            });
+        }
+    }
     report.damage.extend(bad_messages);
     report.damage.sort_by_key(|d| d.offset);
 
@@ -427,11 +471,7 @@ fn index_inner(
     }
     let tf = pick_transform(&transforms);
     let depth_tf = pick_depth_transform(&transforms);
-    let session = session_name.unwrap_or_else(|| {
-        path.file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "session".into())
-    });
+    let session = session_name.unwrap_or(stem);
     Ok(SessionIndex {
         session,
         file_bytes: buf.len() as u64,

@@ -209,7 +209,8 @@ pub struct Unpaired {
 /// Everything pass 1 learns about one session.
 #[derive(Debug, Clone)]
 pub struct SessionIndex {
-    /// Session name (metadata record `session`/`name`, else the file stem).
+    /// Session name (metadata record `session`/`name`, else the file stem; when a damaged
+    /// metadata record may have named it, the fallback is a place in the report's damage).
     pub session: String,
     /// The file.
     pub file: PathBuf,
