@@ -53,7 +53,7 @@ pub fn run(file: &Path) -> Result<i32> {
                 t.last = t.last.max(m.log_time);
                 t.bytes += m.data.len() as u64;
             }
-            Event::Metadata { name, entries } => {
+            Event::Metadata { name, entries, .. } => {
                 if name == "session" {
                     session = entries.get("name").cloned();
                 }
@@ -77,6 +77,10 @@ pub fn run(file: &Path) -> Result<i32> {
     };
     let mut report = report;
     if let Ok(idx) = crate::io::mcap_reader::index_file(file, &opts) {
+        // No `session` metadata record (or a damaged one): the name a run gives the session.
+        if session.is_none() {
+            session = Some(format!("{} (from the file name)", idx.session));
+        }
         for d in idx.report.damage {
             if !report.damage.contains(&d) {
                 report.damage.push(d);
@@ -137,17 +141,20 @@ pub fn run(file: &Path) -> Result<i32> {
     }
     writeln!(
         out,
-        "damage:   {} place(s), {} bytes, {} chunk(s) unreadable",
+        "damage:   {} place(s), {} bytes, {} record(s), {} chunk(s) unreadable",
         report.damage.len(),
         report.lost_bytes(),
+        report.lost_records(),
         report.lost_chunks
     )?;
     for d in &report.damage {
-        writeln!(
-            out,
-            "  byte {}: {} ({} bytes lost)",
-            d.offset, d.what, d.bytes
-        )?;
+        let given_up = match (d.records, d.bytes) {
+            (0, 0) => String::new(),
+            (0, b) => format!(" ({b} bytes lost)"),
+            (1, _) => " (1 record lost)".to_string(),
+            (r, _) => format!(" ({r} records lost)"),
+        };
+        writeln!(out, "  byte {}: {}{given_up}", d.offset, d.what)?;
     }
     Ok(super::EXIT_INPUT_LOST)
 }

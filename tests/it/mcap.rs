@@ -582,7 +582,11 @@ fn walk_record(buf: &[u8], mode: Mode, walk: Walk) -> (Vec<String>, String) {
                 m.data.len(),
                 blake3::hash(m.data)
             ),
-            Event::Metadata { name, entries } => format!("{name} {entries:?}"),
+            Event::Metadata {
+                name,
+                entries,
+                offset,
+            } => format!("{offset} {name} {entries:?}"),
         });
         Ok(())
     };
@@ -649,4 +653,233 @@ fn an_uncalibrated_camera_info_is_passed_over_not_taken_as_damage() {
     assert_eq!(idx.frames.len(), 3);
     assert!(idx.rgb_info.is_none() && idx.depth_info.is_some());
     assert!(idx.report.damage.is_empty());
+}
+
+/// The top-level records of an MCAP file: (offset, opcode, body length), up to the footer.
+fn top_records(bytes: &[u8]) -> Vec<(usize, u8, usize)> {
+    let mut out = Vec::new();
+    let mut pos = 8;
+    while pos + 9 <= bytes.len() {
+        let op = bytes[pos];
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        out.push((pos, op, len));
+        if op == 0x02 {
+            break;
+        }
+        pos += 9 + len;
+    }
+    out
+}
+
+#[test]
+fn a_chunk_cut_by_one_byte_counts_as_one_unreadable_chunk() {
+    let dir = tmp();
+    let (path, spec) = chunky_bag(dir.path(), "cut", 12);
+    let bytes = std::fs::read(&path).unwrap();
+    let (at, _, len) = *top_records(&bytes)
+        .iter()
+        .rfind(|r| r.1 == 0x06)
+        .expect("a chunk");
+    truncate(&path, at + 9 + len - 1);
+
+    let idx = mcap_reader::index_file(&path, &opts(Mode::Recover)).expect("recover");
+    assert_eq!(idx.report.lost_chunks, 1, "{:?}", idx.report);
+    assert_eq!(idx.frames.len(), 11, "the last frame was in the cut chunk");
+    assert_eq!(idx.report.damage.len(), 1, "{:?}", idx.report.damage);
+    let place = &idx.report.damage[0];
+    assert_eq!(place.offset, at as u64);
+    // The place says which messages went with the chunk: those logged in the span its header
+    // gives, which holds the last frame.
+    let last = spec.start_ns + 1_000_000 + (11.0 * spec.period_ms * 1e6) as i64;
+    let secs = format!("{}.", last / 1_000_000_000);
+    assert!(
+        place.what.contains("truncated")
+            && place.what.contains("logged")
+            && place.what.contains(&secs),
+        "{}",
+        place.what
+    );
+
+    let out = cli(dir.path(), &["inspect", path.to_str().unwrap()]);
+    assert_eq!(out.code, 3, "{out:?}");
+    assert!(
+        out.stdout.contains("1 chunk(s) unreadable"),
+        "{}",
+        out.stdout
+    );
+}
+
+/// Overwrite with 0xFFFFFFFF the length of CDR strings `value` (with its NUL) in `bytes`,
+/// so that the message holding it no longer decodes; `which` picks the occurrences (in file
+/// order) to break. Returns how many occurrences there are.
+fn break_cdr_string(bytes: &mut [u8], value: &str, which: &[usize]) -> usize {
+    let mut s = ((value.len() + 1) as u32).to_le_bytes().to_vec();
+    s.extend(value.as_bytes());
+    s.push(0);
+    let at: Vec<usize> = bytes
+        .windows(s.len())
+        .enumerate()
+        .filter(|(_, w)| *w == s)
+        .map(|(i, _)| i)
+        .collect();
+    for &k in which {
+        bytes[at[k]..at[k] + 4].copy_from_slice(&[0xFF; 4]);
+    }
+    at.len()
+}
+
+#[test]
+fn images_whose_cdr_does_not_decode_count_the_frames_they_cost() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    let mut spec = small_spec("garbled", 6);
+    spec.rgb_encoding = RgbEncoding::RawBgr8;
+    spec.topics.0 = "/kinect2/hd/image_color".into();
+    spec.writer.chunked = false; // messages outside chunks: no CRC notices the change
+    let path = write_bag(&bags, &spec);
+    let mut bytes = std::fs::read(&path).unwrap();
+    // Frame 1 loses its colour image, frame 3 both of its images: two frames, three messages.
+    assert_eq!(break_cdr_string(&mut bytes, "bgr8", &[1, 3]), 6);
+    assert_eq!(break_cdr_string(&mut bytes, "16UC1", &[3]), 6);
+    std::fs::write(&path, &bytes).unwrap();
+
+    let idx = mcap_reader::index_file(&path, &opts(Mode::Recover)).expect("recover");
+    assert_eq!(idx.frames.len(), 4);
+    assert_eq!(idx.lost_messages, 3);
+    assert_eq!(idx.lost_frames, 2);
+
+    let p = pipeline(dir.path(), "    on_corrupt: recover\n", "");
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
+    assert_eq!(out.code, 3, "{out:?}");
+    assert!(
+        out.stderr.contains("3 messages, 2 frames"),
+        "{}",
+        out.stderr
+    );
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("run/manifest.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(manifest["stages"]["frames"]["lost"]["frames"], 2);
+}
+
+#[test]
+fn a_message_record_that_does_not_parse_inside_a_chunk_counts_as_one_record_not_bytes() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    let mut spec = small_spec("inner", 4);
+    spec.writer.compression = None; // the chunk's records are the file's bytes
+    let path = write_bag(&bags, &spec);
+    let mut bytes = std::fs::read(&path).unwrap();
+    // The first chunk's first message record, cut to 10 bytes (too short for a message
+    // header); what it held stays behind as a user-defined record, which readers skip, so the
+    // chunk's framing holds. The chunk's CRC is cleared (0: none), as if written without one.
+    let (chunk, _, _) = *top_records(&bytes).iter().find(|r| r.1 == 0x06).unwrap();
+    let body = chunk + 9;
+    bytes[body + 24..body + 28].copy_from_slice(&[0; 4]);
+    let records = body + 32 + 8; // times, sizes, CRC, "" compression, records' length
+    let mut pos = records;
+    while bytes[pos] != 0x05 {
+        pos += 9 + u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+    }
+    let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap());
+    bytes[pos + 1..pos + 9].copy_from_slice(&10u64.to_le_bytes());
+    bytes[pos + 19] = 0x80;
+    bytes[pos + 20..pos + 28].copy_from_slice(&(len - 19).to_le_bytes());
+    std::fs::write(&path, &bytes).unwrap();
+
+    let idx = mcap_reader::index_file(&path, &opts(Mode::Recover)).expect("recover");
+    assert_eq!(idx.report.damage.len(), 1, "{:?}", idx.report.damage);
+    let place = &idx.report.damage[0];
+    assert_eq!(
+        (place.offset, place.records, place.bytes),
+        (chunk as u64, 1, 0)
+    );
+    assert_eq!(idx.lost().2, 1, "one message lost");
+
+    let out = cli(dir.path(), &["inspect", path.to_str().unwrap()]);
+    assert_eq!(out.code, 3, "{out:?}");
+    assert!(
+        out.stdout
+            .contains("0 bytes, 1 record(s), 0 chunk(s) unreadable")
+            && out.stdout.contains("does not parse")
+            && out.stdout.contains("(1 record lost)"),
+        "{}",
+        out.stdout
+    );
+    let p = pipeline(dir.path(), "    on_corrupt: recover\n", "");
+    let out = cli(
+        dir.path(),
+        &["run", p.to_str().unwrap(), "--progress", "quiet"],
+    );
+    assert_eq!(out.code, 3, "{out:?}");
+    assert!(
+        out.stderr
+            .contains("lost input: 0 bytes, 0 chunks, 1 messages")
+            && out.stderr.contains("(1 record)"),
+        "{}",
+        out.stderr
+    );
+}
+
+#[test]
+fn a_damaged_session_metadata_record_names_the_session_after_its_file_visibly() {
+    let dir = tmp();
+    let bags = dir.path().join("bags");
+    std::fs::create_dir_all(&bags).unwrap();
+    let made = write_bag(dir.path(), &small_spec("orchard_a", 2));
+    let path = bags.join("recorded.mcap");
+    std::fs::copy(&made, &path).unwrap();
+    let good = std::fs::read(&path).unwrap();
+    let intact = mcap_reader::index_file(&path, &opts(Mode::Fail)).unwrap();
+    assert_eq!(intact.session, "orchard_a", "named by its metadata record");
+    let (meta, _, _) = *top_records(&good).iter().find(|r| r.1 == 0x0C).unwrap();
+    let body = meta + 9;
+    assert_eq!(&good[body + 4..body + 11], b"session");
+    let key = body + good[body..].windows(4).position(|w| w == b"name").unwrap();
+
+    // The record's name length runs past it (it does not parse), or its `name` key has a
+    // flipped bit (it parses, and names nothing).
+    let mut cut = good.clone();
+    cut[body..body + 4].copy_from_slice(&1000u32.to_le_bytes());
+    let mut flipped = good.clone();
+    flipped[key + 1] ^= 0x01;
+    let warning = format!("byte {meta}: the session is named `recorded` after its file");
+    for (how, bytes) in [("does not parse", cut), ("flipped key", flipped)] {
+        std::fs::write(&path, &bytes).unwrap();
+        let err = mcap_reader::index_file(&path, &opts(Mode::Fail)).expect_err(how);
+        let msg = err.to_string();
+        assert!(
+            msg.contains("recorded.mcap") && msg.contains(&format!("corrupt at byte {meta}")),
+            "{how}: {msg}"
+        );
+        let idx = mcap_reader::index_file(&path, &opts(Mode::Recover)).expect(how);
+        assert_eq!(idx.session, "recorded", "{how}");
+
+        let out = cli(dir.path(), &["inspect", path.to_str().unwrap()]);
+        assert_eq!(out.code, 3, "{how}: {out:?}");
+        assert!(
+            out.stdout
+                .contains("session:  recorded (from the file name)")
+                && out.stdout.contains(&warning),
+            "{how}: {}",
+            out.stdout
+        );
+        let p = pipeline(dir.path(), "    on_corrupt: recover\n", "");
+        let out = cli(
+            dir.path(),
+            &["run", p.to_str().unwrap(), "--progress", "quiet"],
+        );
+        assert_eq!(out.code, 3, "{how}: {out:?}");
+        assert!(
+            out.stderr.contains("recorded.mcap: ") && out.stderr.contains(&warning),
+            "{how}: {}",
+            out.stderr
+        );
+    }
 }

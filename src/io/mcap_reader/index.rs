@@ -157,8 +157,13 @@ fn index_inner(
     let buf: &[u8] = &map;
     let file = path.to_path_buf();
     let mut session_name: Option<String> = None;
+    // The first `session` metadata record that names no session (a damaged `name` key, say).
+    let mut nameless: Option<u64> = None;
     let mut rgb: Vec<(String, MsgMeta)> = Vec::new();
     let mut depth: Vec<(String, MsgMeta)> = Vec::new();
+    // Colour and depth messages whose CDR did not decode, stamped with their log times.
+    let mut lost_rgb: Vec<(String, MsgMeta)> = Vec::new();
+    let mut lost_depth: Vec<(String, MsgMeta)> = Vec::new();
     let mut rgb_info: Option<(usize, Intrinsics)> = None;
     let mut depth_info: Option<(usize, Intrinsics)> = None;
     let mut transforms: Vec<ros2::TransformStamped> = Vec::new();
@@ -171,11 +176,27 @@ fn index_inner(
 
     let mut visit = |ev: Event<'_>| -> Result<(), String> {
         let m = match ev {
-            Event::Metadata { name, entries } => {
-                if name == "session"
-                    && let Some(n) = entries.get("name")
-                {
-                    session_name = Some(n.clone());
+            Event::Metadata {
+                name,
+                entries,
+                offset,
+            } => {
+                if name == "session" {
+                    match entries.get("name").filter(|n| !n.is_empty()) {
+                        Some(n) => session_name = Some(n.clone()),
+                        None => {
+                            nameless = nameless.or(Some(offset));
+                            bad_messages.push(mcap_scan::Damage {
+                                offset,
+                                bytes: 0,
+                                records: 1,
+                                what: format!(
+                                    "the `session` metadata record at byte {offset} names no \
+                                     session: it has no `name` entry (damaged?)"
+                                ),
+                            });
+                        }
+                    }
                 }
                 return Ok(());
             }
@@ -233,9 +254,12 @@ fn index_inner(
             });
             return Err("stop".into());
         }
+        // The message was read; what is lost is one record (its bytes, in a chunk, are not the
+        // file's to count).
         let bad = |what: String| mcap_scan::Damage {
             offset: m.offset,
-            bytes: m.data.len() as u64,
+            bytes: 0,
+            records: 1,
             what: format!("{} message on `{}`: {what}", role.name(), m.channel.topic),
         };
         match role {
@@ -263,6 +287,24 @@ fn index_inner(
                 Err(e) => {
                     lost_messages += 1;
                     bad_messages.push(bad(e));
+                    let meta = MsgMeta {
+                        ordinal: m.ordinal,
+                        offset: m.offset,
+                        rank,
+                        stamp_ns: lt,
+                        log_time_ns: lt,
+                        encoding: String::new(),
+                        width: None,
+                        height: None,
+                        bytes: m.data.len() as u64,
+                        msg_type,
+                    };
+                    let list = if role == RoleKind::Rgb {
+                        &mut lost_rgb
+                    } else {
+                        &mut lost_depth
+                    };
+                    list.push((m.channel.topic.clone(), meta));
                 }
             },
             RoleKind::RgbInfo | RoleKind::DepthInfo => match ros2::CameraInfo::decode(m.data) {
@@ -358,6 +400,32 @@ fn index_inner(
             what: with_hint(first.what.clone(), opts.mode),
         });
     }
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "session".into());
+    if session_name.is_none() {
+        // A name the file meant to give may have been lost with a damaged metadata record:
+        // the fallback is said at that place, not taken silently.
+        let damaged = report
+            .lost_metadata
+            .first()
+            .copied()
+            .into_iter()
+            .chain(nameless)
+            .min();
+        if let Some(at) = damaged {
+            bad_messages.push(mcap_scan::Damage {
+                offset: at,
+                bytes: 0,
+                records: 0,
+                what: format!(
+                    "the session is named `{stem}` after its file, not by its `session` \
+                     metadata record: the metadata record at byte {at} is damaged"
+                ),
+            });
+        }
+    }
     report.damage.extend(bad_messages);
     report.damage.sort_by_key(|d| d.offset);
 
@@ -390,6 +458,11 @@ fn index_inner(
         });
     }
     let (mut frames, unpaired) = pair(&rgb, &depth, opts.sync_tolerance_ms);
+    let lost_frames = frames_lost(
+        on_topic(lost_rgb, &rgb_topic),
+        on_topic(lost_depth, &depth_topic),
+        opts.sync_tolerance_ms,
+    );
     gt.sort_unstable();
     for f in &mut frames {
         let stamp = rgb[f.rgb].stamp_ns;
@@ -398,11 +471,7 @@ fn index_inner(
     }
     let tf = pick_transform(&transforms);
     let depth_tf = pick_depth_transform(&transforms);
-    let session = session_name.unwrap_or_else(|| {
-        path.file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "session".into())
-    });
+    let session = session_name.unwrap_or(stem);
     Ok(SessionIndex {
         session,
         file_bytes: buf.len() as u64,
@@ -419,8 +488,27 @@ fn index_inner(
         unpaired,
         report,
         lost_messages,
+        lost_frames,
         time_range,
     })
+}
+
+/// The lost messages of one role on the topic its messages are taken from (`topic`; when none
+/// of its messages decoded, the best-ranked topic among the lost), sorted by stamp.
+fn on_topic(mut lost: Vec<(String, MsgMeta)>, topic: &str) -> Vec<MsgMeta> {
+    if topic.is_empty() {
+        return choose_topic(lost).1;
+    }
+    lost.retain(|(t, _)| t == topic);
+    choose_topic(lost).1
+}
+
+/// Frames lost to colour and depth messages whose CDR did not decode (each stamped with its log
+/// time, as its header stamp went with it): one for each such message, but one for a colour and
+/// a depth message that pair by log time, the two halves of one frame.
+fn frames_lost(rgb: Vec<MsgMeta>, depth: Vec<MsgMeta>, sync_tolerance_ms: f64) -> u64 {
+    let (both, _) = pair(&rgb, &depth, sync_tolerance_ms);
+    (rgb.len() + depth.len() - both.len()) as u64
 }
 
 pub(super) fn with_hint(what: String, mode: Mode) -> String {

@@ -209,7 +209,8 @@ pub struct Unpaired {
 /// Everything pass 1 learns about one session.
 #[derive(Debug, Clone)]
 pub struct SessionIndex {
-    /// Session name (metadata record `session`/`name`, else the file stem).
+    /// Session name (metadata record `session`/`name`, else the file stem; when a damaged
+    /// metadata record may have named it, the fallback is a place in the report's damage).
     pub session: String,
     /// The file.
     pub file: PathBuf,
@@ -239,17 +240,23 @@ pub struct SessionIndex {
     pub report: WalkReport,
     /// Role messages whose CDR payload did not decode (recover mode).
     pub lost_messages: u64,
+    /// Frames those messages cost: one for each colour or depth message of the session's topics,
+    /// but one for a colour and a depth message logged within `sync_tolerance_ms` of each other
+    /// (the two halves of one frame, paired by log time: their stamps are lost with them).
+    pub lost_frames: u64,
     /// First and last log time.
     pub time_range: Option<(i64, i64)>,
 }
 
 impl SessionIndex {
-    /// Bytes, chunks and messages lost, for the manifest and stderr.
-    pub fn lost(&self) -> (u64, u64, u64) {
+    /// Bytes (of the file), chunks, messages (whose CDR did not decode, or whose record inside
+    /// a chunk did not parse) and frames lost, for the manifest and stderr.
+    pub fn lost(&self) -> (u64, u64, u64, u64) {
         (
             self.report.lost_bytes(),
             self.report.lost_chunks,
-            self.lost_messages,
+            self.lost_messages + self.report.lost_message_records,
+            self.lost_frames,
         )
     }
 }
