@@ -41,10 +41,15 @@ struct Counting;
 
 static HELD: AtomicUsize = AtomicUsize::new(0);
 static PEAK: AtomicUsize = AtomicUsize::new(0);
+/// `--replay` with `--trap BYTES`: abort at an allocation this large, for a debugger's backtrace.
+static TRAP: AtomicUsize = AtomicUsize::new(usize::MAX);
 
 // SAFETY: every call is forwarded to the system allocator unchanged; only counters are added.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        if l.size() > TRAP.load(Ordering::Relaxed) {
+            std::process::abort();
+        }
         // SAFETY: as `System.alloc`, with the caller's layout.
         let p = unsafe { System.alloc(l) };
         if !p.is_null() {
@@ -61,6 +66,9 @@ unsafe impl GlobalAlloc for Counting {
     }
 
     unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
+        if new > TRAP.load(Ordering::Relaxed) {
+            std::process::abort();
+        }
         // SAFETY: as `System.realloc`, with the caller's pointer and layout.
         let q = unsafe { System.realloc(p, l, new) };
         if !q.is_null() {
@@ -594,6 +602,10 @@ fn options() -> Result<Options, String> {
                     .map_err(|e| format!("{a}: {e}"))?
             }
             "--replay" => o.replay = Some(PathBuf::from(value("a file")?)),
+            "--trap" => TRAP.store(
+                value("bytes")?.parse().map_err(|e| format!("{a}: {e}"))?,
+                Ordering::Relaxed,
+            ),
             "-h" | "--help" => {
                 let names: Vec<&str> = TARGETS.iter().map(|t| t.name).collect();
                 println!(

@@ -4,7 +4,8 @@
 //! may appear only inside chunks. The walk visits every top-level record in file order, opens
 //! chunks (zstd and uncompressed here, lz4 through the `mcap` crate's chunk reader), checks chunk
 //! CRCs, and hands schemas, channels, messages and metadata to a visitor with the byte offset of
-//! the top-level record they came from. Record bodies are parsed with `mcap::parse_record`.
+//! the top-level record they came from. Record bodies are parsed with `mcap::parse_record`, once
+//! their length prefixes are checked against the body (so none becomes a huge allocation).
 //! [`walk_parallel`] is the same walk with the next chunks decompressed ahead on the rayon pool
 //! (a file's index: zstd was a serial tenth of a 120-frame run before any stage started).
 //!
@@ -207,7 +208,7 @@ const AHEAD_BYTES: u64 = 256 << 20;
 const SPARE_MAX_BYTES: usize = (AHEAD_BYTES as usize) / (AHEAD_CHUNKS + 1);
 
 /// A chunk opened ahead of the walk: its record's offset and what [`chunk_records`] gave.
-type Opened = (usize, Result<ChunkBody<'static>, String>);
+type Opened = (usize, Result<Vec<u8>, String>);
 
 struct Walker<'b> {
     buf: &'b [u8],
@@ -432,7 +433,7 @@ impl<'b> Walker<'b> {
                         OP_CHUNK => next_ok && chunk_records(body, Vec::new()).is_ok(),
                         OP_MESSAGE => {
                             next_ok
-                                && match mcap::parse_record(op, body) {
+                                && match parse_record(op, body) {
                                     Ok(Record::Message { header, .. }) => {
                                         len >= 22 && self.channels.contains_key(&header.channel_id)
                                     }
@@ -460,7 +461,7 @@ impl<'b> Walker<'b> {
         offset: usize,
         visit: &mut dyn FnMut(Event<'_>) -> Result<(), String>,
     ) -> Result<Result<(), RecordProblem>, WalkError> {
-        let rec = match mcap::parse_record(op, body) {
+        let rec = match parse_record(op, body) {
             Ok(r) => r,
             Err(e) => {
                 return Ok(Err(RecordProblem(format!(
@@ -474,7 +475,7 @@ impl<'b> Walker<'b> {
 
     /// The chunk record at `offset` (body `body`) opened: taken from the chunks opened ahead
     /// when walking in parallel, else opened now.
-    fn open_chunk(&mut self, body: &[u8], offset: usize) -> Result<ChunkBody<'static>, String> {
+    fn open_chunk(&mut self, body: &[u8], offset: usize) -> Result<Vec<u8>, String> {
         let buf = self.buf;
         let Some(ahead) = self.ahead.as_mut() else {
             return chunk_records(body, self.spare.pop().unwrap_or_default());
@@ -533,16 +534,11 @@ impl<'b> Walker<'b> {
         offset: usize,
         visit: &mut dyn FnMut(Event<'_>) -> Result<(), String>,
     ) -> Result<Result<(), RecordProblem>, WalkError> {
-        let (plain, opened) = match self.open_chunk(body, offset) {
-            Ok(ChunkBody::Plain(data)) => (data, Vec::new()),
-            Ok(ChunkBody::Records(r)) => (Vec::new(), r),
+        let plain = match self.open_chunk(body, offset) {
+            Ok(data) => data,
             Err(e) => return Ok(Err(RecordProblem(format!("chunk: {e}")))),
         };
-        let (records, problems) = if plain.is_empty() {
-            (opened, Vec::new())
-        } else {
-            split_records(&plain)
-        };
+        let (records, problems) = split_records(&plain);
         if let Some((_, what)) = problems.first()
             && self.mode == Mode::Fail
         {
@@ -632,25 +628,147 @@ impl<'b> Walker<'b> {
     }
 }
 
-enum ChunkBody<'a> {
-    /// Decompressed, CRC-checked bytes of the chunk's records.
-    Plain(Vec<u8>),
-    /// Records already read (through the `mcap` crate, for compressions we don't open here).
-    Records(Vec<Record<'a>>),
+/// `mcap::parse_record`, after a check that every length inside the body fits in it: the
+/// `mcap` crate reserves what a string's or map's length prefix declares before reading it, so
+/// one flipped length byte in a metadata record became a 4 GiB allocation (found by
+/// examples/fuzz.rs).
+fn parse_record(op: u8, body: &[u8]) -> Result<Record<'_>, String> {
+    lengths_fit(op, body)?;
+    mcap::parse_record(op, body).map_err(|e| e.to_string())
 }
+
+/// Whether the length-prefixed fields of an `op` record (the MCAP spec's layouts) fit in `body`.
+fn lengths_fit(op: u8, body: &[u8]) -> Result<(), String> {
+    /// A cursor over a record body that checks lengths as it skips.
+    struct C<'a>(&'a [u8], usize);
+    impl C<'_> {
+        fn skip(&mut self, n: u64, what: &str) -> Result<(), String> {
+            let left = (self.0.len() - self.1) as u64;
+            if n > left {
+                return Err(format!(
+                    "{what} of {n} bytes at record byte {} runs past the record's end ({left} bytes left)",
+                    self.1
+                ));
+            }
+            self.1 += n as usize;
+            Ok(())
+        }
+        fn uint(&mut self, width: usize, what: &str) -> Result<u64, String> {
+            let b = self
+                .0
+                .get(self.1..self.1 + width)
+                .ok_or_else(|| format!("{what} is cut off"))?;
+            self.1 += width;
+            let mut v = [0u8; 8];
+            v[..width].copy_from_slice(b);
+            Ok(u64::from_le_bytes(v))
+        }
+        fn string(&mut self, what: &str) -> Result<(), String> {
+            let n = self.uint(4, what)?;
+            self.skip(n, what)
+        }
+        fn bytes64(&mut self, what: &str) -> Result<(), String> {
+            let n = self.uint(8, what)?;
+            self.skip(n, what)
+        }
+        /// A map or array: its byte length, then entries checked by `entry` within it.
+        fn within(
+            &mut self,
+            what: &str,
+            entry: impl Fn(&mut C<'_>) -> Result<(), String>,
+        ) -> Result<(), String> {
+            let n = self.uint(4, what)?;
+            let start = self.1;
+            self.skip(n, what)?;
+            let mut inner = C(&self.0[start..start + n as usize], 0);
+            while inner.1 < inner.0.len() {
+                entry(&mut inner)?;
+            }
+            Ok(())
+        }
+    }
+    let mut c = C(body, 0);
+    let str_map = |c: &mut C<'_>| {
+        c.string("a metadata key")?;
+        c.string("a metadata value")
+    };
+    match op {
+        0x01 => {
+            c.string("the profile")?;
+            c.string("the library")
+        }
+        0x03 => {
+            c.skip(2, "the schema id")?;
+            c.string("the schema name")?;
+            c.string("the schema encoding")?;
+            c.string("the schema data")
+        }
+        0x04 => {
+            c.skip(4, "the channel and schema ids")?;
+            c.string("the topic")?;
+            c.string("the message encoding")?;
+            c.within("the channel metadata", str_map)
+        }
+        0x06 => {
+            c.skip(28, "the chunk's times, size and CRC")?;
+            c.string("the compression")?;
+            c.bytes64("the chunk's records")
+        }
+        0x07 => {
+            c.skip(2, "the channel id")?;
+            c.within("the message index", |c| c.skip(16, "an index entry"))
+        }
+        0x08 => {
+            c.skip(32, "the chunk index's times and place")?;
+            c.within("the message index offsets", |c| c.skip(10, "an offset"))?;
+            c.skip(8, "the message index length")?;
+            c.string("the compression")
+        }
+        0x09 => {
+            c.skip(16, "the attachment's times")?;
+            c.string("the attachment name")?;
+            c.string("the media type")?;
+            c.bytes64("the attachment data")
+        }
+        0x0A => {
+            c.skip(40, "the attachment index's place, times and size")?;
+            c.string("the attachment name")?;
+            c.string("the media type")
+        }
+        0x0B => {
+            c.skip(42, "the statistics' counts and times")?;
+            c.within("the channel message counts", |c| c.skip(10, "a count"))
+        }
+        0x0C => {
+            c.string("the metadata name")?;
+            c.within("the metadata", str_map)
+        }
+        0x0D => {
+            c.skip(16, "the metadata index's place")?;
+            c.string("the metadata name")
+        }
+        _ => Ok(()),
+    }
+}
+
+/// The largest uncompressed chunk a header may claim (1 GiB).
+const MAX_CHUNK: u64 = 1 << 30;
 
 /// Open a chunk record body: check its header, decompress (into `buf`'s memory, whatever it
 /// holds) and check the CRC.
-fn chunk_records(body: &[u8], mut buf: Vec<u8>) -> Result<ChunkBody<'static>, String> {
-    let (header, data) = match mcap::parse_record(OP_CHUNK, body) {
+fn chunk_records(body: &[u8], mut buf: Vec<u8>) -> Result<Vec<u8>, String> {
+    let (header, data) = match parse_record(OP_CHUNK, body) {
         Ok(Record::Chunk { header, data }) => (header, data),
         Ok(_) => return Err("not a chunk".into()),
         Err(e) => return Err(format!("header does not parse: {e}")),
     };
-    if header.uncompressed_size > (1 << 32) {
+    // Writers chunk at a few MiB; a header claiming more than MAX_CHUNK is damage, and no
+    // buffer is sized from it.
+    if header.uncompressed_size > MAX_CHUNK {
         return Err(format!(
-            "implausible uncompressed size {}",
-            header.uncompressed_size
+            "implausible uncompressed size {} (more than {} MiB)",
+            header.uncompressed_size,
+            MAX_CHUNK >> 20
         ));
     }
     let plain: Vec<u8> = match header.compression.as_str() {
@@ -702,23 +820,29 @@ fn chunk_records(body: &[u8], mut buf: Vec<u8>) -> Result<ChunkBody<'static>, St
             buf.truncate(got);
             buf
         }
-        _ => {
-            let reader = mcap::read::ChunkReader::new(header, &data).map_err(|e| e.to_string())?;
+        "lz4" => {
+            // Decompressed here, not by the `mcap` crate's chunk reader: that one sizes its
+            // buffer from each record's declared length, so one flipped length byte became an
+            // allocation of exabytes (found by examples/fuzz.rs). At most the header's size
+            // plus one byte is read, so a chunk that inflates past its header fails its check.
+            use std::io::Read;
             let mut out = Vec::new();
-            for r in reader {
-                out.push(r.map_err(|e| e.to_string())?.into_owned());
-            }
-            return Ok(ChunkBody::Records(out));
+            lz4::Decoder::new(&data[..])
+                .and_then(|d| d.take(header.uncompressed_size + 1).read_to_end(&mut out))
+                .map_err(|e| format!("lz4: {e}"))?;
+            out
+        }
+        other => {
+            return Err(format!(
+                "compression `{other}` is not one reachflow reads (zstd, lz4 or none)"
+            ));
         }
     };
     finish_chunk(&header, plain)
 }
 
 /// A chunk's decompressed bytes checked against its header's size and CRC.
-fn finish_chunk(
-    header: &mcap::records::ChunkHeader,
-    plain: Vec<u8>,
-) -> Result<ChunkBody<'static>, String> {
+fn finish_chunk(header: &mcap::records::ChunkHeader, plain: Vec<u8>) -> Result<Vec<u8>, String> {
     if plain.len() as u64 != header.uncompressed_size {
         return Err(format!(
             "decompressed to {} bytes, header says {}",
@@ -735,7 +859,7 @@ fn finish_chunk(
             ));
         }
     }
-    Ok(ChunkBody::Plain(plain))
+    Ok(plain)
 }
 
 /// Split decompressed chunk bytes into records, borrowing from `plain`. A record that does not
@@ -764,7 +888,7 @@ fn split_records(plain: &[u8]) -> (Vec<Record<'_>>, Vec<(u8, String)>) {
         }
         let body = &plain[start..start + len as usize];
         if matches!(op, OP_SCHEMA | OP_CHANNEL | OP_MESSAGE) {
-            match mcap::parse_record(op, body) {
+            match parse_record(op, body) {
                 Ok(rec) => out.push(rec),
                 Err(e) => problems.push((
                     op,
@@ -799,11 +923,8 @@ mod tests {
         b
     }
 
-    fn plain(opened: Result<ChunkBody<'static>, String>) -> Result<Vec<u8>, String> {
-        match opened? {
-            ChunkBody::Plain(p) => Ok(p),
-            ChunkBody::Records(_) => Err("records".into()),
-        }
+    fn plain(opened: Result<Vec<u8>, String>) -> Result<Vec<u8>, String> {
+        opened
     }
 
     fn record(op: u8, body: &[u8]) -> Vec<u8> {
@@ -826,6 +947,42 @@ mod tests {
         b.extend((seq as u64).to_le_bytes());
         b.extend(data);
         record(OP_MESSAGE, &b)
+    }
+
+    #[test]
+    fn a_length_prefix_past_its_record_is_damage_not_an_allocation() {
+        // A metadata record whose name claims 4 GiB, and one whose map claims more than is left.
+        let mut huge_name = u32::MAX.to_le_bytes().to_vec();
+        huge_name.extend(b"session");
+        let e = parse_record(OP_METADATA, &huge_name).unwrap_err();
+        assert!(e.contains("the metadata name of 4294967295 bytes"), "{e}");
+        let mut body = 7u32.to_le_bytes().to_vec();
+        body.extend(b"session");
+        body.extend(100u32.to_le_bytes());
+        body.extend(4u32.to_le_bytes());
+        body.extend(b"name");
+        let e = parse_record(OP_METADATA, &body).unwrap_err();
+        assert!(e.contains("the metadata of 100 bytes"), "{e}");
+        // An entry inside the map that claims more than the map holds.
+        let mut body = 7u32.to_le_bytes().to_vec();
+        body.extend(b"session");
+        body.extend(8u32.to_le_bytes());
+        body.extend(0xffff_fff0u32.to_le_bytes());
+        body.extend(b"name");
+        let e = parse_record(OP_METADATA, &body).unwrap_err();
+        assert!(e.contains("a metadata key of 4294967280 bytes"), "{e}");
+        // A well-formed one parses.
+        let mut body = 7u32.to_le_bytes().to_vec();
+        body.extend(b"session");
+        body.extend(17u32.to_le_bytes());
+        body.extend(4u32.to_le_bytes());
+        body.extend(b"name");
+        body.extend(5u32.to_le_bytes());
+        body.extend(b"north");
+        assert!(matches!(
+            parse_record(OP_METADATA, &body),
+            Ok(Record::Metadata(_))
+        ));
     }
 
     #[test]
