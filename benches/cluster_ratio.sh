@@ -58,17 +58,19 @@ for i in 1 2; do
 done
 sleep 3
 
-seconds() { python3 -c 'import sys,time; print(f"{time.time():.3f}")'; }
-t0=$(seconds)
 "$bin" run "$work/local.yaml" --progress quiet >"$work/local.out"
-t1=$(seconds)
 "$bin" run "$work/cluster.yaml" --progress quiet --cluster "df://127.0.0.1:$sched" >"$work/cluster.out"
-t2=$(seconds)
 echo "local run:"; cat "$work/local.out"; echo "cluster run:"; cat "$work/cluster.out"
-python3 - "$t0" "$t1" "$t2" <<'PY'
-import sys
-t0, t1, t2 = map(float, sys.argv[1:])
-local, cluster = t1 - t0, t2 - t1
+# The frame pass's time: every frame stage's summary line shows it (the source's line is the
+# recording and index, left out).
+python3 - "$work/local.out" "$work/cluster.out" <<'PY'
+import re, sys
+def frame_pass(path):
+    times = [float(m.group(2)) for m in
+             (re.match(r"\s+(\S+)\s+(?!mcap|folders)\S+\s+ran in ([0-9.]+) s", l)
+              for l in open(path)) if m]
+    return max(times)
+local, cluster = frame_pass(sys.argv[1]), frame_pass(sys.argv[2])
 print(f"frame pass, local: {local:.1f} s; on a 2-executor cluster on this machine: {cluster:.1f} s; "
       f"ratio {cluster / local:.2f}")
 PY

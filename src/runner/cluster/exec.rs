@@ -69,6 +69,46 @@ impl<P: Parts> PartsExec<P> {
     }
 }
 
+/// A part's work, for the thread that starts it.
+type Job = Box<dyn FnOnce() + Send>;
+
+/// The thread that starts parts' threads: made by [`start_part_threads`].
+static STARTER: std::sync::OnceLock<std::sync::Mutex<std::sync::mpsc::Sender<Job>>> =
+    std::sync::OnceLock::new();
+
+/// Start the thread that starts each part's thread, at the caller's priority (an executor calls
+/// this before Ballista starts its task runtime). Calling it again does nothing.
+pub fn start_part_threads() {
+    STARTER.get_or_init(|| {
+        let (tx, rx) = std::sync::mpsc::channel::<Job>();
+        std::thread::Builder::new()
+            .name("reachflow-parts".into())
+            .spawn(move || {
+                for job in rx {
+                    let _ = std::thread::Builder::new()
+                        .name("reachflow-part".into())
+                        .spawn(job);
+                }
+            })
+            .map(|_| ())
+            .unwrap_or(());
+        std::sync::Mutex::new(tx)
+    });
+}
+
+/// Run `job` on a thread started by [`start_part_threads`]'s thread, or (when it was never
+/// started) on a thread of its own.
+fn spawn_part(job: Job) {
+    let job = match STARTER.get() {
+        Some(tx) => match tx.lock().unwrap_or_else(|p| p.into_inner()).send(job) {
+            Ok(()) => return,
+            Err(std::sync::mpsc::SendError(job)) => job,
+        },
+        None => job,
+    };
+    std::thread::spawn(job);
+}
+
 /// The (key, result) rows of a batch of a [`PartsExec`].
 pub fn rows(b: &RecordBatch) -> std::result::Result<Vec<(u64, Vec<u8>)>, String> {
     let not_ours = "the cluster answered with a batch that is not reachflow's";
@@ -118,7 +158,7 @@ impl<P: Parts> ExecutionPlan for PartsExec<P> {
         Ok(self)
     }
 
-    /// Run part `partition` on a blocking thread and yield its one row. A part's error fails the
+    /// Run part `partition` on a thread of its own and yield its one row. A part's error fails the
     /// job (retrying would fail the same way).
     fn execute(
         &self,
@@ -135,7 +175,16 @@ impl<P: Parts> ExecutionPlan for PartsExec<P> {
         }
         let parts = self.parts.clone();
         let once = futures::stream::once(async move {
-            let (key, result) = tokio::task::spawn_blocking(move || parts.run(partition))
+            // On a thread of normal priority, not on one of the executor's task runtime:
+            // Ballista runs those at nice 10, threads inherit it, and a session's stages (their
+            // rayon pool, the decoding thread) then ran at nice 10, half the machine against
+            // any other work. [`spawn_part`] starts each part's thread from one the executor
+            // started at its own priority.
+            let (tx, rx) = tokio::sync::oneshot::channel();
+            spawn_part(Box::new(move || {
+                let _ = tx.send(parts.run(partition));
+            }));
+            let (key, result) = rx
                 .await
                 .map_err(|e| DataFusionError::Execution(format!("the part's task stopped: {e}")))?
                 .map_err(DataFusionError::Execution)?;

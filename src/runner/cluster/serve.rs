@@ -77,6 +77,11 @@ pub async fn start_scheduler(o: &SchedulerOptions) -> Result<SocketAddr, String>
 /// Run an executor on the current tokio runtime until the process is stopped (Ctrl-C or
 /// SIGTERM: it then tells the scheduler it leaves).
 pub async fn run_executor(o: &ExecutorOptions) -> Result<(), String> {
+    // Started here, at the caller's priority, before Ballista's task runtime (whose threads run
+    // at nice 10): each part's thread, and the threads it starts (rayon's pool, the decoding
+    // thread), inherit its priority ([`super::exec::PartsExec`]).
+    super::exec::start_part_threads();
+    let _ = rayon::ThreadPoolBuilder::new().build_global();
     let (host, port) = o
         .scheduler
         .rsplit_once(':')
