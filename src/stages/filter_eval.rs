@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 use super::active_learning::StrategyName;
 use crate::table::cols::{f64_opt, strs, u32s};
 use super::label::{Collision, DEFAULT_URDF, LabelOracle, OracleKind};
-use super::learn_input::{Candidates, LearnSetup, check_inputs};
+use super::learn_input::{Candidates, LearnSetup, check_inputs, remote_loops};
 use super::{InputTable, LoopData, RemoteLoops, SchemaProblem, TableDecl};
 use crate::arm::margin::MarginConfig;
 use crate::arm::numeric::NumericConfig;
@@ -248,29 +248,13 @@ impl FilterEvalConfig {
                     Ok(rep)
                 })
                 .collect::<Result<_, String>>()?,
-            Some(remote) => {
-                let loop_data = LoopData {
-                    x: data.x.clone(),
-                    d: data.d,
-                    y: data.y.clone(),
-                };
-                let count = self.setup.repetitions as usize;
-                let results = remote.run(&loop_data, count, on_rep_done)?;
-                if results.len() != count {
-                    return Err(format!(
-                        "the cluster returned {} repetitions' results for {count}",
-                        results.len()
-                    ));
-                }
-                results
-                    .iter()
-                    .map(|bytes| {
-                        ciborium::from_reader(bytes.as_slice()).map_err(|e| {
-                            format!("a repetition's result from the cluster is unreadable: {e}")
-                        })
-                    })
-                    .collect::<Result<_, String>>()?
-            }
+            Some(remote) => remote_loops(
+                remote,
+                data,
+                self.setup.repetitions as usize,
+                on_rep_done,
+                "repetition",
+            )?,
         };
         let first = reps.first().ok_or("no repetition ran")?;
         if let Some(dir) = model_path.parent() {

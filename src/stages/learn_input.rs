@@ -15,7 +15,7 @@ use datafusion::arrow::datatypes::DataType;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use super::{InputTable, SchemaProblem, TableInput};
+use super::{InputTable, LoopData, RemoteLoops, SchemaProblem, TableInput};
 use crate::learn::committee::CommitteeConfig;
 use crate::table::cols::col;
 
@@ -248,6 +248,37 @@ impl Candidates {
     pub fn is_empty(&self) -> bool {
         self.y.is_empty()
     }
+}
+
+/// Run `count` loops of an experiment on `remote` with `data`'s features and labels, and read
+/// each loop's result (CBOR, as the stage's `run_loop` writes it) as a `T`, in loop order;
+/// `what` names a loop in messages ("loop", "repetition").
+pub fn remote_loops<T: serde::de::DeserializeOwned>(
+    remote: &dyn RemoteLoops,
+    data: &Candidates,
+    count: usize,
+    tick: &(dyn Fn() + Sync),
+    what: &str,
+) -> Result<Vec<T>, String> {
+    let loop_data = LoopData {
+        x: data.x.clone(),
+        d: data.d,
+        y: data.y.clone(),
+    };
+    let results = remote.run(&loop_data, count, tick)?;
+    if results.len() != count {
+        return Err(format!(
+            "the cluster returned results of {} {what}s for {count}",
+            results.len()
+        ));
+    }
+    results
+        .iter()
+        .map(|bytes| {
+            ciborium::from_reader(bytes.as_slice())
+                .map_err(|e| format!("a {what}'s result from the cluster is unreadable: {e}"))
+        })
+        .collect()
 }
 
 /// The joined candidates of a learning experiment's two inputs (features ⋈ labels), read with

@@ -33,7 +33,7 @@ mod summary;
 use columns::{curves_fields, decl, queries_fields, splits_fields, summary_fields};
 
 use crate::table::cols::{bools, f64_opt, f64s, strs, u32_opt, u32s, u64s};
-use super::learn_input::{Candidates, LearnSetup, check_inputs};
+use super::learn_input::{Candidates, LearnSetup, check_inputs, remote_loops};
 use super::{LoopData, RemoteLoops};
 use super::{InputTable, SchemaProblem, TableDecl};
 use crate::learn::committee::CommitteeConfig;
@@ -514,35 +514,17 @@ impl ActiveLearningConfig {
                 })
                 .collect::<Result<_, String>>()?,
             Some(remote) => {
-                let loop_data = LoopData {
-                    x: data.x.clone(),
-                    d: data.d,
-                    y: data.y.clone(),
-                };
-                let results = remote.run(&loop_data, tasks.len(), on_loop_done)?;
-                if results.len() != tasks.len() {
-                    return Err(format!(
-                        "the cluster returned {} loops' results for {} loops",
-                        results.len(),
-                        tasks.len()
-                    ));
+                let done: Vec<Done> =
+                    remote_loops(remote, data, tasks.len(), on_loop_done, "loop")?;
+                for (d, t) in done.iter().zip(&tasks) {
+                    if d.task != *t {
+                        return Err(format!(
+                            "the cluster returned loop {:?} in the place of {t:?}",
+                            d.task
+                        ));
+                    }
                 }
-                tasks
-                    .iter()
-                    .zip(&results)
-                    .map(|(t, bytes)| {
-                        let d: Done = ciborium::from_reader(bytes.as_slice()).map_err(|e| {
-                            format!("a loop's result from the cluster is unreadable: {e}")
-                        })?;
-                        if d.task != *t {
-                            return Err(format!(
-                                "the cluster returned loop {:?} in the place of {t:?}",
-                                d.task
-                            ));
-                        }
-                        Ok(d)
-                    })
-                    .collect::<Result<_, String>>()?
+                done
             }
         };
         let batch = |schema: &SchemaRef, cols: Vec<ArrayRef>| {
