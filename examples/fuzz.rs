@@ -631,7 +631,8 @@ fn options() -> Result<Options, String> {
 static STARTED_MS: AtomicU64 = AtomicU64::new(0);
 static QUIET_PANICS: AtomicBool = AtomicBool::new(false);
 
-fn fuzz(t: &Target, o: &Options, clock: Instant) -> Result<String, String> {
+/// Fuzz `t` for `o.seconds`: its summary line, and how many findings it made.
+fn fuzz(t: &Target, o: &Options, clock: Instant) -> Result<(String, u64), String> {
     let dir = o.out.join(t.name);
     let scratch = dir.join("scratch");
     std::fs::create_dir_all(&scratch).map_err(|e| format!("{}: {e}", scratch.display()))?;
@@ -703,7 +704,7 @@ fn fuzz(t: &Target, o: &Options, clock: Instant) -> Result<String, String> {
     }
     let _ = std::fs::remove_file(&current);
     let _ = std::fs::remove_dir_all(&scratch);
-    Ok(format!(
+    let summary = format!(
         "{}: {runs} inputs in {} s from {} seeds: {panics} panics, {big} over --max-alloc, {slow} \
          slower than {:.0} s; peak {:.1} MiB held by one input",
         t.name,
@@ -711,7 +712,8 @@ fn fuzz(t: &Target, o: &Options, clock: Instant) -> Result<String, String> {
         seeds.len(),
         o.hang.as_secs_f64() / 4.0,
         worst_peak as f64 / (1 << 20) as f64
-    ))
+    );
+    Ok((summary, panics + big + slow))
 }
 
 fn main() {
@@ -772,8 +774,8 @@ fn main() {
             std::process::exit(2);
         };
         match fuzz(t, &o, clock) {
-            Ok(summary) => {
-                failed |= !summary.contains(": 0 panics, 0 over --max-alloc, 0 slower");
+            Ok((summary, findings)) => {
+                failed |= findings > 0;
                 println!("{summary}");
             }
             Err(e) => {

@@ -73,8 +73,7 @@ impl<P: Parts> PartsExec<P> {
 type Job = Box<dyn FnOnce() + Send>;
 
 /// The thread that starts parts' threads: made by [`start_part_threads`].
-static STARTER: std::sync::OnceLock<std::sync::Mutex<std::sync::mpsc::Sender<Job>>> =
-    std::sync::OnceLock::new();
+static STARTER: std::sync::OnceLock<std::sync::mpsc::Sender<Job>> = std::sync::OnceLock::new();
 
 /// Start the thread that starts each part's thread, at the caller's priority (an executor calls
 /// this before Ballista starts its task runtime). Calling it again does nothing.
@@ -92,7 +91,7 @@ pub fn start_part_threads() {
             })
             .map(|_| ())
             .unwrap_or(());
-        std::sync::Mutex::new(tx)
+        tx
     });
 }
 
@@ -100,7 +99,7 @@ pub fn start_part_threads() {
 /// started) on a thread of its own.
 fn spawn_part(job: Job) {
     let job = match STARTER.get() {
-        Some(tx) => match tx.lock().unwrap_or_else(|p| p.into_inner()).send(job) {
+        Some(tx) => match tx.send(job) {
             Ok(()) => return,
             Err(std::sync::mpsc::SendError(job)) => job,
         },

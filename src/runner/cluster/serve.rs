@@ -81,7 +81,6 @@ pub async fn run_executor(o: &ExecutorOptions) -> Result<(), String> {
     // at nice 10): each part's thread, and the threads it starts (rayon's pool, the decoding
     // thread), inherit its priority ([`super::exec::PartsExec`]).
     super::exec::start_part_threads();
-    let _ = rayon::ThreadPoolBuilder::new().build_global();
     let (host, port) = o
         .scheduler
         .rsplit_once(':')
