@@ -25,15 +25,27 @@ pub struct ReachCodec {
     inner: BallistaPhysicalExtensionCodec,
 }
 
-/// The plan of the parts encoded (as CBOR) in `bytes`.
-fn decode<P: Parts + DeserializeOwned>(bytes: &[u8]) -> Result<Arc<dyn ExecutionPlan>> {
+/// The plan of the parts encoded (as CBOR) in `bytes`, over `inputs` (the partitions it runs).
+fn decode<P: Parts + DeserializeOwned>(
+    bytes: &[u8],
+    inputs: &[Arc<dyn ExecutionPlan>],
+) -> Result<Arc<dyn ExecutionPlan>> {
     let parts: P = ciborium::from_reader(bytes).map_err(|e| {
         DataFusionError::Internal(format!(
             "a reachflow plan that this build cannot read: {e} (run the same reachflow build on \
              every node)"
         ))
     })?;
-    Ok(Arc::new(PartsExec::new(parts)))
+    let [input] = inputs else {
+        return Err(DataFusionError::Internal(format!(
+            "a reachflow plan with {} inputs, not one (run the same reachflow build on every node)",
+            inputs.len()
+        )));
+    };
+    Ok(Arc::new(PartsExec::with_input(
+        Arc::new(parts),
+        input.clone(),
+    )?))
 }
 
 /// Append `tag` and `node`'s parts (as CBOR) to `buf`, if `node` is a plan of `P`.
@@ -45,7 +57,7 @@ fn encode<P: Parts + Serialize>(
     let exec = node.downcast_ref::<PartsExec<P>>()?;
     buf.extend_from_slice(tag);
     Some(
-        ciborium::into_writer(exec.parts(), &mut *buf)
+        ciborium::into_writer(exec.parts().as_ref(), &mut *buf)
             .map_err(|e| DataFusionError::Internal(e.to_string())),
     )
 }
@@ -59,9 +71,9 @@ impl PhysicalExtensionCodec for ReachCodec {
         proto_converter: &dyn PhysicalProtoConverterExtension,
     ) -> Result<Arc<dyn ExecutionPlan>> {
         if let Some(b) = buf.strip_prefix(SESSIONS) {
-            decode::<SessionParts>(b)
+            decode::<SessionParts>(b, inputs)
         } else if let Some(b) = buf.strip_prefix(LOOPS) {
-            decode::<LoopParts>(b)
+            decode::<LoopParts>(b, inputs)
         } else {
             self.inner.try_decode(buf, inputs, ctx, proto_converter)
         }

@@ -142,7 +142,10 @@ fn run_parts<P: Parts>(
         .map_err(|e| format!("cannot start the async runtime: {e}"))?;
     let mut remaining: Vec<u64> = keys.to_vec();
     for attempt in 1..=ATTEMPTS {
-        let exec: Arc<dyn ExecutionPlan> = Arc::new(PartsExec::new(plan(&remaining)));
+        let exec: Arc<dyn ExecutionPlan> = Arc::new(
+            PartsExec::new(plan(&remaining))
+                .map_err(|e| format!("cannot build the plan of {job}: {e}"))?,
+        );
         let failure = rt.block_on(submit(url.clone(), job, exec, &mut |b| {
             for (key, result) in exec::rows(b)? {
                 if done.insert(key, result).is_none() {
