@@ -16,9 +16,16 @@
 //! `orchard_features.csv`), the rows of that file instead, shuffled with a fixed seed: the first
 //! 800 train, the next 24,000 are the pool.
 //!
-//! `cargo bench --bench active_learning -- round`.
+//! Group `filter`, the paper's filter model (fitted on 150 labels: initial 50 and 100 queries) as
+//! a filter in front of IK scores it: a frame's 14 candidates at a time, on one thread.
+//! - `score 14 (flat walk)`: `predict_proba`, the walk frame-sized batches take.
+//! - `score 14 (row by row)`: the plain walk, one row and one node at a time (the reference).
+//!
+//! Criterion reports candidates a second (14 an iteration); a candidate's cost is its inverse.
+//!
+//! `cargo bench --bench active_learning -- round` (or `-- filter`).
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use reachflow::learn::forest::{Dataset, Forest, ForestConfig, Prepared};
 use reachflow::learn::rng::Rng;
 use reachflow::learn::strategy::{Strategy, select};
@@ -145,6 +152,42 @@ fn bench(c: &mut Criterion) {
             let proba = f.predict_proba_prepared(&prepared).expect("predict");
             let s = Strategy::Entropy.scores(&proba, 2);
             select(&s, 50, &mut Rng::new(1, 0))
+        })
+    });
+    g.finish();
+
+    // The filter: 150 labels, a frame's candidates at a time, one thread.
+    const LABELS: usize = 150;
+    const FRAME: usize = 14;
+    let small = Dataset {
+        x: &x[..LABELS * FEATURES],
+        n_features: FEATURES,
+        y: &y[..LABELS],
+    };
+    let model = Forest::fit(small, 2, &cfg).expect("fit");
+    let frames: Vec<&[f64]> = pool.chunks_exact(FRAME * FEATURES).take(200).collect();
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a thread");
+    let mut g = c.benchmark_group("filter");
+    g.throughput(Throughput::Elements(FRAME as u64));
+    let mut i = 0;
+    g.bench_function(format!("score {FRAME} (flat walk)"), |b| {
+        b.iter(|| {
+            i = (i + 1) % frames.len();
+            one.install(|| model.predict_proba(frames[i]).expect("predict").len())
+        })
+    });
+    g.bench_function(format!("score {FRAME} (row by row)"), |b| {
+        b.iter(|| {
+            i = (i + 1) % frames.len();
+            one.install(|| {
+                model
+                    .predict_proba_row_by_row(frames[i])
+                    .expect("predict")
+                    .len()
+            })
         })
     });
     g.finish();

@@ -208,8 +208,8 @@ enum ClusterNode {
         #[arg(long, default_value = "127.0.0.1:50050", value_name = "HOST:PORT")]
         bind: std::net::SocketAddr,
         /// Seconds without word from an executor after which it is taken for dead and its
-        /// tasks run on another. A busy executor is heard from between its tasks, so keep this
-        /// above the longest session's time on one executor.
+        /// tasks run on another. Executors report every 5 s, busy or not (and every
+        /// `--heartbeat` seconds besides), so keep this a few reports long.
         #[arg(long, default_value_t = 180, value_name = "SECONDS")]
         executor_timeout: u64,
     },
