@@ -4,6 +4,7 @@
 //! lost (a corrupt log recovered in part). A closed stdout (`| head`) counts as success.
 
 mod inspect;
+mod predict;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -60,6 +61,34 @@ enum Command {
         /// working folder.
         #[arg(long, value_name = "df://HOST:PORT")]
         cluster: Option<String>,
+    },
+    /// Score candidates that arrive outside a pipeline with a saved model: reads a Parquet, CSV
+    /// (with a header) or NDJSON file with the model's feature columns (and optionally
+    /// `candidate_id`), or NDJSON on stdin, and writes `candidate_id, p_reachable, keep`.
+    Predict {
+        /// The model file (forest JSON, e.g. <run>/_models/filter_eval.json).
+        model: PathBuf,
+        /// The candidates' file; none or `-` reads NDJSON from stdin.
+        input: Option<PathBuf>,
+        /// Keep a candidate when p_reachable ≥ this.
+        #[arg(long, default_value_t = 0.5)]
+        threshold: f64,
+        /// The model's feature columns, in its order, comma-separated (default: the featurize
+        /// stage's 9).
+        #[arg(long, value_delimiter = ',')]
+        features: Option<Vec<String>>,
+        /// Output format.
+        #[arg(long, value_enum, default_value = "csv")]
+        format: Format,
+        /// Write to this file instead of stdout.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Work with a saved reachability model (a filter_eval experiment's
+    /// <run>/_models/<id>.json).
+    Model {
+        #[command(subcommand)]
+        action: ModelAction,
     },
     /// Start a node of a Ballista cluster (reachflow's own binary, so every node knows the
     /// pipeline kinds): one scheduler, and executors on the machines that run sessions.
@@ -197,6 +226,37 @@ enum Layout {
     Folders,
 }
 
+/// What `reachflow model` does.
+#[derive(Debug, Subcommand)]
+enum ModelAction {
+    /// Write the model for another runtime: `--format onnx` writes an ONNX-ML
+    /// TreeEnsembleClassifier (input `features`: float32 [N, d] in the model's feature order;
+    /// outputs `label`: int64 [N] and `probabilities`: float32 [N, 2]), which onnxruntime (C++,
+    /// Python) and tract load. The feature names and reachflow's version are in its metadata.
+    Export {
+        /// The model file (forest JSON).
+        model: PathBuf,
+        /// The format to write.
+        #[arg(long, value_enum, default_value = "onnx")]
+        format: ModelFormat,
+        /// The file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// The model's feature columns, in its order, comma-separated (default: the featurize
+        /// stage's 9, f_x,f_y,f_z,f_norm,f_azimuth,f_elevation,f_sigma_z,f_bbox_area,f_d_local;
+        /// give the experiment's `features` if it chose others).
+        #[arg(long, value_delimiter = ',')]
+        features: Option<Vec<String>>,
+    },
+}
+
+/// A model file format `reachflow model export` writes.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum ModelFormat {
+    /// ONNX with the ai.onnx.ml operators (opset 3).
+    Onnx,
+}
+
 /// A node of a Ballista cluster.
 #[derive(Debug, Subcommand)]
 enum ClusterNode {
@@ -331,6 +391,22 @@ fn dispatch(cli: Cli) -> Result<i32> {
             cluster,
         } => cmd_run(&pipeline, force, progress, cluster),
         Command::Cluster { node } => cmd_cluster(node),
+        Command::Model { action } => cmd_model(action),
+        Command::Predict {
+            model,
+            input,
+            threshold,
+            features,
+            format,
+            out,
+        } => predict::run(
+            &model,
+            input.as_deref(),
+            &features.unwrap_or_else(stages::learn_input::default_features),
+            threshold,
+            format,
+            out.as_deref(),
+        ),
         Command::Validate { files } => cmd_validate(&files),
         Command::Stages { kind, json_schema } => cmd_stages(kind.as_deref(), json_schema),
         Command::Report { run } => {
@@ -418,6 +494,43 @@ fn dispatch(cli: Cli) -> Result<i32> {
             cmd_import(&spec, &out)
         }
     }
+}
+
+fn cmd_model(action: ModelAction) -> Result<i32> {
+    let ModelAction::Export {
+        model,
+        format: ModelFormat::Onnx,
+        out,
+        features,
+    } = action;
+    let forest = crate::learn::forest::Forest::load(&model)?;
+    let names = features.unwrap_or_else(stages::learn_input::default_features);
+    if names.len() != forest.n_features() {
+        return Err(UsageError(format!(
+            "{}: the model takes {} features, but {} are named ({}); give its feature columns, \
+             in its order, with --features a,b,c",
+            model.display(),
+            forest.n_features(),
+            names.len(),
+            names.join(",")
+        ))
+        .into());
+    }
+    let bytes = forest.to_onnx(&names, env!("CARGO_PKG_VERSION"))?;
+    let tmp = out.with_extension("onnx.tmp");
+    std::fs::write(&tmp, &bytes)
+        .and_then(|()| std::fs::rename(&tmp, &out))
+        .with_context(|| format!("cannot write {}", out.display()))?;
+    println!(
+        "wrote {} ({} bytes): ONNX-ML TreeEnsembleClassifier, input `features` float32 [N, {}] \
+         ({}), outputs `label` int64 [N] and `probabilities` float32 [N, {}]",
+        out.display(),
+        bytes.len(),
+        forest.n_features(),
+        names.join(", "),
+        forest.n_classes()
+    );
+    Ok(EXIT_OK)
 }
 
 fn cmd_cluster(node: ClusterNode) -> Result<i32> {

@@ -46,6 +46,7 @@ mod group_ops;
 mod grow;
 mod grow_avx2;
 mod grow_avx512;
+mod onnx;
 mod prepared;
 mod walk;
 
