@@ -9,6 +9,7 @@ mod folders;
 mod layers;
 mod learning;
 mod mcap;
+mod model;
 mod perception;
 mod report;
 mod runner;
