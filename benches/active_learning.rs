@@ -18,8 +18,8 @@
 //!
 //! Group `filter`, the paper's filter model (fitted on 150 labels: initial 50 and 100 queries) as
 //! a filter in front of IK scores it: a frame's 14 candidates at a time, on one thread.
-//! - `score 14 (flat walk)`: `predict_proba`, the walk frame-sized batches take.
-//! - `score 14 (row by row)`: the plain walk, one row and one node at a time (the reference).
+//! - `score 14`: `predict_proba` (a frame's few rows are walked one row and one node at a time,
+//!   on the calling thread).
 //!
 //! Criterion reports candidates a second (14 an iteration); a candidate's cost is its inverse.
 //!
@@ -166,28 +166,14 @@ fn bench(c: &mut Criterion) {
     };
     let model = Forest::fit(small, 2, &cfg).expect("fit");
     let frames: Vec<&[f64]> = pool.chunks_exact(FRAME * FEATURES).take(200).collect();
-    let one = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .expect("a thread");
+    // Frame-sized batches use no thread pool: they run on the calling thread.
     let mut g = c.benchmark_group("filter");
     g.throughput(Throughput::Elements(FRAME as u64));
     let mut i = 0;
-    g.bench_function(format!("score {FRAME} (flat walk)"), |b| {
+    g.bench_function(format!("score {FRAME}"), |b| {
         b.iter(|| {
             i = (i + 1) % frames.len();
-            one.install(|| model.predict_proba(frames[i]).expect("predict").len())
-        })
-    });
-    g.bench_function(format!("score {FRAME} (row by row)"), |b| {
-        b.iter(|| {
-            i = (i + 1) % frames.len();
-            one.install(|| {
-                model
-                    .predict_proba_row_by_row(frames[i])
-                    .expect("predict")
-                    .len()
-            })
+            model.predict_proba(frames[i]).expect("predict").len()
         })
     });
     g.finish();

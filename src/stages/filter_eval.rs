@@ -495,15 +495,19 @@ fn classifier_cost(
         .num_threads(1)
         .build()
         .map_err(|e| e.to_string())?;
-    let mut best = f64::INFINITY;
-    for _ in 0..5 {
-        let t0 = Instant::now();
-        for x in &batches {
-            one.install(|| model.predict_proba(x))
-                .map_err(|e| e.to_string())?;
+    // The whole timing runs on the one thread: entering a pool for each batch would time the
+    // hand-over between threads (tens of µs on a VM), not the scoring.
+    let best = one.install(|| {
+        let mut best = f64::INFINITY;
+        for _ in 0..5 {
+            let t0 = Instant::now();
+            for x in &batches {
+                model.predict_proba(x).map_err(|e| e.to_string())?;
+            }
+            best = best.min(t0.elapsed().as_secs_f64());
         }
-        best = best.min(t0.elapsed().as_secs_f64());
-    }
+        Ok::<_, String>(best)
+    })?;
     Ok(best * 1e6 / rows.len().max(1) as f64)
 }
 

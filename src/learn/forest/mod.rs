@@ -36,12 +36,10 @@ use std::path::Path;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use self::flat::Flat;
 use self::grow::grow_tree;
 pub use self::prepared::Prepared;
 use self::prepared::Ranked;
 
-mod flat;
 mod group_ops;
 mod grow;
 mod grow_avx2;
@@ -145,32 +143,6 @@ pub struct Forest {
     n_classes: usize,
     config: ForestConfig,
     trees: Vec<Tree>,
-    /// The layout for frame-sized batches, made on first use.
-    #[serde(skip)]
-    flat: FlatCache,
-}
-
-/// A forest's [`Flat`] layout, made once on first use. Not part of the model: a clone starts
-/// without it and any two compare equal.
-#[derive(Default)]
-struct FlatCache(std::sync::OnceLock<Flat>);
-
-impl Clone for FlatCache {
-    fn clone(&self) -> Self {
-        FlatCache::default()
-    }
-}
-
-impl PartialEq for FlatCache {
-    fn eq(&self, _: &Self) -> bool {
-        true
-    }
-}
-
-impl std::fmt::Debug for FlatCache {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("FlatCache")
-    }
 }
 
 /// Training rows: `x` row-major with `n_features` columns, `y` class indices.
@@ -237,7 +209,6 @@ impl Forest {
             n_classes,
             config: *cfg,
             trees,
-            flat: FlatCache::default(),
         })
     }
 
@@ -262,27 +233,9 @@ impl Forest {
         }
         let n = x.len() / self.n_features;
         if n <= SMALL_BATCH {
-            if self.votes_counted() {
-                let flat = self.flat.0.get_or_init(|| Flat::new(self));
-                return Ok(flat.predict_proba(x, self.n_features, self.tree_block()));
-            }
             return Ok(self.predict_proba_rows(x));
         }
         self.predict_proba_prepared(&Prepared::new(x, self.n_features)?)
-    }
-
-    /// [`Forest::predict_proba`] by the plain walk, one row and one node at a time, for any
-    /// number of rows: the reference the faster walks are tested and benchmarked against (the
-    /// same bits).
-    pub fn predict_proba_row_by_row(&self, x: &[f64]) -> Result<Vec<f64>, ForestError> {
-        if !x.len().is_multiple_of(self.n_features) {
-            return Err(ForestError::Predict(format!(
-                "{} values is not a whole number of {}-feature rows",
-                x.len(),
-                self.n_features
-            )));
-        }
-        Ok(self.predict_proba_rows(x))
     }
 
     /// The most probable class of each row (ties: the lower class).
