@@ -505,17 +505,7 @@ fn cmd_model(action: ModelAction) -> Result<i32> {
     } = action;
     let forest = crate::learn::forest::Forest::load(&model)?;
     let names = features.unwrap_or_else(stages::learn_input::default_features);
-    if names.len() != forest.n_features() {
-        return Err(UsageError(format!(
-            "{}: the model takes {} features, but {} are named ({}); give its feature columns, \
-             in its order, with --features a,b,c",
-            model.display(),
-            forest.n_features(),
-            names.len(),
-            names.join(",")
-        ))
-        .into());
-    }
+    predict::check_feature_names(&model, &forest, &names)?;
     let bytes = forest.to_onnx(&names, env!("CARGO_PKG_VERSION"))?;
     let tmp = out.with_extension("onnx.tmp");
     std::fs::write(&tmp, &bytes)

@@ -36,17 +36,7 @@ pub(super) fn run(
     out: Option<&Path>,
 ) -> Result<i32> {
     let forest = Forest::load(model)?;
-    if features.len() != forest.n_features() {
-        return Err(super::UsageError(format!(
-            "{}: the model takes {} features, but {} are named ({}); give its feature columns, \
-             in its order, with --features a,b,c",
-            model.display(),
-            forest.n_features(),
-            features.len(),
-            features.join(",")
-        ))
-        .into());
-    }
+    check_feature_names(model, &forest, features)?;
     if !(0.0..=1.0).contains(&threshold) {
         return Err(super::UsageError(format!(
             "--threshold {threshold}: give a probability from 0 to 1"
@@ -81,6 +71,22 @@ pub(super) fn run(
         None => std::io::Write::write_all(&mut std::io::stdout().lock(), &text)?,
     }
     Ok(super::EXIT_OK)
+}
+
+/// A usage error unless `names` names each of `forest`'s features (read from `model`).
+pub(super) fn check_feature_names(model: &Path, forest: &Forest, names: &[String]) -> Result<()> {
+    if names.len() == forest.n_features() {
+        return Ok(());
+    }
+    Err(super::UsageError(format!(
+        "{}: the model takes {} features, but {} are named ({}); give its feature columns, in \
+         its order, with --features a,b,c",
+        model.display(),
+        forest.n_features(),
+        names.len(),
+        names.join(",")
+    ))
+    .into())
 }
 
 /// NDJSON candidates on stdin, one object a line (blank lines skipped).
