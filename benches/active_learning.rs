@@ -18,8 +18,9 @@
 //!
 //! Group `filter`, the paper's filter model (fitted on 150 labels: initial 50 and 100 queries) as
 //! a filter in front of IK scores it: a frame's 14 candidates at a time, on one thread.
-//! - `score 14`: `predict_proba` (a frame's few rows are walked one row and one node at a time,
-//!   on the calling thread).
+//! - `score 14`: `predict_proba`, which scores a frame's few rows QuickScorer's way when every
+//!   tree has at most 64 leaves (on the calling thread).
+//! - `score 14 (row by row)`: the plain walk, one row and one node at a time (the reference).
 //!
 //! Criterion reports candidates a second (14 an iteration); a candidate's cost is its inverse.
 //!
@@ -174,6 +175,15 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             i = (i + 1) % frames.len();
             model.predict_proba(frames[i]).expect("predict").len()
+        })
+    });
+    g.bench_function(format!("score {FRAME} (row by row)"), |b| {
+        b.iter(|| {
+            i = (i + 1) % frames.len();
+            model
+                .predict_proba_row_by_row(frames[i])
+                .expect("predict")
+                .len()
         })
     });
     g.finish();

@@ -39,6 +39,7 @@ use serde::{Deserialize, Serialize};
 use self::grow::grow_tree;
 pub use self::prepared::Prepared;
 use self::prepared::Ranked;
+use self::quick::Quick;
 
 mod group_ops;
 mod grow;
@@ -46,6 +47,7 @@ mod grow_avx2;
 mod grow_avx512;
 mod onnx;
 mod prepared;
+mod quick;
 mod walk;
 
 /// What can go wrong fitting or loading a forest.
@@ -143,6 +145,32 @@ pub struct Forest {
     n_classes: usize,
     config: ForestConfig,
     trees: Vec<Tree>,
+    /// The QuickScorer layout for a frame's few rows, made on first use.
+    #[serde(skip)]
+    quick: QuickCache,
+}
+
+/// A forest's [`Quick`] layout (`None`: it does not fit one), made once on first use. Not part
+/// of the model: a clone starts without it and any two compare equal.
+#[derive(Default)]
+struct QuickCache(std::sync::OnceLock<Option<Quick>>);
+
+impl Clone for QuickCache {
+    fn clone(&self) -> Self {
+        QuickCache::default()
+    }
+}
+
+impl PartialEq for QuickCache {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl std::fmt::Debug for QuickCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("QuickCache")
+    }
 }
 
 /// Training rows: `x` row-major with `n_features` columns, `y` class indices.
@@ -209,6 +237,7 @@ impl Forest {
             n_classes,
             config: *cfg,
             trees,
+            quick: QuickCache::default(),
         })
     }
 
@@ -233,9 +262,28 @@ impl Forest {
         }
         let n = x.len() / self.n_features;
         if n <= SMALL_BATCH {
+            if self.votes_counted()
+                && let Some(q) = self.quick.0.get_or_init(|| Quick::new(self))
+            {
+                return Ok(q.predict_proba(x, self.n_features, self.tree_block()));
+            }
             return Ok(self.predict_proba_rows(x));
         }
         self.predict_proba_prepared(&Prepared::new(x, self.n_features)?)
+    }
+
+    /// [`Forest::predict_proba`] by the plain walk, one row and one node at a time, for any
+    /// number of rows: the reference the faster walks are tested and benchmarked against (the
+    /// same bits).
+    pub fn predict_proba_row_by_row(&self, x: &[f64]) -> Result<Vec<f64>, ForestError> {
+        if !x.len().is_multiple_of(self.n_features) {
+            return Err(ForestError::Predict(format!(
+                "{} values is not a whole number of {}-feature rows",
+                x.len(),
+                self.n_features
+            )));
+        }
+        Ok(self.predict_proba_rows(x))
     }
 
     /// The most probable class of each row (ties: the lower class).

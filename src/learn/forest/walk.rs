@@ -93,14 +93,14 @@ impl Forest {
     /// Trees per block of the sums: p(class 1) is the sum over blocks of [`TREE_BLOCKS`]
     /// consecutive parts of the forest, each summed in tree order, whatever the walk and the
     /// number of threads.
-    fn tree_block(&self) -> usize {
+    pub(super) fn tree_block(&self) -> usize {
         self.trees.len().div_ceil(TREE_BLOCKS).max(1)
     }
 
     /// Whether p(class 1) of two classes is summed as whole votes of the pure class-1 leaves
     /// (counted in 16 bits, so at most 65,535 trees) plus the other leaves' fractions in tree
     /// order. Both walks sum that way, so they give the same bits.
-    fn votes_counted(&self) -> bool {
+    pub(super) fn votes_counted(&self) -> bool {
         self.n_classes == 2 && self.trees.len() <= u16::MAX as usize
     }
 
