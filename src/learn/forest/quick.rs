@@ -125,7 +125,8 @@ impl Quick {
                 let v = v as f32;
                 let (start, end) = (self.starts[f], self.starts[f + 1]);
                 // The false tests: the thresholds below v, a prefix of the sorted list.
-                let false_tests = self.thresholds[start..end].partition_point(|&t| !(v <= t));
+                let false_tests =
+                    self.thresholds[start..end].partition_point(|&t| v > t || v.is_nan());
                 for c in &self.clears[start..start + false_tests] {
                     possible[c.tree as usize] &= c.keep;
                 }
