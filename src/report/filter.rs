@@ -35,7 +35,8 @@ pub fn section(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, Stri
                     round(oracle_us_unreachable, 2) AS oracle_us_unreachable, \
                     round(classifier_us_per_candidate, 2) AS classifier_us_per_candidate, \
                     round(ik_ms_saved_per_frame, 4) AS ik_ms_saved_per_frame, \
-                    round(net_ms_saved_per_frame, 4) AS net_ms_saved_per_frame \
+                    round(net_ms_saved_per_frame, 4) AS net_ms_saved_per_frame, \
+                    round(break_even_us_per_candidate, 2) AS break_even_us_per_candidate \
              FROM \"{costs}\" ORDER BY oracle, rule"
         ),
     )?;

@@ -13,7 +13,8 @@
 //! rows it is scored on.
 //!
 //! Tables: `<id>` (one row per oracle and rule: the default threshold and the recall-target
-//! one), `<id>_sweep` (thresholds 0.00 … 1.00: rejected share, recall, calls and milliseconds
+//! one; with the IK time saved net of scoring, and the break-even IK cost per candidate above
+//! which the filter saves time, the classifier's cost over the rejected share), `<id>_sweep` (thresholds 0.00 … 1.00: rejected share, recall, calls and milliseconds
 //! saved per frame). The first repetition's model is written to `<run>/_models/<id>.json` for
 //! the `filter` stage.
 
@@ -160,6 +161,7 @@ fn summary_fields() -> Vec<Field> {
         o("ik_ms_per_frame_unfiltered"),
         o("ik_ms_saved_per_frame"),
         o("net_ms_saved_per_frame"),
+        o("break_even_us_per_candidate"),
     ]
 }
 
@@ -473,6 +475,11 @@ impl FilterEvalConfig {
             f64_opt(&rows, |r| Some(r.saved_ms)),
             f64_opt(&rows, |r| {
                 Some(r.saved_ms - per_frame * classifier_us / 1e3)
+            }),
+            // The filter pays when a candidate's IK costs more than this: scoring every
+            // candidate against the IK calls of the rejected share.
+            f64_opt(&rows, |r| {
+                (r.rejected.mean > 0.0).then(|| classifier_us / r.rejected.mean)
             }),
         ]
     }
