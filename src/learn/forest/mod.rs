@@ -30,6 +30,9 @@
 //!   `grow_avx512`.
 //! - `walk`: pushing rows down the trees and summing their leaves, on the group steps of
 //!   `group_ops`.
+//! - `quick`: a frame's few rows of a two-class forest with small trees, scored QuickScorer's
+//!   way (the same bits as the walks).
+//! - `onnx`: the forest as an ONNX-ML model ([`Forest::to_onnx`]).
 
 use std::path::Path;
 

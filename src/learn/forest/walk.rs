@@ -7,7 +7,8 @@
 //!   value to the rows of its mask. The group steps are those of `group_ops`, in the widest
 //!   build the CPU has.
 //! - A few rows (at most `SMALL_BATCH`) are walked one row and one node at a time, which is
-//!   cheaper than preparing them.
+//!   cheaper than preparing them (two classes with trees of at most 64 leaves are scored by
+//!   `quick` instead, with the same sums).
 //!
 //! Both sum a row's leaves over [`TREE_BLOCKS`] blocks of consecutive trees, each in tree order,
 //! then the blocks in order (the blocks are the tasks of the pool walk); with two classes (and
