@@ -14,8 +14,8 @@
 //!
 //! Tables: `<id>` (one row per oracle and rule: the default threshold and the recall-target
 //! one; with the IK time saved net of scoring, and the break-even IK cost per candidate above
-//! which the filter saves time, the classifier's cost over the rejected share), `<id>_sweep` (thresholds 0.00 … 1.00: rejected share, recall, calls and milliseconds
-//! saved per frame). The first repetition's model is written to `<run>/_models/<id>.json` for
+//! which the filter saves time, the classifier's cost over the rejected share), `<id>_sweep`
+//! (thresholds 0.00 … 1.00: rejected share, recall, calls and milliseconds saved per frame). The first repetition's model is written to `<run>/_models/<id>.json` for
 //! the `filter` stage.
 
 use super::{Kind, Operator, Role, StageContext, TableInput, TableOutput, TableStage};

@@ -254,8 +254,9 @@ impl Forest {
         self.n_classes
     }
 
-    /// Class probabilities of every row of `x` (row-major), `n_classes` per row.
-    pub fn predict_proba(&self, x: &[f64]) -> Result<Vec<f64>, ForestError> {
+    /// The number of rows of `x` (row-major), or why it is not whole rows of the forest's
+    /// features.
+    fn row_count(&self, x: &[f64]) -> Result<usize, ForestError> {
         if !x.len().is_multiple_of(self.n_features) {
             return Err(ForestError::Predict(format!(
                 "{} values is not a whole number of {}-feature rows",
@@ -263,7 +264,12 @@ impl Forest {
                 self.n_features
             )));
         }
-        let n = x.len() / self.n_features;
+        Ok(x.len() / self.n_features)
+    }
+
+    /// Class probabilities of every row of `x` (row-major), `n_classes` per row.
+    pub fn predict_proba(&self, x: &[f64]) -> Result<Vec<f64>, ForestError> {
+        let n = self.row_count(x)?;
         if n <= SMALL_BATCH {
             if self.votes_counted()
                 && let Some(q) = self.quick.0.get_or_init(|| Quick::new(self))
@@ -279,13 +285,7 @@ impl Forest {
     /// number of rows: the reference the faster walks are tested and benchmarked against (the
     /// same bits).
     pub fn predict_proba_row_by_row(&self, x: &[f64]) -> Result<Vec<f64>, ForestError> {
-        if !x.len().is_multiple_of(self.n_features) {
-            return Err(ForestError::Predict(format!(
-                "{} values is not a whole number of {}-feature rows",
-                x.len(),
-                self.n_features
-            )));
-        }
+        self.row_count(x)?;
         Ok(self.predict_proba_rows(x))
     }
 

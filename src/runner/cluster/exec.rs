@@ -89,10 +89,7 @@ impl<P: Parts> PartsExec<P> {
     /// restricted to the task's partitions).
     pub fn with_input(parts: Arc<P>, input: Arc<dyn ExecutionPlan>) -> Result<Self> {
         if input.schema().field_with_name(INDEX_COLUMN).is_err() {
-            return Err(DataFusionError::Internal(format!(
-                "{}'s input has no `{INDEX_COLUMN}` column",
-                P::NAME
-            )));
+            return Err(no_index::<P>());
         }
         let partitions = input.properties().output_partitioning().partition_count();
         let properties = PlanProperties::new(
@@ -112,6 +109,14 @@ impl<P: Parts> PartsExec<P> {
     pub fn parts(&self) -> &Arc<P> {
         &self.parts
     }
+}
+
+/// The error of a [`PartsExec`] input without the parts' indexes.
+fn no_index<P: Parts>() -> DataFusionError {
+    DataFusionError::Internal(format!(
+        "{}'s input has no `{INDEX_COLUMN}` column",
+        P::NAME
+    ))
 }
 
 /// A part's work, for the thread that starts it.
@@ -241,12 +246,7 @@ impl<P: Parts> ExecutionPlan for PartsExec<P> {
                 let column = batch
                     .column_by_name(INDEX_COLUMN)
                     .and_then(|c| c.as_primitive_opt::<UInt64Type>())
-                    .ok_or_else(|| {
-                        DataFusionError::Internal(format!(
-                            "{}'s input has no `{INDEX_COLUMN}` column",
-                            P::NAME
-                        ))
-                    })?;
+                    .ok_or_else(no_index::<P>)?;
                 let mut keys = Vec::with_capacity(column.len());
                 let mut results = Vec::with_capacity(column.len());
                 for i in column.values().iter().map(|&i| i as usize) {
