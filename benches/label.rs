@@ -36,7 +36,12 @@ struct Work {
 }
 
 fn workload() -> Vec<Work> {
-    let scene = session_scene(2026, 0, 6.0);
+    let scene = session_scene(
+        2026,
+        0,
+        6.0,
+        &reachflow::sim::config::OrchardConfig::standard(),
+    );
     (0..30)
         .map(|f| {
             let fr = render_frame(&scene, f * 2);

@@ -191,6 +191,11 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
+        /// The orchard configuration: a built-in name (`standard`; `young_narrow`: young trees
+        /// in a narrow wall; `tall_dense`: a tall dense wall; `varying_distance`: a wall at
+        /// varying distance) or a YAML file of its parameters (docs in `reachflow::sim::config`).
+        #[arg(long, default_value = "standard", value_name = "NAME|FILE")]
+        config: String,
         /// `mcap`: one ROS 2 bag per session; `folders`: the Kinect image-folder layout (colour
         /// BMP + depth PNG per frame, calibration YAML), as `reachflow import` reads it.
         #[arg(long, value_enum, default_value = "mcap")]
@@ -473,8 +478,9 @@ fn dispatch(cli: Cli) -> Result<i32> {
             frames_per_session,
             seed,
             out,
+            config,
             layout,
-        } => cmd_simulate(sessions, frames_per_session, seed, &out, layout),
+        } => cmd_simulate(sessions, frames_per_session, seed, &out, &config, layout),
         Command::Import {
             rgb,
             depth,
@@ -703,20 +709,30 @@ fn cmd_import(spec: &crate::io::folders::FolderSpec, out: &Path) -> Result<i32> 
     Ok(EXIT_OK)
 }
 
-fn cmd_simulate(sessions: u32, frames: u32, seed: u64, out: &Path, layout: Layout) -> Result<i32> {
+fn cmd_simulate(
+    sessions: u32,
+    frames: u32,
+    seed: u64,
+    out: &Path,
+    config: &str,
+    layout: Layout,
+) -> Result<i32> {
     if sessions == 0 || frames == 0 {
         return Err(
             UsageError("--sessions and --frames-per-session must be at least 1".into()).into(),
         );
     }
+    let orchard = crate::sim::config::OrchardConfig::resolve(config)
+        .map_err(|e| UsageError(format!("--config: {e}")))?;
     let total = u64::from(sessions) * u64::from(frames);
     let task = runner::progress::Task::new(ProgressMode::Auto, "simulate", total, "frames");
     let start = std::time::Instant::now();
     let counts = vec![frames; sessions as usize];
     let files = match layout {
-        Layout::Mcap => crate::sim::record_sessions(out, &counts, seed, &|k| task.inc(k)),
+        Layout::Mcap => crate::sim::record_sessions(out, &orchard, &counts, seed, &|k| task.inc(k)),
         Layout::Folders => {
-            let base = crate::sim::SessionSpec::kinect("base", 0, seed);
+            let mut base = crate::sim::SessionSpec::kinect("base", 0, seed);
+            base.orchard = orchard.clone();
             crate::sim::write_folders(out, &base, &counts, seed, &|k| task.inc(k))
         }
     }

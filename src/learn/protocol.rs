@@ -25,7 +25,7 @@ pub struct SplitConfig {
 }
 
 /// One repetition's rows (indices into the candidate table).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Split {
     /// Train rows in their shuffled order (both classes among the first two).
     pub train: Vec<usize>,

@@ -60,8 +60,19 @@ pub fn merge_identical(lines: Vec<Series>) -> Vec<Series> {
     out
 }
 
-/// A fixed colour per strategy, so every figure agrees.
+/// A fixed colour per strategy, so every figure agrees; a cold start's line (its label ends in
+/// "(cold)") is the strategy's colour lightened.
 fn colour(label: &str) -> RGBColor {
+    let c = strategy_colour(label);
+    if label.ends_with("(cold)") {
+        let mix = |v: u8| ((u16::from(v) + 2 * 255) / 3) as u8;
+        RGBColor(mix(c.0), mix(c.1), mix(c.2))
+    } else {
+        c
+    }
+}
+
+fn strategy_colour(label: &str) -> RGBColor {
     match label.split_whitespace().next().unwrap_or("") {
         "random" => RGBColor(110, 110, 110),
         "uncertainty" => RGBColor(31, 119, 180),
@@ -72,11 +83,26 @@ fn colour(label: &str) -> RGBColor {
     }
 }
 
-/// Draw `lines` into `<stem>.png` and `<stem>.svg`; `marks` are x values drawn as dashed
-/// vertical lines (budgets), with their labels.
+/// The x axis of learning curves.
+pub const LABELLED_AXIS: &str = "labelled samples (initial set + queries)";
+
+/// Draw `lines` into `<stem>.png` and `<stem>.svg`, the x axis labelled [`LABELLED_AXIS`];
+/// `marks` are x values drawn as dashed vertical lines (budgets), with their labels.
 pub fn draw(
     lines: &[Series],
     title: &str,
+    y_desc: &str,
+    marks: &[(f64, String)],
+    stem: &Path,
+) -> Result<(), String> {
+    draw_with_axis(lines, title, LABELLED_AXIS, y_desc, marks, stem)
+}
+
+/// [`draw`] with the x axis labelled `x_desc`.
+pub fn draw_with_axis(
+    lines: &[Series],
+    title: &str,
+    x_desc: &str,
     y_desc: &str,
     marks: &[(f64, String)],
     stem: &Path,
@@ -88,6 +114,7 @@ pub fn draw(
         BitMapBackend::new(&png, (1000, 650)).into_drawing_area(),
         lines,
         title,
+        x_desc,
         y_desc,
         marks,
     )
@@ -96,6 +123,7 @@ pub fn draw(
         SVGBackend::new(&svg, (1000, 650)).into_drawing_area(),
         lines,
         title,
+        x_desc,
         y_desc,
         marks,
     )
@@ -106,6 +134,7 @@ fn draw_on<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     lines: &[Series],
     title: &str,
+    x_desc: &str,
     y_desc: &str,
     marks: &[(f64, String)],
 ) -> Result<(), String>
@@ -142,7 +171,7 @@ where
         .map_err(e)?;
     chart
         .configure_mesh()
-        .x_desc("labelled samples (initial set + queries)")
+        .x_desc(x_desc)
         .y_desc(y_desc)
         .label_style(("sans-serif", 14))
         .axis_desc_style(("sans-serif", 16))

@@ -306,6 +306,18 @@ fn learning_curves(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, 
     let named = |e: String| format!("`{curves}`: {e}");
     let mut items = curve_figures(&rows, id, out, Metric::Test).map_err(named)?;
     items.extend(curve_figures(&rows, id, out, Metric::Heldout).map_err(named)?);
+    let has_c = rows.iter().any(|b| {
+        b.column_by_name("protocol")
+            .and_then(|a| {
+                datafusion::arrow::compute::cast(a, &datafusion::arrow::datatypes::DataType::Utf8)
+                    .ok()
+            })
+            .and_then(|a| a.as_any().downcast_ref::<StringArray>().cloned())
+            .is_some_and(|a| a.iter().any(|v| v == Some("C")))
+    });
+    if has_c {
+        items.extend(adaptation_figures(data, id, out)?);
+    }
     Ok(Section {
         title: format!("Learning curves (`{id}`)"),
         intro: "Accuracy against the number of labelled samples, the mean over the paired \
@@ -517,6 +529,119 @@ fn side_by_side(data: &RunData<'_>, ids: &[&str]) -> Result<Option<Section>, Str
     }))
 }
 
+/// Protocol C's figures, one per (source, target) pair: held-out accuracy on the target against
+/// the target labels, for each strategy and start, with the reference forest's level.
+fn adaptation_figures(data: &RunData<'_>, id: &str, out: &Path) -> Result<Vec<Item>, String> {
+    use crate::table::cols::col;
+    let t = active_learning::Tables::of(id);
+    let rows = data.query(
+        &format!("adaptation curves of `{id}`"),
+        &format!(
+            "SELECT strategy, start, source, target, queries, labelled, heldout_accuracy \
+             FROM \"{}\" \
+             WHERE protocol = 'C' AND heldout_accuracy IS NOT NULL",
+            t.curves
+        ),
+    )?;
+    let refs = data.query(
+        &format!("adaptation references of `{id}`"),
+        &format!(
+            "SELECT target, max(reference_heldout_accuracy_mean) AS reference FROM \"{}\" \
+             WHERE protocol = 'C' GROUP BY target",
+            t.summary
+        ),
+    )?;
+    let named = |e: crate::table::cols::ColumnError| format!("`{}`: {e}", t.curves);
+    let mut reference: BTreeMap<String, f64> = BTreeMap::new();
+    for b in &refs {
+        let target = text_column(b, "target")?;
+        let r = col::<Float64Array>(b, "reference").map_err(named)?;
+        for i in 0..b.num_rows() {
+            if !target.is_null(i) && !r.is_null(i) {
+                reference.insert(target.value(i).to_string(), r.value(i));
+            }
+        }
+    }
+    let mut pairs: BTreeMap<(String, String), curves::Evaluations> = BTreeMap::new();
+    for b in &rows {
+        let s = |n| text_column(b, n);
+        let (strategy, start, source, target) =
+            (s("strategy")?, s("start")?, s("source")?, s("target")?);
+        let queries = col::<UInt32Array>(b, "queries").map_err(named)?;
+        let labelled = col::<UInt32Array>(b, "labelled").map_err(named)?;
+        let acc = col::<Float64Array>(b, "heldout_accuracy").map_err(named)?;
+        for i in 0..b.num_rows() {
+            let warm = start.value(i) == "warm";
+            // Target labels: a warm start's initial set is the source's.
+            let x = if warm {
+                queries.value(i)
+            } else {
+                labelled.value(i)
+            };
+            pairs
+                .entry((source.value(i).to_string(), target.value(i).to_string()))
+                .or_default()
+                .entry(format!("{} ({})", strategy.value(i), start.value(i)))
+                .or_default()
+                .entry(x)
+                .or_default()
+                .push(acc.value(i));
+        }
+    }
+    let mut items = Vec::new();
+    for ((source, target), evals) in &pairs {
+        let mut lines = curves::merge_identical(curves::series(evals));
+        let x_max = lines
+            .iter()
+            .flat_map(|l| l.points.iter().map(|p| p.0))
+            .fold(0.0, f64::max);
+        if let Some(&r) = reference.get(target) {
+            lines.push(curves::Series {
+                label: format!("reference: all of {target}'s train labels"),
+                points: vec![(0.0, r, r, r), (x_max, r, r, r)],
+                seeds: 0,
+            });
+        }
+        let stem = out.join(format!("{id}_C_{source}_to_{target}"));
+        let title = format!("Adapting {source} → {target} (mean, 95 % band over seeds)");
+        curves::draw_with_axis(
+            &lines,
+            &title,
+            "labels on the target orchard",
+            "held-out accuracy on the target (%)",
+            &[],
+            &stem,
+        )?;
+        items.push(Item::Figure(Figure::new(
+            &stem,
+            out,
+            &format!(
+                "Protocol C, {source} → {target}: held-out accuracy on {target} against the \
+                 labels asked on it, starting warm (from {source}'s labelled train set) or cold \
+                 (a few {target} labels), per strategy; the flat line is a forest fit on all \
+                 of {target}'s train labels."
+            ),
+        )));
+    }
+    Ok(items)
+}
+
+/// The text column `name` of `b` as plain UTF-8 (DataFusion may return string views).
+fn text_column(
+    b: &datafusion::arrow::array::RecordBatch,
+    name: &str,
+) -> Result<StringArray, String> {
+    let a = b
+        .column_by_name(name)
+        .ok_or_else(|| format!("no column `{name}`"))?;
+    let a = datafusion::arrow::compute::cast(a, &datafusion::arrow::datatypes::DataType::Utf8)
+        .map_err(|e| e.to_string())?;
+    a.as_any()
+        .downcast_ref::<StringArray>()
+        .cloned()
+        .ok_or_else(|| format!("`{name}` is not text"))
+}
+
 /// (protocol, initial size) → strategy → labelled → accuracies over seeds.
 type Cells = BTreeMap<(String, u32), curves::Evaluations>;
 
@@ -562,7 +687,11 @@ fn curve_figures(
             },
         )?;
         for i in 0..b.num_rows() {
-            if acc.is_null(i) || (metric == Metric::Heldout && protocol.value(i) != "B") {
+            // Protocol C's loops adapt across pairs: drawn per pair by `adaptation_figures`.
+            if acc.is_null(i)
+                || protocol.value(i) == "C"
+                || (metric == Metric::Heldout && protocol.value(i) != "B")
+            {
                 continue;
             }
             cells

@@ -16,6 +16,7 @@ use super::{RunError, node_err};
 use crate::config::Node;
 use crate::io::mcap_reader::{self, ReadError, ReadOptions, SessionIndex};
 use crate::io::mcap_scan::Mode;
+use crate::sim::config::OrchardConfig;
 use crate::stages::folders::FoldersSourceConfig;
 use crate::stages::mcap::{McapSourceConfig, OnCorrupt};
 use crate::stages::{Operator, SourceSpec};
@@ -182,38 +183,74 @@ fn glob_files(n: &Node, patterns: &[String]) -> Result<Vec<PathBuf>, RunError> {
 /// so growing `sessions` records just the new ones, and an interrupted recording resumes.
 const GENERATED_MARKER: &str = ".reachflow-generated.json";
 
-/// What one generated session's content depends on.
-fn generated_entry(frames: u32, seed: u64) -> serde_json::Value {
-    serde_json::json!({"frames": frames, "seed": seed, "simulator": crate::sim::SIMULATOR_VERSION})
+/// What one generated session's content depends on (the standard orchard's entries are as they
+/// were before configurations existed).
+fn generated_entry(orchard: &OrchardConfig, frames: u32, seed: u64) -> serde_json::Value {
+    let mut e = serde_json::json!({
+        "frames": frames,
+        "seed": seed,
+        "simulator": crate::sim::SIMULATOR_VERSION
+    });
+    if !orchard.is_standard() {
+        e["config"] = serde_json::to_value(orchard).unwrap_or_default();
+    }
+    e
 }
 
 /// The marker's sessions: file name → what its content depends on.
 type Marker = serde_json::Map<String, serde_json::Value>;
 
-/// What `g` has recorded (its marker), each session's frame count, and the sessions it still
-/// has to record (index, frames): those whose frame count or seed changed, or whose file is
+/// One session `generate:` records.
+struct Planned {
+    orchard: OrchardConfig,
+    /// Its number within its configuration.
+    s: usize,
+    frames: u32,
+    /// Its file name in `out_dir`.
+    file: String,
+}
+
+/// The sessions `g` records: `sessions` of each configuration of `configs`, in order.
+fn generate_sessions(g: &crate::stages::mcap::Generate) -> Result<Vec<Planned>, String> {
+    let counts = match g.total_frames {
+        Some(t) => crate::sim::split_frames(t, g.sessions),
+        None => vec![g.frames_per_session; g.sessions as usize],
+    };
+    let mut out = Vec::new();
+    for spec in &g.configs {
+        let orchard = OrchardConfig::resolve(spec).map_err(|e| e.to_string())?;
+        for (s, &frames) in counts.iter().enumerate() {
+            out.push(Planned {
+                file: crate::sim::session_file_name(&orchard, s),
+                orchard: orchard.clone(),
+                s,
+                frames,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// What `g` has recorded (its marker), every session it records, and the indexes of those it
+/// still has to record: those whose configuration, frame count or seed changed, or whose file is
 /// missing.
-fn generate_plan(g: &crate::stages::mcap::Generate) -> (Marker, Vec<u32>, Vec<(usize, u32)>) {
+fn generate_plan(
+    g: &crate::stages::mcap::Generate,
+) -> Result<(Marker, Vec<Planned>, Vec<usize>), String> {
     let out = Path::new(&g.out_dir);
     let recorded: Marker = std::fs::read_to_string(out.join(GENERATED_MARKER))
         .ok()
         .and_then(|m| serde_json::from_str(&m).ok())
         .unwrap_or_default();
-    let counts = match g.total_frames {
-        Some(t) => crate::sim::split_frames(t, g.sessions),
-        None => vec![g.frames_per_session; g.sessions as usize],
-    };
-    let todo: Vec<(usize, u32)> = counts
-        .iter()
-        .enumerate()
-        .filter(|&(s, &frames)| {
-            let name = crate::sim::session_file_name(s);
-            recorded.get(&name) != Some(&generated_entry(frames, g.seed))
-                || !out.join(&name).is_file()
+    let all = generate_sessions(g)?;
+    let todo: Vec<usize> = (0..all.len())
+        .filter(|&i| {
+            let p = &all[i];
+            recorded.get(&p.file) != Some(&generated_entry(&p.orchard, p.frames, g.seed))
+                || !out.join(&p.file).is_file()
         })
-        .map(|(s, &frames)| (s, frames))
         .collect();
-    (recorded, counts, todo)
+    Ok((recorded, all, todo))
 }
 
 /// Whether the sessions `c`'s `generate:` still has to record fit on the disk of its `out_dir`,
@@ -229,9 +266,9 @@ pub(super) fn generate_fits(c: &McapSourceConfig) -> Result<(), String> {
             u64::from(g.sessions),
         )
     } else {
-        let (_, _, todo) = generate_plan(g);
+        let (_, all, todo) = generate_plan(g)?;
         (
-            todo.iter().map(|&(_, f)| u64::from(f)).sum(),
+            todo.iter().map(|&i| u64::from(all[i].frames)).sum(),
             todo.len() as u64,
         )
     };
@@ -268,21 +305,20 @@ fn source_files(
         std::fs::create_dir_all(out)
             .map_err(|e| node_err(n, format!("cannot create {}: {e}", out.display())))?;
         let marker = out.join(GENERATED_MARKER);
-        let (mut recorded, counts, todo) = generate_plan(g);
-        let wanted: Vec<String> = (0..counts.len())
-            .map(crate::sim::session_file_name)
-            .collect();
+        let (mut recorded, all, todo) = generate_plan(g).map_err(|e| node_err(n, e))?;
+        let wanted: Vec<String> = all.iter().map(|p| p.file.clone()).collect();
         let extra = recorded.keys().any(|k| !wanted.contains(k));
         if !todo.is_empty() || extra || files.is_empty() {
             let task = Task::new(
                 progress,
                 &format!("{} generate", n.id),
-                todo.iter().map(|&(_, f)| u64::from(f)).sum(),
+                todo.iter().map(|&i| u64::from(all[i].frames)).sum(),
                 "frames",
             );
-            for &(s, frames) in &todo {
-                let name = crate::sim::session_file_name(s);
-                if out.join(&name).is_file() {
+            for &i in &todo {
+                let p = &all[i];
+                let name = &p.file;
+                if out.join(name).is_file() {
                     eprintln!(
                         "[{}] {}: {name} is incomplete or was recorded with another \
                          configuration; recording it again",
@@ -290,14 +326,17 @@ fn source_files(
                     );
                 }
                 // Forgotten first: a recording cut short is recorded again.
-                recorded.remove(&name);
+                recorded.remove(name);
                 write_marker(n, &marker, &recorded)?;
-                crate::sim::record_session(out, s, frames, g.seed, &|k| task.inc(k)).map_err(
-                    |e| node_err(n, format!("cannot record the built-in sessions: {e}")),
-                )?;
-                recorded.insert(name, generated_entry(frames, g.seed));
+                crate::sim::record_session(out, &p.orchard, p.s, p.frames, g.seed, &|k| {
+                    task.inc(k)
+                })
+                .map_err(|e| node_err(n, format!("cannot record the built-in sessions: {e}")))?;
+                recorded.insert(name.clone(), generated_entry(&p.orchard, p.frames, g.seed));
             }
-            // Sessions of an earlier, larger recording in `out_dir` are not part of this one.
+            // Sessions of an earlier, larger recording in `out_dir` (or of a configuration no
+            // longer listed) are not part of this one.
+            let earlier: Vec<String> = recorded.keys().cloned().collect();
             recorded.retain(|k, _| wanted.contains(k));
             let canon = |p: &Path| std::fs::canonicalize(p).ok();
             let kept: Vec<PathBuf> = wanted.iter().filter_map(|w| canon(&out.join(w))).collect();
@@ -306,9 +345,10 @@ fn source_files(
                 let Some(fc) = canon(&f) else { continue };
                 let stale = !kept.contains(&fc)
                     && fc.parent().map(Path::to_path_buf) == out_canon
-                    && fc
-                        .file_name()
-                        .is_some_and(|x| x.to_string_lossy().starts_with("session-"));
+                    && fc.file_name().is_some_and(|x| {
+                        let x = x.to_string_lossy();
+                        x.starts_with("session-") || earlier.iter().any(|e| *e == x)
+                    });
                 if stale {
                     let _ = std::fs::remove_file(&f);
                 }
@@ -317,7 +357,7 @@ fn source_files(
             task.finish(&format!(
                 "recorded {} of {} sessions into {}",
                 todo.len(),
-                counts.len(),
+                all.len(),
                 g.out_dir
             ));
             files = glob_files(n, &c.paths)?;

@@ -7,13 +7,14 @@
 //! same seed gives byte-identical files. Tests, benches and the `generate:` option of the `mcap`
 //! source all record through here.
 
+pub mod config;
 pub mod pattern;
 pub mod render;
 pub mod scene;
 
 /// Bumped whenever the simulator's output changes for the same seed and config, so that data
 /// recorded by `generate:` with an older simulator is recorded again.
-pub const SIMULATOR_VERSION: u32 = 5;
+pub const SIMULATOR_VERSION: u32 = 6;
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -106,6 +107,9 @@ pub struct SessionSpec {
     pub scene: SceneKind,
     /// Session number within its set (varies the row, light and camera path).
     pub session: u32,
+    /// The orchard configuration the row is planted from (recorded in the `session` metadata
+    /// record).
+    pub orchard: config::OrchardConfig,
 }
 
 impl SessionSpec {
@@ -132,6 +136,7 @@ impl SessionSpec {
             start_ns: 1_700_000_000_000_000_000 + (seed as i64 % 1000) * 1_000_000_000,
             scene: SceneKind::Orchard,
             session: 0,
+            orchard: config::OrchardConfig::standard(),
         }
     }
 }
@@ -202,9 +207,14 @@ fn orchard_for(spec: &SessionSpec) -> Result<Option<scene::Scene>, String> {
                     scene::DEPTH_HEIGHT
                 ));
             }
-            let row = (f64::from(spec.frames) * scene::DEFAULT_STATION_STEP_M + 3.0)
+            let row = (f64::from(spec.frames) * spec.orchard.station_step_m + 3.0)
                 .min(scene::MAX_ROW_LENGTH_M);
-            Ok(Some(scene::session_scene(spec.seed, spec.session, row)))
+            Ok(Some(scene::session_scene(
+                spec.orchard.scene_seed(spec.seed),
+                spec.session,
+                row,
+                &spec.orchard,
+            )))
         }
     }
 }
@@ -354,6 +364,10 @@ pub fn write_session(
     let e = w.endianness();
     let mut meta = BTreeMap::new();
     meta.insert("name".to_string(), spec.name.clone());
+    if spec.scene == SceneKind::Orchard {
+        meta.insert("config".to_string(), spec.orchard.name.clone());
+        meta.insert("config_json".to_string(), spec.orchard.to_json());
+    }
     w.write_metadata("session", meta)
         .map_err(|e| e.to_string())?;
     let tf = w
@@ -490,10 +504,12 @@ pub fn split_frames(total: u32, sessions: u32) -> Vec<u32> {
         .collect()
 }
 
-/// The built-in data: one Kinect v2 session per entry of `frames` (its frame count) into
-/// `out_dir`, as `session-<n>.mcap`. Returns the files.
+/// The built-in data: one Kinect v2 session of orchard configuration `orchard` per entry of
+/// `frames` (its frame count) into `out_dir`, named as [`session_file_name`] says. Returns the
+/// files.
 pub fn record_sessions(
     out_dir: &Path,
+    orchard: &config::OrchardConfig,
     frames: &[u32],
     seed: u64,
     progress: &(dyn Fn(u64) + Sync),
@@ -502,7 +518,7 @@ pub fn record_sessions(
         .map_err(|e| format!("cannot create {}: {e}", out_dir.display()))?;
     let mut out = Vec::new();
     for (s, &frames) in frames.iter().enumerate() {
-        out.push(record_session(out_dir, s, frames, seed, progress)?);
+        out.push(record_session(out_dir, orchard, s, frames, seed, progress)?);
     }
     Ok(out)
 }
@@ -512,16 +528,27 @@ pub fn record_sessions(
 /// (`data/orchard`, 1,115,894,860 B for 2,519 frames), with 4 % to spare.
 pub const RECORDED_BYTES_PER_FRAME: u64 = 460_000;
 
-/// The file name [`record_sessions`] gives session `s`.
-pub fn session_file_name(s: usize) -> String {
-    format!("session-{s:02}.mcap")
+/// The name of session `s` of configuration `orchard` in a set [`record_sessions`] makes:
+/// `session-<nn>` for the standard orchard, `<config>-<nn>` for any other.
+pub fn session_name(orchard: &config::OrchardConfig, s: usize) -> String {
+    if orchard.is_standard() {
+        format!("session-{s:02}")
+    } else {
+        format!("{}-{s:02}", orchard.name)
+    }
 }
 
-/// Record session `s` of a set [`record_sessions`] makes (its content depends only on `s`,
-/// `frames`, `seed` and [`SIMULATOR_VERSION`], not on the set's size) into `out_dir`, through a
-/// temporary file. Returns its path.
+/// The file name [`record_sessions`] gives session `s` of `orchard`: its name and `.mcap`.
+pub fn session_file_name(orchard: &config::OrchardConfig, s: usize) -> String {
+    format!("{}.mcap", session_name(orchard, s))
+}
+
+/// Record session `s` of configuration `orchard` of a set [`record_sessions`] makes (its content
+/// depends only on `orchard`, `s`, `frames`, `seed` and [`SIMULATOR_VERSION`], not on the set's
+/// size) into `out_dir`, through a temporary file. Returns its path.
 pub fn record_session(
     out_dir: &Path,
+    orchard: &config::OrchardConfig,
     s: usize,
     frames: u32,
     seed: u64,
@@ -529,12 +556,13 @@ pub fn record_session(
 ) -> Result<PathBuf, String> {
     std::fs::create_dir_all(out_dir)
         .map_err(|e| format!("cannot create {}: {e}", out_dir.display()))?;
-    let name = format!("session-{s:02}");
-    let path = out_dir.join(session_file_name(s));
+    let name = session_name(orchard, s);
+    let path = out_dir.join(session_file_name(orchard, s));
     let tmp = out_dir.join(format!(".{name}.mcap.tmp"));
     let mut spec = SessionSpec::kinect(&name, frames, seed);
     spec.session = s as u32;
     spec.start_ns += s as i64 * 3_600_000_000_000;
+    spec.orchard = orchard.clone();
     write_session(&tmp, &spec, progress)?;
     std::fs::rename(&tmp, &path)
         .map_err(|e| format!("cannot rename into {}: {e}", path.display()))?;

@@ -14,6 +14,7 @@
 //! | `d_filtered_share` | about 38 % of test candidates filtered before IK | share of held-out candidates with p_reachable ≤ 0.5 under entropy at the largest initial size and budget (the filter's model) |
 //! | `e_accuracy_level` | accuracy levels 91–99 % | the mean of the active strategies' Table 1 cells; note: their range |
 //! | `majority_baseline` | — | held-out accuracy of always predicting the majority class (a reference, no verdict) |
+//! | `adaptation` | the abstract: "label-efficient adaptation to new orchard configurations" (no experiment) | protocol C at its smallest budget, held-out accuracy on the target averaged over the (source, target) pairs per seed: warm − cold start for each strategy, and each active strategy − random for each start |
 //!
 //! Each row: our mean with its 95 % t interval over the paired seeds, the two-sided Wilcoxon
 //! signed-rank p (for the differences), Holm's adjustment over the table's tests, and a verdict:
@@ -64,6 +65,16 @@ pub struct RepValues {
 /// Protocol A's cells: (strategy, initial size, budget) → repetition → values.
 pub type Cells = BTreeMap<(StrategyName, usize, usize), BTreeMap<usize, RepValues>>;
 
+/// Protocol C at one budget: (strategy, start) → repetition → held-out accuracy on the target
+/// (0–1), averaged over the (source, target) pairs.
+#[derive(Debug, Clone, Default)]
+pub struct Adaptation {
+    /// The budget (target queries) the values are read at.
+    pub budget: usize,
+    /// The values.
+    pub cells: BTreeMap<(StrategyName, &'static str), BTreeMap<usize, f64>>,
+}
+
 struct Row {
     claim: &'static str,
     statement: &'static str,
@@ -103,8 +114,77 @@ fn fmt_ci(s: &stats::Summary) -> String {
     format!("{:.1} [{:.1}, {:.1}]", s.mean, s.ci_lo, s.ci_hi)
 }
 
-/// The claims rows from protocol A's cells (empty columns when protocol A did not run).
-pub fn table(cells: &Cells, strategies: &[StrategyName]) -> Vec<ArrayRef> {
+/// Paired values of two per-repetition maps (percentage points).
+fn paired_values(a: &BTreeMap<usize, f64>, b: &BTreeMap<usize, f64>) -> (Vec<f64>, Vec<f64>) {
+    a.iter()
+        .filter_map(|(r, x)| b.get(r).map(|y| (100.0 * x, 100.0 * y)))
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .unzip()
+}
+
+/// Protocol C's rows: warm against cold for each strategy, active against random for each start.
+fn adaptation_rows(a: &Adaptation, strategies: &[StrategyName]) -> Vec<Row> {
+    let mut rows = Vec::new();
+    let b = a.budget;
+    let mut compare = |statement: &'static str, measure: String, x, y| {
+        let (Some(x), Some(y)) = (a.cells.get(&x), a.cells.get(&y)) else {
+            return;
+        };
+        let (u, v) = paired_values(x, y);
+        if u.is_empty() {
+            return;
+        }
+        let d = diff(&u, &v);
+        let same = d.iter().all(|x| *x == 0.0);
+        rows.push(Row {
+            claim: "adaptation",
+            statement,
+            paper: "label-efficient adaptation (abstract; not tested in the paper)",
+            measure,
+            s: stats::summary(&d),
+            p: (!same).then(|| stats::wilcoxon(&u, &v)),
+            holm: None,
+            judge: if same {
+                Judge::Fixed("not testable")
+            } else {
+                Judge::Positive(None)
+            },
+            note: format!(
+                "{:.1} against {:.1} %",
+                stats::summary(&u).mean,
+                stats::summary(&v).mean
+            ),
+        });
+    };
+    for &s in strategies {
+        compare(
+            "A warm start from the source orchard's labels beats a cold start on the target",
+            format!(
+                "held-out accuracy on the target, warm − cold start, {} ({b} target queries,                  mean over the pairs), points",
+                s.as_str()
+            ),
+            (s, "warm"),
+            (s, "cold"),
+        );
+    }
+    for start in ["warm", "cold"] {
+        for &s in strategies.iter().filter(|s| **s != StrategyName::Random) {
+            compare(
+                "Active learning beats random sampling when adapting to a new orchard",
+                format!(
+                    "held-out accuracy on the target, {} − random, {start} start ({b} target                      queries, mean over the pairs), points",
+                    s.as_str()
+                ),
+                (s, start),
+                (StrategyName::Random, start),
+            );
+        }
+    }
+    rows
+}
+
+/// The claims rows from protocol A's cells and protocol C's (empty columns when neither ran).
+pub fn table(cells: &Cells, strategies: &[StrategyName], adaptation: &Adaptation) -> Vec<ArrayRef> {
     let inits: Vec<usize> = cells.keys().map(|k| k.1).collect();
     let budgets: Vec<usize> = cells.keys().map(|k| k.2).collect();
     let mut rows: Vec<Row> = Vec::new();
@@ -302,6 +382,7 @@ pub fn table(cells: &Cells, strategies: &[StrategyName]) -> Vec<ArrayRef> {
             });
         }
     }
+    rows.extend(adaptation_rows(adaptation, strategies));
     let ps: Vec<f64> = rows.iter().filter_map(|r| r.p).collect();
     let adj = stats::holm(&ps);
     let mut k = 0;
@@ -391,7 +472,7 @@ mod tests {
         let all = super::super::active_learning::ActiveLearningConfig::default().strategies;
         // 7 points above random at low labels, converging: (a) holds, (b) vs uncertainty is not
         // testable, (c) holds, (d) 35 % meets 33–43, (e) 80–87 % is below 91–99.
-        let cols = table(&cells(0.07), &all);
+        let cols = table(&cells(0.07), &all, &Adaptation::default());
         let claims = column(&cols, 0);
         let verdicts = column(&cols, 10);
         let v = |c: &str| verdicts[claims.iter().position(|x| x == c).unwrap()].clone();
@@ -403,7 +484,7 @@ mod tests {
         assert_eq!(v("e_accuracy_level"), "does not hold");
         assert_eq!(v("majority_baseline"), "reference");
         // 2 points above random: significant, but short of the paper's 6–8.
-        let cols = table(&cells(0.02), &all);
+        let cols = table(&cells(0.02), &all, &Adaptation::default());
         let verdicts = column(&cols, 10);
         assert_eq!(verdicts[0], "does not hold");
         assert!(
@@ -411,7 +492,37 @@ mod tests {
             "{:?}",
             column(&cols, 11)
         );
+        // Protocol C: warm 5 points above cold for every strategy, entropy 2 above random.
+        let mut ad = Adaptation {
+            budget: 50,
+            ..Adaptation::default()
+        };
+        for (s, shift) in [(StrategyName::Random, 0.0), (StrategyName::Entropy, 0.02)] {
+            for (start, w) in [("warm", 0.05), ("cold", 0.0)] {
+                let reps = (0..30)
+                    .map(|r| (r, 0.8 + shift + w + ((r * 7919) % 13) as f64 * 0.001))
+                    .collect();
+                ad.cells.insert((s, start), reps);
+            }
+        }
+        let some = [StrategyName::Random, StrategyName::Entropy];
+        let cols = table(&Cells::new(), &some, &ad);
+        assert_eq!(column(&cols, 0), vec!["adaptation"; 4]);
+        assert_eq!(column(&cols, 10), vec!["holds"; 4]);
+        assert!(
+            column(&cols, 3)[0].contains("warm − cold start, random"),
+            "{:?}",
+            column(&cols, 3)
+        );
+        assert!(
+            column(&cols, 11)[0].starts_with("ours 5.0"),
+            "{:?}",
+            column(&cols, 11)
+        );
         // No protocol A: no rows.
-        assert_eq!(table(&Cells::new(), &all)[0].len(), 0);
+        assert_eq!(
+            table(&Cells::new(), &all, &Adaptation::default())[0].len(),
+            0
+        );
     }
 }

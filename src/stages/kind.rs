@@ -209,6 +209,13 @@ pub struct LoopData {
     pub d: usize,
     /// The oracle's label per row (1 = reachable).
     pub y: Vec<u32>,
+    /// Each row's orchard configuration, an index into `configs` (`u32::MAX`: unknown); empty
+    /// when the experiment reads none.
+    #[serde(default)]
+    pub config: Vec<u32>,
+    /// The configurations' names.
+    #[serde(default)]
+    pub configs: Vec<String>,
 }
 
 /// Runs a table stage's independent loops somewhere else: on a cluster's executors, when the run

@@ -1,8 +1,9 @@
 //! What the learning experiments read: a featurize table and a label table, joined on
-//! `candidate_id` (docs/design.md §6–§7).
+//! `candidate_id` (docs/design.md §6–§7), and optionally a source's sessions table, whose
+//! `config` column says which orchard configuration each session was recorded in (protocol C).
 //!
-//! The two inputs may come in either order; the one with the feature columns is the features
-//! table, the one with `reachable` the labels. Rows are sorted by `candidate_id`, so a seed draws
+//! The inputs may come in any order; the one with `reachable` is the labels table, the one with
+//! `config` (and no `reachable`) the sessions table, the other the features table. Rows are sorted by `candidate_id`, so a seed draws
 //! the same split whatever order the partitions were written in. Rows with a missing or
 //! non-finite feature are left out and counted (the featurize stage writes NaN for a feature it
 //! could not compute).
@@ -90,11 +91,22 @@ impl Default for LearnSetup {
     }
 }
 
-/// Which input is which: (features table, labels table).
+/// The tables an experiment reads.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InputNames {
+    /// The featurize table.
+    pub features: String,
+    /// The label table.
+    pub labels: String,
+    /// The sessions table with a `config` column, when given.
+    pub sessions: Option<String>,
+}
+
+/// Which input is which.
 pub fn check_inputs(
     inputs: &[InputTable],
     features: &[String],
-) -> Result<(String, String), SchemaProblem> {
+) -> Result<InputNames, SchemaProblem> {
     let problem = |message: String| SchemaProblem {
         field: Some("inputs"),
         message,
@@ -115,13 +127,41 @@ pub fn check_inputs(
             message: format!("lists `{f}` twice (again at position {i})"),
         });
     }
-    let [a, b] = inputs else {
-        return Err(problem(format!(
-            "needs two inputs, a featurize table and a label table, got {}",
-            inputs.len()
-        )));
-    };
     let has = |t: &InputTable, c: &str| t.schema.field_with_name(c).is_ok();
+    let (pair, sessions): (Vec<&InputTable>, Vec<&InputTable>) = inputs
+        .iter()
+        .partition(|t| has(t, "reachable") || !has(t, "config"));
+    let (a, b) = match (pair.as_slice(), sessions.as_slice()) {
+        ([a, b], [] | [_]) => (*a, *b),
+        _ => {
+            return Err(problem(format!(
+                "needs a featurize table and a label table (and, for protocol C, a sessions \
+                 table with a `config` column), got {} inputs: {}",
+                inputs.len(),
+                inputs
+                    .iter()
+                    .map(|t| format!("`{}`", t.name))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        }
+    };
+    if let [t] = sessions.as_slice() {
+        for c in ["session", "config"] {
+            let text = t.schema.field_with_name(c).is_ok_and(|f| {
+                matches!(
+                    f.data_type(),
+                    DataType::Utf8 | DataType::Utf8View | DataType::LargeUtf8
+                )
+            });
+            if !text {
+                return Err(problem(format!(
+                    "the sessions table `{}` needs a text column `{c}`",
+                    t.name
+                )));
+            }
+        }
+    }
     let (f, l) = if has(a, "reachable") && !has(b, "reachable") {
         (b, a)
     } else {
@@ -148,7 +188,11 @@ pub fn check_inputs(
             ("session", DataType::Utf8),
         ],
     )?;
-    Ok((f.name.clone(), l.name.clone()))
+    Ok(InputNames {
+        features: f.name.clone(),
+        labels: l.name.clone(),
+        sessions: sessions.first().map(|t| t.name.clone()),
+    })
 }
 
 /// The query joining the two tables.
@@ -156,7 +200,8 @@ pub fn query(features_table: &str, labels_table: &str, features: &[String]) -> S
     let cols: Vec<String> = features.iter().map(|c| format!("f.\"{c}\"")).collect();
     format!(
         "SELECT f.candidate_id, l.reachable, l.p_arm_x, l.p_arm_y, l.p_arm_z, \
-         l.session || '/' || CAST(l.frame AS VARCHAR) AS frame_key, {} \
+         l.session || '/' || CAST(l.frame AS VARCHAR) AS frame_key, {}, \
+         CAST(l.session AS VARCHAR) AS candidate_session \
          FROM \"{features_table}\" f JOIN \"{labels_table}\" l ON f.candidate_id = l.candidate_id \
          ORDER BY f.candidate_id",
         cols.join(", ")
@@ -180,7 +225,19 @@ pub struct Candidates {
     pub frames: usize,
     /// Rows left out for a missing or non-finite feature.
     pub dropped: usize,
+    /// Each row's session, an index into `sessions`.
+    pub session: Vec<u32>,
+    /// The sessions' names, in order of first appearance.
+    pub sessions: Vec<String>,
+    /// Each row's orchard configuration, an index into `configs` ([`NO_CONFIG`]: none known);
+    /// empty when the experiment reads no sessions table.
+    pub config: Vec<u32>,
+    /// The configurations' names, sorted.
+    pub configs: Vec<String>,
 }
+
+/// A row whose session's configuration is not known.
+pub const NO_CONFIG: u32 = u32::MAX;
 
 impl Candidates {
     /// Read the rows of [`query`].
@@ -190,6 +247,7 @@ impl Candidates {
             ..Candidates::default()
         };
         let mut frames: HashSet<String> = HashSet::new();
+        let mut session_of: std::collections::HashMap<String, u32> = Default::default();
         let mut row = vec![0.0; d];
         for b in batches {
             let id = col::<UInt64Array>(b, "candidate_id")?;
@@ -207,6 +265,15 @@ impl Candidates {
                 .as_any()
                 .downcast_ref::<datafusion::arrow::array::StringArray>()
                 .ok_or("the join's frame key is not text")?;
+            let sess = b
+                .column_by_name("candidate_session")
+                .ok_or("the join lacks its session")?;
+            let sess = datafusion::arrow::compute::cast(sess, &DataType::Utf8)
+                .map_err(|e| format!("the join's session: {e}"))?;
+            let sess = sess
+                .as_any()
+                .downcast_ref::<datafusion::arrow::array::StringArray>()
+                .ok_or("the join's session is not text")?;
             let feats: Vec<&Float64Array> = (0..d)
                 .map(|j| {
                     b.column(6 + j)
@@ -233,10 +300,44 @@ impl Candidates {
                 c.x.extend_from_slice(&row);
                 let get = |a: &Float64Array| if a.is_null(i) { f64::NAN } else { a.value(i) };
                 c.p_arm.push([get(px), get(py), get(pz)]);
+                let name = if sess.is_null(i) { "" } else { sess.value(i) };
+                let next = c.sessions.len() as u32;
+                let k = *session_of.entry(name.to_string()).or_insert(next);
+                if k == next {
+                    c.sessions.push(name.to_string());
+                }
+                c.session.push(k);
             }
         }
         c.frames = frames.len();
         Ok(c)
+    }
+
+    /// Give each row its session's configuration from `of` (session → configuration).
+    pub fn set_configs(&mut self, of: &std::collections::HashMap<String, String>) {
+        let mut configs: Vec<String> = self
+            .sessions
+            .iter()
+            .filter_map(|s| of.get(s).cloned())
+            .collect();
+        configs.sort();
+        configs.dedup();
+        let index: Vec<u32> = self
+            .sessions
+            .iter()
+            .map(|s| {
+                of.get(s)
+                    .and_then(|k| configs.iter().position(|c| c == k))
+                    .map_or(NO_CONFIG, |i| i as u32)
+            })
+            .collect();
+        self.config = self.session.iter().map(|&s| index[s as usize]).collect();
+        self.configs = configs;
+    }
+
+    /// The rows of configuration `name`, in row order.
+    pub fn rows_of(&self, name: &str) -> Vec<usize> {
+        rows_of(&self.config, &self.configs, name)
     }
 
     /// Number of candidates.
@@ -247,6 +348,16 @@ impl Candidates {
     /// Whether there are none.
     pub fn is_empty(&self) -> bool {
         self.y.is_empty()
+    }
+}
+
+/// The rows whose configuration (an index into `configs`) is `name`, in row order.
+pub fn rows_of(config: &[u32], configs: &[String], name: &str) -> Vec<usize> {
+    match configs.iter().position(|c| c == name) {
+        Some(k) => (0..config.len())
+            .filter(|&i| config[i] == k as u32)
+            .collect(),
+        None => Vec::new(),
     }
 }
 
@@ -264,6 +375,8 @@ pub fn remote_loops<T: serde::de::DeserializeOwned>(
         x: data.x.clone(),
         d: data.d,
         y: data.y.clone(),
+        config: data.config.clone(),
+        configs: data.configs.clone(),
     };
     let results = remote.run(&loop_data, count, tick)?;
     if results.len() != count {
@@ -284,10 +397,40 @@ pub fn remote_loops<T: serde::de::DeserializeOwned>(
 /// The joined candidates of a learning experiment's two inputs (features ⋈ labels), read with
 /// one query; candidates with a missing or non-finite feature are left out, with a note.
 pub fn candidates(input: &TableInput<'_>, features: &[String]) -> Result<Candidates, String> {
-    let (f, l) = check_inputs(input.inputs, features).map_err(|p| p.message)?;
-    let rows = (input.query)(&query(&f, &l, features))
+    let names = check_inputs(input.inputs, features).map_err(|p| p.message)?;
+    let (f, l) = (&names.features, &names.labels);
+    let rows = (input.query)(&query(f, l, features))
         .map_err(|e| format!("reading `{f}` joined with `{l}` failed: {e}"))?;
-    let c = Candidates::from_batches(&rows, features.len())?;
+    let mut c = Candidates::from_batches(&rows, features.len())?;
+    if let Some(t) = &names.sessions {
+        let rows = (input.query)(&format!(
+            "SELECT CAST(session AS VARCHAR) AS session, CAST(config AS VARCHAR) AS config \
+             FROM \"{t}\""
+        ))
+        .map_err(|e| format!("reading the configurations of `{t}` failed: {e}"))?;
+        let mut of: std::collections::HashMap<String, String> = Default::default();
+        // CAST AS VARCHAR may come back as a string view: cast to plain UTF-8.
+        let text = |b: &RecordBatch, name: &str| -> Result<_, String> {
+            let a = b
+                .column_by_name(name)
+                .ok_or_else(|| format!("`{t}` lacks its `{name}` column"))?;
+            let a = datafusion::arrow::compute::cast(a, &DataType::Utf8)
+                .map_err(|e| format!("`{t}`.{name}: {e}"))?;
+            a.as_any()
+                .downcast_ref::<datafusion::arrow::array::StringArray>()
+                .cloned()
+                .ok_or_else(|| format!("`{t}`.{name} is not text"))
+        };
+        for b in &rows {
+            let (s, k) = (text(b, "session")?, text(b, "config")?);
+            for i in 0..b.num_rows() {
+                if !s.is_null(i) && !k.is_null(i) {
+                    of.insert(s.value(i).to_string(), k.value(i).to_string());
+                }
+            }
+        }
+        c.set_configs(&of);
+    }
     if c.dropped > 0 {
         eprintln!(
             "note: {} candidates of `{f}` have a missing or non-finite feature and are left out",

@@ -79,6 +79,17 @@ pub struct Generate {
     pub seed: u64,
     /// Folder to record into; its `*.mcap` files must be matched by `paths`.
     pub out_dir: String,
+    /// The orchard configurations to record, `sessions` sessions of each: built-in names
+    /// (`standard`, `young_narrow`, `tall_dense`, `varying_distance`) or files of parameters
+    /// (YAML, relative to the working directory). The standard orchard's files are
+    /// `session-<nn>.mcap`, the others' `<config>-<nn>.mcap`.
+    #[serde(default = "default_configs")]
+    #[schemars(length(min = 1))]
+    pub configs: Vec<String>,
+}
+
+fn default_configs() -> Vec<String> {
+    vec!["standard".into()]
 }
 
 /// The frames table's columns (besides `session`).
@@ -108,6 +119,7 @@ pub fn session_fields() -> Vec<Field> {
     let f = |n: &str| Field::new(n, DataType::Float64, true);
     let mut v = vec![
         Field::new("file", DataType::Utf8, false),
+        Field::new("config", DataType::Utf8, true),
         Field::new("file_bytes", DataType::UInt64, false),
         Field::new("messages", DataType::UInt64, false),
         Field::new("rgb_messages", DataType::UInt64, false),
@@ -294,6 +306,13 @@ pub fn batches(
     };
     cols.push(s(&|i| i.session.clone()));
     cols.push(s(&|i| i.file.display().to_string()));
+    cols.push({
+        let mut b = StringBuilder::new();
+        for i in indexes {
+            b.append_option(i.config.as_deref());
+        }
+        Arc::new(b.finish())
+    });
     cols.push(u(&|i| i.file_bytes));
     cols.push(u(&|i| i.report.messages));
     cols.push(u(&|i| i.rgb.len() as u64));
@@ -382,6 +401,27 @@ impl Kind for McapSourceConfig {
     }
 
     fn outputs(&self, id: &str, _: &[InputTable]) -> Result<Vec<TableDecl>, SchemaProblem> {
+        if let Some(g) = &self.generate {
+            let problem = |message: String| SchemaProblem {
+                field: Some("generate"),
+                message,
+            };
+            if g.configs.is_empty() {
+                return Err(problem("`configs` lists no orchard configuration".into()));
+            }
+            let mut names = Vec::new();
+            for spec in &g.configs {
+                let c = crate::sim::config::OrchardConfig::resolve(spec)
+                    .map_err(|e| problem(e.to_string()))?;
+                if names.contains(&c.name) {
+                    return Err(problem(format!(
+                        "`configs` lists the configuration `{}` twice",
+                        c.name
+                    )));
+                }
+                names.push(c.name);
+            }
+        }
         Ok(outputs(id))
     }
 

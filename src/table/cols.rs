@@ -49,6 +49,11 @@ pub fn strs<'r, R>(rows: &'r [R], f: impl Fn(&'r R) -> &'r str) -> ArrayRef {
     Arc::new(StringArray::from_iter_values(rows.iter().map(f)))
 }
 
+/// A nullable `Utf8` column.
+pub fn str_opt<R>(rows: &[R], f: impl Fn(&R) -> Option<String>) -> ArrayRef {
+    Arc::new(StringArray::from_iter(rows.iter().map(f)))
+}
+
 /// A non-null `Boolean` column.
 pub fn bools<R>(rows: &[R], f: impl Fn(&R) -> bool) -> ArrayRef {
     Arc::new(BooleanArray::from_iter(rows.iter().map(|r| Some(f(r)))))

@@ -338,3 +338,96 @@ fn active_learning_experiments_keep_their_books_and_the_filter_applies_the_model
     ));
     assert_eq!(c, ["true", "true", "true"], "filter");
 }
+
+#[test]
+fn protocol_c_adapts_between_orchard_configurations_and_tests_the_claim() {
+    use reachflow::sim::config::OrchardConfig;
+    let d = tmp();
+    let bags = d.path().join("bags");
+    // Two configurations, one short session each, recorded as `generate:` records them.
+    for (name, frames) in [("young_narrow", 14), ("tall_dense", 8)] {
+        let c = OrchardConfig::named(name).unwrap();
+        reachflow::sim::record_session(&bags, &c, 0, frames, 2027, &|_| {}).unwrap();
+    }
+    let urdf = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("data/arms/orchard_pprrr.urdf")
+        .display()
+        .to_string();
+    let stages = STAGES.replace("URDF", &urdf);
+    let experiment = "experiments:
+  - id: al
+    kind: active_learning
+    inputs: [features, labels, frames_sessions]
+    protocols: [C]
+    strategies: [random, entropy]
+    repetitions: 3
+    labelled: 40
+    test_fraction: 0.25
+    heldout: 10
+    trees: 10
+    protocol_c:
+      configs: [young_narrow, tall_dense]
+      cold_initial: 4
+      budgets: [10, 20]
+      batch: 5
+      heldout_every: 5
+";
+    let p = pipeline(d.path(), "", &format!("{stages}{experiment}"));
+    let o = cli(
+        d.path(),
+        &["run", &p.display().to_string(), "--progress", "quiet"],
+    );
+    assert_eq!(o.code, 0, "{}\n{}", o.stdout, o.stderr);
+    let run = d.path().join("run");
+    // The sessions table says which configuration each session was recorded in.
+    let c = sql_csv(
+        &run,
+        "SELECT session, config FROM frames_sessions ORDER BY session",
+    );
+    assert_eq!(
+        c.lines().skip(1).collect::<Vec<_>>(),
+        ["tall_dense-00,tall_dense", "young_narrow-00,young_narrow"],
+        "{c}"
+    );
+    // 3 seeds × 2 pairs × 2 starts × 2 strategies = 24 loops of 20 target queries each; a warm
+    // loop starts from the source's 30 train labels, a cold one from 4 target labels.
+    let c = one(&sql_csv(
+        &run,
+        "WITH loops AS (SELECT rep, source, target, start, strategy, min(labelled) AS l0, \
+            max(queries) AS q FROM al_curves WHERE protocol = 'C' \
+            GROUP BY rep, source, target, start, strategy) \
+         SELECT count(*), \
+           sum(CASE WHEN start = 'warm' AND l0 = 30 AND q = 20 THEN 1 ELSE 0 END), \
+           sum(CASE WHEN start = 'cold' AND l0 = 4 AND q = 20 THEN 1 ELSE 0 END), \
+           count(DISTINCT source || '>' || target) FROM loops",
+    ));
+    assert_eq!(c, ["24", "12", "12", "2"], "loops");
+    // Every query of a loop is a target candidate: its session is of the target configuration.
+    let c = one(&sql_csv(
+        &run,
+        "SELECT count(*), sum(CASE WHEN s.config = q.target THEN 1 ELSE 0 END) \
+         FROM al_queries q JOIN labels l ON q.candidate_id = l.candidate_id \
+         JOIN frames_sessions s ON l.session = s.session WHERE q.protocol = 'C'",
+    ));
+    assert_eq!(c[0], c[1], "queries on the target only: {c:?}");
+    assert_eq!(c[0], "480");
+    // The summary: a cell per (pair, start, strategy, budget), with the reference and the target
+    // labels to reach it (cold starts count their 4 initial labels).
+    let c = one(&sql_csv(
+        &run,
+        "SELECT count(*), min(n_seeds), \
+           sum(CASE WHEN reference_heldout_accuracy_mean BETWEEN 0 AND 1 THEN 1 ELSE 0 END), \
+           sum(CASE WHEN labels_to_reference_mean >= CASE WHEN start = 'cold' THEN 4 ELSE 0 END \
+                    AND labels_to_reference_mean <= budget + 4 THEN 1 ELSE 0 END), \
+           sum(CASE WHEN strategy = 'entropy' AND wilcoxon_p IS NOT NULL THEN 1 ELSE 0 END) \
+         FROM al_summary WHERE protocol = 'C'",
+    ));
+    assert_eq!(c, ["16", "3", "16", "16", "8"], "summary");
+    // The claims table tests the adaptation claim: warm against cold for both strategies,
+    // entropy against random for both starts.
+    let c = one(&sql_csv(
+        &run,
+        "SELECT count(*), min(n_seeds), count(holm_p) FROM al_claims WHERE claim = 'adaptation'",
+    ));
+    assert_eq!(&c[..2], ["4", "3"], "claims {c:?}");
+}

@@ -157,6 +157,7 @@ fn index_inner(
     let buf: &[u8] = &map;
     let file = path.to_path_buf();
     let mut session_name: Option<String> = None;
+    let mut config: Option<String> = None;
     // The first `session` metadata record that names no session (a damaged `name` key, say).
     let mut nameless: Option<u64> = None;
     let mut rgb: Vec<(String, MsgMeta)> = Vec::new();
@@ -182,6 +183,9 @@ fn index_inner(
                 offset,
             } => {
                 if name == "session" {
+                    if let Some(c) = entries.get("config").filter(|c| !c.is_empty()) {
+                        config = Some(c.clone());
+                    }
                     match entries.get("name").filter(|n| !n.is_empty()) {
                         Some(n) => session_name = Some(n.clone()),
                         None => {
@@ -473,6 +477,7 @@ fn index_inner(
     let depth_tf = pick_depth_transform(&transforms);
     let session = session_name.unwrap_or(stem);
     Ok(SessionIndex {
+        config,
         session,
         file_bytes: buf.len() as u64,
         file,

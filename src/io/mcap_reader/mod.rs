@@ -212,6 +212,9 @@ pub struct SessionIndex {
     /// Session name (metadata record `session`/`name`, else the file stem; when a damaged
     /// metadata record may have named it, the fallback is a place in the report's damage).
     pub session: String,
+    /// The orchard configuration it was recorded in (metadata record `session`/`config`), when
+    /// the file says.
+    pub config: Option<String>,
     /// The file.
     pub file: PathBuf,
     /// File size.

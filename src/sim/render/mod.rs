@@ -267,7 +267,12 @@ mod tests {
 
     /// The scene the renderer's tests draw (seed 42, a 12 m row).
     pub(super) fn scene(session: u32) -> Scene {
-        session_scene(42, session, 12.0)
+        session_scene(
+            42,
+            session,
+            12.0,
+            &crate::sim::config::OrchardConfig::standard(),
+        )
     }
 
     #[test]
@@ -302,7 +307,7 @@ mod tests {
             assert!(fr.apples.is_empty());
             assert_eq!(fr.depth_mm.len(), 512 * 424);
         }
-        let mut s = session_scene(0, 0, 3.0);
+        let mut s = session_scene(0, 0, 3.0, &crate::sim::config::OrchardConfig::standard());
         s.station_step_m = f64::NAN;
         s.wobble_m = f64::INFINITY;
         let _ = render_frame(&s, 5);

@@ -5,9 +5,11 @@ use super::draw::{
     Draw, K_APPLE_ID, K_FIELD, K_GROUND, K_POST, K_ROW, K_SESSION, K_TREE, hash_words,
     unit_from_hash,
 };
+use crate::sim::config::OrchardConfig;
+
 use super::{
-    Apple, Cylinder, CylinderKind, DEFAULT_STATION_STEP_M, GROUND_TEX, Leaf, Light,
-    MAX_ROW_LENGTH_M, Scene, V3, add, cross, norm, normalize, scale, srgb, sub,
+    Apple, Cylinder, CylinderKind, GROUND_TEX, Leaf, Light, MAX_ROW_LENGTH_M, Scene, V3, add,
+    cross, norm, normalize, scale, srgb, sub,
 };
 
 fn lerp3(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
@@ -445,9 +447,14 @@ impl Builder<'_> {
     }
 }
 
-/// Builds session `session`'s scene: a row `row_length_m` long (clamped to 1 m … [`MAX_ROW_LENGTH_M`]) starting at
-/// x = 0, planted from 2.5 m before its start to 2.5 m after its end, and the next row behind.
-pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
+/// Builds session `session`'s scene of orchard configuration `config`: a row `row_length_m` long
+/// (clamped to 1 m … [`MAX_ROW_LENGTH_M`]) starting at x = 0, planted from 2.5 m before its start
+/// to 2.5 m after its end, and the next row behind. The session draws each of `config`'s
+/// quantities from its range; `seed` is used as given (see
+/// [`OrchardConfig::scene_seed`](crate::sim::config::OrchardConfig::scene_seed)).
+pub fn session_scene(seed: u64, session: u32, row_length_m: f64, config: &OrchardConfig) -> Scene {
+    let c = config;
+    let range = |d: &mut Draw, r: [f64; 2]| d.range(r[0], r[1]);
     let row_length_m = if row_length_m.is_finite() {
         row_length_m.clamp(1.0, MAX_ROW_LENGTH_M)
     } else {
@@ -467,26 +474,27 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         ambient: 0.3 + 0.35 * (1.0 - strength),
         exposure_ev: d.range(-0.3, 0.3),
     };
-    let wall_z = d.range(1.19, 1.31);
+    let wall_z = range(&mut d, c.wall_distance_m);
     // Rows 3.5–4.35 m apart: the next row's wall lies beyond the Kinect's 4.5 m depth range (its
     // apples are seen in colour, without depth).
-    let next_z = d.range(4.7, 5.2);
+    let next_z = range(&mut d, c.next_row_distance_m);
     let ground_y = d.range(1.0, 1.2);
     let front = RowSpec {
         row: 0,
         z0: wall_z,
-        undulation_amp: d.range(0.0, 0.06),
+        undulation_amp: range(&mut d, c.wall_undulation_m),
         undulation_len: d.range(6.0, 15.0),
         undulation_phase: d.range(0.0, std::f64::consts::TAU),
         drift_amp: 0.0,
         drift_len: 1.0,
         drift_phase: 0.0,
-        lean: d.range(-0.06, 0.06),
-        spacing: d.range(0.8, 1.0),
-        top_y: d.range(-1.25, -1.0),
+        lean: range(&mut d, c.wall_lean),
+        spacing: range(&mut d, c.tree_spacing_m),
+        // y points down: the canopy's top lies `canopy_top_m` above the camera.
+        top_y: d.range(-c.canopy_top_m[1], -c.canopy_top_m[0]),
         leaf_scale: 1.0,
-        leaf_density: d.range(1.0, 1.3),
-        apples_per_tree: d.range(12.0, 18.0),
+        leaf_density: range(&mut d, c.leaf_density),
+        apples_per_tree: range(&mut d, c.apples_per_tree),
         next_row: false,
     };
     let next = RowSpec {
@@ -506,11 +514,11 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         apples_per_tree: d.range(14.0, 20.0),
         next_row: true,
     };
-    let red_share = d.range(0.35, 0.95);
+    let red_share = range(&mut d, c.red_share);
     // The platform's distance to the wall drifts along the row (simulator v5).
     let mut front = front;
-    front.drift_amp = d.range(0.14, 0.24);
-    front.drift_len = d.range(4.0, 8.0);
+    front.drift_amp = range(&mut d, c.wall_drift_m);
+    front.drift_len = range(&mut d, c.wall_drift_period_m);
     front.drift_phase = d.range(0.0, std::f64::consts::TAU);
     let mut b = Builder {
         seed,
@@ -578,7 +586,7 @@ pub fn session_scene(seed: u64, session: u32, row_length_m: f64) -> Scene {
         seed,
         session,
         row_length_m,
-        station_step_m: DEFAULT_STATION_STEP_M,
+        station_step_m: c.station_step_m,
         wobble_m: 0.01,
         wall_z_m: wall_z,
         wall_drift_m: front.drift_amp,
@@ -599,8 +607,8 @@ mod tests {
 
     #[test]
     fn scene_is_deterministic_and_in_spec() {
-        let a = session_scene(7, 3, 12.0);
-        let b = session_scene(7, 3, 12.0);
+        let a = session_scene(7, 3, 12.0, &OrchardConfig::standard());
+        let b = session_scene(7, 3, 12.0, &OrchardConfig::standard());
         assert_eq!(a.leaves, b.leaves);
         assert_eq!(a.apples, b.apples);
         assert_eq!(a.cylinders, b.cylinders);
@@ -621,14 +629,53 @@ mod tests {
         ids.sort_unstable();
         ids.dedup();
         assert_eq!(ids.len(), a.apples.len());
-        let c = session_scene(7, 4, 12.0);
+        let c = session_scene(7, 4, 12.0, &OrchardConfig::standard());
         assert_ne!(a.wall_z_m, c.wall_z_m);
+    }
+
+    #[test]
+    fn configurations_plant_the_rows_they_describe() {
+        let scene = |name: &str, session: u32| {
+            let c = OrchardConfig::named(name).unwrap();
+            session_scene(c.scene_seed(7), session, 12.0, &c)
+        };
+        let front = |s: &Scene| -> Vec<Apple> {
+            s.apples.iter().filter(|a| !a.next_row).copied().collect()
+        };
+        let top = |s: &Scene| {
+            front(s)
+                .iter()
+                .map(|a| -a.centre[1])
+                .fold(f64::MIN, f64::max)
+        };
+        for session in 0..3 {
+            let (young, tall) = (scene("young_narrow", session), scene("tall_dense", session));
+            let standard = scene("standard", session);
+            // Canopy tops: young 0.6–0.8 m above the camera, tall 1.45–1.7 m.
+            assert!(
+                top(&young) < 0.8 && top(&tall) > 1.0,
+                "{} {}",
+                top(&young),
+                top(&tall)
+            );
+            let (nt, ny) = (front(&tall).len(), front(&young).len());
+            assert!(2 * nt > 3 * ny, "apples: tall {nt}, young {ny}");
+            let leaves = |s: &Scene| s.leaves.iter().filter(|l| !l.next_row).count();
+            assert!(leaves(&tall) > leaves(&standard) && leaves(&standard) > leaves(&young));
+            let varying = scene("varying_distance", session);
+            assert!((0.30..=0.42).contains(&varying.wall_drift_m));
+            assert!((1.15..=1.40).contains(&varying.wall_z_m));
+        }
+        assert_eq!(
+            scene("standard", 1).apples,
+            session_scene(7, 1, 12.0, &OrchardConfig::standard()).apples
+        );
     }
 
     #[test]
     fn odd_arguments_do_not_panic() {
         for len in [f64::NAN, -5.0, 0.0, f64::INFINITY, 1e12] {
-            let s = session_scene(u64::MAX, u32::MAX, len);
+            let s = session_scene(u64::MAX, u32::MAX, len, &OrchardConfig::standard());
             assert!(s.row_length_m >= 1.0);
             let _ = s.camera_position(u32::MAX);
             let _ = s.frames_on_row();

@@ -43,6 +43,19 @@ pub(super) fn curves_fields() -> Vec<Field> {
         f("fit_ms", DataType::Float64),
         f("score_ms", DataType::Float64),
     ]
+    .into_iter()
+    .chain(pair_fields())
+    .collect()
+}
+
+/// Protocol C's three columns (source, target, start; null for A and B), in the order every
+/// table of the experiment appends them.
+pub(super) fn pair_fields() -> [Field; 3] {
+    [
+        Field::new("source", DataType::Utf8, true),
+        Field::new("target", DataType::Utf8, true),
+        Field::new("start", DataType::Utf8, true),
+    ]
 }
 
 pub(super) fn queries_fields() -> Vec<Field> {
@@ -59,6 +72,9 @@ pub(super) fn queries_fields() -> Vec<Field> {
         f("p_reachable", DataType::Float64),
         f("reachable", DataType::Boolean),
     ]
+    .into_iter()
+    .chain(pair_fields())
+    .collect()
 }
 
 pub(super) fn summary_fields() -> Vec<Field> {
@@ -93,6 +109,15 @@ pub(super) fn summary_fields() -> Vec<Field> {
         o("fit_ms_mean".into()),
         o("score_ms_mean".into()),
     ]);
+    v.extend(pair_fields());
+    v.extend([
+        o("reference_heldout_accuracy_mean".into()),
+        Field::new("labels_to_reference_median", DataType::UInt32, true),
+        o("labels_to_reference_mean".into()),
+        o("labels_to_reference_ci_lo".into()),
+        o("labels_to_reference_ci_hi".into()),
+        o("reference_reached_frac".into()),
+    ]);
     v
 }
 
@@ -123,7 +148,9 @@ impl ActiveLearningConfig {
         let batch_of = |d: &Done| match d.task.protocol {
             ProtocolName::A => self.protocol_a.batch,
             ProtocolName::B => self.protocol_b.batch,
+            ProtocolName::C => self.protocol_c.batch,
         };
+        let pair = self.pair_columns(&rows, |(d, _)| &d.task);
         let h = |f: fn(&Metrics) -> f64| f64_opt(&rows, move |(_, p)| p.heldout.as_ref().map(f));
         vec![
             strs(&rows, |(d, _)| d.task.protocol.as_str()),
@@ -150,6 +177,24 @@ impl ActiveLearningConfig {
             h(|m| m.auc),
             f64s(&rows, |(_, p)| p.fit_s * 1e3),
             f64s(&rows, |(_, p)| p.score_s * 1e3),
+        ]
+        .into_iter()
+        .chain(pair)
+        .collect()
+    }
+
+    /// Protocol C's columns (source, target, start) of `rows`, each of whose loop `task` gives.
+    pub(super) fn pair_columns<R>(&self, rows: &[R], task: impl Fn(&R) -> &Task) -> [ArrayRef; 3] {
+        let pairs = self.protocol_c.pair_list();
+        let of = |r: &R| {
+            task(r)
+                .pair
+                .and_then(|(p, start)| pairs.get(p as usize).map(|st| (st, start)))
+        };
+        [
+            str_opt(rows, |r| of(r).map(|((s, _), _)| s.clone())),
+            str_opt(rows, |r| of(r).map(|((_, t), _)| t.clone())),
+            str_opt(rows, |r| of(r).map(|(_, start)| start.as_str().to_string())),
         ]
     }
 
@@ -188,7 +233,37 @@ impl ActiveLearningConfig {
                 }
             }
         }
-        crate::stages::claims::table(&cells, &self.strategies)
+        // Protocol C at its smallest budget: per (strategy, start, seed) the mean over the pairs.
+        let mut adaptation = crate::stages::claims::Adaptation {
+            budget: self.protocol_c.budgets.iter().copied().min().unwrap_or(0) as usize,
+            ..Default::default()
+        };
+        let mut sums: BTreeMap<(StrategyName, &'static str, usize), (f64, usize)> =
+            BTreeMap::new();
+        for d in done.iter().filter(|d| d.task.protocol == ProtocolName::C) {
+            let Some((_, start)) = d.task.pair else {
+                continue;
+            };
+            let at = d
+                .curve
+                .iter()
+                .rfind(|p| p.queries <= adaptation.budget && p.heldout.is_some());
+            if let Some(m) = at.and_then(|p| p.heldout) {
+                let e = sums
+                    .entry((d.task.strategy, start.as_str(), d.task.rep))
+                    .or_default();
+                e.0 += m.accuracy;
+                e.1 += 1;
+            }
+        }
+        for ((s, start, rep), (sum, n)) in sums {
+            adaptation
+                .cells
+                .entry((s, start))
+                .or_default()
+                .insert(rep, sum / n as f64);
+        }
+        crate::stages::claims::table(&cells, &self.strategies, &adaptation)
     }
 
     pub(super) fn queries(&self, done: &[Done], data: &Candidates) -> Vec<ArrayRef> {
@@ -210,6 +285,9 @@ impl ActiveLearningConfig {
             f64s(&rows, |(_, a)| a.p1),
             bools(&rows, |(_, a)| a.label == 1),
         ]
+        .into_iter()
+        .chain(self.pair_columns(&rows, |(d, _)| &d.task))
+        .collect()
     }
 
     pub(super) fn splits(&self, splits: &[Split], data: &Candidates) -> Vec<ArrayRef> {

@@ -27,12 +27,15 @@ use rayon::prelude::*;
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
+mod adaptation;
 mod columns;
 mod summary;
 
+pub use adaptation::{ProtocolC, StartName};
+
 use columns::{curves_fields, decl, queries_fields, splits_fields, summary_fields};
 
-use crate::table::cols::{bools, f64_opt, f64s, strs, u32_opt, u32s, u64s};
+use crate::table::cols::{bools, f64_opt, f64s, str_opt, strs, u32_opt, u32s, u64s};
 use super::learn_input::{Candidates, LearnSetup, check_inputs, remote_loops};
 use super::{LoopData, RemoteLoops};
 use super::{InputTable, SchemaProblem, TableDecl};
@@ -105,6 +108,8 @@ pub enum ProtocolName {
     A,
     /// The paper's implementation setting.
     B,
+    /// Adaptation to a new orchard configuration ([`adaptation`]).
+    C,
 }
 
 impl ProtocolName {
@@ -112,6 +117,7 @@ impl ProtocolName {
         match self {
             ProtocolName::A => "A",
             ProtocolName::B => "B",
+            ProtocolName::C => "C",
         }
     }
 }
@@ -187,6 +193,8 @@ pub struct ActiveLearningConfig {
     pub protocol_a: ProtocolA,
     /// Protocol B.
     pub protocol_b: ProtocolB,
+    /// Protocol C (adaptation; needs a sessions table with a `config` column as an input).
+    pub protocol_c: ProtocolC,
     /// The test accuracy whose first crossing `labels_to_target` reports.
     #[schemars(range(min = 0.0, max = 1.0))]
     pub target_accuracy: f64,
@@ -206,6 +214,7 @@ impl Default for ActiveLearningConfig {
             ],
             protocol_a: ProtocolA::default(),
             protocol_b: ProtocolB::default(),
+            protocol_c: ProtocolC::default(),
             target_accuracy: 0.95,
         }
     }
@@ -258,6 +267,16 @@ struct Task {
     protocol: ProtocolName,
     strategy: StrategyName,
     init: usize,
+    /// Protocol C: the (source, target) pair's place in [`ProtocolC::pair_list`], and the start.
+    #[serde(default)]
+    pair: Option<(u16, StartName)>,
+}
+
+/// Every repetition's splits: of all candidates (protocols A and B), and of each configuration's
+/// candidates (protocol C), by (repetition, configuration).
+struct Splits {
+    all: Vec<Split>,
+    of_config: BTreeMap<(usize, String), Split>,
 }
 
 /// One loop's result.
@@ -341,6 +360,9 @@ impl ActiveLearningConfig {
                 );
             }
         }
+        if self.protocols.contains(&ProtocolName::C) {
+            self.protocol_c.check(train).or_else(|m| bad("protocol_c", m))?;
+        }
         if self.strategies.len() > 1 && !self.strategies.contains(&StrategyName::Random) {
             return bad(
                 "strategies",
@@ -402,7 +424,199 @@ impl ActiveLearningConfig {
                     heldout_at: (0..=budget).step_by(batch).collect(),
                 }
             }
+            ProtocolName::C => {
+                let c = &self.protocol_c;
+                let budget = c.budgets.iter().copied().max().unwrap_or(0) as usize;
+                let every = c.heldout_every.max(1) as usize;
+                let mut at: Vec<usize> = (0..=budget).step_by(every).collect();
+                at.extend(c.budgets.iter().map(|&b| b as usize));
+                Spec {
+                    query,
+                    batch: c.batch.max(1) as usize,
+                    budget,
+                    forest,
+                    seed,
+                    heldout_at: at,
+                }
+            }
         }
+    }
+
+    /// Repetition `rep`'s split of configuration `name`'s candidates (rows of the whole table),
+    /// drawn as protocol A draws the whole table's.
+    fn config_split(
+        &self,
+        y: &[u32],
+        config: &[u32],
+        configs: &[String],
+        name: &str,
+        rep: usize,
+    ) -> Result<Split, String> {
+        let rows = super::learn_input::rows_of(config, configs, name);
+        if rows.is_empty() {
+            return Err(format!(
+                "protocol C: no candidate comes from a session of configuration `{name}` (the \
+                 sessions table has {}); record it, or change `protocol_c`",
+                if configs.is_empty() {
+                    "no configuration".to_string()
+                } else {
+                    configs.join(", ")
+                }
+            ));
+        }
+        let truth: Vec<u32> = rows.iter().map(|&i| y[i]).collect();
+        let cfg = SplitConfig {
+            pool: Some(0),
+            ..self.split_config()
+        };
+        let sp = protocol::draw(&truth, &cfg, self.setup.seed + rep as u64)
+            .map_err(|e| format!("protocol C, configuration `{name}`: {e}"))?;
+        let map = |v: Vec<usize>| v.into_iter().map(|i| rows[i]).collect::<Vec<_>>();
+        Ok(Split {
+            train: map(sp.train),
+            test: map(sp.test),
+            heldout: map(sp.heldout),
+            rest: Vec::new(),
+        })
+    }
+
+    /// The splits `tasks` need: of the whole table for protocols A and B, of each configuration
+    /// a protocol C pair names.
+    fn draw_splits(
+        &self,
+        y: &[u32],
+        config: &[u32],
+        configs: &[String],
+        tasks: &[Task],
+    ) -> Result<Splits, String> {
+        let reps = self.setup.repetitions as usize;
+        let all = if tasks.iter().any(|t| t.protocol != ProtocolName::C) {
+            let mut v = Vec::with_capacity(reps);
+            for r in 0..reps {
+                v.push(self.split(y, r)?);
+            }
+            v
+        } else {
+            Vec::new()
+        };
+        let pairs = self.protocol_c.pair_list();
+        let mut of_config = BTreeMap::new();
+        for t in tasks {
+            if let Some((p, _)) = t.pair {
+                let (src, dst) = &pairs[p as usize];
+                for name in [src, dst] {
+                    if !of_config.contains_key(&(t.rep, name.clone())) {
+                        let sp = self.config_split(y, config, configs, name, t.rep)?;
+                        of_config.insert((t.rep, name.clone()), sp);
+                    }
+                }
+            }
+        }
+        Ok(Splits { all, of_config })
+    }
+
+    /// What loop `t` starts from, queries and is measured on.
+    fn task_sets<'a>(&self, t: &Task, sp: &'a Splits) -> Result<Sets<'a>, String> {
+        let missing = || format!("no split drawn for loop {t:?}");
+        match t.protocol {
+            ProtocolName::A | ProtocolName::B => {
+                let s = sp.all.get(t.rep).ok_or_else(missing)?;
+                Ok(if t.protocol == ProtocolName::A {
+                    Sets {
+                        initial: &s.train[..t.init],
+                        pool: &s.train[t.init..],
+                        test: &s.test,
+                        heldout: &s.heldout,
+                    }
+                } else {
+                    Sets {
+                        initial: &s.train,
+                        pool: &s.rest,
+                        test: &s.test,
+                        heldout: &s.heldout,
+                    }
+                })
+            }
+            ProtocolName::C => {
+                let (p, start) = t.pair.ok_or_else(missing)?;
+                let pairs = self.protocol_c.pair_list();
+                let (src, dst) = pairs.get(p as usize).ok_or_else(missing)?;
+                let get = |n: &String| sp.of_config.get(&(t.rep, n.clone())).ok_or_else(missing);
+                let (s, d) = (get(src)?, get(dst)?);
+                Ok(match start {
+                    StartName::Warm => Sets {
+                        initial: &s.train,
+                        pool: &d.train,
+                        test: &d.test,
+                        heldout: &d.heldout,
+                    },
+                    StartName::Cold => Sets {
+                        initial: &d.train[..t.init],
+                        pool: &d.train[t.init..],
+                        test: &d.test,
+                        heldout: &d.heldout,
+                    },
+                })
+            }
+        }
+    }
+
+    /// Protocol C's references: per (repetition, target), the held-out accuracy of a forest fit
+    /// on all of the target's train rows.
+    fn references(
+        &self,
+        data: &Candidates,
+        sp: &Splits,
+    ) -> Result<BTreeMap<(usize, String), f64>, String> {
+        let targets: Vec<String> = {
+            let mut v: Vec<String> = self
+                .protocol_c
+                .pair_list()
+                .into_iter()
+                .map(|(_, t)| t)
+                .collect();
+            v.sort();
+            v.dedup();
+            v
+        };
+        let keys: Vec<(usize, String)> = sp
+            .of_config
+            .keys()
+            .filter(|(_, n)| targets.contains(n))
+            .cloned()
+            .collect();
+        let accs: Vec<f64> = keys
+            .par_iter()
+            .map(|k| {
+                let s = &sp.of_config[k];
+                let sets = Sets {
+                    initial: &s.train,
+                    pool: &[],
+                    test: &s.test,
+                    heldout: &s.heldout,
+                };
+                let spec = Spec {
+                    query: Query::Single(crate::learn::strategy::Strategy::Random),
+                    batch: 1,
+                    budget: 0,
+                    forest: ForestConfig {
+                        n_trees: self.setup.trees as usize,
+                        ..ForestConfig::default()
+                    },
+                    seed: self.setup.seed + k.0 as u64,
+                    heldout_at: vec![0],
+                };
+                let mut oracle = Oracle::new(&data.y);
+                let out = pool::run(&data.x, data.d, &mut oracle, sets, &spec)
+                    .map_err(|e| e.to_string())?;
+                out.curve
+                    .first()
+                    .and_then(|p| p.heldout)
+                    .map(|m| m.accuracy)
+                    .ok_or_else(|| "the reference forest was not evaluated".to_string())
+            })
+            .collect::<Result<_, String>>()?;
+        Ok(keys.into_iter().zip(accs).collect())
     }
 
     /// Repetition `rep`'s split of the labelled rows.
@@ -411,29 +625,16 @@ impl ActiveLearningConfig {
             .map_err(|e| e.to_string())
     }
 
-    /// Run loop `t` on the rows `x` (`d` features each) with labels `y`, split as `s`.
+    /// Run loop `t` on the rows `x` (`d` features each) with labels `y`, on the sets of `sp`.
     fn run_task(
         &self,
         x: &[f64],
         d: usize,
         y: &[u32],
-        s: &Split,
+        sp: &Splits,
         t: &Task,
     ) -> Result<Done, String> {
-        let sets = match t.protocol {
-            ProtocolName::A => Sets {
-                initial: &s.train[..t.init],
-                pool: &s.train[t.init..],
-                test: &s.test,
-                heldout: &s.heldout,
-            },
-            ProtocolName::B => Sets {
-                initial: &s.train,
-                pool: &s.rest,
-                test: &s.test,
-                heldout: &s.heldout,
-            },
-        };
+        let sets = self.task_sets(t, sp)?;
         let spec = self.spec(t, self.setup.seed + t.rep as u64);
         let mut oracle = Oracle::new(y);
         let out = pool::run(x, d, &mut oracle, sets, &spec).map_err(|e| e.to_string())?;
@@ -462,6 +663,7 @@ impl ActiveLearningConfig {
                                     protocol,
                                     strategy,
                                     init: k as usize,
+                                    pair: None,
                                 });
                             }
                         }
@@ -470,7 +672,27 @@ impl ActiveLearningConfig {
                             protocol,
                             strategy,
                             init: self.train_size(),
+                            pair: None,
                         }),
+                        ProtocolName::C => {
+                            let pairs = self.protocol_c.pair_list().len();
+                            for p in 0..pairs {
+                                for &start in &self.protocol_c.starts {
+                                    v.push(Task {
+                                        rep,
+                                        protocol,
+                                        strategy,
+                                        init: match start {
+                                            StartName::Warm => self.train_size(),
+                                            StartName::Cold => {
+                                                self.protocol_c.cold_initial as usize
+                                            }
+                                        },
+                                        pair: Some((p as u16, start)),
+                                    });
+                                }
+                            }
+                        }
                     }
                 }
             }
@@ -490,9 +712,9 @@ impl ActiveLearningConfig {
         on_loop_done: &(dyn Fn() + Sync),
         remote: Option<&dyn RemoteLoops>,
     ) -> Result<Vec<RecordBatch>, String> {
-        let splits: Vec<Split> = (0..self.setup.repetitions as usize)
-            .map(|r| self.split(&data.y, r))
-            .collect::<Result<_, _>>()?;
+        let tasks = self.tasks();
+        let sp = self.draw_splits(&data.y, &data.config, &data.configs, &tasks)?;
+        let splits = &sp.all;
         if self.protocols.contains(&ProtocolName::B) {
             let need = (self.protocol_b.batch * self.protocol_b.rounds) as usize;
             if let Some(s) = splits.iter().find(|s| s.rest.len() < need) {
@@ -503,12 +725,12 @@ impl ActiveLearningConfig {
                 ));
             }
         }
-        let tasks = self.tasks();
+        let references = self.references(data, &sp)?;
         let done: Vec<Done> = match remote {
             None => tasks
                 .par_iter()
                 .map(|t| {
-                    let d = self.run_task(&data.x, data.d, &data.y, &splits[t.rep], t)?;
+                    let d = self.run_task(&data.x, data.d, &data.y, &sp, t)?;
                     on_loop_done();
                     Ok(d)
                 })
@@ -530,15 +752,15 @@ impl ActiveLearningConfig {
         let batch = |schema: &SchemaRef, cols: Vec<ArrayRef>| {
             RecordBatch::try_new(schema.clone(), cols).map_err(|e| e.to_string())
         };
-        let [c, q, s, sp, cl] = schemas else {
+        let [c, q, s, sp_schema, cl] = schemas else {
             return Err("active_learning declares five tables".into());
         };
         Ok(vec![
             batch(c, self.curves(&done))?,
             batch(q, self.queries(&done, data))?,
-            batch(s, self.summary(&done))?,
-            batch(sp, self.splits(&splits, data))?,
-            batch(cl, self.claims(&done, &splits, data))?,
+            batch(s, self.summary(&done, &references))?,
+            batch(sp_schema, self.splits(splits, data))?,
+            batch(cl, self.claims(&done, splits, data))?,
         ])
     }
 
@@ -559,8 +781,17 @@ impl Kind for ActiveLearningConfig {
         id: &str,
         inputs: &[InputTable],
     ) -> Result<Vec<TableDecl>, SchemaProblem> {
-        check_inputs(inputs, &self.setup.features)?;
+        let names = check_inputs(inputs, &self.setup.features)?;
         self.check()?;
+        if self.protocols.contains(&ProtocolName::C) && names.sessions.is_none() {
+            return Err(SchemaProblem {
+                field: Some("inputs"),
+                message: "protocol C needs the sessions table of the frames' source (with its \
+                          `config` column) as a third input, e.g. `inputs: [features, labels, \
+                          frames_sessions]`"
+                    .into(),
+            });
+        }
         let n = table_names(id);
         Ok(vec![
             decl(n[0].clone(), curves_fields()),
@@ -599,8 +830,18 @@ impl TableStage for ActiveLearningConfig {
         let t = tasks.get(index).ok_or_else(|| {
             format!("the experiment has {} loops, not {}", tasks.len(), index + 1)
         })?;
-        let split = self.split(&data.y, t.rep)?;
-        let done = self.run_task(&data.x, data.d, &data.y, &split, t)?;
+        let sp = if t.protocol == ProtocolName::C {
+            self.draw_splits(&data.y, &data.config, &data.configs, std::slice::from_ref(t))?
+        } else {
+            // Only this loop's repetition is drawn; it sits at its place.
+            let mut all = vec![Split::default(); t.rep];
+            all.push(self.split(&data.y, t.rep)?);
+            Splits {
+                all,
+                of_config: BTreeMap::new(),
+            }
+        };
+        let done = self.run_task(&data.x, data.d, &data.y, &sp, t)?;
         let mut out = Vec::new();
         ciborium::into_writer(&done, &mut out).map_err(|e| e.to_string())?;
         Ok(out)

@@ -1,6 +1,7 @@
-//! `<id>_summary`: per cell (protocol, strategy, initial size, budget) the mean, spread and 95 %
-//! interval of every metric over the paired repetitions, labels to the target accuracy, and the
-//! paired tests against random with Holm's correction.
+//! `<id>_summary`: per cell (protocol, strategy, initial size, budget; for protocol C also the
+//! (source, target) pair and the start) the mean, spread and 95 % interval of every metric over
+//! the paired repetitions, labels to the target accuracy (protocol C: target labels to the
+//! reference), and the paired tests against random with Holm's correction.
 
 use super::*;
 
@@ -8,8 +9,15 @@ impl ActiveLearningConfig {
     /// The per-cell statistics. A cell is (protocol, strategy, initial size, budget); within it
     /// every repetition contributes the curve point at the budget (or its last point, if the pool
     /// ran dry first — `queries_mean` then falls short of the budget).
-    pub(super) fn summary(&self, done: &[Done]) -> Vec<ArrayRef> {
-        type Key = (ProtocolName, usize, usize, u8); // protocol, init, budget, strategy order
+    pub(super) fn summary(
+        &self,
+        done: &[Done],
+        references: &BTreeMap<(usize, String), f64>,
+    ) -> Vec<ArrayRef> {
+        // (protocol, pair and start, init, budget, strategy order)
+        type Cell = (ProtocolName, Option<(u16, StartName)>, usize, usize);
+        type Key = (Cell, u8);
+        let pairs = self.protocol_c.pair_list();
         let mut cells: BTreeMap<Key, (StrategyName, Vec<(usize, CellValues)>)> = BTreeMap::new();
         for d in done {
             let t = &d.task;
@@ -23,16 +31,37 @@ impl ActiveLearningConfig {
                 ProtocolName::B => {
                     vec![self.protocol_b.batch as usize * self.protocol_b.rounds as usize]
                 }
+                ProtocolName::C => self
+                    .protocol_c
+                    .budgets
+                    .iter()
+                    .map(|&b| b as usize)
+                    .collect(),
             };
+            // Protocol C: the reference to reach, and the labels the start did not take on the
+            // target (a warm start's source train set).
+            let reference = t.pair.and_then(|(p, start)| {
+                let target = &pairs.get(p as usize)?.1;
+                let acc = references.get(&(t.rep, target.clone()))?;
+                let offset = match start {
+                    StartName::Warm => t.init,
+                    StartName::Cold => 0,
+                };
+                Some(Reference {
+                    accuracy: *acc,
+                    threshold: acc - self.protocol_c.within_points / 100.0,
+                    offset,
+                })
+            });
             let order = self
                 .strategies
                 .iter()
                 .position(|s| *s == t.strategy)
                 .unwrap_or(0) as u8;
             for b in budgets {
-                let v = CellValues::of(&d.curve, b, self.target_accuracy);
+                let v = CellValues::of(&d.curve, b, self.target_accuracy, reference);
                 cells
-                    .entry((t.protocol, t.init, b, order))
+                    .entry(((t.protocol, t.pair, t.init, b), order))
                     .or_insert_with(|| (t.strategy, Vec::new()))
                     .1
                     .push((t.rep, v));
@@ -67,16 +96,16 @@ impl ActiveLearningConfig {
                 }
             })
             .collect();
-        let random: BTreeMap<(ProtocolName, usize, usize), Vec<(usize, CellValues)>> = rows
+        let random: BTreeMap<Cell, Vec<(usize, CellValues)>> = rows
             .iter()
             .filter(|r| r.strategy == StrategyName::Random)
-            .map(|r| ((r.key.0, r.key.1, r.key.2), r.vals.clone()))
+            .map(|r| (r.key.0, r.vals.clone()))
             .collect();
         for r in rows.iter_mut() {
             if r.strategy == StrategyName::Random {
                 continue;
             }
-            let Some(base) = random.get(&(r.key.0, r.key.1, r.key.2)) else {
+            let Some(base) = random.get(&r.key.0) else {
                 continue;
             };
             let paired = |f: fn(&CellValues) -> f64| {
@@ -100,7 +129,7 @@ impl ActiveLearningConfig {
         // Holm over each protocol's comparisons. Strategies whose every repetition gave exactly
         // the same value in a cell (for a binary label uncertainty, margin and entropy always
         // do) test one hypothesis, counted once; its adjusted p is copied to each of them.
-        for proto in [ProtocolName::A, ProtocolName::B] {
+        for proto in [ProtocolName::A, ProtocolName::B, ProtocolName::C] {
             for heldout in [false, true] {
                 let value = |r: &Row| -> Vec<u64> {
                     r.vals
@@ -117,7 +146,7 @@ impl ActiveLearningConfig {
                 };
                 let idx: Vec<usize> = (0..rows.len())
                     .filter(|&i| {
-                        rows[i].key.0 == proto
+                        rows[i].key.0.0 == proto
                             && if heldout { rows[i].p_h } else { rows[i].p }.is_some()
                     })
                     .collect();
@@ -126,9 +155,7 @@ impl ActiveLearningConfig {
                 let mut of: Vec<usize> = Vec::with_capacity(idx.len());
                 for &i in &idx {
                     let same = reps.iter().position(|&j| {
-                        rows[j].key.1 == rows[i].key.1
-                            && rows[j].key.2 == rows[i].key.2
-                            && value(&rows[j]) == value(&rows[i])
+                        rows[j].key.0 == rows[i].key.0 && value(&rows[j]) == value(&rows[i])
                     });
                     match same {
                         Some(k) => of.push(k),
@@ -153,10 +180,10 @@ impl ActiveLearningConfig {
             }
         }
         let mut cols: Vec<ArrayRef> = vec![
-            strs(&rows, |r| r.key.0.as_str()),
+            strs(&rows, |r| r.key.0.0.as_str()),
             strs(&rows, |r| r.strategy.query(&self.setup.committee).name()),
-            u32s(&rows, |r| r.key.1 as u32),
-            u32s(&rows, |r| r.key.2 as u32),
+            u32s(&rows, |r| r.key.0.2 as u32),
+            u32s(&rows, |r| r.key.0.3 as u32),
             u32s(&rows, |r| r.vals.len() as u32),
             f64_opt(&rows, |r| Some(mean(&r.vals, |v| v.queries))),
             f64_opt(&rows, |r| Some(mean(&r.vals, |v| v.oracle_calls))),
@@ -220,6 +247,54 @@ impl ActiveLearningConfig {
             f64_opt(&rows, |r| Some(mean(&r.vals, |v| v.fit_ms))),
             f64_opt(&rows, |r| Some(mean(&r.vals, |v| v.score_ms))),
         ]);
+        // Protocol C: the pair and start, the reference and the target labels to reach it.
+        let pair_of = |r: &Row| {
+            r.key
+                .0
+                .1
+                .and_then(|(p, start)| pairs.get(p as usize).map(|st| (st, start)))
+        };
+        cols.extend([
+            str_opt(&rows, |r| pair_of(r).map(|((s, _), _)| s.clone())),
+            str_opt(&rows, |r| pair_of(r).map(|((_, t), _)| t.clone())),
+            str_opt(&rows, |r| pair_of(r).map(|(_, st)| st.as_str().to_string())),
+        ]);
+        let reached = |r: &Row| -> Option<Vec<f64>> {
+            r.vals
+                .iter()
+                .map(|(_, v)| v.reference.map(|x| x.labels))
+                .collect()
+        };
+        let lab_sum: Vec<Option<stats::Summary>> = rows
+            .iter()
+            .map(|r| reached(r).map(|v| stats::summary(&v)))
+            .collect();
+        cols.extend([
+            f64_opt(&rows, |r| {
+                let v: Option<Vec<f64>> = r
+                    .vals
+                    .iter()
+                    .map(|(_, v)| v.reference.map(|x| x.accuracy))
+                    .collect();
+                v.map(|v| stats::summary(&v).mean)
+            }),
+            u32_opt(&rows, |r| {
+                let mut v = reached(r)?;
+                v.sort_by(f64::total_cmp);
+                v.get(v.len().checked_sub(1)? / 2).map(|x| *x as u32)
+            }),
+            f64_opt(&lab_sum, |s| s.map(|s| s.mean)),
+            f64_opt(&lab_sum, |s| s.map(|s| s.ci_lo)),
+            f64_opt(&lab_sum, |s| s.map(|s| s.ci_hi)),
+            f64_opt(&rows, |r| {
+                let v: Option<Vec<bool>> = r
+                    .vals
+                    .iter()
+                    .map(|(_, v)| v.reference.map(|x| x.reached))
+                    .collect();
+                v.map(|v| v.iter().filter(|x| **x).count() as f64 / v.len().max(1) as f64)
+            }),
+        ]);
         cols
     }
 }
@@ -245,10 +320,35 @@ struct CellValues {
     labels_to_target: Option<u32>,
     fit_ms: f64,
     score_ms: f64,
+    /// Protocol C: the reference and how many target labels reached it.
+    reference: Option<Reached>,
+}
+
+/// What a protocol C loop is measured against.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Reference {
+    /// The reference forest's held-out accuracy.
+    accuracy: f64,
+    /// The held-out accuracy that counts as reaching it.
+    threshold: f64,
+    /// Labels of the curve's `labelled` that are not target labels.
+    offset: usize,
+}
+
+/// A protocol C loop against its reference, within a budget.
+#[derive(Debug, Clone, Copy)]
+struct Reached {
+    /// The reference's held-out accuracy.
+    accuracy: f64,
+    /// Target labels at the first held-out point at or above the threshold; if none, the
+    /// target labels at the budget (the count is then a lower bound).
+    labels: f64,
+    /// Whether the threshold was reached within the budget.
+    reached: bool,
 }
 
 impl CellValues {
-    fn of(curve: &[Point], budget: usize, target: f64) -> Self {
+    fn of(curve: &[Point], budget: usize, target: f64, reference: Option<Reference>) -> Self {
         let upto: Vec<&Point> = curve.iter().filter(|p| p.queries <= budget).collect();
         let end = upto.last().copied().or(curve.first());
         let nan = f64::NAN;
@@ -268,6 +368,7 @@ impl CellValues {
                 labels_to_target: None,
                 fit_ms: nan,
                 score_ms: nan,
+                reference: None,
             };
         };
         let xs: Vec<f64> = upto.iter().map(|p| p.labelled as f64).collect();
@@ -300,6 +401,17 @@ impl CellValues {
                     .collect();
                 stats::summary(&asked).mean
             },
+            reference: reference.map(|r| {
+                let on_target = |p: &Point| p.labelled.saturating_sub(r.offset) as f64;
+                let hit = upto
+                    .iter()
+                    .find(|p| p.heldout.is_some_and(|m| m.accuracy >= r.threshold));
+                Reached {
+                    accuracy: r.accuracy,
+                    labels: on_target(hit.copied().unwrap_or(end)),
+                    reached: hit.is_some(),
+                }
+            }),
         }
     }
 }
