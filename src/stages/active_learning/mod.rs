@@ -505,9 +505,10 @@ impl ActiveLearningConfig {
             if let Some((p, _)) = t.pair {
                 let (src, dst) = &pairs[p as usize];
                 for name in [src, dst] {
-                    if !of_config.contains_key(&(t.rep, name.clone())) {
-                        let sp = self.config_split(y, config, configs, name, t.rep)?;
-                        of_config.insert((t.rep, name.clone()), sp);
+                    if let std::collections::btree_map::Entry::Vacant(e) =
+                        of_config.entry((t.rep, name.clone()))
+                    {
+                        e.insert(self.config_split(y, config, configs, name, t.rep)?);
                     }
                 }
             }
