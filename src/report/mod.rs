@@ -324,7 +324,9 @@ fn learning_curves(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, 
                 seeds with its 95 % band (Student t). Protocol A is the paper's Table 1 \
                 set-up (a labelled set split 80/20 into train and test, one query a round); \
                 protocol B starts from a large initial set and queries batches from the rest of \
-                the pool (the paper: 800 and 50)."
+                the pool (the paper: 800 and 50). Protocol C adapts to a new orchard \
+                configuration: one figure a (source, target) pair, against the labels asked on \
+                the target."
             .into(),
         items,
     })
@@ -596,10 +598,11 @@ fn adaptation_figures(data: &RunData<'_>, id: &str, out: &Path) -> Result<Vec<It
             .flat_map(|l| l.points.iter().map(|p| p.0))
             .fold(0.0, f64::max);
         if let Some(&r) = reference.get(target) {
+            let seeds = lines.iter().map(|l| l.seeds).max().unwrap_or(0);
             lines.push(curves::Series {
                 label: format!("reference: all of {target}'s train labels"),
                 points: vec![(0.0, r, r, r), (x_max, r, r, r)],
-                seeds: 0,
+                seeds,
             });
         }
         let stem = out.join(format!("{id}_C_{source}_to_{target}"));

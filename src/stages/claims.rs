@@ -160,7 +160,8 @@ fn adaptation_rows(a: &Adaptation, strategies: &[StrategyName]) -> Vec<Row> {
         compare(
             "A warm start from the source orchard's labels beats a cold start on the target",
             format!(
-                "held-out accuracy on the target, warm − cold start, {} ({b} target queries,                  mean over the pairs), points",
+                "held-out accuracy on the target, warm − cold start, {} ({b} target queries, \
+                 mean over the pairs), points",
                 s.as_str()
             ),
             (s, "warm"),
@@ -172,7 +173,8 @@ fn adaptation_rows(a: &Adaptation, strategies: &[StrategyName]) -> Vec<Row> {
             compare(
                 "Active learning beats random sampling when adapting to a new orchard",
                 format!(
-                    "held-out accuracy on the target, {} − random, {start} start ({b} target                      queries, mean over the pairs), points",
+                    "held-out accuracy on the target, {} − random, {start} start ({b} target \
+                     queries, mean over the pairs), points",
                     s.as_str()
                 ),
                 (s, start),
