@@ -355,6 +355,18 @@ fn check_item(
         .and_then(|v| serde_json::from_value(v).ok())
         .unwrap_or_default();
     let parsed = KindConfig::parse(&kind, Value::Object(fields));
+    // A source declares its tables from its own config alone: a problem there is its own.
+    if let Ok(config) = &parsed
+        && config.role() == Role::Source
+        && let Err(problem) = config.outputs(&id, &[])
+    {
+        let p = match problem.field {
+            Some(f) => format!("{pointer}/{f}"),
+            None => pointer.clone(),
+        };
+        diags.push(pos.value_pos(&p), key_path(&p), problem.message);
+        return None;
+    }
     match parsed {
         Ok(config) => Some(Item {
             section,
