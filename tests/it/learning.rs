@@ -430,4 +430,20 @@ fn protocol_c_adapts_between_orchard_configurations_and_tests_the_claim() {
         "SELECT count(*), min(n_seeds), count(holm_p) FROM al_claims WHERE claim = 'adaptation'",
     ));
     assert_eq!(&c[..2], ["4", "3"], "claims {c:?}");
+    // The shipped query lays the summary out: a row per pair, start and strategy.
+    let q = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("queries/adaptation.sql");
+    let out = cli(
+        d.path(),
+        &[
+            "sql",
+            "--run",
+            &run.display().to_string(),
+            "--format",
+            "csv",
+            "-f",
+            &q.display().to_string(),
+        ],
+    );
+    assert_eq!(out.code, 0, "{}", out.stderr);
+    assert_eq!(out.stdout.lines().count(), 1 + 8, "{}", out.stdout);
 }

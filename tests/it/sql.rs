@@ -81,7 +81,9 @@ fn shipped_queries_run_on_a_run() {
     assert!(out.stdout.contains("north,rgb,"), "{}", out.stdout);
     for f in std::fs::read_dir(q).unwrap().flatten() {
         // The experiments' queries need an experiment's tables: tests/it/learning.rs runs them.
-        if f.file_name() == "table1.sql" || f.file_name() == "claims.sql" {
+        if ["table1.sql", "claims.sql", "adaptation.sql"]
+            .contains(&f.file_name().to_str().unwrap_or(""))
+        {
             continue;
         }
         let out = cli(
