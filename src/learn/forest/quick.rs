@@ -1,29 +1,24 @@
-//! A frame's few rows scored QuickScorer's way (Lucchese et al., SIGIR 2015), all rows at
-//! once (the "V-QuickScorer" variant, Lucchese et al., SIGIR 2016): no walk down the trees, so
-//! no branch on the data at every node.
+//! A frame's few rows scored QuickScorer's way (Lucchese et al., SIGIR 2015): no walk down the
+//! trees, so no branch on the data at every node.
 //!
 //! A tree's leaves are numbered left to right (bit 0: its leftmost leaf). A row's test at a
 //! split is false when its value is not ≤ the threshold (NaN included), and then none of the
 //! split's left-subtree leaves can be the row's leaf. For every feature, the forest's splits on
-//! it are kept sorted by threshold, each with the bit mask of the leaves it removes. Every row
-//! starts with every leaf of every tree possible; for each feature, the splits whose thresholds
-//! lie below the batch's largest value (a prefix of the sorted list, found by a binary search)
-//! are applied to all rows together: each row's possible leaves of the split's tree keep the
-//! mask where the row's test is false and stay as they are where it is true. That inner step
-//! has no branch and works on [`LANES`] rows in one go, which the compiler turns into vector
-//! instructions. A row's leaf in a tree is then its leftmost leaf still possible. Each tree's
-//! state is one word a row (`u32` when every tree has at most 32 leaves, as the paper's filter
-//! model has, else `u64`), so the forest (trees of at most 64 leaves) is scored without walking
-//! it.
+//! it are kept sorted by threshold, each with its tree and the bit mask of the leaves it keeps
+//! (arrays apart, so the forest's splits of the paper's filter model fit in the L1 cache). A row
+//! starts with every leaf of every tree possible, and for each feature walks the sorted list
+//! from its start while the thresholds lie below its value, clearing the split's leaves in its
+//! tree's word. The row's leaf in a tree is then its leftmost leaf still possible. Each tree's
+//! state is one word (`u32` when every tree has at most 32 leaves, as the paper's filter model
+//! has, else `u64`), so the forest (trees of at most 64 leaves) is scored without walking it.
+//! Applying a split to all of a frame's rows at once (the vectorised variant, SIGIR 2016) was
+//! measured slower here: a batch walks each list up to its largest value, a row only to its own.
 //!
 //! The leaves are summed as the row walk (`walk.rs`) sums them, in tree order over the same
 //! blocks with the pure class-1 leaves as whole votes, so the probabilities are the same bits
 //! (tested).
 
 use super::{Forest, LEAF};
-
-/// Rows a step of the inner loop handles together (a batch is padded to a multiple).
-const LANES: usize = 8;
 
 /// A tree's possible leaves: one bit a leaf.
 trait Mask: Copy + std::ops::BitAndAssign {
@@ -162,60 +157,42 @@ impl Quick {
     }
 
     fn score<M: Mask>(&self, keeps: &[M], x: &[f64], d: usize, tree_block: usize) -> Vec<f64> {
-        let n = x.len() / d;
         let n_trees = self.leaf_starts.len();
-        let chunks = n.div_ceil(LANES);
-        // possible[tree * chunks + c][k]: tree's possible leaves for row c·LANES + k.
-        let mut possible = vec![[M::ALL; LANES]; n_trees * chunks];
-        // A padding row is −∞: every test true, nothing cleared.
-        let mut vals = vec![[f32::NEG_INFINITY; LANES]; chunks];
-        for f in 0..d {
-            // The forest compares f32 values, as it was fitted; NaN is ≤ nothing.
-            let (mut top, mut nan) = (f32::NEG_INFINITY, false);
-            for r in 0..n {
-                let v = x[r * d + f] as f32;
-                vals[r / LANES][r % LANES] = v;
-                nan |= v.is_nan();
-                top = top.max(v);
-            }
-            let (start, end) = (self.starts[f], self.starts[f + 1]);
-            // The splits some row's test is false at: the thresholds below the largest value
-            // (all of them when a value is NaN), a prefix of the sorted list.
-            let count = if nan {
-                end - start
-            } else {
-                self.thresholds[start..end].partition_point(|&t| top > t)
-            };
-            let range = start..start + count;
-            for ((&t, &tree), &keep) in self.thresholds[range.clone()]
-                .iter()
-                .zip(&self.trees[range.clone()])
-                .zip(&keeps[range])
-            {
-                let base = tree as usize * chunks;
-                for (p, v) in possible[base..base + chunks].iter_mut().zip(&vals) {
-                    for k in 0..LANES {
-                        p[k] &= if v[k] <= t { M::ALL } else { keep };
+        let scale = 1.0 / n_trees as f64;
+        let mut possible = vec![M::ALL; n_trees];
+        let mut out = Vec::with_capacity(x.len() / d * 2);
+        for row in x.chunks(d) {
+            possible.fill(M::ALL);
+            for (f, &v) in row.iter().enumerate() {
+                // The forest compares f32 values, as it was fitted; NaN is ≤ nothing.
+                let v = v as f32;
+                let v = if v.is_nan() { f32::INFINITY } else { v };
+                let (start, end) = (self.starts[f], self.starts[f + 1]);
+                // The false tests: the thresholds below v, a prefix of the sorted list, walked
+                // in order (one mispredicted branch a feature, where a binary search has
+                // several). +∞ (or NaN) is above every threshold: thresholds are finite.
+                for ((&t, &tree), &keep) in self.thresholds[start..end]
+                    .iter()
+                    .zip(&self.trees[start..end])
+                    .zip(&keeps[start..end])
+                {
+                    if v <= t {
+                        break;
                     }
+                    possible[tree as usize] &= keep;
                 }
             }
-        }
-        let scale = 1.0 / n_trees as f64;
-        let mut out = Vec::with_capacity(n * 2);
-        for r in 0..n {
-            let (c, k) = (r / LANES, r % LANES);
             let (mut acc, mut block, mut votes) = (0.0f64, 0.0f64, 0u32);
-            for t in 0..n_trees {
+            for (t, p) in possible.iter().enumerate() {
                 if t > 0 && t % tree_block == 0 {
                     acc += std::mem::take(&mut block);
                 }
-                let leaf = possible[t * chunks + c][k].lowest() as usize;
-                let v = self.values[self.leaf_starts[t] + leaf];
-                if v == 1.0 {
-                    votes += 1;
-                } else if v != 0.0 {
-                    block += v;
-                }
+                let v = self.values[self.leaf_starts[t] + p.lowest() as usize];
+                // Pure class-1 leaves are whole votes; the others add to the block (adding a
+                // pure class-0 leaf's +0 changes no bit), without a branch on the leaf.
+                let one = v == 1.0;
+                votes += u32::from(one);
+                block += if one { 0.0 } else { v };
             }
             let p1 = (acc + block + votes as f64) * scale;
             out.push(1.0 - p1);
@@ -239,8 +216,7 @@ mod tests {
     #[test]
     fn quickscorer_gives_the_row_walks_bits() {
         // Trees of at most 32 leaves (narrow masks) and of 33–64 (wide), with 100 and 7 trees
-        // (blocks of 25 and of 2), at batches that fill the lanes and that leave them part
-        // empty.
+        // (blocks of 25 and of 2), at several batch sizes.
         let mut widths = Vec::new();
         for (train, trees) in [(150, 100), (150, 7), (600, 100), (600, 7)] {
             let (x, y) = circle(train, 21);
