@@ -395,21 +395,25 @@ impl ActiveLearningConfig {
             ..ForestConfig::default()
         };
         let query = t.strategy.query(&self.setup.committee);
+        // Protocols A and C: one loop run to the largest budget, held out every few queries and
+        // at each budget.
+        let to_budgets = |budgets: &[u32], batch: u32, every: u32| {
+            let budget = budgets.iter().copied().max().unwrap_or(0) as usize;
+            let mut at: Vec<usize> = (0..=budget).step_by(every.max(1) as usize).collect();
+            at.extend(budgets.iter().map(|&b| b as usize));
+            Spec {
+                query,
+                batch: batch.max(1) as usize,
+                budget,
+                forest,
+                seed,
+                heldout_at: at,
+            }
+        };
         match t.protocol {
             ProtocolName::A => {
                 let a = &self.protocol_a;
-                let budget = a.budgets.iter().copied().max().unwrap_or(0) as usize;
-                let every = a.heldout_every.max(1) as usize;
-                let mut at: Vec<usize> = (0..=budget).step_by(every).collect();
-                at.extend(a.budgets.iter().map(|&b| b as usize));
-                Spec {
-                    query,
-                    batch: a.batch.max(1) as usize,
-                    budget,
-                    forest,
-                    seed,
-                    heldout_at: at,
-                }
+                to_budgets(&a.budgets, a.batch, a.heldout_every)
             }
             ProtocolName::B => {
                 let b = &self.protocol_b;
@@ -426,18 +430,7 @@ impl ActiveLearningConfig {
             }
             ProtocolName::C => {
                 let c = &self.protocol_c;
-                let budget = c.budgets.iter().copied().max().unwrap_or(0) as usize;
-                let every = c.heldout_every.max(1) as usize;
-                let mut at: Vec<usize> = (0..=budget).step_by(every).collect();
-                at.extend(c.budgets.iter().map(|&b| b as usize));
-                Spec {
-                    query,
-                    batch: c.batch.max(1) as usize,
-                    budget,
-                    forest,
-                    seed,
-                    heldout_at: at,
-                }
+                to_budgets(&c.budgets, c.batch, c.heldout_every)
             }
         }
     }
