@@ -307,13 +307,7 @@ fn learning_curves(data: &RunData<'_>, id: &str, out: &Path) -> Result<Section, 
     let mut items = curve_figures(&rows, id, out, Metric::Test).map_err(named)?;
     items.extend(curve_figures(&rows, id, out, Metric::Heldout).map_err(named)?);
     let has_c = rows.iter().any(|b| {
-        b.column_by_name("protocol")
-            .and_then(|a| {
-                datafusion::arrow::compute::cast(a, &datafusion::arrow::datatypes::DataType::Utf8)
-                    .ok()
-            })
-            .and_then(|a| a.as_any().downcast_ref::<StringArray>().cloned())
-            .is_some_and(|a| a.iter().any(|v| v == Some("C")))
+        crate::table::cols::text(b, "protocol").is_ok_and(|a| a.iter().any(|v| v == Some("C")))
     });
     if has_c {
         items.extend(adaptation_figures(data, id, out)?);
@@ -556,7 +550,7 @@ fn adaptation_figures(data: &RunData<'_>, id: &str, out: &Path) -> Result<Vec<It
     let named = |e: crate::table::cols::ColumnError| format!("`{}`: {e}", t.curves);
     let mut reference: BTreeMap<String, f64> = BTreeMap::new();
     for b in &refs {
-        let target = text_column(b, "target")?;
+        let target = crate::table::cols::text(b, "target")?;
         let r = col::<Float64Array>(b, "reference").map_err(named)?;
         for i in 0..b.num_rows() {
             if !target.is_null(i) && !r.is_null(i) {
@@ -566,7 +560,7 @@ fn adaptation_figures(data: &RunData<'_>, id: &str, out: &Path) -> Result<Vec<It
     }
     let mut pairs: BTreeMap<(String, String), curves::Evaluations> = BTreeMap::new();
     for b in &rows {
-        let s = |n| text_column(b, n);
+        let s = |n| crate::table::cols::text(b, n);
         let (strategy, start, source, target) =
             (s("strategy")?, s("start")?, s("source")?, s("target")?);
         let queries = col::<UInt32Array>(b, "queries").map_err(named)?;
@@ -629,22 +623,6 @@ fn adaptation_figures(data: &RunData<'_>, id: &str, out: &Path) -> Result<Vec<It
     Ok(items)
 }
 
-/// The text column `name` of `b` as plain UTF-8 (DataFusion may return string views).
-fn text_column(
-    b: &datafusion::arrow::array::RecordBatch,
-    name: &str,
-) -> Result<StringArray, String> {
-    let a = b
-        .column_by_name(name)
-        .ok_or_else(|| format!("no column `{name}`"))?;
-    let a = datafusion::arrow::compute::cast(a, &datafusion::arrow::datatypes::DataType::Utf8)
-        .map_err(|e| e.to_string())?;
-    a.as_any()
-        .downcast_ref::<StringArray>()
-        .cloned()
-        .ok_or_else(|| format!("`{name}` is not text"))
-}
-
 /// (protocol, initial size) → strategy → labelled → accuracies over seeds.
 type Cells = BTreeMap<(String, u32), curves::Evaluations>;
 
@@ -667,18 +645,7 @@ fn curve_figures(
     use crate::table::cols::col;
     let mut cells: Cells = BTreeMap::new();
     for b in rows {
-        let text = |name: &str| -> Result<StringArray, String> {
-            let a = b
-                .column_by_name(name)
-                .ok_or_else(|| format!("no column `{name}`"))?;
-            let a =
-                datafusion::arrow::compute::cast(a, &datafusion::arrow::datatypes::DataType::Utf8)
-                    .map_err(|e| e.to_string())?;
-            a.as_any()
-                .downcast_ref::<StringArray>()
-                .cloned()
-                .ok_or_else(|| format!("`{name}` is not text"))
-        };
+        let text = |name: &str| crate::table::cols::text(b, name);
         let (protocol, strategy) = (text("protocol")?, text("strategy")?);
         let init = col::<UInt32Array>(b, "init_size")?;
         let labelled = col::<UInt32Array>(b, "labelled")?;

@@ -3,8 +3,9 @@
 //! `config` column says which orchard configuration each session was recorded in (protocol C).
 //!
 //! The inputs may come in any order; the one with `reachable` is the labels table, the one with
-//! `config` (and no `reachable`) the sessions table, the other the features table. Rows are sorted by `candidate_id`, so a seed draws
-//! the same split whatever order the partitions were written in. Rows with a missing or
+//! `config` (and no `reachable`) the sessions table, the other the features table. Rows are
+//! sorted by `candidate_id`, so a seed draws the same split whatever order the partitions were
+//! written in. Rows with a missing or
 //! non-finite feature are left out and counted (the featurize stage writes NaN for a feature it
 //! could not compute).
 
@@ -18,7 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{InputTable, LoopData, RemoteLoops, SchemaProblem, TableInput};
 use crate::learn::committee::CommitteeConfig;
-use crate::table::cols::col;
+use crate::table::cols::{col, text};
 
 /// The default `features` list of a learning config: the featurize stage's 9 columns.
 pub fn default_features() -> Vec<String> {
@@ -255,25 +256,10 @@ impl Candidates {
             let px = col::<Float64Array>(b, "p_arm_x")?;
             let py = col::<Float64Array>(b, "p_arm_y")?;
             let pz = col::<Float64Array>(b, "p_arm_z")?;
-            // The concatenation may come back as a string view: cast to plain UTF-8.
-            let fk = b
-                .column_by_name("frame_key")
-                .ok_or("the join lacks its frame key")?;
-            let fk = datafusion::arrow::compute::cast(fk, &DataType::Utf8)
-                .map_err(|e| format!("the join's frame key: {e}"))?;
-            let fk = fk
-                .as_any()
-                .downcast_ref::<datafusion::arrow::array::StringArray>()
-                .ok_or("the join's frame key is not text")?;
-            let sess = b
-                .column_by_name("candidate_session")
-                .ok_or("the join lacks its session")?;
-            let sess = datafusion::arrow::compute::cast(sess, &DataType::Utf8)
-                .map_err(|e| format!("the join's session: {e}"))?;
-            let sess = sess
-                .as_any()
-                .downcast_ref::<datafusion::arrow::array::StringArray>()
-                .ok_or("the join's session is not text")?;
+            // The concatenation may come back as a string view: read as plain UTF-8.
+            let fk = text(b, "frame_key").map_err(|e| format!("the join's frame key: {e}"))?;
+            let sess =
+                text(b, "candidate_session").map_err(|e| format!("the join's session: {e}"))?;
             let feats: Vec<&Float64Array> = (0..d)
                 .map(|j| {
                     b.column(6 + j)
@@ -333,11 +319,6 @@ impl Candidates {
             .collect();
         self.config = self.session.iter().map(|&s| index[s as usize]).collect();
         self.configs = configs;
-    }
-
-    /// The rows of configuration `name`, in row order.
-    pub fn rows_of(&self, name: &str) -> Vec<usize> {
-        rows_of(&self.config, &self.configs, name)
     }
 
     /// Number of candidates.
@@ -409,18 +390,7 @@ pub fn candidates(input: &TableInput<'_>, features: &[String]) -> Result<Candida
         ))
         .map_err(|e| format!("reading the configurations of `{t}` failed: {e}"))?;
         let mut of: std::collections::HashMap<String, String> = Default::default();
-        // CAST AS VARCHAR may come back as a string view: cast to plain UTF-8.
-        let text = |b: &RecordBatch, name: &str| -> Result<_, String> {
-            let a = b
-                .column_by_name(name)
-                .ok_or_else(|| format!("`{t}` lacks its `{name}` column"))?;
-            let a = datafusion::arrow::compute::cast(a, &DataType::Utf8)
-                .map_err(|e| format!("`{t}`.{name}: {e}"))?;
-            a.as_any()
-                .downcast_ref::<datafusion::arrow::array::StringArray>()
-                .cloned()
-                .ok_or_else(|| format!("`{t}`.{name} is not text"))
-        };
+        let text = |b: &RecordBatch, name: &str| text(b, name).map_err(|e| format!("`{t}`: {e}"));
         for b in &rows {
             let (s, k) = (text(b, "session")?, text(b, "config")?);
             for i in 0..b.num_rows() {

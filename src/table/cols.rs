@@ -54,6 +54,19 @@ pub fn str_opt<R>(rows: &[R], f: impl Fn(&R) -> Option<String>) -> ArrayRef {
     Arc::new(StringArray::from_iter(rows.iter().map(f)))
 }
 
+/// The column `name` of `batch` as plain UTF-8 text, whatever string type it has (DataFusion
+/// may return string views, `CAST(.. AS VARCHAR)` included).
+pub fn text(batch: &RecordBatch, name: &str) -> Result<StringArray, String> {
+    let a = batch
+        .column_by_name(name)
+        .ok_or_else(|| format!("no column `{name}`"))?;
+    let a = datafusion::arrow::compute::cast(a, &DataType::Utf8).map_err(|e| e.to_string())?;
+    a.as_any()
+        .downcast_ref::<StringArray>()
+        .cloned()
+        .ok_or_else(|| format!("`{name}` is not text"))
+}
+
 /// A non-null `Boolean` column.
 pub fn bools<R>(rows: &[R], f: impl Fn(&R) -> bool) -> ArrayRef {
     Arc::new(BooleanArray::from_iter(rows.iter().map(|r| Some(f(r)))))
