@@ -8,6 +8,15 @@
 //! apples at full resolution), the refinement without `next_row`, and the colour boxes alone
 //! (`depth_refine: false`), so that each pass's cost is a ratio within one run.
 //!
+//! Before the criterion groups it prints one line measured in the same run (issue 26's target is
+//! its ratio, never an absolute rate, since the host changes):
+//!
+//! `perception: pass X ms/frame CPU, zune-jpeg decode Y ms/frame, ratio R`
+//!
+//! X is the process's CPU time over a whole default-detector run (every thread, the median of 5
+//! runs) over the 120 frames; Y is zune-jpeg decoding the same 120 colour JPEGs to RGB on one
+//! thread (the median of 5 passes), a frame.
+//!
 //! `cargo bench --bench perception`. The bag is recorded once into target/bench-data/.
 
 use std::path::PathBuf;
@@ -65,6 +74,58 @@ fn pipeline(
     reachflow::config::load(&file).expect("pipeline loads")
 }
 
+/// The colour JPEGs of the bench bag, in recording order.
+fn jpegs(bags: &std::path::Path) -> Vec<Vec<u8>> {
+    let bytes = std::fs::read(bags.join("orchard-120.mcap")).expect("read the bench bag");
+    let mut out = Vec::new();
+    for m in mcap::MessageStream::new(&bytes).expect("bench bag is MCAP") {
+        let m = m.expect("bench bag message");
+        if m.channel.topic.ends_with("image_color/compressed") {
+            let img = reachflow::io::ros2::CompressedImage::decode(&m.data).expect("CDR");
+            out.push(img.data.to_vec());
+        }
+    }
+    assert_eq!(out.len(), FRAMES as usize, "colour frames in the bench bag");
+    out
+}
+
+/// Milliseconds a frame for zune-jpeg to decode `jpegs` to RGB on this thread: the median of 5
+/// passes over all of them.
+fn decode_ms_per_frame(jpegs: &[Vec<u8>]) -> f64 {
+    use zune_jpeg::zune_core::bytestream::ZCursor;
+    use zune_jpeg::zune_core::colorspace::ColorSpace;
+    use zune_jpeg::zune_core::options::DecoderOptions;
+    let opts = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
+    let mut out = Vec::new();
+    let mut passes: Vec<f64> = (0..5)
+        .map(|_| {
+            let t = std::time::Instant::now();
+            for j in jpegs {
+                let mut dec = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(j), opts);
+                dec.decode_headers().expect("bench JPEG headers");
+                out.resize(dec.output_buffer_size().expect("size"), 0);
+                dec.decode_into(&mut out).expect("bench JPEG decodes");
+            }
+            t.elapsed().as_secs_f64() * 1e3 / jpegs.len() as f64
+        })
+        .collect();
+    passes.sort_by(f64::total_cmp);
+    passes[2]
+}
+
+/// CPU milliseconds a frame of a whole run of `p` (every thread): the median of 5 runs.
+fn pass_cpu_ms_per_frame(p: &reachflow::config::Pipeline, opts: &RunOptions) -> Option<f64> {
+    let mut runs = Vec::new();
+    for _ in 0..5 {
+        let before = runner::process_cpu_time()?;
+        runner::run(p, opts.clone()).expect("run");
+        let cpu = runner::process_cpu_time()?.saturating_sub(before);
+        runs.push(cpu.as_secs_f64() * 1e3 / f64::from(FRAMES));
+    }
+    runs.sort_by(f64::total_cmp);
+    Some(runs[2])
+}
+
 fn perception(c: &mut Criterion) {
     let bags = bag_dir();
     let opts = RunOptions {
@@ -72,6 +133,21 @@ fn perception(c: &mut Criterion) {
         progress: ProgressMode::Quiet,
         cluster: None,
     };
+    {
+        let out = tempfile::tempdir().expect("out dir");
+        let p = pipeline(out.path(), &bags, "    color: {depth_refine: true}");
+        let decode = decode_ms_per_frame(&jpegs(&bags));
+        match pass_cpu_ms_per_frame(&p, &opts) {
+            Some(pass) => println!(
+                "perception: pass {pass:.2} ms/frame CPU, zune-jpeg decode {decode:.2} ms/frame, \
+                 ratio {:.2}",
+                pass / decode
+            ),
+            None => println!(
+                "perception: no process CPU clock here; zune-jpeg decode {decode:.2} ms/frame"
+            ),
+        }
+    }
     let mut g = c.benchmark_group("perception");
     g.throughput(Throughput::Elements(u64::from(FRAMES)));
     g.sample_size(10);

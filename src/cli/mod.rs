@@ -91,7 +91,8 @@ enum Command {
         action: ModelAction,
     },
     /// Start a node of a Ballista cluster (reachflow's own binary, so every node knows the
-    /// pipeline kinds): one scheduler, and executors on the machines that run sessions.
+    /// pipeline kinds): one scheduler, and executors on the machines that run sessions. Needs a
+    /// binary built with `--features cluster`.
     Cluster {
         #[command(subcommand)]
         node: ClusterNode,
@@ -531,6 +532,7 @@ fn cmd_model(action: ModelAction) -> Result<i32> {
 
 fn cmd_cluster(node: ClusterNode) -> Result<i32> {
     use crate::runner::cluster::serve;
+    crate::runner::cluster::available().map_err(UsageError)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -591,6 +593,7 @@ fn cmd_run(
 ) -> Result<i32> {
     let p = config::load(pipeline)?;
     if let Some(c) = &cluster {
+        crate::runner::cluster::available().map_err(UsageError)?;
         crate::runner::cluster::scheduler_url(c).map_err(UsageError)?;
     }
     let mode = match progress {
@@ -637,6 +640,19 @@ fn cmd_run(
             o.kind,
             status,
             rows.join(", ")
+        )?;
+    }
+    for f in &summary.passes {
+        let cpu = match f.cpu_ms_per_frame() {
+            Some(ms) => format!(", {ms:.1} ms CPU a frame (all threads)"),
+            None => String::new(),
+        };
+        writeln!(
+            out,
+            "frame pass ({}): {} frames in {:.1} s{cpu}",
+            f.stages.join(" → "),
+            f.frames,
+            f.seconds
         )?;
     }
     // The tables are written and kept either way: a report that cannot be drawn is a warning.
@@ -1120,6 +1136,9 @@ fn cmd_sql(
     format: Format,
     out: Option<&Path>,
 ) -> Result<i32> {
+    if cluster.is_some() {
+        crate::runner::cluster::available().map_err(UsageError)?;
+    }
     let run_dir = match run {
         Some(p) => run_dir_of(p)?,
         None => default_run_dir()?,

@@ -28,6 +28,7 @@ pub(super) struct Ctx<'a> {
     pub(super) indexes: HashMap<String, Arc<Vec<SessionIndex>>>,
     pub(super) files: HashMap<String, Vec<PathBuf>>,
     pub(super) outcomes: Vec<NodeOutcome>,
+    pub(super) passes: Vec<super::PassFigures>,
 }
 
 impl Ctx<'_> {
@@ -357,6 +358,7 @@ pub(super) fn open(p: &Pipeline, opts: RunOptions) -> Result<Ctx<'_>, RunError> 
         indexes: HashMap::new(),
         files: HashMap::new(),
         outcomes: Vec::new(),
+        passes: Vec::new(),
     })
 }
 

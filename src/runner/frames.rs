@@ -44,6 +44,7 @@ struct PassLoss {
 /// read. Each session's partitions are moved into the tables and recorded as the session ends.
 pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
     let start = Instant::now();
+    let cpu_start = super::cpu::process_cpu_time();
     let first = group[0];
     let no_source = || node_err(first, "has no source upstream");
     let root = root_source(cx.p, first).ok_or_else(no_source)?;
@@ -109,11 +110,24 @@ pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
         sessions::record_session(cx, group, &idx.session, &written, session_lost)?;
     }
     let kept = plan.sessions.len() - todo.len();
+    let figures = super::PassFigures {
+        stages: label.iter().map(|s| s.to_string()).collect(),
+        frames: total,
+        seconds: start.elapsed().as_secs_f64(),
+        cpu_seconds: cpu_start
+            .zip(super::cpu::process_cpu_time())
+            .map(|(a, b)| b.saturating_sub(a).as_secs_f64()),
+    };
+    let cpu = figures
+        .cpu_ms_per_frame()
+        .map(|ms| format!(", {ms:.1} ms CPU a frame"))
+        .unwrap_or_default();
     task.finish(&format!(
-        "{total} frames; {} of {} sessions processed, {kept} unchanged",
+        "{total} frames{cpu}; {} of {} sessions processed, {kept} unchanged",
         todo.len(),
         plan.sessions.len()
     ));
+    cx.passes.push(figures);
     if lost.any() {
         report_lost(&root.id, &lost);
     }
@@ -255,6 +269,7 @@ pub struct SessionDone {
 /// the recording, run the stages and stage the written partitions under `<run>/.tmp/` for the
 /// submitting run to commit (a retried task stages afresh; only the result received is
 /// committed).
+#[cfg(feature = "cluster")]
 pub fn run_session(work: &SessionWork) -> Result<SessionDone, RunError> {
     let here = std::env::current_dir().unwrap_or_default();
     let same = |a: &std::path::Path, b: &std::path::Path| {

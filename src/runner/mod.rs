@@ -13,6 +13,7 @@
 
 pub mod cluster;
 mod context;
+mod cpu;
 mod frames;
 pub mod plan;
 pub mod progress;
@@ -30,6 +31,7 @@ use crate::io::mcap_reader::ReadError;
 use crate::stages::Role;
 use crate::store::manifest::{self, Lost, ManifestError};
 use crate::store::parquet::TableError;
+pub use cpu::process_cpu_time;
 use plan::Step;
 pub use progress::ProgressMode;
 pub use sessions::SessionCounts;
@@ -178,6 +180,29 @@ pub struct RunSummary {
     pub outcomes: Vec<NodeOutcome>,
     /// Input lost to damage, summed over sources (including skipped ones, from the manifest).
     pub lost: Lost,
+    /// The frame passes that ran here (not on a cluster), in order.
+    pub passes: Vec<PassFigures>,
+}
+
+/// What one frame pass cost: its frames, wall time and the process's CPU time over it.
+#[derive(Debug, Clone)]
+pub struct PassFigures {
+    /// The pass's stale stages, by id, in order.
+    pub stages: Vec<String>,
+    /// Frames it read.
+    pub frames: u64,
+    /// Wall seconds.
+    pub seconds: f64,
+    /// CPU seconds of the whole process over the pass, every thread (`None`: no process clock).
+    pub cpu_seconds: Option<f64>,
+}
+
+impl PassFigures {
+    /// CPU milliseconds a frame.
+    pub fn cpu_ms_per_frame(&self) -> Option<f64> {
+        let cpu = self.cpu_seconds?;
+        (self.frames > 0).then(|| cpu * 1e3 / self.frames as f64)
+    }
 }
 
 impl RunSummary {
@@ -215,6 +240,7 @@ pub fn run(p: &Pipeline, opts: RunOptions) -> Result<RunSummary, RunError> {
         run_dir: p.run_dir.clone(),
         outcomes: cx.outcomes,
         lost,
+        passes: cx.passes,
     })
 }
 

@@ -1,6 +1,7 @@
 //! reachflow's integration tests: one binary, helpers in `common`.
 
 mod arm;
+#[cfg(feature = "cluster")]
 mod cluster;
 mod common;
 mod config;

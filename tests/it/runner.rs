@@ -607,3 +607,30 @@ fn a_stage_error_names_the_session_and_its_recording() {
         o.stderr
     );
 }
+
+/// A binary built without the `cluster` feature refuses `--cluster` and `reachflow cluster` with
+/// the command that builds one that has it, before reading any data.
+#[cfg(not(feature = "cluster"))]
+#[test]
+fn without_the_cluster_feature_cluster_commands_say_how_to_build_it() {
+    let dir = tmp();
+    let p = pipeline(dir.path(), "", "stages: []\n");
+    for args in [
+        vec![
+            "run",
+            p.to_str().unwrap(),
+            "--cluster",
+            "df://127.0.0.1:50050",
+        ],
+        vec!["cluster", "scheduler"],
+        vec!["sql", "--cluster", "df://127.0.0.1:50050", "SELECT 1"],
+    ] {
+        let o = cli(dir.path(), &args);
+        assert_eq!(o.code, 2, "{args:?}: {o:?}");
+        assert!(
+            o.stderr.contains("--features cluster"),
+            "{args:?}: {}",
+            o.stderr
+        );
+    }
+}

@@ -132,7 +132,7 @@ impl RemoteLoops for ClusterLoops {
         };
         let keys: Vec<u64> = (0..count as u64).collect();
         let job = format!("reachflow experiment {}", self.node);
-        let results = super::run_parts(&self.address, &job, &keys, tick, |keys| LoopParts {
+        let results = super::jobs::run_parts(&self.address, &job, &keys, tick, |keys| LoopParts {
             of: of.clone(),
             loops: keys.to_vec(),
         });
