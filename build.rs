@@ -8,6 +8,8 @@
 //!
 //! FNV-1a (64 bits) is written out here rather than taken from a crate: it only has to tell
 //! builds apart, and a build dependency would compile for the host a second time.
+//!
+//! It also gives the release binary's link its size flags ([`release_link_args`]).
 
 use std::path::{Path, PathBuf};
 
@@ -36,6 +38,25 @@ fn main() {
         h.write(&bytes);
     }
     println!("cargo:rustc-env=REACHFLOW_BUILD_ID={:016x}", h.0);
+    release_link_args();
+}
+
+/// On Linux, the release binary's DWARF (reachflow's line tables: file and line of each
+/// reachflow frame in a panic's backtrace) is compressed (zlib, which std's backtrace, gdb and
+/// perf read) and local symbols' names are left out of its symbol table. Together they take the
+/// binary from 273 MB to about 192 MB. Backtraces still name and place every reachflow frame
+/// (from the DWARF); frames of dependencies without debug info lose their names. For profiling
+/// a release build with `perf`, `REACHFLOW_KEEP_SYMBOLS=1 cargo build --release` keeps them
+/// all. Only the `reachflow` binary is linked this way: tests, benches and examples are not.
+fn release_link_args() {
+    println!("cargo:rerun-if-env-changed=REACHFLOW_KEEP_SYMBOLS");
+    let release = std::env::var("PROFILE").as_deref() == Ok("release");
+    let linux = std::env::var("CARGO_CFG_TARGET_OS").as_deref() == Ok("linux");
+    let keep = std::env::var("REACHFLOW_KEEP_SYMBOLS").is_ok_and(|v| !v.is_empty() && v != "0");
+    if release && linux && !keep {
+        println!("cargo:rustc-link-arg-bins=-Wl,--compress-debug-sections=zlib");
+        println!("cargo:rustc-link-arg-bins=-Wl,--discard-all");
+    }
 }
 
 /// Every file under `root/dir`, as paths relative to `root`.
