@@ -591,11 +591,11 @@ fn cmd_run(
     progress: ProgressArg,
     cluster: Option<String>,
 ) -> Result<i32> {
-    let p = config::load(pipeline)?;
     if let Some(c) = &cluster {
         crate::runner::cluster::available().map_err(UsageError)?;
         crate::runner::cluster::scheduler_url(c).map_err(UsageError)?;
     }
+    let p = config::load(pipeline)?;
     let mode = match progress {
         ProgressArg::Auto => ProgressMode::Auto,
         ProgressArg::Lines => ProgressMode::Lines,
