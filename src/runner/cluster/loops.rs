@@ -13,6 +13,7 @@ use std::sync::{Arc, Mutex};
 use serde::{Deserialize, Serialize};
 
 use super::exec::Parts;
+use super::options::ClusterLoops;
 use crate::stages::{KindConfig, LoopData, Operator, RemoteLoops};
 
 /// What every loop of one experiment shares.
@@ -88,21 +89,6 @@ fn load(of: &LoopsOf) -> Result<Arc<LoopData>, String> {
     let data = Arc::new(data);
     *last = Some((of.data_hash.clone(), data.clone()));
     Ok(data)
-}
-
-/// An experiment's loops handed to the cluster at `address`.
-#[derive(Debug, Clone)]
-pub struct ClusterLoops {
-    /// The scheduler's address (`df://HOST:PORT`).
-    pub address: String,
-    /// The experiment's id.
-    pub node: String,
-    /// Its kind.
-    pub kind: String,
-    /// Its config fields ([`KindConfig::fields`]).
-    pub fields: serde_json::Value,
-    /// The run directory, where the loops' data file goes while they run.
-    pub run_dir: PathBuf,
 }
 
 impl RemoteLoops for ClusterLoops {

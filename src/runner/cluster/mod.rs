@@ -39,6 +39,7 @@ mod jobs;
 mod loops;
 #[cfg(not(feature = "cluster"))]
 mod off;
+mod options;
 #[cfg(feature = "cluster")]
 pub mod serve;
 
@@ -49,9 +50,10 @@ pub use exec::{Parts, PartsExec};
 #[cfg(feature = "cluster")]
 pub use jobs::{SessionParts, remote_context, run_sessions};
 #[cfg(feature = "cluster")]
-pub use loops::{ClusterLoops, LoopParts};
+pub use loops::LoopParts;
 #[cfg(not(feature = "cluster"))]
-pub use off::{ClusterLoops, remote_context, run_sessions, serve};
+pub use off::{remote_context, run_sessions, serve};
+pub use options::ClusterLoops;
 
 /// What a binary built without the `cluster` feature says when asked to use a cluster.
 pub const NOT_BUILT: &str = "this reachflow was built without cluster support: build it with \

@@ -12,34 +12,7 @@ use ballista_scheduler::scheduler_process::{create_scheduler, start_grpc_service
 use datafusion_proto::protobuf::{LogicalPlanNode, PhysicalPlanNode};
 
 use super::ReachCodec;
-
-/// How a scheduler runs.
-#[derive(Debug, Clone)]
-pub struct SchedulerOptions {
-    /// Where it listens (port 0: any free port).
-    pub bind: SocketAddr,
-    /// Seconds without word from an executor after which it is taken for dead and its tasks are
-    /// run elsewhere. An executor whose task slots are all busy does not poll, so this must be
-    /// longer than the longest task (a session's pass on one executor).
-    pub executor_timeout_s: u64,
-}
-
-/// How an executor runs.
-#[derive(Debug, Clone)]
-pub struct ExecutorOptions {
-    /// The scheduler's address (`HOST:PORT`).
-    pub scheduler: String,
-    /// Where it serves its results (Arrow Flight).
-    pub bind: SocketAddr,
-    /// Tasks (sessions) it runs at once.
-    pub concurrency: usize,
-    /// Bytes its DataFusion memory pool may hold (`None`: Ballista's default).
-    pub memory_limit: Option<u64>,
-    /// Folder for its scratch files.
-    pub work_dir: std::path::PathBuf,
-    /// Seconds between its heartbeats.
-    pub heartbeat_s: u64,
-}
+pub use super::options::{ExecutorOptions, SchedulerOptions};
 
 /// Start a scheduler on the current tokio runtime; returns the address it listens on once it
 /// does. It serves until the process ends.
