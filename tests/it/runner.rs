@@ -14,9 +14,12 @@ const STAGES: &str = "stages:
 ";
 
 fn statuses(stdout: &str) -> Vec<(String, bool)> {
+    // The node lines: indented, after the `run … → …` line (the frame passes' figures and the
+    // report follow them, unindented).
     stdout
         .lines()
         .skip(1)
+        .filter(|l| l.starts_with("  "))
         .filter_map(|l| {
             let mut w = l.split_whitespace();
             let id = w.next()?.to_string();
