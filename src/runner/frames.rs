@@ -109,6 +109,16 @@ pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
         }
         sessions::record_session(cx, group, &idx.session, &written, session_lost)?;
     }
+    // The tables' writers finish first, so that the pass's figures (and the stages' recorded
+    // seconds, the same wall time) include their last row groups and footers.
+    for r in running {
+        if let Some(w) = r.writer {
+            w.finish().map_err(|source| RunError::Table {
+                id: r.node.id.clone(),
+                source,
+            })?;
+        }
+    }
     let kept = plan.sessions.len() - todo.len();
     let figures = super::PassFigures {
         stages: label.iter().map(|s| s.to_string()).collect(),
@@ -127,19 +137,12 @@ pub(super) fn run(cx: &mut Ctx<'_>, group: &[&Node]) -> Result<(), RunError> {
         todo.len(),
         plan.sessions.len()
     ));
-    cx.passes.push(figures);
     if lost.any() {
         report_lost(&root.id, &lost);
     }
-    for r in running {
-        if let Some(w) = r.writer {
-            w.finish().map_err(|source| RunError::Table {
-                id: r.node.id.clone(),
-                source,
-            })?;
-        }
-    }
-    sessions::finish(cx, group, &plan, start.elapsed().as_secs_f64())
+    let seconds = figures.seconds;
+    cx.passes.push(figures);
+    sessions::finish(cx, group, &plan, seconds)
 }
 
 /// The pass on a Ballista cluster: one partition per session to process, each run by an
