@@ -3,14 +3,18 @@
 //!
 //! A tree's leaves are numbered left to right (bit 0: its leftmost leaf). A row's test at a
 //! split is false when its value is not ≤ the threshold (NaN included), and then none of the
-//! split's left-subtree leaves can be the row's leaf. For every feature, the forest's splits on
-//! it are kept sorted by threshold, each with its tree and the bit mask of the leaves it keeps
-//! (arrays apart, so the forest's splits of the paper's filter model fit in the L1 cache). A row
-//! starts with every leaf of every tree possible, and for each feature walks the sorted list
-//! from its start while the thresholds lie below its value, clearing the split's leaves in its
-//! tree's word. The row's leaf in a tree is then its leftmost leaf still possible. Each tree's
-//! state is one word (`u32` when every tree has at most 32 leaves, as the paper's filter model
-//! has, else `u64`), so the forest (trees of at most 64 leaves) is scored without walking it.
+//! split's left-subtree leaves can be the row's leaf; when it is true, none of its right
+//! subtree's. For every feature, the forest's splits on it are kept sorted by threshold, each
+//! with its tree and the leaves each outcome keeps (a `(tree, mask)` pair, one load). A row's
+//! false tests on a feature are the prefix of the list below its value (found by a binary
+//! search), its true tests the rest. The row's leaf in a tree is the leftmost leaf left once its
+//! false tests have cleared their left subtrees, and equally the rightmost left once its true
+//! tests have cleared their right subtrees; so a row walks whichever kind it has fewer of (the
+//! same kind in every tree: the two cannot be mixed within a tree), clearing bits in its trees'
+//! words without comparing. Each tree's state is one word (`u32` when every tree has at most 32
+//! leaves, as the paper's filter model has, else `u64`), so the forest (trees of at most 64
+//! leaves) is scored without walking it. On the orchard's filter model (2,196 splits) the
+//! shorter side took a frame's 14 rows from 1.19 to 0.94 µs a row (benches/README.md).
 //! Applying a split to all of a frame's rows at once (the vectorised variant, SIGIR 2016) was
 //! measured slower here: a batch walks each list up to its largest value, a row only to its own.
 //!
@@ -26,12 +30,17 @@ trait Mask: Copy + std::ops::BitAndAssign {
     const ALL: Self;
     /// The number of the lowest leaf still possible.
     fn lowest(self) -> u32;
+    /// The number of the highest leaf still possible.
+    fn highest(self) -> u32;
 }
 
 impl Mask for u32 {
     const ALL: Self = u32::MAX;
     fn lowest(self) -> u32 {
         self.trailing_zeros()
+    }
+    fn highest(self) -> u32 {
+        31 - self.leading_zeros()
     }
 }
 
@@ -40,15 +49,43 @@ impl Mask for u64 {
     fn lowest(self) -> u32 {
         self.trailing_zeros()
     }
+    fn highest(self) -> u32 {
+        63 - self.leading_zeros()
+    }
 }
 
-/// What the splits' false tests keep, in the width the trees need.
+/// What the splits' tests keep and each tree's leaves, in the width the trees need.
 #[derive(Debug, Clone)]
 enum Keeps {
     /// Every tree has at most 32 leaves.
-    Narrow(Vec<u32>),
+    Narrow(Masks<u32>),
     /// Some tree has 33 to 64 leaves.
-    Wide(Vec<u64>),
+    Wide(Masks<u64>),
+}
+
+/// The masks of one width. `on_false[i]` and `on_true[i]` belong to the split at
+/// `thresholds[i]`: its tree and the leaves its test keeps, one load for both (the pair is what a
+/// walk reads at each split).
+#[derive(Debug, Clone)]
+struct Masks<M> {
+    /// A split's false test keeps every leaf but its left subtree's.
+    on_false: Vec<(u32, M)>,
+    /// A split's true test keeps every leaf but its right subtree's.
+    on_true: Vec<(u32, M)>,
+    /// A tree's leaves: its bits `0..leaves`.
+    leaves: Vec<M>,
+}
+
+impl Masks<u64> {
+    fn narrow(&self) -> Masks<u32> {
+        // The high half of a narrow tree's mask is all ones or all zeros (no leaf there): drop it.
+        let cut = |v: &[(u32, u64)]| v.iter().map(|&(t, k)| (t, k as u32)).collect();
+        Masks {
+            on_false: cut(&self.on_false),
+            on_true: cut(&self.on_true),
+            leaves: self.leaves.iter().map(|&k| k as u32).collect(),
+        }
+    }
 }
 
 /// A split, in its feature's list.
@@ -58,16 +95,16 @@ struct Split {
     tree: u32,
     /// The leaves still possible when the test is false: every leaf but the left subtree's.
     keep: u64,
+    /// The leaves still possible when the test is true: every leaf but the right subtree's.
+    keep_true: u64,
 }
 
 /// A two-class forest of trees with at most 64 leaves, laid out for QuickScorer.
 #[derive(Debug, Clone)]
 pub(super) struct Quick {
     /// `thresholds[starts[f]..starts[f + 1]]`: the thresholds of the splits on feature `f`,
-    /// ascending; `trees[..]` and `keeps[..]` at the same places: each split's tree and what
-    /// its false test keeps.
+    /// ascending; `keeps`' masks at the same places.
     thresholds: Vec<f32>,
-    trees: Vec<u32>,
     keeps: Keeps,
     starts: Vec<usize>,
     /// `values[leaf_starts[t] + j]`: p(class 1) of tree `t`'s leaf `j` (left to right).
@@ -81,6 +118,7 @@ impl Quick {
         let mut per_feature: Vec<Vec<Split>> = vec![Vec::new(); f.n_features];
         let mut values = Vec::new();
         let mut leaf_starts = Vec::with_capacity(f.trees.len());
+        let mut tree_leaves = Vec::with_capacity(f.trees.len());
         let mut most_leaves = 0;
         for (ti, t) in f.trees.iter().enumerate() {
             leaf_starts.push(values.len());
@@ -99,6 +137,7 @@ impl Quick {
                 return None;
             }
             most_leaves = most_leaves.max(leaves);
+            tree_leaves.push(bits(0, leaves));
             // Each node's leaves: the range [first, end), filled from the end (children come
             // after their parent).
             let mut range = vec![(0u32, 0u32); t.nodes.len()];
@@ -112,34 +151,39 @@ impl Quick {
             for (i, n) in t.nodes.iter().enumerate() {
                 if n.feature != LEAF {
                     let (first, end) = range[i + 1];
-                    let left = bits(first, end);
+                    let (right_first, right_end) = range[n.next as usize];
                     per_feature[n.feature as usize].push(Split {
                         threshold: n.threshold,
                         tree: ti as u32,
-                        keep: !left,
+                        keep: !bits(first, end),
+                        keep_true: !bits(right_first, right_end),
                     });
                 }
             }
         }
-        let (mut thresholds, mut trees, mut keeps) = (Vec::new(), Vec::new(), Vec::new());
+        let mut thresholds = Vec::new();
+        let (mut on_false, mut on_true) = (Vec::new(), Vec::new());
         let mut starts = vec![0];
         for mut s in per_feature {
             // Thresholds are finite (fitted midpoints); the sort is by value, ties by tree.
             s.sort_by(|a, b| a.threshold.total_cmp(&b.threshold));
             thresholds.extend(s.iter().map(|s| s.threshold));
-            trees.extend(s.iter().map(|s| s.tree));
-            keeps.extend(s.iter().map(|s| s.keep));
+            on_false.extend(s.iter().map(|s| (s.tree, s.keep)));
+            on_true.extend(s.iter().map(|s| (s.tree, s.keep_true)));
             starts.push(thresholds.len());
         }
+        let masks = Masks {
+            on_false,
+            on_true,
+            leaves: tree_leaves,
+        };
         let keeps = if most_leaves <= 32 {
-            // The high half of a narrow tree's mask is all ones (no leaf there): drop it.
-            Keeps::Narrow(keeps.iter().map(|&k| k as u32).collect())
+            Keeps::Narrow(masks.narrow())
         } else {
-            Keeps::Wide(keeps)
+            Keeps::Wide(masks)
         };
         Some(Quick {
             thresholds,
-            trees,
             keeps,
             starts,
             values,
@@ -156,43 +200,65 @@ impl Quick {
         }
     }
 
-    fn score<M: Mask>(&self, keeps: &[M], x: &[f64], d: usize, tree_block: usize) -> Vec<f64> {
+    fn score<M: Mask>(&self, m: &Masks<M>, x: &[f64], d: usize, tree_block: usize) -> Vec<f64> {
         let n_trees = self.leaf_starts.len();
         let scale = 1.0 / n_trees as f64;
         let mut possible = vec![M::ALL; n_trees];
+        let mut split_at = vec![0usize; d];
         let mut out = Vec::with_capacity(x.len() / d * 2);
         for row in x.chunks(d) {
-            possible.fill(M::ALL);
+            // For every feature, its false tests (the thresholds below the value) are a prefix
+            // of the sorted list and its true tests the rest. A row's leaf in a tree is the
+            // leftmost leaf its false tests leave, and also the rightmost its true tests leave:
+            // the row walks whichever kind it has fewer of, the same kind in every tree.
+            let mut false_tests = 0;
             for (f, &v) in row.iter().enumerate() {
-                // The forest compares f32 values, as it was fitted; NaN is ≤ nothing.
+                // The forest compares f32 values, as it was fitted; NaN is ≤ nothing, so above
+                // every (finite) threshold.
                 let v = v as f32;
                 let v = if v.is_nan() { f32::INFINITY } else { v };
+                let list = &self.thresholds[self.starts[f]..self.starts[f + 1]];
+                split_at[f] = list.partition_point(|&t| t < v);
+                false_tests += split_at[f];
+            }
+            let walk_false = 2 * false_tests <= self.thresholds.len();
+            let keeps = if walk_false {
+                possible.fill(M::ALL);
+                &m.on_false
+            } else {
+                possible.copy_from_slice(&m.leaves);
+                &m.on_true
+            };
+            for (f, &at) in split_at.iter().enumerate() {
                 let (start, end) = (self.starts[f], self.starts[f + 1]);
-                // The false tests: the thresholds below v, a prefix of the sorted list, walked
-                // in order (one mispredicted branch a feature, where a binary search has
-                // several). +∞ (or NaN) is above every threshold: thresholds are finite.
-                for ((&t, &tree), &keep) in self.thresholds[start..end]
-                    .iter()
-                    .zip(&self.trees[start..end])
-                    .zip(&keeps[start..end])
-                {
-                    if v <= t {
-                        break;
-                    }
+                let tests = if walk_false {
+                    start..start + at
+                } else {
+                    start + at..end
+                };
+                for &(tree, keep) in &keeps[tests] {
                     possible[tree as usize] &= keep;
                 }
             }
             let (mut acc, mut block, mut votes) = (0.0f64, 0.0f64, 0u32);
-            for (t, p) in possible.iter().enumerate() {
-                if t > 0 && t % tree_block == 0 {
+            // Block by block (a chunk, not `t % tree_block`: a division a tree cost as much
+            // as the walk).
+            let blocks = possible
+                .chunks(tree_block)
+                .zip(self.leaf_starts.chunks(tree_block));
+            for (i, (words, starts)) in blocks.enumerate() {
+                if i > 0 {
                     acc += std::mem::take(&mut block);
                 }
-                let v = self.values[self.leaf_starts[t] + p.lowest() as usize];
-                // Pure class-1 leaves are whole votes; the others add to the block (adding a
-                // pure class-0 leaf's +0 changes no bit), without a branch on the leaf.
-                let one = v == 1.0;
-                votes += u32::from(one);
-                block += if one { 0.0 } else { v };
+                for (&p, &first) in words.iter().zip(starts) {
+                    let leaf = if walk_false { p.lowest() } else { p.highest() };
+                    let v = self.values[first + leaf as usize];
+                    // Pure class-1 leaves are whole votes; the others add to the block (adding
+                    // a pure class-0 leaf's +0 changes no bit), without a branch on the leaf.
+                    let one = v == 1.0;
+                    votes += u32::from(one);
+                    block += if one { 0.0 } else { v };
+                }
             }
             let p1 = (acc + block + votes as f64) * scale;
             out.push(1.0 - p1);
