@@ -22,6 +22,9 @@
 //!   tree has at most 64 leaves (on the calling thread).
 //! - `score 14 (row by row)`: the plain walk, one row and one node at a time (the reference).
 //!
+//! With `REACHFLOW_BENCH_MODEL=model.json` the group scores that saved model (9 features) instead
+//! of fitting one.
+//!
 //! Criterion reports candidates a second (14 an iteration); a candidate's cost is its inverse.
 //!
 //! `cargo bench --bench active_learning -- round` (or `-- filter`).
@@ -165,7 +168,21 @@ fn bench(c: &mut Criterion) {
         n_features: FEATURES,
         y: &y[..LABELS],
     };
-    let model = Forest::fit(small, 2, &cfg).expect("fit");
+    // REACHFLOW_BENCH_MODEL=model.json scores a saved model instead (for example a run's
+    // `_models/filter_eval.json`, the model `filter_eval` times).
+    let model = match std::env::var("REACHFLOW_BENCH_MODEL") {
+        Ok(path) => {
+            let m = Forest::load(std::path::Path::new(&path)).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(
+                m.n_features(),
+                FEATURES,
+                "{path}: a model of {FEATURES} features"
+            );
+            eprintln!("filter: model {path}");
+            m
+        }
+        Err(_) => Forest::fit(small, 2, &cfg).expect("fit"),
+    };
     let frames: Vec<&[f64]> = pool.chunks_exact(FRAME * FEATURES).take(200).collect();
     // Frame-sized batches use no thread pool: they run on the calling thread.
     let mut g = c.benchmark_group("filter");

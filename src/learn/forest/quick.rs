@@ -63,6 +63,72 @@ enum Keeps {
     Wide(Masks<u64>),
 }
 
+/// At most this many tree words in a [`Prefix`] table (4 MiB of `u32`); a forest whose table
+/// would be larger walks its splits.
+const PREFIX_WORDS: usize = 1 << 20;
+
+/// The tree words a row's false tests on one feature leave, for every place its value can take
+/// among that feature's distinct thresholds: a forest fitted on a few hundred labels has at most
+/// that many distinct thresholds a feature (midpoints between the labels' values), so the table
+/// is small, and a row ANDs 9 rows of it (one a feature, each `n_trees` words, a loop the
+/// compiler vectorises) instead of clearing its splits one by one.
+#[derive(Debug, Clone)]
+struct Prefix<M> {
+    /// `cuts[cut_starts[f]..cut_starts[f + 1]]`: feature `f`'s distinct thresholds, ascending.
+    cuts: Vec<f32>,
+    cut_starts: Vec<usize>,
+    /// Row `cut_starts[f] + f + k` (`n_trees` words from `(cut_starts[f] + f + k) * n_trees`):
+    /// the words after the false tests of every split on `f` whose threshold is below the
+    /// `k`-th distinct one (all of them when `k` is their count; none when 0).
+    masks: Vec<M>,
+}
+
+impl Prefix<u64> {
+    /// The table of the sorted splits (`thresholds`, `on_false`, `starts` as in [`Quick`]), or
+    /// `None` when it would hold more than `cap` words.
+    fn new(
+        thresholds: &[f32],
+        on_false: &[(u32, u64)],
+        starts: &[usize],
+        n_trees: usize,
+        cap: usize,
+    ) -> Option<Self> {
+        let (mut cuts, mut cut_starts, mut masks) = (Vec::new(), vec![0], Vec::new());
+        for f in 0..starts.len() - 1 {
+            let mut words = vec![u64::MAX; n_trees];
+            masks.extend_from_slice(&words);
+            let (mut i, end) = (starts[f], starts[f + 1]);
+            while i < end {
+                let cut = thresholds[i];
+                while i < end && thresholds[i] == cut {
+                    let (tree, keep) = on_false[i];
+                    words[tree as usize] &= keep;
+                    i += 1;
+                }
+                cuts.push(cut);
+                if masks.len() + n_trees > cap {
+                    return None;
+                }
+                masks.extend_from_slice(&words);
+            }
+            cut_starts.push(cuts.len());
+        }
+        Some(Prefix {
+            cuts,
+            cut_starts,
+            masks,
+        })
+    }
+
+    fn narrow(&self) -> Prefix<u32> {
+        Prefix {
+            cuts: self.cuts.clone(),
+            cut_starts: self.cut_starts.clone(),
+            masks: self.masks.iter().map(|&k| k as u32).collect(),
+        }
+    }
+}
+
 /// The masks of one width. `on_false[i]` and `on_true[i]` belong to the split at
 /// `thresholds[i]`: its tree and the leaves its test keeps, one load for both (the pair is what a
 /// walk reads at each split).
@@ -74,6 +140,8 @@ struct Masks<M> {
     on_true: Vec<(u32, M)>,
     /// A tree's leaves: its bits `0..leaves`.
     leaves: Vec<M>,
+    /// The false tests' table, when it fits [`PREFIX_WORDS`].
+    prefix: Option<Prefix<M>>,
 }
 
 impl Masks<u64> {
@@ -84,6 +152,7 @@ impl Masks<u64> {
             on_false: cut(&self.on_false),
             on_true: cut(&self.on_true),
             leaves: self.leaves.iter().map(|&k| k as u32).collect(),
+            prefix: self.prefix.as_ref().map(Prefix::narrow),
         }
     }
 }
@@ -115,6 +184,11 @@ pub(super) struct Quick {
 impl Quick {
     /// The layout of `f` (two classes), or `None` when a tree has more than 64 leaves.
     pub(super) fn new(f: &Forest) -> Option<Self> {
+        Self::with_table_cap(f, PREFIX_WORDS)
+    }
+
+    /// [`Quick::new`] with a table of at most `cap` words (0: rows always walk the splits).
+    fn with_table_cap(f: &Forest, cap: usize) -> Option<Self> {
         let mut per_feature: Vec<Vec<Split>> = vec![Vec::new(); f.n_features];
         let mut values = Vec::new();
         let mut leaf_starts = Vec::with_capacity(f.trees.len());
@@ -172,10 +246,12 @@ impl Quick {
             on_true.extend(s.iter().map(|s| (s.tree, s.keep_true)));
             starts.push(thresholds.len());
         }
+        let prefix = Prefix::new(&thresholds, &on_false, &starts, f.trees.len(), cap);
         let masks = Masks {
             on_false,
             on_true,
             leaves: tree_leaves,
+            prefix,
         };
         let keeps = if most_leaves <= 32 {
             Keeps::Narrow(masks.narrow())
@@ -201,8 +277,10 @@ impl Quick {
     }
 
     fn score<M: Mask>(&self, m: &Masks<M>, x: &[f64], d: usize, tree_block: usize) -> Vec<f64> {
+        if let Some(p) = &m.prefix {
+            return self.score_table(p, x, d, tree_block);
+        }
         let n_trees = self.leaf_starts.len();
-        let scale = 1.0 / n_trees as f64;
         let mut possible = vec![M::ALL; n_trees];
         let mut split_at = vec![0usize; d];
         let mut out = Vec::with_capacity(x.len() / d * 2);
@@ -240,31 +318,67 @@ impl Quick {
                     possible[tree as usize] &= keep;
                 }
             }
-            let (mut acc, mut block, mut votes) = (0.0f64, 0.0f64, 0u32);
-            // Block by block (a chunk, not `t % tree_block`: a division a tree cost as much
-            // as the walk).
-            let blocks = possible
-                .chunks(tree_block)
-                .zip(self.leaf_starts.chunks(tree_block));
-            for (i, (words, starts)) in blocks.enumerate() {
-                if i > 0 {
-                    acc += std::mem::take(&mut block);
-                }
-                for (&p, &first) in words.iter().zip(starts) {
-                    let leaf = if walk_false { p.lowest() } else { p.highest() };
-                    let v = self.values[first + leaf as usize];
-                    // Pure class-1 leaves are whole votes; the others add to the block (adding
-                    // a pure class-0 leaf's +0 changes no bit), without a branch on the leaf.
-                    let one = v == 1.0;
-                    votes += u32::from(one);
-                    block += if one { 0.0 } else { v };
-                }
-            }
-            let p1 = (acc + block + votes as f64) * scale;
+            let p1 = self.sum_leaves(&possible, walk_false, tree_block);
             out.push(1.0 - p1);
             out.push(p1);
         }
         out
+    }
+
+    /// [`Quick::score`] with the false tests' table: per row and feature, a binary search among
+    /// the feature's distinct thresholds and one AND of a table row into the trees' words.
+    fn score_table<M: Mask>(
+        &self,
+        p: &Prefix<M>,
+        x: &[f64],
+        d: usize,
+        tree_block: usize,
+    ) -> Vec<f64> {
+        let n_trees = self.leaf_starts.len();
+        let mut words = vec![M::ALL; n_trees];
+        let mut out = Vec::with_capacity(x.len() / d * 2);
+        for row in x.chunks(d) {
+            words.fill(M::ALL);
+            for (f, &v) in row.iter().enumerate() {
+                let v = v as f32;
+                let v = if v.is_nan() { f32::INFINITY } else { v };
+                let (first, end) = (p.cut_starts[f], p.cut_starts[f + 1]);
+                let k = p.cuts[first..end].partition_point(|&c| c < v);
+                let at = (first + f + k) * n_trees;
+                for (w, &m) in words.iter_mut().zip(&p.masks[at..at + n_trees]) {
+                    *w &= m;
+                }
+            }
+            let p1 = self.sum_leaves(&words, true, tree_block);
+            out.push(1.0 - p1);
+            out.push(p1);
+        }
+        out
+    }
+
+    /// p(class 1) of a row whose trees' possible leaves are `words`: each tree's lowest leaf
+    /// left (`lowest`) or its highest, summed as the row walk sums them.
+    fn sum_leaves<M: Mask>(&self, words: &[M], lowest: bool, tree_block: usize) -> f64 {
+        let (mut acc, mut block, mut votes) = (0.0f64, 0.0f64, 0u32);
+        // Block by block (a chunk, not `t % tree_block`: no division a tree).
+        let blocks = words
+            .chunks(tree_block)
+            .zip(self.leaf_starts.chunks(tree_block));
+        for (i, (words, starts)) in blocks.enumerate() {
+            if i > 0 {
+                acc += std::mem::take(&mut block);
+            }
+            for (&p, &first) in words.iter().zip(starts) {
+                let leaf = if lowest { p.lowest() } else { p.highest() };
+                let v = self.values[first + leaf as usize];
+                // Pure class-1 leaves are whole votes; the others add to the block (adding a
+                // pure class-0 leaf's +0 changes no bit), without a branch on the leaf.
+                let one = v == 1.0;
+                votes += u32::from(one);
+                block += if one { 0.0 } else { v };
+            }
+        }
+        (acc + block + votes as f64) * (1.0 / self.leaf_starts.len() as f64)
     }
 }
 
@@ -282,7 +396,7 @@ mod tests {
     #[test]
     fn quickscorer_gives_the_row_walks_bits() {
         // Trees of at most 32 leaves (narrow masks) and of 33–64 (wide), with 100 and 7 trees
-        // (blocks of 25 and of 2), at several batch sizes.
+        // (blocks of 25 and of 2), at several batch sizes; the table and the walk of the splits.
         let mut widths = Vec::new();
         for (train, trees) in [(150, 100), (150, 7), (600, 100), (600, 7)] {
             let (x, y) = circle(train, 21);
@@ -299,18 +413,33 @@ mod tests {
             let Some(q) = super::Quick::new(&f) else {
                 continue;
             };
-            widths.push(matches!(q.keeps, super::Keeps::Narrow(_)));
+            let narrow = matches!(&q.keeps, super::Keeps::Narrow(m) if m.prefix.is_some());
+            let wide = matches!(&q.keeps, super::Keeps::Wide(m) if m.prefix.is_some());
+            assert!(
+                narrow || wide,
+                "{train} rows, {trees} trees: the table fits"
+            );
+            widths.push(narrow);
+            // Walking the splits instead of the table (a cap of 0 words).
+            let walk = super::Quick::with_table_cap(&f, 0).unwrap();
+            assert!(match &walk.keeps {
+                super::Keeps::Narrow(m) => m.prefix.is_none(),
+                super::Keeps::Wide(m) => m.prefix.is_none(),
+            });
             let (mut rows, _) = circle(SMALL_BATCH, 22);
             rows[1] = f64::NAN;
             rows[6] = f64::NEG_INFINITY;
             rows[11] = f64::INFINITY;
+            // Values on a threshold (the test `≤` is true there), on every feature.
+            for (i, v) in rows[16..40].iter_mut().enumerate() {
+                *v = f64::from(q.thresholds[(i * 37) % q.thresholds.len()]);
+            }
             for batch in [1, 2, 8, 14, SMALL_BATCH] {
                 let x = &rows[..batch * 4];
-                assert_eq!(
-                    f.predict_proba(x).unwrap(),
-                    f.predict_proba_rows(x),
-                    "{train} rows, {trees} trees, batch {batch}"
-                );
+                let want = f.predict_proba_rows(x);
+                let at = format!("{train} rows, {trees} trees, batch {batch}");
+                assert_eq!(f.predict_proba(x).unwrap(), want, "{at}");
+                assert_eq!(walk.predict_proba(x, 4, f.tree_block()), want, "{at}, walk");
             }
         }
         assert!(
