@@ -4,19 +4,30 @@
 //! A tree's leaves are numbered left to right (bit 0: its leftmost leaf). A row's test at a
 //! split is false when its value is not ≤ the threshold (NaN included), and then none of the
 //! split's left-subtree leaves can be the row's leaf; when it is true, none of its right
-//! subtree's. For every feature, the forest's splits on it are kept sorted by threshold, each
-//! with its tree and the leaves each outcome keeps (a `(tree, mask)` pair, one load). A row's
-//! false tests on a feature are the prefix of the list below its value (found by a binary
-//! search), its true tests the rest. The row's leaf in a tree is the leftmost leaf left once its
-//! false tests have cleared their left subtrees, and equally the rightmost left once its true
-//! tests have cleared their right subtrees; so a row walks whichever kind it has fewer of (the
-//! same kind in every tree: the two cannot be mixed within a tree), clearing bits in its trees'
-//! words without comparing. Each tree's state is one word (`u32` when every tree has at most 32
+//! subtree's. The row's leaf in a tree is the leftmost leaf left once its false tests have
+//! cleared their left subtrees, and equally the rightmost left once its true tests have cleared
+//! their right subtrees. Each tree's state is one word (`u32` when every tree has at most 32
 //! leaves, as the paper's filter model has, else `u64`), so the forest (trees of at most 64
-//! leaves) is scored without walking it. On the orchard's filter model (2,196 splits) the
-//! shorter side took a frame's 14 rows from 1.19 to 0.94 µs a row (benches/README.md).
-//! Applying a split to all of a frame's rows at once (the vectorised variant, SIGIR 2016) was
-//! measured slower here: a batch walks each list up to its largest value, a row only to its own.
+//! leaves) is scored without walking it. For every feature, the forest's splits on it are kept
+//! sorted by threshold, each with its tree and the leaves each outcome keeps; a row's false tests
+//! on a feature are the prefix of that list below its value (a binary search), its true tests
+//! the rest.
+//!
+//! Two ways to apply them:
+//! - **The table** ([`Prefix`]), when it fits in 4 MiB: a forest fitted on a few hundred labels
+//!   has at most that many distinct thresholds a feature, so for every feature and distinct
+//!   threshold the words that the false tests below it leave are tabled. A row does one binary
+//!   search a feature and ANDs one table row (`n_trees` words, a vectorised loop) into its words.
+//! - **The walk**, otherwise: a row walks whichever kind of test it has fewer of (the same kind in
+//!   every tree: the two cannot be mixed within a tree), clearing bits in its trees' words one
+//!   split at a time.
+//!
+//! On `filter_eval`'s orchard model (100 trees, 2,196 splits, 150 labels) a frame's 14 rows took
+//! 1.69 µs a row with the walk of the false tests alone, 1.37 with the shorter side and 0.92–1.01
+//! with the table (benches/README.md). Applying a split to all of a frame's rows at once (the
+//! vectorised variant, SIGIR 2016) was measured slower: a batch walks each list up to its largest
+//! value, a row only to its own; so were a branch-free binary search and the 9 searches run in
+//! lockstep (the standard library's search is faster here).
 //!
 //! The leaves are summed as the row walk (`walk.rs`) sums them, in tree order over the same
 //! blocks with the pure class-1 leaves as whole votes, so the probabilities are the same bits
