@@ -23,11 +23,12 @@
 //!   split at a time.
 //!
 //! On `filter_eval`'s orchard model (100 trees, 2,196 splits, 150 labels) a frame's 14 rows took
-//! 1.69 µs a row with the walk of the false tests alone, 1.37 with the shorter side and 0.92–1.01
-//! with the table (benches/README.md). Applying a split to all of a frame's rows at once (the
+//! 1.69 µs a row with the walk of the false tests alone, 1.37 with the shorter side and about
+//! 1.0 with the table (benches/README.md). Applying a split to all of a frame's rows at once (the
 //! vectorised variant, SIGIR 2016) was measured slower: a batch walks each list up to its largest
-//! value, a row only to its own; so were a branch-free binary search and the 9 searches run in
-//! lockstep (the standard library's search is faster here).
+//! value, a row only to its own; so were the 9 searches run in lockstep. The table's search is
+//! branch-free ([`below`]): a branching one is faster only on rows the predictor has seen many
+//! times, as a benchmark replays them and a robot does not.
 //!
 //! The leaves are summed as the row walk (`walk.rs`) sums them, in tree order over the same
 //! blocks with the pure class-1 leaves as whole votes, so the probabilities are the same bits
@@ -354,7 +355,7 @@ impl Quick {
                 let v = v as f32;
                 let v = if v.is_nan() { f32::INFINITY } else { v };
                 let (first, end) = (p.cut_starts[f], p.cut_starts[f + 1]);
-                let k = p.cuts[first..end].partition_point(|&c| c < v);
+                let k = below(&p.cuts[first..end], v);
                 let at = (first + f + k) * n_trees;
                 for (w, &m) in words.iter_mut().zip(&p.masks[at..at + n_trees]) {
                     *w &= m;
@@ -391,6 +392,25 @@ impl Quick {
         }
         (acc + block + votes as f64) * (1.0 / self.leaf_starts.len() as f64)
     }
+}
+
+/// How many of the ascending `list` lie below `v`: a binary search whose steps pick the next
+/// half by a select, not a branch. A frame's values are new to the branch predictor, and a
+/// branching search mispredicts about every other step: on `filter_eval`'s model it cost 1.22–1.41
+/// µs a row on rows seen a few times against 0.87 on rows replayed hundreds of times, this search
+/// 1.01–1.04 µs on both.
+fn below(list: &[f32], v: f32) -> usize {
+    if list.is_empty() {
+        return 0;
+    }
+    let (mut base, mut size) = (0, list.len());
+    while size > 1 {
+        let half = size / 2;
+        let mid = base + half;
+        base = if list[mid] < v { mid } else { base };
+        size -= half;
+    }
+    base + usize::from(list[base] < v)
 }
 
 /// The bits `first..end` of a `u64` (`end` ≤ 64).
@@ -466,6 +486,28 @@ mod tests {
         };
         let f = Forest::fit(data, 2, &ForestConfig::default()).unwrap();
         assert!(super::Quick::new(&f).is_none());
+    }
+
+    #[test]
+    fn below_counts_the_thresholds_under_a_value() {
+        let list = [-1.0f32, 0.0, 0.0, 2.5, 7.0];
+        for v in [
+            -2.0f32,
+            -1.0,
+            -0.5,
+            0.0,
+            1.0,
+            2.5,
+            3.0,
+            7.0,
+            8.0,
+            f32::INFINITY,
+        ] {
+            for n in 0..=list.len() {
+                let want = list[..n].iter().filter(|&&t| t < v).count();
+                assert_eq!(super::below(&list[..n], v), want, "v = {v}, {n} thresholds");
+            }
+        }
     }
 
     #[test]
