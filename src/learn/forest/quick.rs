@@ -27,8 +27,8 @@
 //! 1.0 with the table (benches/README.md). Applying a split to all of a frame's rows at once (the
 //! vectorised variant, SIGIR 2016) was measured slower: a batch walks each list up to its largest
 //! value, a row only to its own; so were the 9 searches run in lockstep. The table's search is
-//! branch-free ([`below`]): a branching one is faster only on rows the predictor has seen many
-//! times, as a benchmark replays them and a robot does not.
+//! branch-free ([`below`], the walk's too): a branching one is faster only on rows the predictor
+//! has seen many times, as a benchmark replays them and a robot does not.
 //!
 //! The leaves are summed as the row walk (`walk.rs`) sums them, in tree order over the same
 //! blocks with the pure class-1 leaves as whole votes, so the probabilities are the same bits
@@ -303,12 +303,8 @@ impl Quick {
             // the row walks whichever kind it has fewer of, the same kind in every tree.
             let mut false_tests = 0;
             for (f, &v) in row.iter().enumerate() {
-                // The forest compares f32 values, as it was fitted; NaN is ≤ nothing, so above
-                // every (finite) threshold.
-                let v = v as f32;
-                let v = if v.is_nan() { f32::INFINITY } else { v };
                 let list = &self.thresholds[self.starts[f]..self.starts[f + 1]];
-                split_at[f] = list.partition_point(|&t| t < v);
+                split_at[f] = below(list, compared(v));
                 false_tests += split_at[f];
             }
             let walk_false = 2 * false_tests <= self.thresholds.len();
@@ -352,10 +348,8 @@ impl Quick {
         for row in x.chunks(d) {
             words.fill(M::ALL);
             for (f, &v) in row.iter().enumerate() {
-                let v = v as f32;
-                let v = if v.is_nan() { f32::INFINITY } else { v };
                 let (first, end) = (p.cut_starts[f], p.cut_starts[f + 1]);
-                let k = below(&p.cuts[first..end], v);
+                let k = below(&p.cuts[first..end], compared(v));
                 let at = (first + f + k) * n_trees;
                 for (w, &m) in words.iter_mut().zip(&p.masks[at..at + n_trees]) {
                     *w &= m;
@@ -392,6 +386,13 @@ impl Quick {
         }
         (acc + block + votes as f64) * (1.0 / self.leaf_starts.len() as f64)
     }
+}
+
+/// A row's value as the forest compares it: f32, as it was fitted; NaN is ≤ nothing, so it
+/// counts as above every (finite) threshold.
+fn compared(v: f64) -> f32 {
+    let v = v as f32;
+    if v.is_nan() { f32::INFINITY } else { v }
 }
 
 /// How many of the ascending `list` lie below `v`: a binary search whose steps pick the next
